@@ -1,0 +1,265 @@
+"""The Zenoh bus: one session from configuration, typed publish/subscribe and
+request/reply over the messages of `resem3d.proto`.
+
+Payloads are serialised protobuf messages; each carries the Zenoh encoding
+``application/protobuf;<full message name>`` so that a subscriber can tell a
+message of the wrong type from a corrupt one. A payload that does not decode is
+logged (at most once a second per key) and counted, and never reaches the
+callback or stops the subscriber.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import threading
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from typing import Callable, Generic, Literal, TypeVar
+
+import zenoh
+from google.protobuf.message import DecodeError, Message
+
+from resem3d import config as cfg
+
+log = logging.getLogger("resem3d.bus")
+M = TypeVar("M", bound=Message)
+R = TypeVar("R", bound=Message)
+
+DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
+
+
+@dataclass(kw_only=True)
+class BusConfig:
+    """How a service joins the Zenoh network.
+
+    Default: peer mode on loopback; the peer listens on a free loopback port and
+    connects to the local router that `resem3d up` starts (gossip then lets the
+    peers connect to each other directly, with shared memory). Multicast
+    scouting is off so that nothing leaves the machine unless configured.
+    """
+
+    mode: Literal["peer", "client", "router"] = "peer"
+    connect: list[str] = field(default_factory=lambda: [DEFAULT_ROUTER])
+    listen: list[str] = field(default_factory=lambda: ["tcp/127.0.0.1:0"])
+    multicast_scouting: bool = False
+    shared_memory: bool = True
+
+    def __post_init__(self) -> None:
+        for endpoint in [*self.connect, *self.listen]:
+            proto, sep, address = endpoint.partition("/")
+            cfg.check(bool(sep) and proto in ("tcp", "udp", "tls", "quic", "unixsock-stream", "ws")
+                      and bool(address), "bus", "connect/listen", endpoint,
+                      "an endpoint such as tcp/127.0.0.1:7447")
+        cfg.check(self.mode != "client" or bool(self.connect), "bus", "connect", self.connect,
+                  "at least one router endpoint in client mode")
+
+    def to_zenoh(self) -> zenoh.Config:
+        import json
+
+        conf = zenoh.Config()
+        conf.insert_json5("mode", json.dumps(self.mode))
+        conf.insert_json5("connect/endpoints", json.dumps(list(self.connect)))
+        listen = list(self.listen)
+        if self.mode == "client":
+            listen = []
+        conf.insert_json5("listen/endpoints", json.dumps(listen))
+        conf.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast_scouting))
+        conf.insert_json5("transport/shared_memory/enabled", json.dumps(self.shared_memory))
+        return conf
+
+
+def load_bus_config(**overrides) -> BusConfig:
+    return cfg.load(BusConfig, "bus", overrides=overrides)
+
+
+def encoding_of(msg_type: type[Message]) -> zenoh.Encoding:
+    return zenoh.Encoding.APPLICATION_PROTOBUF.with_schema(msg_type.DESCRIPTOR.full_name)
+
+
+class BadPayload(ValueError):
+    """A payload that is not the expected message."""
+
+
+def decode(msg_type: type[M], payload: bytes, encoding: str | None = None) -> M:
+    """Parse `payload` as `msg_type`; raise BadPayload saying why it is not."""
+    if encoding is not None:
+        expected = str(encoding_of(msg_type))
+        if encoding != expected:
+            raise BadPayload(f"encoding is {encoding!r}, expected {expected!r}")
+    msg = msg_type()
+    try:
+        msg.ParseFromString(payload)
+    except (DecodeError, ValueError, RuntimeError) as exc:
+        raise BadPayload(f"does not decode as {msg_type.DESCRIPTOR.full_name}: {exc}") from None
+    return msg
+
+
+class _RateLimitedLog:
+    def __init__(self, period_s: float = 1.0) -> None:
+        self.period_s = period_s
+        self.last: dict[str, float] = {}
+
+    def warning(self, key: str, text: str, *args) -> None:
+        now = time.monotonic()
+        if now - self.last.get(key, -1e9) >= self.period_s:
+            self.last[key] = now
+            log.warning(text, *args)
+
+
+class TypedPublisher(Generic[M]):
+    def __init__(self, bus: "Bus", key: str, msg_type: type[M], *, drop_when_congested: bool) -> None:
+        self.key = key
+        self.msg_type = msg_type
+        congestion = zenoh.CongestionControl.DROP if drop_when_congested else zenoh.CongestionControl.BLOCK
+        self._pub = bus.session.declare_publisher(key, encoding=encoding_of(msg_type),
+                                                  congestion_control=congestion)
+        self.sent = 0
+
+    def put(self, msg: M) -> None:
+        if not isinstance(msg, self.msg_type):
+            raise TypeError(f"{self.key} carries {self.msg_type.__name__}, not {type(msg).__name__}")
+        self._pub.put(msg.SerializeToString())
+        self.sent += 1
+
+    @property
+    def has_subscribers(self) -> bool:
+        return bool(self._pub.matching_status.matching)
+
+    def close(self) -> None:
+        self._pub.undeclare()
+
+
+class Bus:
+    """A Zenoh session with typed helpers. Use as a context manager or close()."""
+
+    def __init__(self, config: BusConfig | None = None) -> None:
+        self.config = config or BusConfig()
+        self.session = zenoh.open(self.config.to_zenoh())
+        self.counters: Counter[str] = Counter()
+        self._declared: list = []
+        self._bad_log = _RateLimitedLog()
+        self._lock = threading.Lock()
+
+    def __enter__(self) -> "Bus":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        for entity in reversed(self._declared):
+            try:
+                entity.undeclare()
+            except Exception:  # already gone with a closed session
+                pass
+        self._declared.clear()
+        if not self.session.is_closed():
+            self.session.close()
+
+    def _count(self, name: str) -> None:
+        with self._lock:
+            self.counters[name] += 1
+
+    # -- publish / subscribe ------------------------------------------------
+    def publisher(self, key: str, msg_type: type[M], *, drop_when_congested: bool = False) -> TypedPublisher[M]:
+        pub = TypedPublisher(self, key, msg_type, drop_when_congested=drop_when_congested)
+        self._declared.append(pub._pub)
+        return pub
+
+    def subscribe(self, key: str, msg_type: type[M], callback: Callable[[M], None]):
+        """Call `callback(msg)` for each message on `key` (a key expression).
+
+        Runs on Zenoh's thread: keep the callback short or hand work to a queue.
+        Bad payloads and exceptions in the callback are logged and counted.
+        """
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            self._count("messages_in")
+            try:
+                msg = decode(msg_type, sample.payload.to_bytes(), str(sample.encoding))
+            except BadPayload as exc:
+                self._count("decode_errors")
+                self._bad_log.warning(str(sample.key_expr), "dropped a bad payload on %s: %s",
+                                      sample.key_expr, exc)
+                return
+            try:
+                callback(msg)
+            except Exception:
+                self._count("callback_errors")
+                log.exception("subscriber callback for %s failed", sample.key_expr)
+
+        sub = self.session.declare_subscriber(key, on_sample)
+        self._declared.append(sub)
+        return sub
+
+    # -- request / reply ----------------------------------------------------
+    def queryable(self, key: str, request_type: type[M], reply_type: type[R],
+                  handler: Callable[[M], R], *, on_error: Callable[[str], R] | None = None):
+        """Serve `key`: decode each request, call handler, send its reply.
+
+        A request that does not decode, or a handler that raises, is answered
+        with `on_error(text)` when given (a reply message carrying the error),
+        else with a Zenoh error reply; the queryable keeps serving.
+        """
+
+        def fail(query: zenoh.Query, text: str) -> None:
+            self._count("request_errors")
+            log.warning("request on %s failed: %s", query.key_expr, text)
+            if on_error is not None:
+                query.reply(query.key_expr, on_error(text).SerializeToString(), encoding=encoding_of(reply_type))
+            else:
+                query.reply_err(text.encode())
+
+        def on_query(query: zenoh.Query) -> None:
+            self._count("requests_in")
+            payload = query.payload.to_bytes() if query.payload is not None else b""
+            enc = str(query.encoding) if query.encoding is not None and payload else None
+            try:
+                request = decode(request_type, payload, enc)
+            except BadPayload as exc:
+                fail(query, f"bad request: {exc}")
+                return
+            try:
+                reply = handler(request)
+            except Exception as exc:
+                log.exception("handler for %s failed", query.key_expr)
+                fail(query, f"{type(exc).__name__}: {exc}")
+                return
+            query.reply(query.key_expr, reply.SerializeToString(), encoding=encoding_of(reply_type))
+
+        queryable = self.session.declare_queryable(key, on_query)
+        self._declared.append(queryable)
+        return queryable
+
+    def request(self, key: str, request: Message, reply_type: type[R], *, timeout_s: float = 10.0) -> R:
+        """Send `request` to the queryable on `key` and return its first reply.
+
+        Raises TimeoutError when no queryable answers, RuntimeError on an error reply.
+        """
+        replies = self.session.get(key, payload=request.SerializeToString(),
+                                   encoding=encoding_of(type(request)), timeout=timeout_s)
+        for reply in replies:
+            if reply.ok is not None:
+                return decode(reply_type, reply.ok.payload.to_bytes(), str(reply.ok.encoding))
+            raise RuntimeError(f"{key}: {reply.err.payload.to_bytes().decode(errors='replace')}")
+        raise TimeoutError(f"no reply on {key} within {timeout_s:.1f} s (is the service running?)")
+
+    # -- liveliness -----------------------------------------------------------
+    def announce(self, key: str):
+        token = self.session.liveliness().declare_token(key)
+        self._declared.append(token)
+        return token
+
+    def alive(self, key_expr: str, timeout_s: float = 1.0) -> list[str]:
+        """Key expressions of the live tokens matching `key_expr`."""
+        found = []
+        for reply in self.session.liveliness().get(key_expr, timeout=timeout_s):
+            if reply.ok is not None:
+                found.append(str(reply.ok.key_expr))
+        return sorted(found)
+
+
+def replace(config: BusConfig, **changes) -> BusConfig:
+    return dataclasses.replace(config, **changes)

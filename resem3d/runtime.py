@@ -1,0 +1,144 @@
+"""The service runtime: what every service does the same way.
+
+A service is a class with a name, a configuration dataclass and three hooks:
+
+    class Controller(Service):
+        name = "controller"
+        Config = ControllerConfig
+        def start(self): ...            # declare subscriptions, queryables
+        def tick(self) -> float | None: # periodic work; seconds until the next call
+        def stop(self): ...
+
+`run(Controller)` validates the configuration (exit status 2 with a message that
+names the bad value), opens the bus, announces the service with a liveliness
+token on ``resem3d/health/<name>`` (and answers Health queries there), runs
+until SIGTERM or SIGINT, and shuts down within 2 s (force-exiting otherwise).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import signal
+import socket
+import sys
+import threading
+import time
+from typing import ClassVar
+
+from resem3d import config as cfg
+from resem3d import logs
+from resem3d.bus import Bus, BusConfig
+from resem3d.proto import common_pb2, health_pb2, keys
+
+SHUTDOWN_GRACE_S = 2.0
+
+
+class Service:
+    name: ClassVar[str]
+    Config: ClassVar[type]
+
+    def __init__(self, config, bus: Bus) -> None:
+        self.config = config
+        self.bus = bus
+        self.log = logging.getLogger(f"resem3d.{self.name}")
+        self.started_wall_ns = time.time_ns()
+        self.state = "starting"
+
+    def start(self) -> None:
+        """Declare subscriptions and queryables."""
+
+    def tick(self) -> float | None:
+        """Periodic work; return the seconds until the next call, or None to idle."""
+        return None
+
+    def stop(self) -> None:
+        """Release what start() took. Must return quickly."""
+
+    def counters(self) -> dict[str, float]:
+        return {k: float(v) for k, v in self.bus.counters.items()}
+
+    def health(self) -> health_pb2.Health:
+        return health_pb2.Health(
+            header=common_pb2.Header(wall_time_ns=time.time_ns()),
+            service=self.name, state=self.state, pid=os.getpid(), host=socket.gethostname(),
+            started_wall_ns=self.started_wall_ns, counters=self.counters())
+
+
+def _parser(name: str) -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog=f"resem3d run {name}", description=f"Run the {name} service.")
+    parser.add_argument("--config", help="TOML file (default: $RESEM3D_CONFIG)")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="override a setting of this service (repeatable)")
+    parser.add_argument("--log-level", default=os.environ.get("RESEM3D_LOG_LEVEL", "info"))
+    return parser
+
+
+def load_configs(service_cls: type[Service], config_path: str | None, sets: list[str]):
+    toml = cfg.read_toml(config_path or os.environ.get("RESEM3D_CONFIG"))
+    service_config = cfg.load(service_cls.Config, service_cls.name, toml=toml,
+                              overrides=cfg.parse_overrides(sets))
+    bus_config = cfg.load(BusConfig, "bus", toml=toml)
+    return service_config, bus_config
+
+
+def run(service_cls: type[Service], argv: list[str] | None = None) -> int:
+    args = _parser(service_cls.name).parse_args(argv)
+    logs.setup(service_cls.name, args.log_level)
+    log = logging.getLogger(f"resem3d.{service_cls.name}")
+    try:
+        service_config, bus_config = load_configs(service_cls, args.config, args.set)
+    except cfg.ConfigError as exc:
+        print(f"{service_cls.name}: bad configuration: {exc}", file=sys.stderr)
+        return 2
+
+    stop = threading.Event()
+
+    def on_signal(signum, _frame) -> None:
+        log.info("received %s, stopping", signal.Signals(signum).name)
+        stop.set()
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+
+    bus = Bus(bus_config)
+    service = service_cls(service_config, bus)
+    try:
+        service.start()
+    except cfg.ConfigError as exc:
+        print(f"{service_cls.name}: bad configuration: {exc}", file=sys.stderr)
+        bus.close()
+        return 2
+    health_key = keys.health(service_cls.name)
+    bus.queryable(health_key, common_pb2.Header, health_pb2.Health, lambda _req: service.health())
+    bus.announce(health_key)
+    service.state = "running"
+    log.info("running", extra={"config": repr(service_config)})
+
+    status = 0
+    try:
+        while not stop.is_set():
+            delay = service.tick()
+            stop.wait(1.0 if delay is None else max(0.0, delay))
+    except Exception:
+        log.exception("service loop failed")
+        status = 1
+    service.state = "stopping"
+    _force_exit_after(SHUTDOWN_GRACE_S, log)
+    try:
+        service.stop()
+    finally:
+        bus.close()
+    log.info("stopped")
+    return status
+
+
+def _force_exit_after(seconds: float, log: logging.Logger) -> None:
+    def force() -> None:
+        log.error("shutdown took longer than %.1f s; exiting", seconds)
+        os._exit(1)
+
+    timer = threading.Timer(seconds, force)
+    timer.daemon = True
+    timer.start()
