@@ -1,0 +1,293 @@
+"""The primitive API generated programs may call (reference-facts 1.e),
+bound to a `WorldView` and the store of grounded constraints.
+
+Three program kinds see three sets of names (`api_names(kind)`):
+
+* ``condition`` (pre- and postconditions): the queries below; the program
+  sets ``ret_val`` to a truth value.
+* ``cost``: the queries plus `reach_cost`, `orientation_cost`, `axis_cost`
+  (see `costs.py`); ``ret_val`` is a `CostSpec`. It is re-run at every control
+  iteration, so the targets follow the tracked constraints (the reference's
+  ``# Target`` section).
+* ``action`` (SubtaskExecution): the queries plus `execute_motion`,
+  `open_gripper`, `close_gripper`, `go_home`; ``ret_val`` is a bool.
+
+Queries (positions in metres, world frame; quaternions w, x, y, z):
+
+| name | meaning |
+|---|---|
+| get_ee_pose() | [x, y, z, qw, qx, qy, qz] |
+| get_ee_pos(), get_ee_quat() | tool position (3), orientation (4) |
+| get_ee_axis(axis) | tool-frame axis "x"/"y"/"z" in the world |
+| start_ee_pos(), start_ee_quat() | the tool pose when this subtask started |
+| vector_in_ee_frame(v, quat=None) | R(quat)^T v (quat defaults to the current tool orientation) |
+| point_in_ee_frame(p) | p in the current tool frame (the reference's get_constr_to_ee) |
+| get_constraint(cid) | tracked position of constraint "object/name" (grounded position when not tracked) |
+| get_constraint_init(cid) | its position when it was grounded |
+| constraint_tracked(cid) | the tracker has not lost it |
+| is_gripper_closed() | the last gripper command was close |
+| is_object_grasped(pos, th=0.02) | gripper closed and the tool within th of pos (reference: distance only) |
+| compute_pos_diff(p1, p2, th) | ‖p1 − p2‖ < th (numbers: |p1 − p2| < th) |
+| compute_orientation_diff(q1, q2, th) | 2·acos|q1·q2| < th (radians) |
+| compute_vector_diff(v, axis, th, degree=0, direction=1) | |angle(v, direction·axis) − degree| < th (degrees) |
+| horizontal_distance(p1, p2) | distance in the x-y plane |
+| vector_angle(v1, v2) | degrees |
+| quat_angle(q1, q2) | radians |
+| quat_from_euler(rx, ry, rz) | extrinsic xyz, degrees → wxyz |
+| rotate_quat(q, axis, degrees, frame="world") | q rotated about a world (or "object": q's own) axis (transform_orientation) |
+| robot_base() | the robot base position |
+| elapsed() | simulated seconds since this subtask started |
+| swept_angle(cid, center) | degrees the constraint has swept around the vertical axis through center since this subtask started (stateful) |
+| holds_for(key, condition) | seconds `condition` has been continuously true (stateful, per key) |
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Callable, Literal
+
+import numpy as np
+
+from resem3d.reasoner import costs, geometry
+from resem3d.reasoner.interfaces import GroundedConstraint, WorldView
+
+ProgramKind = Literal["condition", "cost", "action"]
+
+QUERY_NAMES = (
+    "get_ee_pose", "get_ee_pos", "get_ee_quat", "get_ee_axis", "start_ee_pos", "start_ee_quat",
+    "vector_in_ee_frame", "point_in_ee_frame", "get_constraint", "get_constraint_init",
+    "constraint_tracked", "is_gripper_closed", "is_object_grasped", "compute_pos_diff",
+    "compute_orientation_diff", "compute_vector_diff", "horizontal_distance", "vector_angle",
+    "quat_angle", "quat_from_euler", "rotate_quat", "robot_base", "elapsed", "swept_angle", "holds_for",
+)
+COST_NAMES = ("reach_cost", "orientation_cost", "axis_cost")
+ACTION_NAMES = ("execute_motion", "open_gripper", "close_gripper", "go_home")
+GRASP_DISTANCE_M = 0.02
+
+
+def api_names(kind: ProgramKind) -> frozenset[str]:
+    if kind == "condition":
+        return frozenset(QUERY_NAMES)
+    if kind == "cost":
+        return frozenset(QUERY_NAMES + COST_NAMES)
+    if kind == "action":
+        return frozenset(QUERY_NAMES + ACTION_NAMES)
+    raise ValueError(f"unknown program kind {kind!r}: expected condition, cost or action")
+
+
+class UnknownConstraint(KeyError):
+    def __str__(self) -> str:
+        return f"unknown constraint {self.args[0]!r}"
+
+
+class ConstraintStore:
+    """The constraints grounded so far, by id; `replace` on re-grounding."""
+
+    def __init__(self) -> None:
+        self.items: dict[str, GroundedConstraint] = {}
+
+    def put(self, constraint: GroundedConstraint) -> None:
+        self.items[constraint.id] = constraint
+
+    def get(self, cid: str) -> GroundedConstraint:
+        try:
+            return self.items[cid]
+        except KeyError:
+            raise UnknownConstraint(cid) from None
+
+    def __contains__(self, cid: str) -> bool:
+        return cid in self.items
+
+    def all(self) -> list[GroundedConstraint]:
+        return list(self.items.values())
+
+
+def _v3(x: Any, what: str = "vector") -> np.ndarray:
+    arr = np.asarray(x, dtype=float).reshape(-1)
+    if arr.shape != (3,):
+        raise ValueError(f"{what} must have 3 numbers, got shape {arr.shape}")
+    return arr
+
+
+@dataclass
+class _SubtaskState:
+    start_time: float = 0.0
+    start_pos: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    start_quat: np.ndarray = field(default_factory=lambda: np.array([1.0, 0, 0, 0]))
+    sweep: dict[str, tuple[float, float]] = field(default_factory=dict)   # cid -> (last angle, total)
+    holds: dict[str, float] = field(default_factory=dict)                 # key -> since
+
+
+class Primitives:
+    """The primitive functions, bound to one world and one constraint store."""
+
+    def __init__(self, world: WorldView, store: ConstraintStore, *,
+                 grasp_distance_m: float = GRASP_DISTANCE_M) -> None:
+        self.world = world
+        self.store = store
+        self.grasp_distance_m = grasp_distance_m
+        self.state = _SubtaskState()
+        self.actions: dict[str, Callable[[], bool]] = {}
+        self.begin_subtask()
+
+    def begin_subtask(self) -> None:
+        pose = self.world.ee_pose()
+        self.state = _SubtaskState(start_time=self.world.time(), start_pos=pose.position.copy(),
+                                   start_quat=pose.quat.copy())
+
+    # -- poses ----------------------------------------------------------------
+    def get_ee_pose(self) -> np.ndarray:
+        p = self.world.ee_pose()
+        return np.concatenate([p.position, p.quat])
+
+    def get_ee_pos(self) -> np.ndarray:
+        return self.world.ee_pose().position.copy()
+
+    def get_ee_quat(self) -> np.ndarray:
+        return self.world.ee_pose().quat.copy()
+
+    def get_ee_axis(self, axis: str) -> np.ndarray:
+        if axis not in costs.AXES:
+            raise ValueError(f"axis must be 'x', 'y' or 'z', got {axis!r}")
+        return geometry.quat_rotate(self.world.ee_pose().quat, costs.AXES[axis])
+
+    def start_ee_pos(self) -> np.ndarray:
+        return self.state.start_pos.copy()
+
+    def start_ee_quat(self) -> np.ndarray:
+        return self.state.start_quat.copy()
+
+    def vector_in_ee_frame(self, v: Any, quat: Any = None) -> np.ndarray:
+        q = self.world.ee_pose().quat if quat is None else geometry.quat_normalize(quat)
+        return geometry.quat_to_matrix(q).T @ _v3(v)
+
+    def point_in_ee_frame(self, p: Any) -> np.ndarray:
+        pose = self.world.ee_pose()
+        return geometry.quat_to_matrix(pose.quat).T @ (_v3(p, "point") - pose.position)
+
+    def robot_base(self) -> np.ndarray:
+        return _v3(self.world.base_position(), "base position")
+
+    # -- constraints ----------------------------------------------------------
+    def get_constraint(self, cid: str) -> np.ndarray:
+        grounded = self.store.get(cid)
+        obs = self.world.constraint(cid)
+        if obs is None:
+            return np.asarray(grounded.position, dtype=float).copy()
+        return np.asarray(obs.position, dtype=float).copy()
+
+    def get_constraint_init(self, cid: str) -> np.ndarray:
+        return np.asarray(self.store.get(cid).position, dtype=float).copy()
+
+    def constraint_tracked(self, cid: str) -> bool:
+        self.store.get(cid)
+        obs = self.world.constraint(cid)
+        return obs is None or obs.state != "lost"
+
+    # -- gripper --------------------------------------------------------------
+    def is_gripper_closed(self) -> bool:
+        return bool(self.world.gripper_closed())
+
+    def is_object_grasped(self, pos: Any, th: float = -1.0) -> bool:
+        """Closed gripper, the tool within `th` (default 0.02 m) of `pos`, and the
+        gripper not reporting an empty grasp."""
+        th = self.grasp_distance_m if th is None or th < 0 else float(th)
+        if not self.world.gripper_closed():
+            return False
+        if self.world.grasped() is False:
+            return False
+        return float(np.linalg.norm(self.world.ee_pose().position - _v3(pos, "position"))) < th
+
+    # -- comparisons ----------------------------------------------------------
+    @staticmethod
+    def compute_pos_diff(p1: Any, p2: Any, th: float) -> bool:
+        a, b = np.asarray(p1, dtype=float), np.asarray(p2, dtype=float)
+        if a.ndim == 0 and b.ndim == 0:
+            return bool(abs(float(a) - float(b)) < th)
+        return bool(np.linalg.norm(a - b) < th)
+
+    @staticmethod
+    def compute_orientation_diff(q1: Any, q2: Any, th: float) -> bool:
+        return bool(geometry.quat_angle(q1, q2) < th)
+
+    @staticmethod
+    def compute_vector_diff(v: Any, axis: Any, th: float, degree: float = 0.0, direction: float = 1.0) -> bool:
+        a = _v3(axis, "axis") * (1.0 if direction >= 0 else -1.0)
+        return bool(abs(geometry.vector_angle_deg(_v3(v), a) - degree) < th)
+
+    @staticmethod
+    def horizontal_distance(p1: Any, p2: Any) -> float:
+        d = _v3(p1) - _v3(p2)
+        return float(math.hypot(d[0], d[1]))
+
+    @staticmethod
+    def vector_angle(v1: Any, v2: Any) -> float:
+        return geometry.vector_angle_deg(_v3(v1), _v3(v2))
+
+    @staticmethod
+    def quat_angle(q1: Any, q2: Any) -> float:
+        return geometry.quat_angle(q1, q2)
+
+    @staticmethod
+    def quat_from_euler(rx: float, ry: float, rz: float) -> np.ndarray:
+        return geometry.quat_from_euler_xyz(*(math.radians(float(a)) for a in (rx, ry, rz)))
+
+    @staticmethod
+    def rotate_quat(q: Any, axis: Any, degrees: float, frame: str = "world") -> np.ndarray:
+        r = geometry.quat_from_axis_angle(_v3(axis, "axis"), math.radians(float(degrees)))
+        q = geometry.quat_normalize(q)
+        if frame == "world":
+            return geometry.quat_mul(r, q)
+        if frame == "object":
+            return geometry.quat_mul(q, r)
+        raise ValueError(f"frame must be 'world' or 'object', got {frame!r}")
+
+    # -- time and progress ----------------------------------------------------
+    def elapsed(self) -> float:
+        return float(self.world.time() - self.state.start_time)
+
+    def swept_angle(self, cid: str, center: Any) -> float:
+        p = self.get_constraint(cid)
+        c = _v3(center, "center")
+        angle = math.atan2(p[1] - c[1], p[0] - c[0])
+        last, total = self.state.sweep.get(cid, (angle, 0.0))
+        delta = (angle - last + math.pi) % (2 * math.pi) - math.pi
+        total += delta
+        self.state.sweep[cid] = (angle, total)
+        return abs(math.degrees(total))
+
+    def holds_for(self, key: str, condition: Any) -> float:
+        now = self.world.time()
+        if bool(condition):
+            since = self.state.holds.setdefault(str(key), now)
+            return float(now - since)
+        self.state.holds.pop(str(key), None)
+        return 0.0
+
+    # -- actions (bound by the executor) -------------------------------------
+    def _action(self, name: str) -> Callable[[], bool]:
+        def call() -> bool:
+            fn = self.actions.get(name)
+            if fn is None:
+                raise RuntimeError(f"{name}() is not available here")
+            return bool(fn())
+        call.__name__ = name
+        return call
+
+    def api(self, kind: ProgramKind) -> dict[str, Any]:
+        names = api_names(kind)
+        out: dict[str, Any] = {}
+        for name in names:
+            if name in COST_NAMES:
+                out[name] = getattr(costs, name)
+            elif name in ACTION_NAMES:
+                out[name] = self._action(name)
+            else:
+                out[name] = getattr(self, name)
+        return out
+
+
+def describe_api(kind: ProgramKind) -> str:
+    """The names of `kind`, for prompts."""
+    return ", ".join(sorted(api_names(kind)))
