@@ -1,0 +1,377 @@
+"""The simulator core, usable in-process (no bus): scene, robot, cameras, tasks.
+
+    from resem3d.simulator.engine import SimEngine, EngineConfig
+    sim = SimEngine(EngineConfig(robot="panda", width=640, height=480))
+    scene = sim.reset("mug_to_plate", seed=0)          # a SceneInfo (objects, parts, regions)
+    sim.step(np.zeros(7))                               # one control period (1/control_hz s)
+    sim.set_gripper(close=True)
+    frame = sim.capture("front")                        # RGB, depth (m), entity ids
+    ok, details = sim.evaluate()
+
+Every reset builds a fresh SAPIEN scene (CPU PhysX, fixed time step), so a
+seed gives the same episode whatever ran before. The workcell is the same for
+every task of a scene kind: the robot's base at the origin on a table whose top
+is z = 0, facing +x; cameras fixed where a workcell's would be (``front``
+across the table, ``side`` to the robot's right), never aimed per task.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from resem3d import config as cfg
+
+from . import vulkan
+from .camera import Camera, CameraSpec, DepthNoise, Frame, apply_depth_noise
+from .objects import BuiltObject, ObjectSpec, build_object, quat_to_matrix
+
+log = logging.getLogger("resem3d.simulator.engine")
+
+TABLE_TOP = 0.0
+
+WORKCELL_CAMERAS = {
+    # name: (eye, target): fixed for every task
+    "front": ((1.25, 0.0, 0.70), (0.45, 0.0, 0.02)),
+    "side": ((0.50, -0.95, 0.65), (0.50, 0.0, 0.05)),
+}
+
+SCENE_STYLE = {
+    "household": {"table": (0.55, 0.40, 0.27, 1.0), "floor": (0.35, 0.33, 0.30, 1.0), "wall": (0.85, 0.82, 0.75, 1.0)},
+    "chemistry": {"table": (0.15, 0.17, 0.18, 1.0), "floor": (0.55, 0.57, 0.60, 1.0), "wall": (0.92, 0.94, 0.95, 1.0)},
+}
+
+
+@dataclass(kw_only=True)
+class EngineConfig:
+    """Simulator settings (the service's Config extends these).
+
+    grasp: 'assisted' attaches an object when the closing fingers both touch
+    it (default; see robot.py), 'physical' relies on friction alone.
+    robot_visuals: 'full' loads the URDF's visual meshes, 'none' renders the
+    robot invisible (the fast option; its links still collide).
+    """
+
+    robot: str = "panda"
+    physics_hz: float = 240.0
+    control_hz: float = 20.0
+    render: bool = True
+    cameras: list[str] = field(default_factory=lambda: ["front"])
+    width: int = 640
+    height: int = 480
+    grasp: Literal["assisted", "physical"] = "assisted"
+    robot_visuals: Literal["full", "none"] = "full"
+    depth_noise: bool = False
+    glass_holes: bool = False
+
+    def __post_init__(self) -> None:
+        s = "simulator"
+        cfg.check(self.robot in ("panda", "ur5e"), s, "robot", self.robot, "'panda' or 'ur5e'")
+        cfg.check(30.0 <= self.physics_hz <= 2000.0, s, "physics_hz", self.physics_hz, "30..2000")
+        cfg.check(0.5 <= self.control_hz <= self.physics_hz, s, "control_hz", self.control_hz,
+                  "0.5..physics_hz")
+        ratio = self.physics_hz / self.control_hz
+        cfg.check(abs(ratio - round(ratio)) < 1e-6, s, "control_hz", self.control_hz,
+                  "a divisor of physics_hz (an integer number of physics steps per control period)")
+        bad = [c for c in self.cameras if c not in WORKCELL_CAMERAS]
+        cfg.check(not bad, s, "cameras", self.cameras, f"names from {sorted(WORKCELL_CAMERAS)}")
+        cfg.check(16 <= self.width <= 1920 and 16 <= self.height <= 1080, s, "width/height",
+                  (self.width, self.height), "16..1920 x 16..1080")
+        cfg.check(self.grasp in ("assisted", "physical"), s, "grasp", self.grasp, "'assisted' or 'physical'")
+        cfg.check(self.robot_visuals in ("full", "none"), s, "robot_visuals", self.robot_visuals,
+                  "'full' or 'none'")
+
+
+@dataclass
+class Attachment:
+    obj: str
+    link: str
+    drive: object
+
+
+class SimEngine:
+    def __init__(self, config: EngineConfig | None = None) -> None:
+        self.config = config or EngineConfig()
+        if self.config.render:
+            vulkan.configure()
+        import sapien  # after the driver is configured
+
+        if self.config.render:
+            sapien.render.set_camera_shader_dir("minimal")
+
+        self.physics_dt = 1.0 / self.config.physics_hz
+        self.substeps = int(round(self.config.physics_hz / self.config.control_hz))
+        self.control_dt = self.substeps * self.physics_dt
+        self.task = None
+        self.scene = None
+        self.objects: dict[str, BuiltObject] = {}
+        self.cameras: dict[str, Camera] = {}
+        self.robot = None
+        self.noise = DepthNoise(enabled=self.config.depth_noise, glass_holes=self.config.glass_holes)
+
+    # -- episode ---------------------------------------------------------------
+    def reset(self, task: str, seed: int = 0, *, setting: str = "static", object_scale: float = 1.0,
+              options: dict | None = None):
+        import sapien
+
+        from .robot import Robot, describe
+        from .tasks import make_task
+
+        if setting not in ("static", "disturbance"):
+            raise ValueError(f"setting {setting!r} is not valid: expected 'static' or 'disturbance'")
+        if not (0.25 <= object_scale <= 2.0):
+            raise ValueError(f"object_scale {object_scale!r} is not valid: expected 0.25..2.0")
+        self.close_scene()
+        self.seed = int(seed)
+        self.setting = setting
+        self.object_scale = float(object_scale)
+        self.rng = np.random.default_rng([self.seed, 1])       # layout
+        self.noise_rng = np.random.default_rng([self.seed, 2])  # depth noise
+        self.disturb_rng = np.random.default_rng([self.seed, 3])
+        self.task = make_task(task, self, options or {})
+
+        if self.config.render:
+            self.scene = sapien.Scene()
+        else:
+            self.scene = sapien.Scene([sapien.physx.PhysxCpuSystem()])
+        self.scene.set_timestep(self.physics_dt)
+        self._build_workcell(self.task.scene)
+        self.robot = Robot(self.scene, describe(self.config.robot), sapien.Pose([0, 0, TABLE_TOP]),
+                           physics_dt=self.physics_dt,
+                           with_visuals=self.config.render and self.config.robot_visuals == "full")
+        self.objects = {}
+        for spec in self.task.build():
+            spec = spec.scaled(self.object_scale) if self.task.scalable(spec.name) else spec
+            self.objects[spec.name] = build_object(self.scene, spec, visuals=self.config.render)
+        self.task.randomize(self.rng)
+        if self.config.render:
+            self.scene.set_ambient_light([0.45, 0.45, 0.45])
+            self.scene.add_directional_light([0.3, 0.6, -1.0], [0.8, 0.8, 0.8])
+            self.scene.add_directional_light([-0.5, -0.3, -1.0], [0.3, 0.3, 0.3])
+            self.cameras = {}
+            for name in self.config.cameras:
+                eye, target = WORKCELL_CAMERAS[name]
+                self.cameras[name] = Camera(self.scene, CameraSpec(name=name, eye=eye, target=target,
+                                                                   width=self.config.width,
+                                                                   height=self.config.height))
+        self.attachment: Attachment | None = None
+        self.tick = 0
+        self.sim_time = 0.0
+        self.disturbed = False
+        self.disturbance: dict | None = None
+        # settle objects (robot held) so that the episode starts at rest
+        for _ in range(int(0.3 / self.physics_dt)):
+            self.robot.before_physics_step()
+            self.scene.step()
+        self.task.after_settle()
+        self._labels = None
+        return self.describe()
+
+    def close_scene(self) -> None:
+        self.scene = None
+        self.objects = {}
+        self.cameras = {}
+        self.robot = None
+        self.attachment = None
+
+    def _build_workcell(self, kind: str) -> None:
+        import sapien
+
+        style = SCENE_STYLE[kind]
+        b = self.scene.create_actor_builder()
+        half = [0.65, 0.75, 0.025]
+        center = [0.35, 0.0, TABLE_TOP - half[2]]
+        mat = self.scene.create_physical_material(0.8, 0.8, 0.0)
+        b.add_box_collision(sapien.Pose(center), half_size=half, material=mat)
+        if self.config.render:
+            b.add_box_visual(sapien.Pose(center), half_size=half, material=list(style["table"]))
+            b.add_box_visual(sapien.Pose([0.35, 0, -0.76]), half_size=[3, 3, 0.01], material=list(style["floor"]))
+            b.add_box_visual(sapien.Pose([-0.6, 0, 0.5]), half_size=[0.01, 3, 1.3], material=list(style["wall"]))
+        b.set_physx_body_type("static")
+        self.table = b.build(name="table")
+
+    # -- stepping --------------------------------------------------------------
+    def step(self, velocity: np.ndarray | None = None) -> None:
+        """Advance one control period with `velocity` (arm joints, rad/s; None = 0).
+
+        The velocity passes the robot's safety check (clamped to limits);
+        a NaN or wrong-length command raises ValueError and nothing moves.
+        """
+        if velocity is None:
+            velocity = np.zeros(len(self.robot.arm_idx))
+        v, reason = self.robot.check_command(velocity)
+        if v is None:
+            raise ValueError(f"command rejected: {reason}")
+        self.robot.set_velocity(v)
+        for _ in range(self.substeps):
+            self.robot.before_physics_step()
+            self.scene.step()
+        self.tick += 1
+        self.sim_time = self.tick * self.control_dt
+        self._update_grasp()
+        self.task.on_step()
+        if self.setting == "disturbance" and not self.disturbed:
+            target = self.task.disturb_point()
+            if target is not None and np.linalg.norm(self.tcp_position() - target) < 0.15:
+                self.disturb()
+
+    def set_gripper(self, close: bool) -> None:
+        self.robot.set_gripper(close)
+        if not close and self.attachment is not None:
+            self._detach()
+
+    def tcp_position(self) -> np.ndarray:
+        return np.asarray(self.robot.tcp_pose().p, float)
+
+    # -- grasping ------------------------------------------------------------
+    def _body_owner(self, body) -> tuple[str, str] | None:
+        for name, obj in self.objects.items():
+            for link, comp in obj.links.items():
+                if comp is body:
+                    return name, link
+        return None
+
+    def touching(self) -> dict[str, set[tuple[str, str]]]:
+        """Which (object, link) each finger touches now."""
+        fingers = {id(f): f.name for f in self.robot.fingers}
+        out: dict[str, set] = {n: set() for n in fingers.values()}
+        for c in self.scene.get_contacts():
+            b0, b1 = c.bodies
+            for a, b in ((b0, b1), (b1, b0)):
+                if id(a) in fingers:
+                    if not any(np.linalg.norm(p.impulse) > 0 or p.separation < 0.002 for p in c.points):
+                        continue
+                    owner = self._body_owner(b)
+                    if owner is not None:
+                        out[fingers[id(a)]].add(owner)
+        return out
+
+    def _update_grasp(self) -> None:
+        if self.config.grasp != "assisted" or not self.robot.gripper_closed or self.attachment is not None:
+            return
+        touch = list(self.touching().values())
+        if len(touch) < 2:
+            return
+        common = set.intersection(*touch)
+        for name, link in sorted(common):
+            obj = self.objects[name]
+            comp = obj.links[link]
+            if obj.spec.kind == "static" and obj.articulation is None:
+                continue
+            if obj.articulation is not None and link == obj.spec.links[0].name and obj.spec.kind != "dynamic":
+                continue
+            self._attach(name, link, comp)
+            return
+
+    def _attach(self, name: str, link: str, comp) -> None:
+        hand = self.robot.hand
+        pose_in_hand = hand.entity.pose.inv() * comp.entity.pose
+        drive = self.scene.create_drive(hand, pose_in_hand, comp, __import__("sapien").Pose())
+        drive.set_limit_x(0, 0)
+        drive.set_limit_y(0, 0)
+        drive.set_limit_z(0, 0)
+        drive.set_limit_twist(0, 0)
+        drive.set_limit_cone(0, 0)
+        self.attachment = Attachment(name, link, drive)
+        log.debug("assisted grasp: attached %s/%s", name, link)
+
+    def _detach(self) -> None:
+        drive = self.attachment.drive
+        drive.entity.remove_component(drive)
+        self.attachment = None
+
+    @property
+    def grasped(self) -> str | None:
+        """The object held: attached (assisted) or squeezed by both fingers (physical)."""
+        if self.attachment is not None:
+            return self.attachment.obj
+        if self.robot.gripper_closed:
+            touch = list(self.touching().values())
+            if len(touch) >= 2:
+                common = set.intersection(*touch)
+                if common:
+                    return sorted(common)[0][0]
+        return None
+
+    # -- disturbance --------------------------------------------------------
+    def disturb(self, obj: str | None = None, distance: float | None = None,
+                direction: float | None = None) -> dict:
+        """Move `obj` (default: the task's target) in the table plane.
+
+        Default distance: uniform 5-10 cm, direction uniform (seeded), redrawn
+        until the new place stays on the workspace. A held object is released first.
+        """
+        import sapien
+
+        name = obj or self.task.target
+        o = self.objects[name]
+        if self.attachment is not None and self.attachment.obj == name:
+            self._detach()
+        for _ in range(50):
+            d = distance if distance is not None else float(self.disturb_rng.uniform(0.05, 0.10))
+            a = direction if direction is not None else float(self.disturb_rng.uniform(-math.pi, math.pi))
+            delta = np.array([d * math.cos(a), d * math.sin(a), 0.0])
+            p = np.asarray(o.pose.p) + delta
+            if (0.3 <= p[0] <= 0.75 and -0.35 <= p[1] <= 0.35) or (distance is not None and direction is not None):
+                break
+        o.set_pose(sapien.Pose(list(p), list(o.pose.q)))
+        self.disturbed = True
+        self.disturbance = {"object": name, "displacement": delta.tolist(), "sim_time": self.sim_time}
+        self._labels = None
+        return self.disturbance
+
+    # -- observation ---------------------------------------------------------
+    def capture(self, camera: str, *, noise: bool | None = None) -> Frame:
+        if camera not in self.cameras:
+            raise KeyError(f"no camera {camera!r}; configured: {sorted(self.cameras)}")
+        for o in self.objects.values():
+            o.sync_visuals()
+        self.scene.update_render()
+        frame = self.cameras[camera].capture(self.sim_time)
+        if self.noise.enabled if noise is None else noise:
+            glass = None
+            if self.noise.glass_holes:
+                glass_ids = [i for i, (obj, _p) in self.label_parts().items()
+                             if obj in self.objects and self.objects[obj].spec.material == "glass"]
+                glass = np.isin(frame.ids, glass_ids)
+            frame.depth = apply_depth_noise(frame.depth, self.noise_rng, self.noise, glass)
+        return frame
+
+    def label_parts(self) -> dict[int, tuple[str, str]]:
+        """Entity id -> (object, part): objects' parts, robot links as ('panda', link), table."""
+        if self._labels is None:
+            labels = {}
+            for name, obj in self.objects.items():
+                for ent, _link, part in obj.visuals:
+                    labels[ent.per_scene_id] = (name, part)
+            for link in self.robot.articulation.links:
+                labels[link.entity.per_scene_id] = (self.robot.desc.name, link.name)
+            labels[self.table.per_scene_id] = ("table", "top")
+            self._labels = labels
+        return self._labels
+
+    def joint_state(self) -> dict:
+        pose = self.robot.tcp_pose()
+        return {"names": list(self.robot.desc.arm_joints), "position": self.robot.q, "velocity": self.robot.dq,
+                "gripper_opening": self.robot.gripper_opening, "gripper_closed": self.robot.gripper_closed,
+                "ee_position": np.asarray(pose.p, float), "ee_quat": np.asarray(pose.q, float)}
+
+    def evaluate(self) -> tuple[bool, dict]:
+        """(success, details) from simulator state only."""
+        ok, details = self.task.evaluate()
+        return bool(ok), details
+
+    def describe(self):
+        from .tasks import SceneInfo
+
+        return SceneInfo.of(self)
+
+    def region(self, obj: str, region: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return self.objects[obj].region_world(region)
+
+    def object_rotation(self, obj: str) -> np.ndarray:
+        return quat_to_matrix(self.objects[obj].pose.q)

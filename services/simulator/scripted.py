@@ -1,0 +1,131 @@
+"""A scripted expert: drives the robot through the engine's velocity interface
+with resolved-rate inverse kinematics computed from ground truth.
+
+It exists to show that each task can be completed in this simulator (tests,
+demos) and is not part of the ReSem3D pipeline. Each task's ``demo(expert)``
+composes these primitives; targets are read from the simulator state when the
+primitive starts, so a demo reacts to a disturbance that happened before.
+
+IK: damped least squares on the TCP's world Jacobian (SAPIEN's Pinocchio model
+of the loaded URDF), with a null-space pull towards the home posture; the
+twist is a proportional law on the position and orientation error, capped at
+`speed` m/s and `wspeed` rad/s.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+DOWN = np.diag([1.0, -1.0, -1.0])  # TCP z pointing down, x along world x
+
+
+def top_down(yaw: float) -> np.ndarray:
+    """TCP orientation pointing down, the fingers closing along (sin yaw, -cos yaw, 0)."""
+    return Rotation.from_euler("z", yaw).as_matrix() @ DOWN
+
+
+def horizontal(approach_yaw: float, close_vertical: bool = False) -> np.ndarray:
+    """TCP z horizontal along `approach_yaw`; fingers close horizontally (or vertically)."""
+    z = np.array([math.cos(approach_yaw), math.sin(approach_yaw), 0.0])
+    if close_vertical:
+        y = np.array([0.0, 0.0, 1.0])
+    else:
+        y = np.array([-math.sin(approach_yaw), math.cos(approach_yaw), 0.0])
+    x = np.cross(y, z)
+    return np.stack([x, y, z], axis=1)
+
+
+class ExpertFailed(RuntimeError):
+    pass
+
+
+class Expert:
+    def __init__(self, engine, *, kp: float = 4.0, kr: float = 3.0, speed: float = 0.25,
+                 wspeed: float = 1.2, damping: float = 0.03) -> None:
+        self.sim = engine
+        self.kp, self.kr, self.speed, self.wspeed, self.damping = kp, kr, speed, wspeed, damping
+        self.home = np.asarray(engine.robot.desc.home, float)
+
+    # -- primitives -----------------------------------------------------------
+    def tcp(self) -> tuple[np.ndarray, np.ndarray]:
+        p, R, _ = self.sim.robot.tcp_jacobian(self.sim.robot.q)
+        return p, R
+
+    def _closest_yaw_equivalent(self, R: np.ndarray) -> np.ndarray:
+        """A top-down target rotated by pi about its z is the same grasp; pick the nearer."""
+        _, Rc = self.tcp()
+        flip = R @ np.diag([-1.0, -1.0, 1.0])
+        d0 = Rotation.from_matrix(R @ Rc.T).magnitude()
+        d1 = Rotation.from_matrix(flip @ Rc.T).magnitude()
+        return R if d0 <= d1 else flip
+
+    def goto(self, pos, R=None, *, tol: float = 0.004, rtol: float = 0.04, max_s: float = 8.0,
+             speed: float | None = None, symmetric: bool = True, strict: bool = True) -> bool:
+        """Move the TCP to `pos` (and orientation R, else keep the current one)."""
+        pos = np.asarray(pos, float)
+        if R is None:
+            R = self.tcp()[1]
+        elif symmetric:
+            R = self._closest_yaw_equivalent(np.asarray(R, float))
+        speed = speed or self.speed
+        steps = int(max_s / self.sim.control_dt)
+        for _ in range(steps):
+            q = self.sim.robot.q
+            p, Rc, J = self.sim.robot.tcp_jacobian(q)
+            e_p = pos - p
+            e_r = Rotation.from_matrix(R @ Rc.T).as_rotvec()
+            if np.linalg.norm(e_p) < tol and np.linalg.norm(e_r) < rtol:
+                self.sim.step(np.zeros_like(q))
+                return True
+            v = self.kp * e_p
+            n = np.linalg.norm(v)
+            if n > speed:
+                v *= speed / n
+            w = self.kr * e_r
+            n = np.linalg.norm(w)
+            if n > self.wspeed:
+                w *= self.wspeed / n
+            twist = np.concatenate([v, w])
+            JJt = J @ J.T + (self.damping ** 2) * np.eye(6)
+            dq = J.T @ np.linalg.solve(JJt, twist)
+            Jpinv = J.T @ np.linalg.inv(JJt)
+            null = (np.eye(len(q)) - Jpinv @ J) @ (0.5 * (self.home - q))
+            dq = dq + null
+            vmax = self.sim.robot.vmax
+            scale = np.max(np.abs(dq) / vmax)
+            if scale > 1.0:
+                dq = dq / scale
+            self.sim.step(dq)
+        if strict:
+            raise ExpertFailed(f"did not reach {pos.round(3).tolist()} within {max_s} s "
+                               f"(at {self.tcp()[0].round(3).tolist()})")
+        return False
+
+    def hold(self, seconds: float) -> None:
+        for _ in range(max(1, int(round(seconds / self.sim.control_dt)))):
+            self.sim.step(np.zeros(len(self.sim.robot.arm_idx)))
+
+    def close(self, settle_s: float = 0.6) -> None:
+        self.sim.set_gripper(True)
+        self.hold(settle_s)
+
+    def open(self, settle_s: float = 0.5) -> None:
+        self.sim.set_gripper(False)
+        self.hold(settle_s)
+
+    def up(self, dz: float, **kw) -> None:
+        p, R = self.tcp()
+        self.goto(p + [0, 0, dz], R, symmetric=False, **kw)
+
+    def grasp_at(self, point, R, *, pre: float = 0.10, approach=None) -> None:
+        """Pre-grasp `pre` metres back along the approach direction, move in, close."""
+        point = np.asarray(point, float)
+        R = self._closest_yaw_equivalent(np.asarray(R, float))
+        approach = R[:, 2] if approach is None else np.asarray(approach, float)
+        self.open(0.2)
+        self.goto(point - pre * approach, R, symmetric=False, tol=0.01)
+        self.goto(point, R, symmetric=False, speed=0.1)
+        self.close()

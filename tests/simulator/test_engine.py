@@ -1,0 +1,82 @@
+"""The simulator core in-process: tasks solvable by the scripted expert, not by
+doing nothing; deterministic resets; command safety."""
+
+import numpy as np
+import pytest
+
+pytest.importorskip("sapien")
+
+from resem3d.simulator.engine import EngineConfig, SimEngine  # noqa: E402
+from resem3d.simulator.scripted import Expert  # noqa: E402
+from resem3d.simulator.tasks import task_names  # noqa: E402
+
+IMPLEMENTED = task_names()
+
+
+@pytest.fixture(scope="module")
+def sim():
+    return SimEngine(EngineConfig(render=False))
+
+
+@pytest.mark.parametrize("task", IMPLEMENTED)
+def test_expert_succeeds_and_idle_fails(sim, task):
+    sim.reset(task, seed=0)
+    for _ in range(int(3.0 / sim.control_dt)):
+        sim.step(None)
+    ok, details = sim.evaluate()
+    assert not ok, f"{task}: doing nothing succeeded: {details}"
+    sim.reset(task, seed=0)
+    sim.task.demo(Expert(sim))
+    ok, details = sim.evaluate()
+    assert ok, f"{task}: scripted expert failed: {details}"
+
+
+def test_reset_is_deterministic_per_seed(sim):
+    def layout(seed):
+        info = sim.reset("mug_to_plate", seed=seed)
+        for _ in range(5):
+            sim.step(np.full(7, 0.1))
+        return np.array([o.position + o.quat for o in info.objects]), sim.robot.q.copy()
+
+    a, qa = layout(3)
+    b, qb = layout(3)
+    c, _ = layout(4)
+    np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(qa, qb)
+    assert not np.allclose(a, c)
+
+
+def test_command_safety(sim):
+    sim.reset("flask_onto_stirrer", seed=0)
+    with pytest.raises(ValueError, match="NaN"):
+        sim.step(np.array([0, 0, np.nan, 0, 0, 0, 0]))
+    with pytest.raises(ValueError, match="expected 7"):
+        sim.step(np.zeros(6))
+    assert sim.robot.stats.rejected == 2
+    q0 = sim.robot.q.copy()
+    sim.step(np.array([100.0, 0, 0, 0, 0, 0, 0]))
+    assert sim.robot.stats.clamped == 1
+    moved = sim.robot.q[0] - q0[0]
+    limit = sim.robot.vmax[0] * sim.control_dt
+    assert 0.5 * limit < moved < 1.1 * limit
+
+
+def test_zero_command_holds_still(sim):
+    sim.reset("mug_to_plate", seed=1)
+    q0 = sim.robot.q.copy()
+    for _ in range(40):
+        sim.step(None)
+    assert np.max(np.abs(sim.robot.q - q0)) < 2e-3
+
+
+def test_disturbance_moves_target_once(sim):
+    sim.reset("mug_to_plate", seed=2, setting="disturbance")
+    start = sim.task.position("mug")
+    x = Expert(sim)
+    c, _, _ = sim.task.region("mug", "handle")
+    x.goto(c + [0, 0, 0.25], strict=False, max_s=4.0)
+    assert not sim.disturbed
+    x.goto(c + [0, 0, 0.10], strict=False, max_s=4.0)
+    assert sim.disturbed
+    moved = np.linalg.norm((sim.task.position("mug") - start)[:2])
+    assert 0.045 <= moved <= 0.105
