@@ -140,9 +140,12 @@ class SimEngine:
             self.scene = sapien.Scene([sapien.physx.PhysxCpuSystem()])
         self.scene.set_timestep(self.physics_dt)
         self._build_workcell(self.task.scene)
-        self.robot = Robot(self.scene, describe(self.config.robot), sapien.Pose([0, 0, TABLE_TOP]),
+        desc = describe(self.config.robot)
+        base = sapien.Pose([0, 0, TABLE_TOP], [np.cos(desc.base_yaw / 2), 0, 0, np.sin(desc.base_yaw / 2)])
+        self.robot = Robot(self.scene, desc, base,
                            physics_dt=self.physics_dt,
                            with_visuals=self.config.render and self.config.robot_visuals == "full")
+        self._ignore_base_table_contacts()
         self.objects = {}
         for spec in self.task.build():
             spec = spec.scaled(self.object_scale) if self.task.scalable(spec.name) else spec
@@ -170,6 +173,18 @@ class SimEngine:
         self.task.after_settle()
         self._labels = None
         return self.describe()
+
+    def _ignore_base_table_contacts(self) -> None:
+        """The base and the first moving link sit on the table top: no contacts between them
+        and the table (a UR's shoulder cylinder reaches below its base frame and would lock it)."""
+        import sapien
+
+        bit = 1 << 29
+        for comp in [self.table.find_component_by_type(sapien.physx.PhysxRigidBaseComponent),
+                     *self.robot.articulation.links[:2]]:
+            for shape in comp.collision_shapes:
+                g = shape.get_collision_groups()
+                shape.set_collision_groups([g[0], g[1], g[2] | bit, g[3]])
 
     def close_scene(self) -> None:
         self.scene = None

@@ -52,6 +52,7 @@ class RobotDescription:
     stiffness: float = 1000.0
     damping: float = 100.0
     disabled_collisions: list[tuple[str, str]] = field(default_factory=list)
+    base_yaw: float = 0.0                 # the base is turned so that home faces +x
 
 
 def _erd_robots() -> Path:
@@ -74,41 +75,39 @@ def panda_description() -> RobotDescription:
         finger_open=0.04, finger_closed=0.0)
 
 
+def _finger_links(urdf: Path, finger_joints: list[str]) -> list[str]:
+    import xml.etree.ElementTree as ET
+
+    children = {}
+    for j in ET.parse(urdf).getroot().iter("joint"):
+        child = j.find("child")
+        if child is not None:
+            children[j.get("name")] = child.get("link")
+    return [children[n] for n in finger_joints if n in children]
+
+
 def _from_robots_package(name: str) -> RobotDescription | None:
-    """Adapt a RobotSpec of resem3d.robots, when that package offers one."""
+    """Adapt resem3d.robots.get_robot(name) (a RobotSpec), when that package is there."""
     try:
-        import resem3d.robots as robots  # written in parallel; optional
+        from resem3d.robots import get_robot
     except ImportError:
         return None
-    getter = getattr(robots, "get_robot", None) or getattr(robots, "get", None) or getattr(robots, "load", None)
-    if getter is None:
-        return None
     try:
-        spec = getter(name)
+        spec = get_robot(name)
     except (KeyError, ValueError, FileNotFoundError) as exc:
         log.info("resem3d.robots has no %s: %s", name, exc)
         return None
-
-    def attr(*names, default=None):
-        for n in names:
-            if hasattr(spec, n):
-                return getattr(spec, n)
-        return default
-
-    arm = list(attr("arm_joints", "joint_names", default=[]))
-    urdf = attr("urdf", "urdf_path")
-    if not arm or urdf is None:
-        return None
-    vel = attr("velocity_limits", "max_velocity", default=None)
+    fingers = [n for n in spec.gripper_joint_names]
+    home = [float(v) for v in spec.home_q]
+    if name == "panda":
+        home = panda_description().home   # a higher, camera-friendly start posture
     return RobotDescription(
-        name=name, urdf=Path(urdf), srdf=(Path(attr("srdf", "srdf_path")) if attr("srdf", "srdf_path") else None),
-        arm_joints=arm, finger_joints=list(attr("finger_joints", "gripper_joints", default=[])),
-        tcp_link=attr("tcp_link", "tool_frame", "ee_link"),
-        finger_links=list(attr("finger_links", default=[])),
-        home=list(attr("home", "home_q", "default_q", default=[0.0] * len(arm))),
-        velocity_limits=list(vel) if vel is not None else [np.pi] * len(arm),
-        finger_open=float(attr("finger_open", default=0.04)),
-        finger_closed=float(attr("finger_closed", default=0.0)))
+        name=name, urdf=Path(spec.urdf_path), srdf=Path(spec.srdf_path) if spec.srdf_path else None,
+        arm_joints=list(spec.arm_joint_names), finger_joints=fingers, tcp_link=spec.tool_frame,
+        finger_links=_finger_links(Path(spec.urdf_path), fingers), home=home,
+        velocity_limits=[float(v) for v in spec.velocity_limit],
+        finger_open=float(spec.gripper_open), finger_closed=float(spec.gripper_closed),
+        base_yaw=(np.pi if name == "ur5e" else 0.0))  # UR's base frame x points away from the tool at home
 
 
 def describe(name: str) -> RobotDescription:
@@ -119,6 +118,29 @@ def describe(name: str) -> RobotDescription:
         return panda_description()
     raise ValueError(f"robot {name!r} is not available: resem3d.robots does not provide it yet "
                      "(available without it: 'panda')")
+
+
+def _without_visuals(urdf: Path) -> Path:
+    """A copy of `urdf` without <visual> elements (a physics-only scene cannot
+    build render materials), package:// paths made absolute; cached in .cache/."""
+    import hashlib
+    import re
+
+    text = urdf.read_text()
+    out_dir = Path(__file__).resolve().parents[2] / ".cache" / "simulator" / "urdf"
+    digest = hashlib.sha1(text.encode()).hexdigest()[:12]
+    out = out_dir / f"{urdf.stem}_physics_{digest}.urdf"
+    if out.is_file():
+        return out
+    share = _erd_robots().parent
+    text = re.sub(r"<visual\b.*?</visual>", "", text, flags=re.S)
+    text = text.replace("package://example-robot-data/", f"{share}/")
+    text = re.sub(r'filename="(?!/)([^"]+)"', lambda m: f'filename="{(urdf.parent / m.group(1)).resolve()}"', text)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_suffix(".tmp")
+    tmp.write_text(text)
+    tmp.replace(out)
+    return out
 
 
 @dataclass
@@ -139,15 +161,14 @@ class Robot:
         self.scene = scene
         loader = scene.create_urdf_loader()
         loader.fix_root_link = True
-        srdf = str(desc.srdf) if desc.srdf and desc.srdf.is_file() and desc.name == "panda" else None
-        if with_visuals:
-            self.articulation = loader.load(str(desc.urdf), srdf_file=srdf) if srdf else loader.load(str(desc.urdf))
-        else:
-            builder = loader.load_file_as_articulation_builder(str(desc.urdf), srdf_file=srdf) if srdf \
-                else loader.load_file_as_articulation_builder(str(desc.urdf))
-            for lb in builder.link_builders:
-                lb.visual_records = []
-            self.articulation = builder.build()
+        srdf = str(desc.srdf) if desc.srdf and desc.srdf.is_file() else None
+        urdf = str(desc.urdf) if with_visuals else str(_without_visuals(desc.urdf))
+        try:
+            builder = loader.load_file_as_articulation_builder(urdf, srdf_file=srdf or "")
+        except (KeyError, RuntimeError) as exc:  # e.g. an SRDF without 'reason' attributes
+            log.warning("SAPIEN could not read %s (%s); loading the URDF without it", srdf, exc)
+            builder = loader.load_file_as_articulation_builder(urdf, srdf_file="")
+        self.articulation = builder.build()
         self.articulation.set_name(desc.name)
         self.articulation.set_root_pose(base_pose)
         self.base_pose = base_pose
