@@ -87,3 +87,13 @@ HEALTH_ALL = f"{ROOT}/health/*"
 
 def job(service: str, job_id: str) -> str:
     return f"{ROOT}/jobs/{_part(service, 'service')}/{_part(job_id, 'job id')}"
+
+
+def controller_cost(robot: str) -> str:
+    """CostSpec (controller.proto): reasoner -> controller."""
+    return f"{ROOT}/{_part(robot, 'robot')}/controller/cost"
+
+
+def controller_status(robot: str) -> str:
+    """ControllerStatus (controller.proto): controller -> anyone."""
+    return f"{ROOT}/{_part(robot, 'robot')}/controller/status"

@@ -1,0 +1,216 @@
+"""Writes `ur5e.urdf` from Universal Robots' published UR5e parameters.
+
+    python -m resem3d.robots._ur5e_urdf          # rewrite ur5e.urdf beside this file
+    python -m resem3d.robots._ur5e_urdf --check  # exit 1 when the committed file is stale
+
+Kinematics: standard DH (a, d, alpha) per joint as published by Universal
+Robots (UR's ``a`` is the link length). Each URDF link frame is the DH frame
+i-1 turned by theta_i, so joint i+1's origin is Tz(d_i) Tx(a_i) Rx(alpha_i)
+and joint 1's origin is the base frame itself (the tool flange ``tool0`` is
+Tz(d_6) after joint 6). With these frames the URDF's forward kinematics are the
+DH product exactly (tested).
+
+Dynamics: the published link masses and centres of mass (given in DH frame i,
+converted here into the URDF link frame). UR publishes no inertia tensors in the
+facts we have, so each link's inertia is that of a solid cylinder of the link's
+mass along its DH segment (an approximation, stated in the file). The base
+(fixed) and the gripper masses are estimates, not published values.
+
+Gripper: a simple parallel gripper on the flange: a box palm and two box
+fingers on independent prismatic joints (0 to 0.04 m each, closing to touch at
+the centre line); no mimic tag, so every loader sees two plain joints. The
+``tcp`` frame sits between the fingertips' centres, 0.09 m beyond ``tool0``.
+Geometry is primitive (cylinders and boxes), the same for visual and collision.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+# (a, d, alpha) per joint, standard DH, metres and radians.
+DH = [
+    (0.0, 0.1625, math.pi / 2),
+    (-0.425, 0.0, 0.0),
+    (-0.3922, 0.0, 0.0),
+    (0.0, 0.1333, math.pi / 2),
+    (0.0, 0.0997, -math.pi / 2),
+    (0.0, 0.0996, 0.0),
+]
+MASSES = [3.761, 8.058, 2.846, 1.37, 1.3, 0.365]
+COM_DH = [  # centre of mass of link i in DH frame i
+    (0.0, -0.02561, 0.00193),
+    (0.2125, 0.0, 0.11336),
+    (0.15, 0.0, 0.0265),
+    (0.0, -0.0018, 0.01634),
+    (0.0, 0.0018, 0.01634),
+    (0.0, 0.0, -0.001159),
+]
+EFFORT = [150.0, 150.0, 150.0, 28.0, 28.0, 28.0]   # N m, UR5e datasheet
+VELOCITY = math.pi                                   # 180 deg/s
+LIMIT = 2 * math.pi                                  # +-360 deg
+RADII = [0.06, 0.054, 0.046, 0.04, 0.04, 0.035]      # primitive geometry radii (m)
+JOINTS = ["shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint",
+          "wrist_1_joint", "wrist_2_joint", "wrist_3_joint"]
+LINKS = ["shoulder_link", "upper_arm_link", "forearm_link", "wrist_1_link", "wrist_2_link", "wrist_3_link"]
+
+BASE_MASS = 4.0        # estimate (fixed base)
+PALM_MASS = 0.45       # estimate
+FINGER_MASS = 0.05     # estimate
+FINGER_TRAVEL = 0.04
+PALM_DEPTH = 0.05      # along the flange's z
+FINGER_LENGTH = 0.05
+TCP_OFFSET = PALM_DEPTH + 0.04
+
+
+def _rx(alpha: float) -> np.ndarray:
+    c, s = math.cos(alpha), math.sin(alpha)
+    return np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
+
+
+def _f(x: float) -> str:
+    text = f"{x:.10g}"
+    return "0" if text in ("-0", "0") else text
+
+
+def _v(v) -> str:
+    return " ".join(_f(float(x)) for x in v)
+
+
+def _segment_rpy(vec: np.ndarray) -> tuple[float, float, float]:
+    """rpy turning a cylinder's z axis onto vec (vec is along x or z here)."""
+    n = vec / np.linalg.norm(vec)
+    if abs(n[2]) > 0.999:
+        return (0.0, 0.0 if n[2] > 0 else math.pi, 0.0)
+    pitch = math.atan2(math.hypot(n[0], n[1]), n[2])
+    yaw = math.atan2(n[1], n[0])
+    return (0.0, pitch, yaw)
+
+
+def _inertial(mass: float, com, ixx: float, iyy: float, izz: float) -> str:
+    return (f'    <inertial>\n      <origin xyz="{_v(com)}" rpy="0 0 0"/>\n      <mass value="{_f(mass)}"/>\n'
+            f'      <inertia ixx="{_f(ixx)}" ixy="0" ixz="0" iyy="{_f(iyy)}" iyz="0" izz="{_f(izz)}"/>\n'
+            f'    </inertial>\n')
+
+
+def _shape(kind: str, xyz, rpy, geometry: str, material: str) -> str:
+    return (f'    <{kind}>\n      <origin xyz="{_v(xyz)}" rpy="{_v(rpy)}"/>\n'
+            f'      <geometry>{geometry}</geometry>\n'
+            + (f'      <material name="{material}"/>\n' if kind == "visual" else "")
+            + f'    </{kind}>\n')
+
+
+def _both(xyz, rpy, geometry: str, material: str) -> str:
+    return _shape("visual", xyz, rpy, geometry, material) + _shape("collision", xyz, rpy, geometry, material)
+
+
+def _cylinder_inertia(mass: float, radius: float, length: float, axis: int) -> tuple[float, float, float]:
+    along = 0.5 * mass * radius ** 2
+    across = mass * (3 * radius ** 2 + length ** 2) / 12.0
+    diag = [across, across, across]
+    diag[axis] = along
+    return tuple(diag)
+
+
+def _box_inertia(mass: float, sx: float, sy: float, sz: float) -> tuple[float, float, float]:
+    return (mass * (sy ** 2 + sz ** 2) / 12, mass * (sx ** 2 + sz ** 2) / 12, mass * (sx ** 2 + sy ** 2) / 12)
+
+
+def generate() -> str:
+    out = ['<?xml version="1.0"?>\n',
+           "<!-- UR5e with a simple parallel gripper. GENERATED by resem3d/robots/_ur5e_urdf.py: edit that file. -->\n",
+           "<!-- Kinematics, link masses and centres of mass: Universal Robots' published UR5e parameters.\n"
+           "     Inertias: solid cylinders of the link mass along each DH segment (approximation).\n"
+           "     Base, palm and finger masses: estimates. Geometry: primitives. -->\n",
+           '<robot name="ur5e">\n',
+           '  <material name="grey"><color rgba="0.6 0.62 0.65 1"/></material>\n',
+           '  <material name="blue"><color rgba="0.25 0.45 0.75 1"/></material>\n',
+           '  <material name="dark"><color rgba="0.15 0.15 0.17 1"/></material>\n']
+    # base
+    out.append('  <link name="base_link">\n')
+    out.append(_inertial(BASE_MASS, (0, 0, 0.04), *_cylinder_inertia(BASE_MASS, 0.075, 0.08, 2)))
+    out.append(_both((0, 0, 0.04), (0, 0, 0), '<cylinder radius="0.075" length="0.08"/>', "dark"))
+    out.append('  </link>\n')
+    parent = "base_link"
+    origin_xyz, origin_rpy = (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
+    for i, (a, d, alpha) in enumerate(DH):
+        seg = np.array([a, 0.0, d])                    # next joint origin in this link's frame
+        com = seg + _rx(alpha) @ np.array(COM_DH[i])   # DH frame i -> link frame
+        radius = RADII[i]
+        length = float(np.linalg.norm(seg))
+        axis = 2 if abs(d) >= abs(a) else 0
+        out.append(f'  <link name="{LINKS[i]}">\n')
+        out.append(_inertial(MASSES[i], com, *_cylinder_inertia(MASSES[i], radius, max(length, 0.1), axis)))
+        # joint housing along the joint axis (local z) and the segment to the next joint
+        out.append(_both((0, 0, 0), (0, 0, 0), f'<cylinder radius="{_f(radius)}" length="{_f(2.2 * radius)}"/>', "blue"))
+        if length > 1e-6:
+            out.append(_both(seg / 2, _segment_rpy(seg), f'<cylinder radius="{_f(0.8 * radius)}" length="{_f(length)}"/>', "grey"))
+        out.append('  </link>\n')
+        out.append(f'  <joint name="{JOINTS[i]}" type="revolute">\n'
+                   f'    <parent link="{parent}"/>\n    <child link="{LINKS[i]}"/>\n'
+                   f'    <origin xyz="{_v(origin_xyz)}" rpy="{_v(origin_rpy)}"/>\n'
+                   f'    <axis xyz="0 0 1"/>\n'
+                   f'    <limit lower="{_f(-LIMIT)}" upper="{_f(LIMIT)}" effort="{_f(EFFORT[i])}" velocity="{_f(VELOCITY)}"/>\n'
+                   f'    <dynamics damping="0" friction="0"/>\n'
+                   f'  </joint>\n')
+        parent = LINKS[i]
+        origin_xyz, origin_rpy = (a, 0.0, d), (alpha, 0.0, 0.0)
+    tiny = '    <inertial>\n      <mass value="0.001"/>\n      <inertia ixx="1e-07" ixy="0" ixz="0" iyy="1e-07" iyz="0" izz="1e-07"/>\n    </inertial>\n'
+    out.append(f'  <link name="tool0">\n{tiny}  </link>\n')
+    out.append(f'  <joint name="wrist_3_link-tool0_fixed_joint" type="fixed">\n    <parent link="{parent}"/>\n'
+               f'    <child link="tool0"/>\n    <origin xyz="{_v(origin_xyz)}" rpy="{_v(origin_rpy)}"/>\n  </joint>\n')
+    # gripper
+    palm = (0.05, 0.13, PALM_DEPTH)
+    out.append('  <link name="gripper_palm">\n')
+    out.append(_inertial(PALM_MASS, (0, 0, PALM_DEPTH / 2), *_box_inertia(PALM_MASS, *palm)))
+    out.append(_both((0, 0, PALM_DEPTH / 2), (0, 0, 0), f'<box size="{_v(palm)}"/>', "dark"))
+    out.append('  </link>\n')
+    out.append('  <joint name="tool0-gripper_palm_fixed_joint" type="fixed">\n    <parent link="tool0"/>\n'
+               '    <child link="gripper_palm"/>\n    <origin xyz="0 0 0" rpy="0 0 0"/>\n  </joint>\n')
+    finger = (0.02, 0.012, FINGER_LENGTH)
+    for side, sign in (("left", 1.0), ("right", -1.0)):
+        out.append(f'  <link name="gripper_{side}_finger">\n')
+        out.append(_inertial(FINGER_MASS, (0, sign * finger[1] / 2, FINGER_LENGTH / 2), *_box_inertia(FINGER_MASS, *finger)))
+        out.append(_both((0, sign * finger[1] / 2, FINGER_LENGTH / 2), (0, 0, 0), f'<box size="{_v(finger)}"/>', "grey"))
+        out.append('  </link>\n')
+        # q = 0: fingers touch at the centre line (closed); q = travel: open.
+        out.append(f'  <joint name="gripper_{side}_finger_joint" type="prismatic">\n'
+                   f'    <parent link="gripper_palm"/>\n    <child link="gripper_{side}_finger"/>\n'
+                   f'    <origin xyz="0 0 {_f(PALM_DEPTH)}" rpy="0 0 0"/>\n    <axis xyz="0 {_f(sign)} 0"/>\n'
+                   f'    <limit lower="0" upper="{_f(FINGER_TRAVEL)}" effort="40" velocity="0.1"/>\n'
+                   f'  </joint>\n')
+    out.append(f'  <link name="tcp">\n{tiny}  </link>\n')
+    out.append(f'  <joint name="tool0-tcp_fixed_joint" type="fixed">\n    <parent link="tool0"/>\n'
+               f'    <child link="tcp"/>\n    <origin xyz="0 0 {_f(TCP_OFFSET)}" rpy="0 0 0"/>\n  </joint>\n')
+    out.append('</robot>\n')
+    return "".join(out)
+
+
+def dh_forward(q) -> np.ndarray:
+    """Tool flange (tool0) pose in the base frame by the DH product, 4x4."""
+    T = np.eye(4)
+    for (a, d, alpha), theta in zip(DH, q):
+        ct, st, ca, sa = math.cos(theta), math.sin(theta), math.cos(alpha), math.sin(alpha)
+        T = T @ np.array([[ct, -st * ca, st * sa, a * ct], [st, ct * ca, -ct * sa, a * st],
+                          [0, sa, ca, d], [0, 0, 0, 1]])
+    return T
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    path = Path(__file__).with_name("ur5e.urdf")
+    text = generate()
+    if "--check" in argv:
+        ok = path.is_file() and path.read_text() == text
+        print("ur5e.urdf is up to date" if ok else "ur5e.urdf is stale: run python -m resem3d.robots._ur5e_urdf")
+        return 0 if ok else 1
+    path.write_text(text)
+    print(f"wrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,439 @@
+"""Cost specifications (what the reasoner asks for) and their compiled, batched form.
+
+A `CostSpec` is a list of `CostTerm`s, each a kind with a weight and the
+parameters that kind needs. Kinds (per rollout step, summed with their weights):
+
+| kind | step cost | parameters |
+|---|---|---|
+| position | ‖p_tool − p*‖ (m) | `target` (x, y, z) or `constraint_id` (+ `offset`) |
+| orientation | quaternion angle 2·acos|q_tool·q*| (rad), computed as acos((tr(R*ᵀR) − 1)/2) | `target` (w, x, y, z) |
+| axis_alignment | |∠(R_tool·a, b) − angle| (rad) | `axis` a (tool frame), `world_axis` b, `angle` (rad) |
+| axis | the same in degrees (the reference's world-vector cost) | as above, `angle` in degrees |
+| joint_position | ‖q − q*‖ (rad) | `target` (one value per arm joint) |
+| joint_limits | Σ_j relu(lo_j + m − q_j) + relu(q_j − hi_j + m) (rad) | `margin` m |
+| velocity | Σ_j u_j² | |
+| smoothness | Σ_j (u_t,j − u_t−1,j)² (u_−1 = last command) | |
+| collision | Σ_s relu(r_s + m − d(c_s)) (m), d = distance to the obstacle points | `points` (M, 3), `margin` m |
+
+Targets and points are in the world frame; `compile_cost` maps them into the
+robot's base frame with the controller's base pose. The official cost (reach +
+orientation, weights [10, 2]) is `default_reach_spec`.
+
+Collision is kept cheap: the obstacle points are voxelised (2 cm by default),
+a Euclidean distance transform of the grid (SciPy) is computed once per spec
+or obstacle update, and each sphere centre reads the distance of its voxel (nearest-voxel
+lookup: within about two voxels of the true distance, unbiased on average); outside the padded grid the
+distance is taken as large (no cost).
+
+`validate_spec` rejects unknown kinds, missing or non-finite parameters and
+negative weights with a `CostSpecError` that names the term and the field.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from typing import Mapping
+
+import numpy as np
+import torch
+
+KINDS = ("position", "orientation", "axis_alignment", "axis", "joint_position", "joint_limits", "velocity",
+         "smoothness", "collision")
+ALIASES = {"quaternion": "orientation"}   # the reasoner's name for the quaternion term
+MAX_POINTS = 200_000
+
+
+class CostSpecError(ValueError):
+    """A cost specification is not valid; the message says which term and why."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class CostTerm:
+    kind: str
+    weight: float
+    target: tuple[float, ...] = ()
+    constraint_id: str = ""
+    offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    axis: tuple[float, ...] = ()
+    world_axis: tuple[float, ...] = ()
+    angle: float = 0.0
+    margin: float = 0.0
+    points: np.ndarray | None = field(default=None, compare=False)
+
+
+@dataclass(frozen=True, kw_only=True)
+class CostSpec:
+    terms: tuple[CostTerm, ...]
+    id: str = ""
+    position_tolerance: float = 0.01      # m, "converged" when the position error is below
+    orientation_tolerance: float = 0.05   # rad, and the orientation error (if any) below
+    joint_tolerance: float = 0.02         # rad, and the joint error (if any) below
+    timeout_s: float = 30.0
+    no_progress_s: float = 5.0
+
+
+def default_reach_spec(target_xyz, target_wxyz=None, *, w_pos: float = 10.0, w_rot: float = 2.0, **kw) -> CostSpec:
+    """The official cost: w_pos·‖p − p*‖ (+ w_rot·quaternion angle when an orientation is given)."""
+    terms = [CostTerm(kind="position", weight=w_pos, target=tuple(map(float, target_xyz)))]
+    if target_wxyz is not None:
+        terms.append(CostTerm(kind="orientation", weight=w_rot, target=tuple(map(float, target_wxyz))))
+    return CostSpec(terms=tuple(terms), **kw)
+
+
+def _finite_vec(term_i: int, kind: str, name: str, value, n: int) -> None:
+    if len(value) != n:
+        raise CostSpecError(f"term {term_i} ({kind}): {name} needs {n} numbers, got {len(value)}")
+    if not all(math.isfinite(float(v)) for v in value):
+        raise CostSpecError(f"term {term_i} ({kind}): {name} = {tuple(value)} is not finite")
+
+
+def validate_spec(spec: CostSpec) -> CostSpec:
+    """Return `spec` if it is valid; raise CostSpecError naming the bad term and field otherwise."""
+    for name in ("position_tolerance", "orientation_tolerance", "joint_tolerance", "timeout_s", "no_progress_s"):
+        v = getattr(spec, name)
+        if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+            raise CostSpecError(f"{name} = {v!r} must be a finite number > 0")
+    if not spec.terms:
+        raise CostSpecError("a cost specification needs at least one term")
+    for i, t in enumerate(spec.terms):
+        if t.kind not in KINDS:
+            raise CostSpecError(f"term {i}: unknown kind {t.kind!r}; known kinds: {list(KINDS)}")
+        if not (isinstance(t.weight, (int, float)) and math.isfinite(t.weight) and t.weight >= 0):
+            raise CostSpecError(f"term {i} ({t.kind}): weight = {t.weight!r} must be a finite number >= 0")
+        if not math.isfinite(t.margin) or t.margin < 0:
+            raise CostSpecError(f"term {i} ({t.kind}): margin = {t.margin!r} must be finite and >= 0")
+        if t.kind == "position":
+            if t.constraint_id:
+                _finite_vec(i, t.kind, "offset", t.offset, 3)
+                if t.target:
+                    raise CostSpecError(f"term {i} (position): give a target or a constraint_id, not both")
+            else:
+                if not t.target:
+                    raise CostSpecError(f"term {i} (position): needs a target (x, y, z) or a constraint_id")
+                _finite_vec(i, t.kind, "target", t.target, 3)
+        elif t.kind == "orientation":
+            _finite_vec(i, t.kind, "target", t.target, 4)
+            if np.linalg.norm(t.target) < 1e-6:
+                raise CostSpecError(f"term {i} (orientation): target quaternion (w, x, y, z) has zero norm")
+        elif t.kind in ("axis_alignment", "axis"):
+            _finite_vec(i, t.kind, "axis", t.axis, 3)
+            _finite_vec(i, t.kind, "world_axis", t.world_axis, 3)
+            if np.linalg.norm(t.axis) < 1e-6 or np.linalg.norm(t.world_axis) < 1e-6:
+                raise CostSpecError(f"term {i} ({t.kind}): axis and world_axis must be non-zero")
+            top = math.pi if t.kind == "axis_alignment" else 180.0
+            if not (math.isfinite(t.angle) and 0 <= t.angle <= top):
+                raise CostSpecError(f"term {i} ({t.kind}): angle = {t.angle!r} must be in [0, {top:g}]"
+                                    + (" rad" if t.kind == "axis_alignment" else " degrees"))
+        elif t.kind == "joint_position":
+            if not t.target:
+                raise CostSpecError(f"term {i} (joint_position): needs a target (one value per arm joint)")
+            _finite_vec(i, t.kind, "target", t.target, len(t.target))
+        elif t.kind == "collision":
+            pts = t.points
+            if pts is None:
+                raise CostSpecError(f"term {i} (collision): needs obstacle points (M, 3)")
+            pts = np.asarray(pts)
+            if pts.ndim != 2 or pts.shape[1] != 3:
+                raise CostSpecError(f"term {i} (collision): points must have shape (M, 3), got {pts.shape}")
+            if pts.shape[0] > MAX_POINTS:
+                raise CostSpecError(f"term {i} (collision): {pts.shape[0]} points, at most {MAX_POINTS}")
+            if not np.isfinite(pts).all():
+                raise CostSpecError(f"term {i} (collision): points contain non-finite values")
+    return spec
+
+
+# -- conversion from and to the bus message ------------------------------------
+def spec_from_proto(msg) -> CostSpec:
+    """A validated CostSpec from a `resem3d.proto.controller_pb2.CostSpec` message."""
+    terms = []
+    for t in msg.terms:
+        kw = dict(kind=ALIASES.get(t.kind, t.kind), weight=t.weight, margin=t.margin, angle=t.angle,
+                  constraint_id=t.constraint_id)
+        if t.joint_target:
+            kw["target"] = tuple(t.joint_target)
+        if t.HasField("target_position"):
+            kw["target"] = (t.target_position.x, t.target_position.y, t.target_position.z)
+        if t.HasField("target_orientation"):
+            o = t.target_orientation
+            kw["target"] = (o.w, o.x, o.y, o.z)
+        if t.HasField("offset"):
+            kw["offset"] = (t.offset.x, t.offset.y, t.offset.z)
+        if t.HasField("tool_axis"):
+            kw["axis"] = (t.tool_axis.x, t.tool_axis.y, t.tool_axis.z)
+        if t.HasField("world_axis"):
+            kw["world_axis"] = (t.world_axis.x, t.world_axis.y, t.world_axis.z)
+        if t.points_xyz_f32:
+            if len(t.points_xyz_f32) % 12:
+                raise CostSpecError(f"term {len(terms)} ({t.kind}): points_xyz_f32 is not a whole number of float32 xyz triples")
+            kw["points"] = np.frombuffer(t.points_xyz_f32, dtype="<f4").reshape(-1, 3)
+        terms.append(CostTerm(**kw))
+    defaults = CostSpec(terms=())
+    spec = CostSpec(
+        terms=tuple(terms), id=msg.id,
+        position_tolerance=msg.position_tolerance or defaults.position_tolerance,
+        orientation_tolerance=msg.orientation_tolerance or defaults.orientation_tolerance,
+        joint_tolerance=msg.joint_tolerance or defaults.joint_tolerance,
+        timeout_s=msg.timeout_s or defaults.timeout_s,
+        no_progress_s=msg.no_progress_s or defaults.no_progress_s)
+    return validate_spec(spec)
+
+
+def spec_to_proto(spec: CostSpec):
+    from resem3d.proto import common_pb2, controller_pb2
+
+    msg = controller_pb2.CostSpec(id=spec.id, position_tolerance=spec.position_tolerance,
+                                  orientation_tolerance=spec.orientation_tolerance,
+                                  joint_tolerance=spec.joint_tolerance, timeout_s=spec.timeout_s,
+                                  no_progress_s=spec.no_progress_s)
+    for t in spec.terms:
+        m = msg.terms.add(kind=t.kind, weight=t.weight, margin=t.margin, angle=t.angle, constraint_id=t.constraint_id)
+        if t.kind == "joint_position":
+            m.joint_target.extend(t.target)
+        elif t.kind == "orientation" and t.target:
+            m.target_orientation.CopyFrom(common_pb2.Quaternion(w=t.target[0], x=t.target[1], y=t.target[2], z=t.target[3]))
+        elif t.target:
+            m.target_position.CopyFrom(common_pb2.Vec3(x=t.target[0], y=t.target[1], z=t.target[2]))
+        if t.constraint_id:
+            m.offset.CopyFrom(common_pb2.Vec3(x=t.offset[0], y=t.offset[1], z=t.offset[2]))
+        if t.axis:
+            m.tool_axis.CopyFrom(common_pb2.Vec3(x=t.axis[0], y=t.axis[1], z=t.axis[2]))
+        if t.world_axis:
+            m.world_axis.CopyFrom(common_pb2.Vec3(x=t.world_axis[0], y=t.world_axis[1], z=t.world_axis[2]))
+        if t.points is not None:
+            m.points_xyz_f32 = np.ascontiguousarray(t.points, dtype="<f4").tobytes()
+    return msg
+
+
+# -- geometry helpers --------------------------------------------------------
+def quat_to_matrix(wxyz) -> np.ndarray:
+    w, x, y, z = np.asarray(wxyz, dtype=float) / np.linalg.norm(wxyz)
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+
+
+def matrix_to_quat(R) -> np.ndarray:
+    """(w, x, y, z), w >= 0."""
+    R = np.asarray(R, dtype=float)
+    tr = np.trace(R)
+    if tr > 0:
+        s = math.sqrt(tr + 1.0) * 2
+        q = [0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s]
+    elif R[0, 0] > R[1, 1] and R[0, 0] > R[2, 2]:
+        s = math.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2]) * 2
+        q = [(R[2, 1] - R[1, 2]) / s, 0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s]
+    elif R[1, 1] > R[2, 2]:
+        s = math.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2]) * 2
+        q = [(R[0, 2] - R[2, 0]) / s, (R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s]
+    else:
+        s = math.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1]) * 2
+        q = [(R[1, 0] - R[0, 1]) / s, (R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s]
+    q = np.array(q)
+    q /= np.linalg.norm(q)
+    return q if q[0] >= 0 else -q
+
+
+@dataclass(frozen=True)
+class BaseFrame:
+    """T_world_base of the robot: world vectors -> base frame with `to_base`."""
+    position: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
+
+    def point_to_base(self, p) -> np.ndarray:
+        return (np.asarray(p, dtype=float) - self.position) @ self.rotation
+
+    def vector_to_base(self, v) -> np.ndarray:
+        return np.asarray(v, dtype=float) @ self.rotation
+
+    def rotation_to_base(self, R) -> np.ndarray:
+        return self.rotation.T @ np.asarray(R, dtype=float)
+
+
+class DistanceGrid:
+    """Distance to the nearest obstacle point, on a voxel grid (base frame)."""
+
+    def __init__(self, points: np.ndarray, voxel: float = 0.02, pad: float = 0.3, max_cells: int = 4_000_000,
+                 dtype=torch.float32) -> None:
+        from scipy.ndimage import distance_transform_edt
+
+        points = np.asarray(points, dtype=float).reshape(-1, 3)
+        self.far = float(pad)
+        if len(points) == 0:
+            self.grid = None
+            return
+        lo = points.min(0) - pad
+        hi = points.max(0) + pad
+        while np.prod(np.ceil((hi - lo) / voxel) + 1) > max_cells:
+            voxel *= 1.25
+        shape = (np.ceil((hi - lo) / voxel).astype(int) + 1)
+        occ = np.zeros(shape, dtype=bool)
+        idx = np.floor((points - lo) / voxel).astype(int)
+        occ[idx[:, 0], idx[:, 1], idx[:, 2]] = True
+        dist = distance_transform_edt(~occ) * voxel
+        # distance from a voxel's centre to a point inside an occupied voxel: be conservative by half a voxel
+        dist = np.maximum(dist - 0.5 * voxel, 0.0)
+        self.voxel = voxel
+        self.lo = torch.tensor(lo, dtype=dtype)
+        self.shape = torch.tensor(shape)
+        self.strides = torch.tensor([shape[1] * shape[2], shape[2], 1])
+        self.grid = torch.tensor(dist.ravel(), dtype=dtype)
+
+    def __call__(self, x: torch.Tensor) -> torch.Tensor:
+        """Distances (...,) at points x (..., 3)."""
+        if self.grid is None:
+            return torch.full(x.shape[:-1], self.far, dtype=x.dtype)
+        ijk = torch.floor((x - self.lo) / self.voxel).long()
+        inside = ((ijk >= 0) & (ijk < self.shape)).all(-1)
+        flat = (ijk.clamp(min=0) * self.strides).sum(-1).clamp(max=self.grid.numel() - 1)
+        d = self.grid[flat]
+        return torch.where(inside, d, torch.full_like(d, self.far))
+
+
+@dataclass
+class _Compiled:
+    kind: str
+    weight: float
+    data: dict
+
+
+class CostFunction:
+    """The batched step cost of a validated `CostSpec` for one robot.
+
+    `__call__(q, u, u_prev, fk)` -> (K, H) step costs, where q, u are (K, H, n),
+    u_prev (n,) the last applied command and fk the forward kinematics of q
+    flattened to (K·H) (with spheres when `needs_spheres`).
+    """
+
+    def __init__(self, spec: CostSpec, *, lower, upper, base: BaseFrame | None = None,
+                 constraints: Mapping[str, np.ndarray] | None = None, sphere_radii: torch.Tensor | None = None,
+                 voxel: float = 0.02, dtype=torch.float32) -> None:
+        self.spec = validate_spec(spec)
+        self.base = base or BaseFrame()
+        self.dtype = dtype
+        self.lower = torch.as_tensor(np.asarray(lower), dtype=dtype)
+        self.upper = torch.as_tensor(np.asarray(upper), dtype=dtype)
+        self.sphere_radii = sphere_radii
+        self.voxel = voxel
+        self.terms: list[_Compiled] = []
+        self.needs_spheres = False
+        self.missing_constraints: list[str] = []
+        for t in spec.terms:
+            if t.weight == 0:
+                continue
+            self.terms.append(_Compiled(t.kind, float(t.weight), self._compile(t)))
+        self.update_constraints(constraints or {})
+
+    def _compile(self, t: CostTerm) -> dict:
+        tt = lambda a: torch.tensor(np.asarray(a, dtype=float), dtype=self.dtype)  # noqa: E731
+        if t.kind == "position":
+            d = {"constraint_id": t.constraint_id, "offset": np.asarray(t.offset, dtype=float)}
+            d["target"] = tt(self.base.point_to_base(t.target)) if t.target else None
+            return d
+        if t.kind == "orientation":
+            return {"R": tt(self.base.rotation_to_base(quat_to_matrix(t.target)))}
+        if t.kind in ("axis_alignment", "axis"):
+            a = np.asarray(t.axis, dtype=float)
+            b = self.base.vector_to_base(t.world_axis)
+            scale = 1.0 if t.kind == "axis_alignment" else 180.0 / math.pi
+            return {"axis": tt(a / np.linalg.norm(a)), "world": tt(b / np.linalg.norm(b)),
+                    "angle": float(t.angle) / scale, "scale": scale}
+        if t.kind == "joint_position":
+            if len(t.target) != len(self.lower):
+                raise CostSpecError(f"joint_position term: target has {len(t.target)} values, "
+                                    f"the arm has {len(self.lower)} joints")
+            return {"q": tt(t.target)}
+        if t.kind == "joint_limits":
+            return {"margin": float(t.margin)}
+        if t.kind == "collision":
+            if self.sphere_radii is None or self.sphere_radii.numel() == 0:
+                raise CostSpecError("collision term: this robot has no collision sphere model")
+            self.needs_spheres = True
+            pts = self.base.point_to_base(np.asarray(t.points, dtype=float))
+            return {"grid": DistanceGrid(pts, voxel=self.voxel, dtype=self.dtype), "margin": float(t.margin)}
+        return {}
+
+    def update_constraints(self, constraints: Mapping[str, np.ndarray]) -> None:
+        """Move the position targets that follow tracked constraint points (world frame)."""
+        missing = []
+        for c in self.terms:
+            cid = c.data.get("constraint_id")
+            if not cid:
+                continue
+            if cid in constraints:
+                p = np.asarray(constraints[cid], dtype=float) + c.data["offset"]
+                c.data["target"] = torch.tensor(self.base.point_to_base(p), dtype=self.dtype)
+            elif c.data.get("target") is None:
+                missing.append(cid)
+        self.missing_constraints = missing
+
+    @property
+    def ready(self) -> bool:
+        return not self.missing_constraints
+
+    def __call__(self, q: torch.Tensor, u: torch.Tensor, u_prev: torch.Tensor, fk) -> torch.Tensor:
+        K, H, n = q.shape
+        total = q.new_zeros((K, H))
+        pos = fk.pos.view(K, H, 3)
+        for c in self.terms:
+            d = c.data
+            if c.kind == "position":
+                cost = torch.linalg.vector_norm(pos - d["target"], dim=-1)
+            elif c.kind == "orientation":
+                cos = ((fk.rot * d["R"]).sum((-1, -2)) - 1.0) * 0.5
+                cost = torch.acos(cos.clamp(-1.0, 1.0)).view(K, H)
+            elif c.kind in ("axis_alignment", "axis"):
+                v = fk.rot @ d["axis"]
+                cos = (v @ d["world"]).clamp(-1.0, 1.0)
+                cost = (torch.acos(cos) - d["angle"]).abs().view(K, H) * d["scale"]
+            elif c.kind == "joint_position":
+                cost = torch.linalg.vector_norm(q - d["q"], dim=-1)
+            elif c.kind == "joint_limits":
+                m = d["margin"]
+                cost = (torch.relu(self.lower + m - q) + torch.relu(q - self.upper + m)).sum(-1)
+            elif c.kind == "velocity":
+                cost = (u * u).sum(-1)
+            elif c.kind == "smoothness":
+                du = torch.diff(u, dim=1, prepend=u_prev.expand(K, 1, n))
+                cost = (du * du).sum(-1)
+            elif c.kind == "collision":
+                dist = d["grid"](fk.spheres)                               # (K*H, S)
+                cost = torch.relu(self.sphere_radii + d["margin"] - dist).sum(-1).view(K, H)
+            else:  # validated above
+                raise AssertionError(c.kind)
+            total = total + c.weight * cost
+        return total
+
+    def errors(self, pos: np.ndarray, rot: np.ndarray, q=None) -> tuple[float, float, float]:
+        """(position m, orientation rad, joint rad) errors of one state (base frame), NaN where no such term."""
+        pe, re, je = math.nan, math.nan, math.nan
+        for c in self.terms:
+            if c.kind == "joint_position" and q is not None:
+                je = float(np.linalg.norm(np.asarray(q) - c.data["q"].double().numpy()))
+            if c.kind == "position" and c.data.get("target") is not None:
+                pe = float(np.linalg.norm(pos - c.data["target"].double().numpy()))
+            elif c.kind == "orientation":
+                cos = (np.sum(rot * c.data["R"].double().numpy()) - 1.0) * 0.5
+                re = float(math.acos(min(1.0, max(-1.0, cos))))
+            elif c.kind in ("axis_alignment", "axis"):
+                v = rot @ c.data["axis"].double().numpy()
+                ang = math.acos(min(1.0, max(-1.0, float(v @ c.data["world"].double().numpy()))))
+                re = abs(ang - c.data["angle"]) if math.isnan(re) else max(re, abs(ang - c.data["angle"]))
+        return pe, re, je
+
+    def position_target(self) -> np.ndarray | None:
+        for c in self.terms:
+            if c.kind == "position" and c.data.get("target") is not None:
+                return c.data["target"].double().numpy()
+        return None
+
+    def orientation_target(self) -> np.ndarray | None:
+        for c in self.terms:
+            if c.kind == "orientation":
+                return c.data["R"].double().numpy()
+        return None
+
+
+__all__ = ["KINDS", "CostSpecError", "CostTerm", "CostSpec", "default_reach_spec", "validate_spec",
+           "spec_from_proto", "spec_to_proto", "CostFunction", "BaseFrame", "DistanceGrid",
+           "quat_to_matrix", "matrix_to_quat", "replace"]

@@ -1,0 +1,44 @@
+"""Damped least-squares inverse kinematics on the reduced Pinocchio model.
+
+Used to seed MPPI's nominal sequence when the target is far: the error is the
+tool position error (and, when an orientation target is given, the rotation
+error log3(Rᵀ R*) in the world-aligned frame); each iteration solves
+Δq = Jᵀ (J Jᵀ + λ² I)⁻¹ e, limits the step, and clamps q to the joint range.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+
+from .kinematics import ArmModel
+
+
+def solve_ik(arm: ArmModel, q0, target_pos, target_rot=None, *, iters: int = 200, damping: float = 1e-2,
+             tol: float = 1e-4, max_step: float = 0.2, rot_weight: float = 0.5) -> tuple[np.ndarray, float]:
+    """(q, final position error m) from q0 towards the target pose (base frame)."""
+    q = np.array(q0, dtype=float)
+    lo, hi = arm.spec.lower, arm.spec.upper
+    target_pos = np.asarray(target_pos, dtype=float)
+    err_norm = np.inf
+    for _ in range(iters):
+        p, R = arm.tool_pose(q)
+        e_pos = target_pos - p
+        J = arm.tool_jacobian(q)
+        if target_rot is not None:
+            e_rot = R @ pin.log3(R.T @ np.asarray(target_rot, dtype=float))
+            e = np.concatenate([e_pos, rot_weight * e_rot])
+            J = np.vstack([J[:3], rot_weight * J[3:]])
+        else:
+            e = e_pos
+            J = J[:3]
+        err_norm = float(np.linalg.norm(e_pos))
+        if np.linalg.norm(e) < tol:
+            break
+        dq = J.T @ np.linalg.solve(J @ J.T + damping ** 2 * np.eye(J.shape[0]), e)
+        step = np.max(np.abs(dq))
+        if step > max_step:
+            dq *= max_step / step
+        q = np.clip(q + dq, lo, hi)
+    p, _ = arm.tool_pose(q)
+    return q, float(np.linalg.norm(target_pos - p))

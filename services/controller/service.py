@@ -1,0 +1,304 @@
+"""The controller service: the bus adapter around `ArmController`.
+
+Subscribes (robot = `robot_id`, default the robot's name):
+- ``resem3d/<robot>/joint_state`` (JointState): positions of the arm joints by name;
+- ``resem3d/<robot>/constraints/*`` (ConstraintSet): tracked points by id; a goal
+  term with a `constraint_id` follows its point at every iteration;
+- ``resem3d/<robot>/controller/cost`` (CostSpec): the goal; an empty one clears it;
+- ``resem3d/<robot>/estop`` (EmergencyStop): engage halts at once (a zero command
+  is sent from the callback), release resumes.
+
+Publishes at `rate_hz` (default 15):
+- ``resem3d/<robot>/cmd/joint_velocity`` (JointVelocityCommand), valid until the
+  joint state's sim time + `deadline_s`, `tick` = the joint state's header seq;
+- ``resem3d/<robot>/controller/status`` (ControllerStatus).
+
+Safety: the command is the safe one of `safety.safe_command`; with no joint
+state fresher than `watchdog_s` (wall clock of this process) the command is
+zero and the status STALE_STATE. A joint state that lacks an arm joint, has a
+non-finite value or names another robot is dropped with a logged reason (and
+counted); a cost spec that does not validate is rejected (status FAULT with the
+reason) and the previous goal is kept.
+
+Timers of a goal (timeout, no progress) use the joint state's sim time when it
+is set (> 0), the wall clock otherwise.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from resem3d import config as cfg
+from resem3d.proto import common_pb2, constraints_pb2, control_pb2, controller_pb2, keys, sensors_pb2
+from resem3d.robots import ROBOTS, get_robot
+from resem3d.runtime import Service
+
+from .costs import BaseFrame, CostSpecError, quat_to_matrix, spec_from_proto
+from .safety import Watchdog
+
+log = logging.getLogger("resem3d.controller")
+
+STATES = {
+    "idle": controller_pb2.CONTROLLER_IDLE, "waiting": controller_pb2.CONTROLLER_WAITING,
+    "running": controller_pb2.CONTROLLER_RUNNING, "converged": controller_pb2.CONTROLLER_CONVERGED,
+    "no_progress": controller_pb2.CONTROLLER_NO_PROGRESS, "timeout": controller_pb2.CONTROLLER_TIMEOUT,
+    "stopped": controller_pb2.CONTROLLER_STOPPED, "stale": controller_pb2.CONTROLLER_STALE_STATE,
+    "fault": controller_pb2.CONTROLLER_FAULT,
+}
+
+
+@dataclass(kw_only=True)
+class ControllerConfig:
+    """Settings of the controller (``[controller]``).
+
+    `noise_var` defaults to 0.3 (rad/s)², not the official 10: with the kinematic
+    model at dt = 1/15 s and velocity limits of about 1 rad/s, variance 10
+    saturates almost every sample at the limits and the closed loop stalls a few
+    centimetres from the target (the `mppi` benchmark measures both).
+    """
+
+    robot: str = "panda"
+    robot_id: str = ""                 # the robot's name on the bus; default: `robot`
+    rate_hz: float = 15.0
+    samples: int = 512
+    horizon: int = 16
+    dt: float = 0.0                    # rollout step, s; 0 = 1 / rate_hz
+    noise_var: float = 0.3
+    gamma: float = 0.95
+    beta_adapt_iters: int = 1
+    velocity_scale: float = 0.5        # of the URDF velocity limits
+    limit_margin: float = 0.0          # rad, kept from the position limits
+    ik_seed_distance: float = 0.15     # m
+    watchdog_s: float = 0.1
+    deadline_s: float = 0.2
+    compile: bool = False              # torch.compile FK + cost (~30 s on the first iteration)
+    threads: int = 2
+    seed: int = 0
+    base_position: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    base_orientation: list[float] = field(default_factory=lambda: [1.0, 0.0, 0.0, 0.0])  # w, x, y, z
+
+    def __post_init__(self) -> None:
+        s = "controller"
+        cfg.check(self.robot in ROBOTS, s, "robot", self.robot, f"one of {list(ROBOTS)}")
+        cfg.check(self.rate_hz > 0 and math.isfinite(self.rate_hz), s, "rate_hz", self.rate_hz, "a rate > 0")
+        cfg.check(self.samples >= 4, s, "samples", self.samples, "an integer >= 4")
+        cfg.check(self.horizon >= 2, s, "horizon", self.horizon, "an integer >= 2")
+        cfg.check(self.dt >= 0 and math.isfinite(self.dt), s, "dt", self.dt, "seconds >= 0 (0 = 1/rate_hz)")
+        cfg.check(self.noise_var > 0 and math.isfinite(self.noise_var), s, "noise_var", self.noise_var, "a variance > 0")
+        cfg.check(0 < self.gamma <= 1, s, "gamma", self.gamma, "0 < gamma <= 1")
+        cfg.check(self.beta_adapt_iters >= 1, s, "beta_adapt_iters", self.beta_adapt_iters, "an integer >= 1")
+        cfg.check(0 < self.velocity_scale <= 1, s, "velocity_scale", self.velocity_scale, "0 < scale <= 1")
+        cfg.check(self.limit_margin >= 0, s, "limit_margin", self.limit_margin, "rad >= 0")
+        cfg.check(self.watchdog_s > 0, s, "watchdog_s", self.watchdog_s, "seconds > 0")
+        cfg.check(self.deadline_s > 0, s, "deadline_s", self.deadline_s, "seconds > 0")
+        cfg.check(self.threads >= 1, s, "threads", self.threads, "an integer >= 1")
+        cfg.check(len(self.base_position) == 3 and all(map(math.isfinite, self.base_position)), s,
+                  "base_position", self.base_position, "3 finite numbers (m)")
+        cfg.check(len(self.base_orientation) == 4 and all(map(math.isfinite, self.base_orientation))
+                  and np.linalg.norm(self.base_orientation) > 1e-6, s, "base_orientation",
+                  self.base_orientation, "a quaternion w, x, y, z")
+        if self.robot_id:
+            try:
+                keys.joint_state(self.robot_id)
+            except ValueError as exc:
+                raise cfg.ConfigError(f"[controller] robot_id = {self.robot_id!r} is not valid: {exc}") from None
+
+    @property
+    def bus_robot(self) -> str:
+        return self.robot_id or self.robot
+
+    @property
+    def step_dt(self) -> float:
+        return self.dt or 1.0 / self.rate_hz
+
+
+def core_config(c: ControllerConfig):
+    from .core import CoreConfig
+    from .mppi import MPPIConfig
+
+    return CoreConfig(mppi=MPPIConfig(samples=c.samples, horizon=c.horizon, dt=c.step_dt, noise_var=c.noise_var,
+                                      gamma=c.gamma, beta_adapt_iters=c.beta_adapt_iters, seed=c.seed),
+                      velocity_scale=c.velocity_scale, limit_margin=c.limit_margin,
+                      ik_seed_distance=c.ik_seed_distance, compile=c.compile)
+
+
+def joint_positions(msg: sensors_pb2.JointState, names: tuple[str, ...]) -> np.ndarray:
+    """The arm's positions in `names` order; ValueError saying what is wrong."""
+    if len(msg.position) != len(msg.names):
+        raise ValueError(f"{len(msg.names)} names but {len(msg.position)} positions")
+    index = {n: i for i, n in enumerate(msg.names)}
+    missing = [n for n in names if n not in index]
+    if missing:
+        raise ValueError(f"joint state lacks arm joint(s) {missing}")
+    q = np.array([msg.position[index[n]] for n in names], dtype=float)
+    if not np.isfinite(q).all():
+        raise ValueError(f"joint state has non-finite positions {q.tolist()}")
+    return q
+
+
+class ControllerService(Service):
+    name = "controller"
+    Config = ControllerConfig
+
+    def start(self) -> None:
+        import torch
+
+        from .core import ArmController
+
+        c: ControllerConfig = self.config
+        torch.set_num_threads(c.threads)
+        self.spec = get_robot(c.robot)
+        base = BaseFrame(np.asarray(c.base_position, dtype=float), quat_to_matrix(c.base_orientation))
+        self.ctl = ArmController(self.spec, core_config(c), base)
+        self.robot = c.bus_robot
+        self.lock = threading.Lock()
+        self.watchdog = Watchdog(c.watchdog_s)
+        self.q: np.ndarray | None = None
+        self.state_sim_time = 0.0
+        self.state_seq = 0
+        self.pending_spec = None            # (CostSpec | None,) when a new goal arrived
+        self.pending_points: dict[str, np.ndarray] = {}
+        self.spec_error = ""
+        self.seq = 0
+        self.counts = {"rejected_states": 0, "rejected_specs": 0, "commands": 0, "stale_ticks": 0}
+        self.last = None
+        self.cmd_pub = self.bus.publisher(keys.cmd_joint_velocity(self.robot), control_pb2.JointVelocityCommand)
+        self.status_pub = self.bus.publisher(keys.controller_status(self.robot), controller_pb2.ControllerStatus,
+                                             drop_when_congested=True)
+        self.bus.subscribe(keys.joint_state(self.robot), sensors_pb2.JointState, self.on_joint_state)
+        self.bus.subscribe(keys.constraints(self.robot, "_").rsplit("/", 1)[0] + "/*", constraints_pb2.ConstraintSet,
+                           self.on_constraints)
+        self.bus.subscribe(keys.controller_cost(self.robot), controller_pb2.CostSpec, self.on_cost_spec)
+        self.bus.subscribe(keys.estop(self.robot), control_pb2.EmergencyStop, self.on_estop)
+
+    # -- callbacks (Zenoh's thread) ---------------------------------------------
+    def on_joint_state(self, msg: sensors_pb2.JointState) -> None:
+        if msg.robot and msg.robot != self.robot:
+            self._reject_state(f"joint state for robot {msg.robot!r}, this controller drives {self.robot!r}")
+            return
+        try:
+            q = joint_positions(msg, self.spec.arm_joint_names)
+        except ValueError as exc:
+            self._reject_state(str(exc))
+            return
+        with self.lock:
+            self.q = q
+            self.state_sim_time = msg.header.sim_time
+            self.state_seq = msg.header.seq
+            self.watchdog.feed(time.monotonic())
+
+    def _reject_state(self, why: str) -> None:
+        with self.lock:
+            self.counts["rejected_states"] += 1
+        log.warning("dropped joint state: %s", why)
+
+    def on_constraints(self, msg: constraints_pb2.ConstraintSet) -> None:
+        points = {}
+        for p in msg.points:
+            xyz = np.array([p.position.x, p.position.y, p.position.z])
+            if p.id and np.isfinite(xyz).all():
+                points[p.id] = xyz
+        with self.lock:
+            self.pending_points.update(points)
+
+    def on_cost_spec(self, msg: controller_pb2.CostSpec) -> None:
+        if not msg.terms:
+            with self.lock:
+                self.pending_spec = (None,)
+                self.spec_error = ""
+            return
+        try:
+            spec = spec_from_proto(msg)
+        except CostSpecError as exc:
+            with self.lock:
+                self.counts["rejected_specs"] += 1
+                self.spec_error = f"rejected cost spec {msg.id!r}: {exc}"
+            log.warning("rejected cost spec %r: %s", msg.id, exc)
+            return
+        with self.lock:
+            self.pending_spec = (spec,)
+            self.spec_error = ""
+
+    def on_estop(self, msg: control_pb2.EmergencyStop) -> None:
+        with self.lock:
+            if msg.engaged:
+                self.ctl.estop.engage(msg.reason)
+            else:
+                self.ctl.estop.release()
+        if msg.engaged:
+            log.warning("emergency stop: %s", msg.reason or "(no reason)")
+            self._publish_command(np.zeros(self.ctl.n), self.state_sim_time, self.state_seq)
+
+    # -- periodic work -------------------------------------------------------------
+    def _publish_command(self, u: np.ndarray, sim_time: float, tick: int) -> None:
+        c: ControllerConfig = self.config
+        msg = control_pb2.JointVelocityCommand(
+            header=common_pb2.Header(sim_time=sim_time, wall_time_ns=time.time_ns(), seq=self.seq),
+            robot=self.robot, names=list(self.spec.arm_joint_names), velocity=[float(v) for v in u],
+            deadline_sim_time=sim_time + c.deadline_s, tick=tick)
+        self.seq += 1
+        self.cmd_pub.put(msg)
+        self.counts["commands"] += 1
+
+    def tick(self) -> float | None:
+        t0 = time.monotonic()
+        c: ControllerConfig = self.config
+        with self.lock:
+            q = None if self.q is None else self.q.copy()
+            sim_time, tick = self.state_sim_time, self.state_seq
+            fresh = self.watchdog.fresh(t0)
+            pending, self.pending_spec = self.pending_spec, None
+            points, self.pending_points = self.pending_points, {}
+            spec_error = self.spec_error
+        clock = sim_time if sim_time > 0 else t0
+        if points:
+            self.ctl.update_constraints(points)
+        if pending is not None:
+            try:
+                self.ctl.set_spec(pending[0], clock)
+            except CostSpecError as exc:  # e.g. a joint target of the wrong length
+                spec_error = f"rejected cost spec: {exc}"
+                with self.lock:
+                    self.counts["rejected_specs"] += 1
+                    self.spec_error = spec_error
+                log.warning("%s", spec_error)
+        if not fresh or q is None:
+            self.counts["stale_ticks"] += 1
+            self._publish_command(np.zeros(self.ctl.n), sim_time, tick)
+            age = self.watchdog.age(t0)
+            self._publish_status("stale", f"no joint state for {age:.3f} s (watchdog {c.watchdog_s} s)"
+                                 if math.isfinite(age) else "no joint state received yet", None, sim_time)
+        else:
+            result = self.ctl.step(q, clock)
+            self._publish_command(result.command, sim_time, tick)
+            state, message = result.state, result.message
+            if spec_error:
+                state, message = "fault", spec_error
+            self._publish_status(state, message, result, sim_time)
+        return max(0.0, 1.0 / c.rate_hz - (time.monotonic() - t0))
+
+    def _publish_status(self, state: str, message: str, result, sim_time: float) -> None:
+        nan = math.nan
+        msg = controller_pb2.ControllerStatus(
+            header=common_pb2.Header(sim_time=sim_time, wall_time_ns=time.time_ns()),
+            robot=self.robot, spec_id=self.ctl.spec_id, state=STATES[state], message=message,
+            position_error=result.position_error if result else nan,
+            orientation_error=result.orientation_error if result else nan,
+            joint_error=result.joint_error if result else nan,
+            cost=result.cost if result else nan, step_ms=result.step_ms if result else nan,
+            eta=result.eta if result else nan, iterations=self.ctl.iterations,
+            elapsed_s=(sim_time if sim_time > 0 else time.monotonic()) - self.ctl.spec_start_s
+            if self.ctl.cost is not None else 0.0)
+        self.status_pub.put(msg)
+        self.last = msg
+
+    def counters(self) -> dict[str, float]:
+        out = super().counters()
+        out.update({k: float(v) for k, v in self.counts.items()})
+        return out
