@@ -17,8 +17,8 @@ Safety: the command is the safe one of `safety.safe_command`; with no joint
 state fresher than `watchdog_s` (wall clock of this process) the command is
 zero and the status STALE_STATE. A joint state that lacks an arm joint, has a
 non-finite value or names another robot is dropped with a logged reason (and
-counted); a cost spec that does not validate is rejected (status FAULT with the
-reason) and the previous goal is kept.
+counted); a cost spec that does not validate is rejected (the next status is
+FAULT with the reason) and the previous goal is kept.
 
 Timers of a goal (timeout, no progress) use the joint state's sim time when it
 is set (> 0), the wall clock otherwise.
@@ -166,6 +166,7 @@ class ControllerService(Service):
         self.pending_points: dict[str, np.ndarray] = {}
         self.spec_error = ""
         self.seq = 0
+        self.pub_lock = threading.Lock()
         self.counts = {"rejected_states": 0, "rejected_specs": 0, "commands": 0, "stale_ticks": 0}
         self.last = None
         self.cmd_pub = self.bus.publisher(keys.cmd_joint_velocity(self.robot), control_pb2.JointVelocityCommand)
@@ -238,13 +239,14 @@ class ControllerService(Service):
     # -- periodic work -------------------------------------------------------------
     def _publish_command(self, u: np.ndarray, sim_time: float, tick: int) -> None:
         c: ControllerConfig = self.config
-        msg = control_pb2.JointVelocityCommand(
-            header=common_pb2.Header(sim_time=sim_time, wall_time_ns=time.time_ns(), seq=self.seq),
-            robot=self.robot, names=list(self.spec.arm_joint_names), velocity=[float(v) for v in u],
-            deadline_sim_time=sim_time + c.deadline_s, tick=tick)
-        self.seq += 1
-        self.cmd_pub.put(msg)
-        self.counts["commands"] += 1
+        with self.pub_lock:  # the estop callback publishes from Zenoh's thread
+            msg = control_pb2.JointVelocityCommand(
+                header=common_pb2.Header(sim_time=sim_time, wall_time_ns=time.time_ns(), seq=self.seq),
+                robot=self.robot, names=list(self.spec.arm_joint_names), velocity=[float(v) for v in u],
+                deadline_sim_time=sim_time + c.deadline_s, tick=tick)
+            self.seq += 1
+            self.cmd_pub.put(msg)
+            self.counts["commands"] += 1
 
     def tick(self) -> float | None:
         t0 = time.monotonic()
@@ -255,7 +257,7 @@ class ControllerService(Service):
             fresh = self.watchdog.fresh(t0)
             pending, self.pending_spec = self.pending_spec, None
             points, self.pending_points = self.pending_points, {}
-            spec_error = self.spec_error
+            spec_error, self.spec_error = self.spec_error, ""   # reported once
         clock = sim_time if sim_time > 0 else t0
         if points:
             self.ctl.update_constraints(points)
@@ -266,7 +268,6 @@ class ControllerService(Service):
                 spec_error = f"rejected cost spec: {exc}"
                 with self.lock:
                     self.counts["rejected_specs"] += 1
-                    self.spec_error = spec_error
                 log.warning("%s", spec_error)
         if not fresh or q is None:
             self.counts["stale_ticks"] += 1
@@ -278,7 +279,7 @@ class ControllerService(Service):
             result = self.ctl.step(q, clock)
             self._publish_command(result.command, sim_time, tick)
             state, message = result.state, result.message
-            if spec_error:
+            if spec_error and state != "stopped":
                 state, message = "fault", spec_error
             self._publish_status(state, message, result, sim_time)
         return max(0.0, 1.0 / c.rate_hz - (time.monotonic() - t0))

@@ -1,0 +1,68 @@
+import numpy as np
+import pytest
+import torch
+
+from resem3d.controller.core import ArmController, CoreConfig
+from resem3d.controller.costs import CostSpec, CostTerm, default_reach_spec
+from resem3d.controller.mppi import MPPIConfig
+from resem3d.robots import get_robot
+
+torch.set_num_threads(1)
+
+
+def _targets(ctl, n, seed):
+    rng = np.random.default_rng(seed)
+    spec = ctl.spec
+    out = []
+    while len(out) < n:
+        q = rng.uniform(np.maximum(spec.lower, -2.5), np.minimum(spec.upper, 2.5))
+        p, _ = ctl.arm.tool_pose(q)
+        if p[2] > 0.15 and np.linalg.norm(p[:2]) > 0.3:
+            out.append(p)
+    return out
+
+
+def _reach(ctl, target, steps=150):
+    ctl.set_spec(default_reach_spec(target), 0.0)
+    q = ctl.spec.home_q.copy()
+    dt = ctl.cfg.mppi.dt
+    for k in range(steps):
+        r = ctl.step(q, k * dt)
+        q = q + r.command * dt
+        if np.linalg.norm(ctl.arm.tool_pose(q)[0] - target) < 0.01:
+            return k + 1, r
+    return None, r
+
+
+@pytest.mark.parametrize("robot", ["panda", "ur5e"])
+def test_closed_loop_reaching(robot):
+    ctl = ArmController(get_robot(robot), CoreConfig(mppi=MPPIConfig(samples=128, horizon=16, noise_var=0.3)))
+    results = [_reach(ctl, t) for t in _targets(ctl, 3, seed=7)]
+    steps = [s for s, _ in results]
+    assert all(s is not None for s in steps), steps
+    # and once there it reports convergence
+    q_last = results[-1][1]
+    assert q_last.state in ("converged", "running")
+
+
+def test_status_no_progress_and_timeout():
+    ctl = ArmController(get_robot("panda"), CoreConfig(mppi=MPPIConfig(samples=32, horizon=8, noise_var=0.3)))
+    spec = default_reach_spec([3.0, 0.0, 0.5], timeout_s=9.0, no_progress_s=0.5)   # unreachable
+    ctl.set_spec(spec, 0.0)
+    q = ctl.spec.home_q.copy()
+    states = []
+    for k in range(100):
+        r = ctl.step(q, k * 0.1)
+        q = q + r.command * ctl.cfg.mppi.dt
+        states.append(r.state)
+    assert states[0] == "running" and "no_progress" in states and states[-1] == "timeout"
+    assert "converged" not in states and states.index("no_progress") < states.index("timeout")
+    # joint-space goal (e.g. going home) converges on the joint tolerance
+    goal = ctl.spec.home_q + 0.2
+    ctl.set_spec(CostSpec(terms=(CostTerm(kind="joint_position", weight=10.0, target=tuple(goal)),)), 0.0)
+    for k in range(150):
+        r = ctl.step(q, k * 0.1)
+        q = q + r.command * ctl.cfg.mppi.dt
+        if r.state == "converged":
+            break
+    assert r.state == "converged" and r.joint_error < 0.02

@@ -1,0 +1,153 @@
+"""The controller service in-process over a private Zenoh pair (no router)."""
+
+import math
+import socket
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from resem3d import config as cfg
+from resem3d.bus import Bus, BusConfig
+from resem3d.controller.costs import default_reach_spec, spec_to_proto
+from resem3d.controller.service import ControllerConfig, ControllerService
+from resem3d.proto import common_pb2, control_pb2, controller_pb2, keys, sensors_pb2
+from resem3d.robots import get_robot
+
+PANDA = get_robot("panda")
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def buses():
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    a = Bus(BusConfig(connect=[], listen=[endpoint]))
+    b = Bus(BusConfig(connect=[endpoint], listen=[]))
+    yield a, b
+    b.close()
+    a.close()
+
+
+class Rec:
+    def __init__(self):
+        self.items = []
+        self.lock = threading.Lock()
+
+    def __call__(self, msg):
+        with self.lock:
+            self.items.append(msg)
+
+    def last(self):
+        with self.lock:
+            return self.items[-1] if self.items else None
+
+    def clear(self):
+        with self.lock:
+            self.items.clear()
+
+
+def _wait(cond, timeout=5.0):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if cond():
+            return True
+        time.sleep(0.01)
+    return False
+
+
+def _state(q, seq, robot="panda", names=PANDA.arm_joint_names):
+    return sensors_pb2.JointState(header=common_pb2.Header(sim_time=0.1 * (seq + 1), seq=seq), robot=robot,
+                                  names=list(names), position=list(q))
+
+
+def test_config_is_validated():
+    with pytest.raises(cfg.ConfigError, match="robot"):
+        ControllerConfig(robot="kuka")
+    with pytest.raises(cfg.ConfigError, match="rate_hz"):
+        ControllerConfig(rate_hz=0)
+    c = cfg.load(ControllerConfig, "controller", toml={}, env={"RESEM3D_CONTROLLER_RATE_HZ": "20"})
+    assert c.rate_hz == 20 and c.step_dt == pytest.approx(0.05)
+
+
+def test_service_closed_loop_watchdog_estop_and_bad_messages(buses):
+    user, svc_bus = buses
+    config = ControllerConfig(samples=64, horizon=8, threads=1)
+    svc = ControllerService(config, svc_bus)
+    svc.start()
+    cmds, status = Rec(), Rec()
+    user.subscribe(keys.cmd_joint_velocity("panda"), control_pb2.JointVelocityCommand, cmds)
+    user.subscribe(keys.controller_status("panda"), controller_pb2.ControllerStatus, status)
+    state_pub = user.publisher(keys.joint_state("panda"), sensors_pb2.JointState)
+    spec_pub = user.publisher(keys.controller_cost("panda"), controller_pb2.CostSpec)
+    estop_pub = user.publisher(keys.estop("panda"), control_pb2.EmergencyStop)
+    time.sleep(0.3)
+
+    # no joint state yet: watchdog -> zero command, STALE
+    svc.tick()
+    assert _wait(lambda: status.last() is not None)
+    assert status.last().state == controller_pb2.CONTROLLER_STALE_STATE
+    assert _wait(lambda: cmds.last() is not None) and not any(cmds.last().velocity)
+
+    # a goal and fresh states: the loop runs and the arm approaches the target
+    p_home, _ = svc.ctl.arm.tool_pose(PANDA.home_q)
+    target = p_home + np.array([0.1, 0.1, -0.1])
+    spec_pub.put(spec_to_proto(default_reach_spec(target, id="reach-1")))
+    q = PANDA.home_q.copy()
+    time.sleep(0.1)
+    for k in range(1, 41):
+        state_pub.put(_state(q, k))
+        assert _wait(lambda: svc.q is not None and svc.state_seq == k)
+        svc.tick()
+        assert _wait(lambda: cmds.last() is not None and cmds.last().tick == k)
+        cmd = cmds.last()
+        assert list(cmd.names) == list(PANDA.arm_joint_names)
+        assert cmd.deadline_sim_time == pytest.approx(0.1 * (k + 1) + config.deadline_s)
+        assert all(abs(v) <= m + 1e-9 for v, m in zip(cmd.velocity, svc.ctl.u_max))
+        q = q + np.array(cmd.velocity) * config.step_dt
+    err = np.linalg.norm(svc.ctl.arm.tool_pose(q)[0] - target)
+    assert err < 0.03, err
+    assert _wait(lambda: status.last().spec_id == "reach-1")
+    assert status.last().state in (controller_pb2.CONTROLLER_RUNNING, controller_pb2.CONTROLLER_CONVERGED)
+
+    # stale state (older than the watchdog): zero command
+    time.sleep(config.watchdog_s * 1.5)
+    cmds.clear()
+    svc.tick()
+    assert _wait(lambda: cmds.last() is not None) and not any(cmds.last().velocity)
+    assert _wait(lambda: status.last().state == controller_pb2.CONTROLLER_STALE_STATE)
+
+    # bad joint states are dropped and counted
+    n0 = svc.counts["rejected_states"]
+    state_pub.put(_state([math.nan] * 7, 100))
+    state_pub.put(_state(q, 101, names=PANDA.arm_joint_names[:6]))
+    state_pub.put(_state(q, 102, robot="ur5e"))
+    assert _wait(lambda: svc.counts["rejected_states"] == n0 + 3)
+    assert svc.state_seq < 100
+
+    # a bad cost spec is rejected with its reason, the previous goal is kept
+    bad = spec_to_proto(default_reach_spec(target, id="bad"))
+    bad.terms[0].kind = "teleport"
+    spec_pub.put(bad)
+    assert _wait(lambda: svc.counts["rejected_specs"] == 1)
+    state_pub.put(_state(q, 200))
+    assert _wait(lambda: svc.state_seq == 200)
+    svc.tick()
+    assert _wait(lambda: status.last().state == controller_pb2.CONTROLLER_FAULT)
+    assert "teleport" in status.last().message and status.last().spec_id == "reach-1"
+
+    # emergency stop: a zero command at once, and zero until released
+    cmds.clear()
+    estop_pub.put(control_pb2.EmergencyStop(engaged=True, reason="test"))
+    assert _wait(lambda: cmds.last() is not None) and not any(cmds.last().velocity)
+    state_pub.put(_state(q, 201))
+    assert _wait(lambda: svc.state_seq == 201)
+    svc.tick()
+    assert _wait(lambda: status.last().state == controller_pb2.CONTROLLER_STOPPED)
+    assert not any(cmds.last().velocity)
+    svc.stop()
