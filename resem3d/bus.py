@@ -11,6 +11,7 @@ callback or stops the subscriber.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import logging
 import threading
 import time
@@ -22,6 +23,7 @@ import zenoh
 from google.protobuf.message import DecodeError, Message
 
 from resem3d import config as cfg
+from resem3d import wire
 
 log = logging.getLogger("resem3d.bus")
 M = TypeVar("M", bound=Message)
@@ -74,20 +76,31 @@ def load_bus_config(**overrides) -> BusConfig:
     return cfg.load(BusConfig, "bus", overrides=overrides)
 
 
+@functools.lru_cache(maxsize=None)
 def encoding_of(msg_type: type[Message]) -> zenoh.Encoding:
     return zenoh.Encoding.APPLICATION_PROTOBUF.with_schema(msg_type.DESCRIPTOR.full_name)
+
+
+@functools.lru_cache(maxsize=None)
+def _encoding_text(msg_type: type[Message]) -> str:
+    return str(encoding_of(msg_type))
 
 
 class BadPayload(ValueError):
     """A payload that is not the expected message."""
 
 
-def decode(msg_type: type[M], payload: bytes, encoding: str | None = None) -> M:
-    """Parse `payload` as `msg_type`; raise BadPayload saying why it is not."""
+def check_encoding(msg_type: type[Message], encoding: str | None) -> None:
+    """Raise BadPayload when a payload's Zenoh encoding names another message type."""
     if encoding is not None:
-        expected = str(encoding_of(msg_type))
+        expected = _encoding_text(msg_type)
         if encoding != expected:
             raise BadPayload(f"encoding is {encoding!r}, expected {expected!r}")
+
+
+def decode(msg_type: type[M], payload: bytes, encoding: str | None = None) -> M:
+    """Parse `payload` as `msg_type`; raise BadPayload saying why it is not."""
+    check_encoding(msg_type, encoding)
     msg = msg_type()
     try:
         msg.ParseFromString(payload)
@@ -117,10 +130,11 @@ class TypedPublisher(Generic[M]):
                                                   congestion_control=congestion)
         self.sent = 0
 
-    def put(self, msg: M) -> None:
+    def put(self, msg: M, blobs: dict[str, object] | None = None) -> None:
+        """Publish `msg`; `blobs` ({"color.data": array, ...}) fill big bytes fields without copies."""
         if not isinstance(msg, self.msg_type):
             raise TypeError(f"{self.key} carries {self.msg_type.__name__}, not {type(msg).__name__}")
-        self._pub.put(msg.SerializeToString())
+        self._pub.put(wire.encode(msg, blobs) if blobs else msg.SerializeToString())
         self.sent += 1
 
     @property
@@ -168,24 +182,38 @@ class Bus:
         self._declared.append(pub._pub)
         return pub
 
-    def subscribe(self, key: str, msg_type: type[M], callback: Callable[[M], None]):
+    def subscribe(self, key: str, msg_type: type[M], callback: Callable, *, blobs: tuple[str, ...] = ()):
         """Call `callback(msg)` for each message on `key` (a key expression).
 
+        With `blobs` (bytes-field paths such as "color.data"), those fields are
+        not copied into the message: `callback(msg, {path: memoryview})`.
         Runs on Zenoh's thread: keep the callback short or hand work to a queue.
         Bad payloads and exceptions in the callback are logged and counted.
         """
+        if blobs:
+            for path in blobs:
+                wire._field_path(msg_type.DESCRIPTOR, path)  # fail now, not per message
 
         def on_sample(sample: zenoh.Sample) -> None:
             self._count("messages_in")
             try:
-                msg = decode(msg_type, sample.payload.to_bytes(), str(sample.encoding))
+                payload = sample.payload.to_bytes()
+                encoding = str(sample.encoding)
+                if blobs:
+                    check_encoding(msg_type, encoding)
+                    try:
+                        args = wire.decode(msg_type, payload, blobs)
+                    except (DecodeError, ValueError, RuntimeError) as exc:
+                        raise BadPayload(f"does not decode as {msg_type.DESCRIPTOR.full_name}: {exc}") from None
+                else:
+                    args = (decode(msg_type, payload, encoding),)
             except BadPayload as exc:
                 self._count("decode_errors")
                 self._bad_log.warning(str(sample.key_expr), "dropped a bad payload on %s: %s",
                                       sample.key_expr, exc)
                 return
             try:
-                callback(msg)
+                callback(*args)
             except Exception:
                 self._count("callback_errors")
                 log.exception("subscriber callback for %s failed", sample.key_expr)

@@ -56,6 +56,11 @@ class Service:
     def stop(self) -> None:
         """Release what start() took. Must return quickly."""
 
+    @classmethod
+    def bus_config(cls, config, bus: BusConfig) -> BusConfig:
+        """The bus settings this service opens with; the router overrides it."""
+        return bus
+
     def counters(self) -> dict[str, float]:
         return {k: float(v) for k, v in self.bus.counters.items()}
 
@@ -102,7 +107,11 @@ def run(service_cls: type[Service], argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
 
-    bus = Bus(bus_config)
+    try:
+        bus = Bus(service_cls.bus_config(service_config, bus_config))
+    except Exception as exc:  # e.g. the port is taken
+        print(f"{service_cls.name}: cannot open the Zenoh session: {exc}", file=sys.stderr)
+        return 3
     service = service_cls(service_config, bus)
     try:
         service.start()

@@ -1,0 +1,210 @@
+"""`resem3d up`: the whole stack as local processes.
+
+The router starts first, then every enabled service, each with a log file
+under ``runs/<recording id>/logs/``. The launcher waits until each service has
+announced itself on the bus, then watches them: when one exits on its own, the
+rest are stopped and the exit status is 1. Ctrl-C or SIGTERM stops them all
+(SIGTERM, then SIGKILL after a grace period). Children are asked by the kernel
+to terminate if the launcher itself dies, so no process is orphaned.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from resem3d import viz
+from resem3d.bus import DEFAULT_ROUTER, Bus, BusConfig
+from resem3d.proto import keys
+from resem3d.services import ROUTER, SERVICES, ServiceSpec, by_name
+
+READY_TIMEOUT_S = 60.0
+STOP_GRACE_S = 3.0
+VIEWER_GRPC_PORT = 9876
+VIEWER_WEB_PORT = 9090
+
+
+def _die_with_parent() -> None:
+    """Runs in the child before exec: SIGTERM it when the launcher dies."""
+    PR_SET_PDEATHSIG = 1
+    try:
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+    except OSError:
+        pass
+    os.setpgrp()
+
+
+@dataclass
+class Child:
+    name: str
+    argv: list[str]
+    log_path: Path
+    process: subprocess.Popen | None = None
+    log_file: object = None
+
+    def start(self, env: dict[str, str]) -> None:
+        self.log_path.parent.mkdir(parents=True, exist_ok=True)
+        self.log_file = open(self.log_path, "ab")
+        self.process = subprocess.Popen(self.argv, stdout=self.log_file, stderr=subprocess.STDOUT,
+                                        stdin=subprocess.DEVNULL, env=env, preexec_fn=_die_with_parent)
+
+    @property
+    def exited(self) -> int | None:
+        return None if self.process is None else self.process.poll()
+
+    def tail(self, lines: int = 15) -> str:
+        try:
+            return "\n".join(self.log_path.read_text(errors="replace").splitlines()[-lines:])
+        except OSError:
+            return ""
+
+
+@dataclass
+class Stack:
+    """The running processes of one `resem3d up`."""
+
+    services: list[ServiceSpec]
+    viewer: bool = False
+    run_dir: Path = field(default_factory=lambda: viz.runs_dir() / viz.recording_id())
+    router_endpoint: str = DEFAULT_ROUTER
+    extra_env: dict[str, str] = field(default_factory=dict)
+    children: list[Child] = field(default_factory=list)
+
+    def env(self) -> dict[str, str]:
+        env = dict(os.environ)
+        env.update(self.extra_env)
+        env["RESEM3D_RECORDING_ID"] = viz.recording_id()
+        env["RESEM3D_BUS_CONNECT"] = self.router_endpoint
+        env.setdefault("PYTHONUNBUFFERED", "1")
+        if self.viewer:
+            env["RESEM3D_RERUN_URL"] = f"rerun+http://127.0.0.1:{VIEWER_GRPC_PORT}/proxy"
+        return env
+
+    def start(self) -> None:
+        env = self.env()
+        logs = self.run_dir / "logs"
+        if self.viewer:
+            rerun_bin = shutil.which("rerun") or str(Path(sys.executable).parent / "rerun")
+            viewer = Child("viewer", [rerun_bin, "--serve-web", "--bind", "127.0.0.1",
+                                      "--port", str(VIEWER_GRPC_PORT), "--web-viewer-port",
+                                      str(VIEWER_WEB_PORT)], logs / "viewer.log")
+            viewer.start(env)
+            self.children.append(viewer)
+        router = Child("router", [sys.executable, "-m", ROUTER.module, "--set",
+                                  f"listen={self.router_endpoint}"], logs / "router.log")
+        router.start(env)
+        self.children.append(router)
+        for spec in self.services:
+            child = Child(spec.name, [sys.executable, "-m", spec.module], logs / f"{spec.name}.log")
+            child.start(env | spec.env)
+            self.children.append(child)
+
+    def wait_ready(self, timeout_s: float = READY_TIMEOUT_S) -> list[str]:
+        """Block until every service announced itself; return those that did not."""
+        wanted = {"router", *(s.name for s in self.services)}
+        deadline = time.monotonic() + timeout_s
+        with Bus(BusConfig(connect=[self.router_endpoint])) as bus:
+            while time.monotonic() < deadline:
+                alive = {key.rsplit("/", 1)[-1] for key in bus.alive(keys.HEALTH_ALL, timeout_s=0.5)}
+                missing = sorted(wanted - alive)
+                if not missing:
+                    return []
+                dead = [c for c in self.children if c.exited is not None]
+                if dead:
+                    return missing
+                time.sleep(0.2)
+        return missing
+
+    def first_exited(self) -> Child | None:
+        return next((c for c in self.children if c.exited is not None), None)
+
+    def stop(self) -> None:
+        for child in reversed(self.children):
+            if child.exited is None:
+                try:
+                    os.killpg(child.process.pid, signal.SIGTERM)
+                except ProcessLookupError:
+                    pass
+        deadline = time.monotonic() + STOP_GRACE_S
+        for child in self.children:
+            if child.process is None:
+                continue
+            try:
+                child.process.wait(timeout=max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                os.killpg(child.process.pid, signal.SIGKILL)
+                child.process.wait()
+            if child.log_file:
+                child.log_file.close()
+
+
+def select(only: list[str] | None) -> list[ServiceSpec]:
+    if not only:
+        return list(SERVICES)
+    chosen = []
+    for name in only:
+        spec = by_name(name)
+        if spec.name == "router":
+            continue
+        if spec not in SERVICES:
+            raise KeyError(f"service {name!r} is not enabled in this checkout "
+                           f"(enabled: {', '.join(s.name for s in SERVICES) or 'none'})")
+        chosen.append(spec)
+    return chosen
+
+
+def up(only: list[str] | None = None, *, viewer: bool = False, duration_s: float | None = None,
+       router_endpoint: str = DEFAULT_ROUTER, extra_env: dict[str, str] | None = None, out=sys.stdout) -> int:
+    """Run the stack until Ctrl-C/SIGTERM (or `duration_s`); 0 on a clean stop."""
+    try:
+        services = select(only)
+    except KeyError as exc:
+        print(f"resem3d up: {exc.args[0]}", file=sys.stderr)
+        return 2
+    stack = Stack(services, viewer=viewer, router_endpoint=router_endpoint, extra_env=extra_env or {})
+    stopping = False
+
+    def on_signal(signum, _frame) -> None:
+        nonlocal stopping
+        stopping = True
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    status = 0
+    try:
+        stack.start()
+        print(f"starting {', '.join(['router', *(s.name for s in services)])}; logs in {stack.run_dir / 'logs'}",
+              file=out, flush=True)
+        missing = stack.wait_ready()
+        if missing:
+            dead = stack.first_exited()
+            culprit = dead.name if dead else missing[0]
+            print(f"resem3d up: {', '.join(missing)} did not start", file=sys.stderr)
+            if dead:
+                print(f"--- last lines of {dead.log_path} ---\n{dead.tail()}", file=sys.stderr)
+            print(f"resem3d up: stopping (first failure: {culprit})", file=sys.stderr)
+            return 1
+        print("all services are up" + (f"; viewer: http://127.0.0.1:{VIEWER_WEB_PORT}" if viewer else ""),
+              file=out, flush=True)
+        deadline = None if duration_s is None else time.monotonic() + duration_s
+        while not stopping and (deadline is None or time.monotonic() < deadline):
+            dead = stack.first_exited()
+            if dead is not None:
+                print(f"resem3d up: {dead.name} exited with status {dead.exited}; stopping the rest\n"
+                      f"--- last lines of {dead.log_path} ---\n{dead.tail()}", file=sys.stderr)
+                status = 1
+                break
+            time.sleep(0.2)
+    finally:
+        stack.stop()
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
+    if status == 0:
+        print("stopped", file=out, flush=True)
+    return status

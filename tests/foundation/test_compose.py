@@ -1,0 +1,54 @@
+"""docker/compose.yaml and the Dockerfile, validated statically (no Docker engine here)."""
+
+import re
+import tomllib
+from pathlib import Path
+
+import yaml
+
+from resem3d import compose
+from resem3d.services import CATALOGUE, ENABLED, SERVICES
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def test_compose_file_is_generated_from_the_service_list():
+    assert compose.COMPOSE_PATH.read_text() == compose.generate(), "run `resem3d compose --write`"
+
+
+def test_compose_and_local_launcher_run_the_same_services():
+    doc = yaml.safe_load(compose.COMPOSE_PATH.read_text())
+    services = doc["services"]
+    assert set(services) == {"zenohd", "viewer", *(s.name for s in SERVICES)}
+    for spec in SERVICES:
+        entry = services[spec.name]
+        assert entry["command"] == ["python", "-m", spec.module]
+        assert entry["environment"]["RESEM3D_BUS_CONNECT"] == "tcp/zenohd:7447"
+        assert set(entry["depends_on"]) == {"zenohd", "viewer"}
+        assert entry["build"]["args"]["EXTRA"] == spec.extra
+
+
+def test_every_enabled_service_has_an_entry_point_and_an_extra():
+    extras = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["optional-dependencies"]
+    assert set(ENABLED) <= {s.name for s in CATALOGUE}
+    for spec in SERVICES:
+        assert spec.available, f"{spec.module}.__main__ is missing"
+        assert spec.extra in extras, f"extra {spec.extra!r} is not in pyproject.toml"
+
+
+def test_dockerfile_copies_only_what_exists_and_installs_the_extra():
+    text = (ROOT / "docker" / "Dockerfile").read_text()
+    assert text.startswith("#") and re.search(r"^FROM python:3\.11", text, re.M)
+    for src in re.findall(r"^COPY\s+(\S+)\s+\S+$", text, re.M):
+        assert (ROOT / src).exists(), f"Dockerfile copies {src}, which does not exist"
+    assert 'pip install ".[$EXTRA]"' in text and "ARG EXTRA" in text and "ARG VULKAN" in text
+    assert "torch==2.13.0" in text  # never the CUDA build
+    ignore = (ROOT / "docker" / "Dockerfile.dockerignore").read_text()
+    assert ".venv" in ignore and "runs" in ignore
+
+
+def test_every_compose_build_uses_the_dockerfile():
+    doc = yaml.safe_load(compose.COMPOSE_PATH.read_text())
+    for name, entry in doc["services"].items():
+        if "build" in entry:
+            assert (compose.COMPOSE_PATH.parent / entry["build"]["context"] / entry["build"]["dockerfile"]).is_file()
