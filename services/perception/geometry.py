@@ -1,0 +1,198 @@
+"""Camera geometry: poses, intrinsics and lifting pixels to 3-D world points.
+
+Conventions (the same as `proto/sensors.proto`):
+- The camera frame is OpenCV's: x right, y down, z forward along the optical axis.
+- Pixel coordinates (u, v) are continuous with the centre of pixel column i at
+  u = i (row j at v = j), so a pixel index lifts with p_cam = z·K⁻¹[u, v, 1]ᵀ.
+- Poses are T_world_camera, 4x4 homogeneous; quaternions are scalar first (w, x, y, z).
+- Depth is the z-depth in metres (float32); NaN, 0 or a negative value means "no depth".
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Intrinsics:
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    width: int
+    height: int
+
+    @property
+    def K(self) -> np.ndarray:
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+    def scaled(self, factor: float) -> "Intrinsics":
+        """The intrinsics of the same camera at `factor` times the resolution."""
+        return Intrinsics(self.fx * factor, self.fy * factor, (self.cx + 0.5) * factor - 0.5,
+                          (self.cy + 0.5) * factor - 0.5, int(round(self.width * factor)),
+                          int(round(self.height * factor)))
+
+    @staticmethod
+    def from_fov(width: int, height: int, fov_y_deg: float) -> "Intrinsics":
+        f = 0.5 * height / np.tan(np.radians(fov_y_deg) / 2)
+        return Intrinsics(f, f, (width - 1) / 2, (height - 1) / 2, width, height)
+
+
+def quat_to_matrix(w: float, x: float, y: float, z: float) -> np.ndarray:
+    q = np.array([w, x, y, z], dtype=float)
+    n = np.linalg.norm(q)
+    if n < 1e-12:
+        raise ValueError("quaternion has zero norm")
+    w, x, y, z = q / n
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def matrix_to_quat(R: np.ndarray) -> tuple[float, float, float, float]:
+    """Rotation matrix -> unit quaternion (w, x, y, z), w >= 0."""
+    R = np.asarray(R, dtype=float)
+    t = np.trace(R)
+    if t > 0:
+        s = np.sqrt(t + 1.0) * 2
+        w, x, y, z = 0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s
+    elif R[0, 0] > R[1, 1] and R[0, 0] > R[2, 2]:
+        s = np.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2]) * 2
+        w, x, y, z = (R[2, 1] - R[1, 2]) / s, 0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s
+    elif R[1, 1] > R[2, 2]:
+        s = np.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2]) * 2
+        w, x, y, z = (R[0, 2] - R[2, 0]) / s, (R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s
+    else:
+        s = np.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1]) * 2
+        w, x, y, z = (R[1, 0] - R[0, 1]) / s, (R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s
+    q = np.array([w, x, y, z])
+    q /= np.linalg.norm(q)
+    if q[0] < 0:
+        q = -q
+    return tuple(float(v) for v in q)
+
+
+def pose_matrix(position, quat_wxyz) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = quat_to_matrix(*quat_wxyz)
+    T[:3, 3] = np.asarray(position, dtype=float)
+    return T
+
+
+def look_at(eye, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
+    """T_world_camera of an OpenCV camera at `eye` looking at `target` (world z up)."""
+    eye = np.asarray(eye, dtype=float)
+    z = np.asarray(target, dtype=float) - eye
+    z /= np.linalg.norm(z)
+    x = np.cross(z, np.asarray(up, dtype=float))
+    if np.linalg.norm(x) < 1e-9:
+        raise ValueError("look_at: viewing direction is parallel to up")
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    T = np.eye(4)
+    T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = x, y, z, eye
+    return T
+
+
+def valid_depth(depth: np.ndarray) -> np.ndarray:
+    """Boolean map of pixels that carry a depth (finite and > 0)."""
+    d = np.asarray(depth)
+    return np.isfinite(d) & (d > 0)
+
+
+def backproject(depth: np.ndarray, intr: Intrinsics, T_world_cam: np.ndarray | None = None) -> np.ndarray:
+    """H x W x 3 points (world frame when a pose is given, camera frame otherwise); NaN where no depth."""
+    h, w = depth.shape
+    z = np.where(valid_depth(depth), depth, np.nan).astype(np.float64)
+    u = np.arange(w, dtype=np.float64)[None, :]
+    v = np.arange(h, dtype=np.float64)[:, None]
+    pts = np.empty((h, w, 3))
+    pts[..., 0] = (u - intr.cx) / intr.fx * z
+    pts[..., 1] = (v - intr.cy) / intr.fy * z
+    pts[..., 2] = z
+    if T_world_cam is not None:
+        pts = pts @ T_world_cam[:3, :3].T + T_world_cam[:3, 3]
+    return pts
+
+
+def sample_depth(depth: np.ndarray, uv: np.ndarray, *, edge_tol: float = 0.02,
+                 hole_radius: int = 4) -> np.ndarray:
+    """Bilinear depth at continuous pixels `uv` (N x 2), robust to holes and depth edges.
+
+    - The four neighbours (x0 = floor u, x1 = min(x0 + 1, W − 1), likewise for v) are
+      weighted bilinearly; neighbours without depth are dropped and the weights renormalised.
+    - When the valid neighbours differ by more than `edge_tol` metres (a depth edge), the
+      depth of the nearest valid neighbour is taken instead of a blend of foreground and
+      background (a blend would be a point in mid-air).
+    - When none of the four has depth, the median of the valid depths in the
+      (2·hole_radius + 1)² window around the pixel is taken; NaN when that window is empty too.
+    Points outside the image give NaN.
+    """
+    depth = np.asarray(depth, dtype=np.float64)
+    h, w = depth.shape
+    uv = np.atleast_2d(np.asarray(uv, dtype=np.float64))
+    out = np.full(len(uv), np.nan)
+    ok = valid_depth(depth)
+    for k, (u, v) in enumerate(uv):
+        if not (np.isfinite(u) and np.isfinite(v)) or u < -0.5 or v < -0.5 or u > w - 0.5 or v > h - 0.5:
+            continue
+        u = min(max(u, 0.0), w - 1.0)
+        v = min(max(v, 0.0), h - 1.0)
+        x0, y0 = int(np.floor(u)), int(np.floor(v))
+        x1, y1 = min(x0 + 1, w - 1), min(y0 + 1, h - 1)
+        ax, ay = u - x0, v - y0
+        cand = [(y0, x0, (1 - ax) * (1 - ay)), (y0, x1, ax * (1 - ay)),
+                (y1, x0, (1 - ax) * ay), (y1, x1, ax * ay)]
+        vals = [(depth[y, x], wt) for y, x, wt in cand if ok[y, x]]
+        if vals:
+            d = np.array([a for a, _ in vals])
+            wts = np.array([b for _, b in vals])
+            if d.max() - d.min() > edge_tol or wts.sum() <= 1e-12:
+                out[k] = d[int(np.argmax(wts))]
+            else:
+                out[k] = float((d * wts).sum() / wts.sum())
+            continue
+        ya, yb = max(0, y0 - hole_radius), min(h, y0 + hole_radius + 2)
+        xa, xb = max(0, x0 - hole_radius), min(w, x0 + hole_radius + 2)
+        win = depth[ya:yb, xa:xb][ok[ya:yb, xa:xb]]
+        if win.size:
+            out[k] = float(np.median(win))
+    return out
+
+
+def lift(uv, depth: np.ndarray, intr: Intrinsics, T_world_cam: np.ndarray | None = None,
+         *, interpolation: str = "bilinear", **kw) -> np.ndarray:
+    """Pixels (N x 2, or one (u, v)) -> world points N x 3 (NaN rows where no depth).
+
+    p_cam = z·K⁻¹[u, v, 1]ᵀ, p_world = T_world_cam·p_cam. `interpolation` "bilinear"
+    uses `sample_depth` (the extraction's lift, [R] `_get_3d_point_bilinear`); "nearest"
+    reads depth[int(v), int(u)] as the official refinement lift does.
+    """
+    uv = np.atleast_2d(np.asarray(uv, dtype=np.float64))
+    if interpolation == "bilinear":
+        z = sample_depth(depth, uv, **kw)
+    elif interpolation == "nearest":
+        h, w = depth.shape
+        xi = np.clip(uv[:, 0].astype(int), 0, w - 1)
+        yi = np.clip(uv[:, 1].astype(int), 0, h - 1)
+        z = np.asarray(depth, dtype=np.float64)[yi, xi]
+        z = np.where(valid_depth(z), z, np.nan)
+    else:
+        raise ValueError(f"interpolation {interpolation!r}: expected 'bilinear' or 'nearest'")
+    p = np.stack([(uv[:, 0] - intr.cx) / intr.fx * z, (uv[:, 1] - intr.cy) / intr.fy * z, z], axis=1)
+    if T_world_cam is not None:
+        p = p @ T_world_cam[:3, :3].T + T_world_cam[:3, 3]
+    return p
+
+
+def project(points_world: np.ndarray, intr: Intrinsics, T_world_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """World points N x 3 -> (pixels N x 2, z-depth N)."""
+    T_cw = np.linalg.inv(T_world_cam)
+    pc = np.atleast_2d(points_world) @ T_cw[:3, :3].T + T_cw[:3, 3]
+    z = pc[:, 2]
+    uv = np.stack([intr.fx * pc[:, 0] / z + intr.cx, intr.fy * pc[:, 1] / z + intr.cy], axis=1)
+    return uv, z

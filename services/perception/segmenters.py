@@ -1,0 +1,287 @@
+"""Class-agnostic segmenters behind one interface, chosen by name.
+
+    seg = make_segmenter("embedded")                      # offline, no weights
+    masks = seg.segment(rgb, depth, intrinsics)           # N x H x W bool
+
+| name | what | needs |
+|---|---|---|
+| `embedded` (default) | colour regions (scikit-image Felzenszwalb) split into parts at depth jumps and normal creases | nothing |
+| `fastsam` | FastSAM through `ultralytics` (the paper's: imgsz 1024, conf 0.25, iou 0.7, retina masks) | the optional `ultralytics` package and a local weights file |
+| `ground_truth` | masks handed in from the simulator's segmentation (`update(masks)` or `update_labels(ids)`) | a simulator |
+
+The embedded segmenter returns two levels, like FastSAM's multi-granularity output:
+each colour region (for single-coloured objects, the whole object) and, when depth
+splits it, its geometric parts (a mug's handle, a beaker's inside). The containment
+filter then drops the whole-object masks that contain two or more parts.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Protocol
+
+import cv2
+import numpy as np
+
+from resem3d import config as cfg
+from resem3d.perception.geometry import Intrinsics, backproject, valid_depth
+
+
+class Segmenter(Protocol):
+    name: str
+
+    def segment(self, rgb: np.ndarray, depth: np.ndarray | None = None,
+                intrinsics: Intrinsics | None = None) -> np.ndarray:
+        """Masks N x H x W bool for an H x W x 3 uint8 RGB image."""
+        ...
+
+
+class SegmenterUnavailable(RuntimeError):
+    """The chosen segmenter cannot run here; the message says what is missing."""
+
+
+# -- embedded -----------------------------------------------------------------------
+@dataclass(kw_only=True)
+class EmbeddedConfig:
+    scale: float = 300.0          # Felzenszwalb (PLATFORM.md: 0.96 mean best IoU with objects)
+    sigma: float = 0.8
+    min_size: int = 200
+    downscale: int = 1            # run Felzenszwalb at 1/downscale resolution (speed)
+    colour_space: str = "chroma"  # "chroma": brightness-normalised RGB, so shading does not cut objects; "rgb"
+    use_geometry: bool = True     # split colour regions at depth jumps and normal creases
+    depth_jump: float = 0.03      # relative: |Δz| > depth_jump·z between neighbours is an edge
+    normal_deg: float = 35.0      # angle between normals `normal_step` px apart that is a crease
+    normal_step: int = 2
+    smooth: int = 5               # box size for smoothing depth before normals (0 = off)
+    min_part_px: int = 60         # smallest geometric part kept
+    depth_regions: bool = True    # also propose the regions between geometric edges, whatever their colour
+
+    def __post_init__(self) -> None:
+        s = "perception.segmenter.embedded"
+        cfg.check(self.scale > 0, s, "scale", self.scale, "a number > 0")
+        cfg.check(self.sigma >= 0, s, "sigma", self.sigma, "a number >= 0")
+        cfg.check(self.min_size >= 1, s, "min_size", self.min_size, "an integer >= 1")
+        cfg.check(self.downscale >= 1, s, "downscale", self.downscale, "an integer >= 1")
+        cfg.check(self.colour_space in ("chroma", "rgb"), s, "colour_space", self.colour_space, "'chroma' or 'rgb'")
+        cfg.check(0 < self.depth_jump < 1, s, "depth_jump", self.depth_jump, "a fraction in (0, 1)")
+        cfg.check(0 < self.normal_deg < 180, s, "normal_deg", self.normal_deg, "degrees in (0, 180)")
+        cfg.check(self.normal_step >= 1, s, "normal_step", self.normal_step, "an integer >= 1")
+        cfg.check(self.smooth >= 0, s, "smooth", self.smooth, "an integer >= 0")
+        cfg.check(self.min_part_px >= 1, s, "min_part_px", self.min_part_px, "an integer >= 1")
+
+
+def normals_from_depth(depth: np.ndarray, intr: Intrinsics, step: int = 3, smooth: int = 5) -> np.ndarray:
+    """Unit normals H x W x 3 (camera frame) by central differences `step` px apart; NaN without depth."""
+    ok = valid_depth(depth)
+    d = np.where(ok, depth, 0).astype(np.float32)
+    if smooth > 1:   # normalised box filter: holes do not pull the depth to 0
+        num = cv2.boxFilter(d, -1, (smooth, smooth), normalize=False)
+        den = cv2.boxFilter(ok.astype(np.float32), -1, (smooth, smooth), normalize=False)
+        d = np.where(ok, num / np.maximum(den, 1e-6), 0)
+    P = backproject(np.where(ok, d, np.nan), intr)
+    s = step
+    dx = np.full_like(P, np.nan)
+    dy = np.full_like(P, np.nan)
+    dx[:, s:-s] = P[:, 2 * s:] - P[:, :-2 * s]
+    dy[s:-s, :] = P[2 * s:, :] - P[:-2 * s, :]
+    n = np.cross(dx, dy)
+    return n / np.linalg.norm(n, axis=2, keepdims=True)
+
+
+def geometric_edges(depth: np.ndarray, intr: Intrinsics, *, depth_jump: float = 0.03, normal_deg: float = 40.0,
+                    normal_step: int = 3, smooth: int = 5) -> np.ndarray:
+    """Boolean map of depth jumps, normal creases and missing depth."""
+    ok = valid_depth(depth)
+    z = np.where(ok, depth, np.nan).astype(np.float64)
+    edge = ~ok
+    with np.errstate(invalid="ignore"):
+        jx = np.abs(np.diff(z, axis=1)) > depth_jump * np.fmin(z[:, 1:], z[:, :-1])
+        jy = np.abs(np.diff(z, axis=0)) > depth_jump * np.fmin(z[1:, :], z[:-1, :])
+    edge[:, 1:] |= jx
+    edge[:, :-1] |= jx
+    edge[1:, :] |= jy
+    edge[:-1, :] |= jy
+    n = normals_from_depth(depth, intr, normal_step, smooth)
+    cos_t = np.cos(np.radians(normal_deg))
+    s = normal_step
+    with np.errstate(invalid="ignore"):
+        cx = (n[:, s:] * n[:, :-s]).sum(2) < cos_t
+        cy = (n[s:, :] * n[:-s, :]).sum(2) < cos_t
+    crease = np.zeros_like(edge)
+    crease[:, s // 2: s // 2 + cx.shape[1]] |= cx
+    crease[s // 2: s // 2 + cy.shape[0], :] |= cy
+    return edge | crease
+
+
+class EmbeddedSegmenter:
+    name = "embedded"
+
+    def __init__(self, config: EmbeddedConfig | None = None) -> None:
+        self.config = config or EmbeddedConfig()
+
+    def colour_regions(self, rgb: np.ndarray) -> np.ndarray:
+        from skimage.segmentation import felzenszwalb
+
+        c = self.config
+        img = np.asarray(rgb)
+        if c.colour_space == "chroma":
+            f = img.astype(np.float32)
+            f = f / np.maximum(f.mean(2, keepdims=True), 8.0) * 100.0
+            img = np.clip(f, 0, 255).astype(np.uint8)
+        if c.downscale > 1:
+            img = cv2.resize(img, (rgb.shape[1] // c.downscale, rgb.shape[0] // c.downscale),
+                             interpolation=cv2.INTER_AREA)
+        labels = felzenszwalb(img, scale=c.scale, sigma=c.sigma, min_size=max(1, c.min_size // c.downscale ** 2))
+        if c.downscale > 1:
+            labels = cv2.resize(labels.astype(np.int32), (rgb.shape[1], rgb.shape[0]),
+                                interpolation=cv2.INTER_NEAREST)
+        return labels
+
+    def segment(self, rgb, depth=None, intrinsics=None) -> np.ndarray:
+        rgb = np.asarray(rgb)
+        if rgb.ndim != 3 or rgb.shape[2] != 3:
+            raise ValueError(f"rgb must be H x W x 3, got shape {rgb.shape}")
+        h, w = rgb.shape[:2]
+        c = self.config
+        labels = self.colour_regions(rgb)
+        masks: list[np.ndarray] = []
+        geo = None
+        if c.use_geometry and depth is not None and intrinsics is not None:
+            if np.shape(depth) != (h, w):
+                raise ValueError(f"depth shape {np.shape(depth)} differs from the image's {(h, w)}")
+            geo = geometric_edges(depth, intrinsics, depth_jump=c.depth_jump, normal_deg=c.normal_deg,
+                                  normal_step=c.normal_step, smooth=c.smooth)
+        kernel = np.ones((5, 5), np.uint8)
+        if geo is not None and c.depth_regions:
+            n, comp, stats, _ = cv2.connectedComponentsWithStats((~geo).astype(np.uint8), connectivity=4)
+            for k in range(1, n):
+                if stats[k, cv2.CC_STAT_AREA] >= c.min_part_px:
+                    masks.append(cv2.dilate((comp == k).astype(np.uint8), kernel).astype(bool) & ~(comp > 0) | (comp == k))
+        for lab in np.unique(labels):
+            region = labels == lab
+            masks.append(region)
+            if geo is None:
+                continue
+            inner = (region & ~geo).astype(np.uint8)
+            n, comp, stats, _ = cv2.connectedComponentsWithStats(inner, connectivity=4)
+            parts = [k for k in range(1, n) if stats[k, cv2.CC_STAT_AREA] >= c.min_part_px]
+            if len(parts) < 2:
+                continue
+            for k in parts:   # grow back over the removed edge pixels, within the region
+                part = cv2.dilate((comp == k).astype(np.uint8), kernel).astype(bool) & region
+                masks.append(part)
+        return np.array(masks, dtype=bool).reshape(-1, h, w)
+
+
+# -- FastSAM ------------------------------------------------------------------------
+@dataclass(kw_only=True)
+class FastSAMConfig:
+    weights: str = ""             # a local file, e.g. weights/FastSAM-x.pt; never downloaded
+    imgsz: int = 1024
+    conf: float = 0.25
+    iou: float = 0.7
+    retina_masks: bool = True
+    device: str = "cpu"
+
+    def __post_init__(self) -> None:
+        s = "perception.segmenter.fastsam"
+        cfg.check(self.imgsz >= 32, s, "imgsz", self.imgsz, "an integer >= 32")
+        cfg.check(0 <= self.conf <= 1, s, "conf", self.conf, "a number in [0, 1]")
+        cfg.check(0 <= self.iou <= 1, s, "iou", self.iou, "a number in [0, 1]")
+
+
+class FastSAMSegmenter:
+    """FastSAM via ultralytics, an optional extra (it needs torch 2.14.1 + torchvision, see PLATFORM.md)."""
+
+    name = "fastsam"
+
+    def __init__(self, config: FastSAMConfig | None = None) -> None:
+        self.config = config or FastSAMConfig()
+        path = Path(self.config.weights) if self.config.weights else None
+        if path is None or not path.is_file():
+            raise SegmenterUnavailable(
+                f"fastsam: weights file {self.config.weights or '(unset)'!s} does not exist; set "
+                "[perception] segmenter_options.weights to a local FastSAM-s.pt / FastSAM-x.pt "
+                "(nothing is downloaded), or use segmenter = 'embedded'")
+        os.environ.setdefault("YOLO_OFFLINE", "1")
+        try:
+            from ultralytics import FastSAM
+        except ImportError as exc:
+            raise SegmenterUnavailable(
+                f"fastsam: the optional package 'ultralytics' is not installed ({exc}); install it in a "
+                "separate environment (it replaces torch with 2.14.1 + torchvision), or use "
+                "segmenter = 'embedded'") from None
+        self.model = FastSAM(str(path))
+
+    def segment(self, rgb, depth=None, intrinsics=None) -> np.ndarray:
+        c = self.config
+        h, w = np.shape(rgb)[:2]
+        res = self.model.predict(np.ascontiguousarray(np.asarray(rgb)[..., ::-1]), imgsz=c.imgsz, conf=c.conf,
+                                 iou=c.iou, retina_masks=c.retina_masks, device=c.device, verbose=False)
+        if not res or res[0].masks is None:
+            return np.zeros((0, h, w), dtype=bool)
+        data = res[0].masks.data.cpu().numpy().astype(bool)
+        if data.shape[1:] != (h, w):
+            data = np.array([cv2.resize(m.astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST)
+                             for m in data], dtype=bool)
+        return data
+
+
+# -- ground truth ---------------------------------------------------------------------
+def masks_from_labels(labels: np.ndarray, ignore=(0,)) -> np.ndarray:
+    """One mask per id of an integer label image (ids in `ignore` skipped)."""
+    labels = np.asarray(labels)
+    ids = [i for i in np.unique(labels) if i not in set(ignore)]
+    return np.array([labels == i for i in ids], dtype=bool).reshape(-1, *labels.shape)
+
+
+class GroundTruthSegmenter:
+    """Returns the masks last handed to `update` (from the simulator's segmentation)."""
+
+    name = "ground_truth"
+
+    def __init__(self, config=None) -> None:
+        self.masks: np.ndarray | None = None
+
+    def update(self, masks: np.ndarray) -> None:
+        masks = np.asarray(masks, dtype=bool)
+        if masks.ndim != 3:
+            raise ValueError(f"ground-truth masks must be N x H x W, got shape {masks.shape}")
+        self.masks = masks
+
+    def update_labels(self, labels: np.ndarray, ignore=(0,)) -> None:
+        self.update(masks_from_labels(labels, ignore))
+
+    def segment(self, rgb, depth=None, intrinsics=None) -> np.ndarray:
+        if self.masks is None:
+            raise SegmenterUnavailable("ground_truth: no ground-truth segmentation has arrived yet")
+        if self.masks.shape[1:] != np.shape(rgb)[:2]:
+            raise ValueError(f"ground-truth masks are {self.masks.shape[1:]}, the image is {np.shape(rgb)[:2]}")
+        return self.masks
+
+
+@dataclass(kw_only=True)
+class _NoOptions:
+    pass
+
+
+SEGMENTERS = {
+    "embedded": (EmbeddedSegmenter, EmbeddedConfig),
+    "fastsam": (FastSAMSegmenter, FastSAMConfig),
+    "ground_truth": (GroundTruthSegmenter, _NoOptions),
+}
+
+
+def make_segmenter(name: str, options: dict | None = None):
+    """Build the segmenter registered under `name` with its options (validated)."""
+    if name not in SEGMENTERS:
+        raise cfg.ConfigError(f"[perception] segmenter = {name!r} is not valid: expected one of {sorted(SEGMENTERS)}")
+    cls, conf_cls = SEGMENTERS[name]
+    known = {f.name for f in fields(conf_cls)}
+    options = dict(options or {})
+    unknown = sorted(set(options) - known)
+    if unknown:
+        raise cfg.ConfigError(f"[perception] segmenter_options {unknown} unknown for {name!r}; known: {sorted(known)}")
+    return cls(cfg.build(conf_cls, f"perception.segmenter.{name}", options))

@@ -1,0 +1,325 @@
+"""Constraint-point tracking in the image, re-lifted to 3-D from depth.
+
+`LKTracker` (the default, OpenCV pyramidal Lucas-Kanade):
+- At `reset`, each constraint point gets up to `max_features` corners
+  (goodFeaturesToTrack) within `patch_radius` px, restricted to its support mask
+  when one is given (the part's mask), else to pixels whose depth is within
+  `support_depth` m of the point's, plus the point itself and 8 neighbours (so a
+  point on a flat, uniform surface still has candidates).
+- Every frame, all features go forward (prev → cur) and backward in one call on
+  the same pair of frames; a feature survives when LK found it both ways
+  and the forward-backward error is below `fb_max_px`. The point moves by the
+  median displacement of its surviving features; features more than
+  `inlier_px` from that median are dropped; features are re-seeded when fewer
+  than half remain.
+- Occlusion: fewer than `min_inliers` survivors, or the depth at the new pixel
+  closer than the point's last depth by more than `occlusion_depth_jump` (something
+  in front of it), makes the point OCCLUDED: its pixel and 3-D position are held,
+  and each frame a template of the point taken while it was tracked is searched
+  for (normalised cross-correlation ≥ `reacquire_ncc` within `search_px`, at a
+  depth consistent with the held one); a match re-acquires it (TRACKED again).
+  OCCLUDED for more than `lost_after` frames makes it LOST (it must be grounded
+  again); a LOST point keeps searching, so it can still come back.
+- 3-D: p = T_world_cam·z·K⁻¹[u, v, 1]ᵀ with the robust bilinear depth; where the new
+  pixel has no depth, the point's previous depth is used (confidence 0.5).
+
+Any other tracker (a learned one) plugs in by implementing `PointTracker`.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import cv2
+import numpy as np
+
+from resem3d import config as cfg
+from resem3d.perception.geometry import Intrinsics, lift, sample_depth
+
+
+class TrackState(enum.IntEnum):
+    """Numbered as `resem3d.TrackState` in proto/constraints.proto."""
+    TRACKED = 1
+    OCCLUDED = 2
+    LOST = 3
+
+
+@dataclass
+class TrackedPoint:
+    id: str
+    uv: np.ndarray                      # (2,) pixel
+    position: np.ndarray                # (3,) world, NaN when never lifted
+    state: TrackState = TrackState.TRACKED
+    confidence: float = 1.0
+    depth: float = float("nan")         # camera z at the last good update
+    n_features: int = 0
+    occluded_frames: int = 0
+
+
+class PointTracker(Protocol):
+    def reset(self, gray: np.ndarray, points: dict[str, tuple[float, float]], depth: np.ndarray,
+              intrinsics: Intrinsics, T_world_cam: np.ndarray | None = None,
+              support: dict[str, np.ndarray] | None = None) -> list[TrackedPoint]: ...
+
+    def update(self, gray: np.ndarray, depth: np.ndarray, intrinsics: Intrinsics,
+               T_world_cam: np.ndarray | None = None) -> list[TrackedPoint]: ...
+
+
+@dataclass(kw_only=True)
+class LKConfig:
+    win: int = 21
+    levels: int = 3
+    patch_radius: int = 15
+    max_features: int = 24
+    quality: float = 0.01
+    min_distance: int = 3
+    support_depth: float = 0.05
+    fb_max_px: float = 1.0
+    inlier_px: float = 2.0
+    min_inliers: int = 3
+    occlusion_depth_jump: float = 0.03
+    lost_after: int = 15
+    search_px: int = 24
+    template_radius: int = 8
+    reacquire_ncc: float = 0.8
+
+    def __post_init__(self) -> None:
+        s = "perception.tracker"
+        cfg.check(self.win >= 5 and self.win % 2 == 1, s, "win", self.win, "an odd integer >= 5")
+        cfg.check(0 <= self.levels <= 6, s, "levels", self.levels, "an integer in [0, 6]")
+        cfg.check(self.patch_radius >= 2, s, "patch_radius", self.patch_radius, "an integer >= 2")
+        cfg.check(self.max_features >= 1, s, "max_features", self.max_features, "an integer >= 1")
+        cfg.check(self.fb_max_px > 0, s, "fb_max_px", self.fb_max_px, "a number > 0")
+        cfg.check(self.min_inliers >= 1, s, "min_inliers", self.min_inliers, "an integer >= 1")
+        cfg.check(self.occlusion_depth_jump > 0, s, "occlusion_depth_jump", self.occlusion_depth_jump, "metres > 0")
+        cfg.check(self.lost_after >= 0, s, "lost_after", self.lost_after, "an integer >= 0")
+        cfg.check(0 < self.reacquire_ncc <= 1, s, "reacquire_ncc", self.reacquire_ncc, "a number in (0, 1]")
+
+
+@dataclass
+class _Track:
+    point: TrackedPoint
+    feats: np.ndarray                   # F x 2 float32
+    n_seed: int
+    template: np.ndarray | None = None
+    support: np.ndarray | None = None
+    extra: dict = field(default_factory=dict)
+
+
+def _gray(img: np.ndarray) -> np.ndarray:
+    img = np.asarray(img)
+    if img.ndim == 3:
+        img = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)
+    if img.dtype != np.uint8:
+        raise ValueError(f"images must be uint8, got {img.dtype}")
+    return img
+
+
+class LKTracker:
+    name = "lk"
+
+    def __init__(self, config: LKConfig | None = None) -> None:
+        self.config = config or LKConfig()
+        self.tracks: list[_Track] = []
+        self._prev_pyr = None
+        self._prev_shape = None
+        self.frames = 0
+
+    # -- helpers --------------------------------------------------------------------
+    def _pyramid(self, gray):
+        # OpenCV 5's Python binding of calcOpticalFlowPyrLK takes images only (not the
+        # pyramids of buildOpticalFlowPyramid), so each call builds its own levels.
+        return gray
+
+    def _seed(self, gray, uv, depth, support) -> np.ndarray:
+        """Corners near `uv` on the point's surface; the search radius doubles (up to 4x)
+        while fewer than `min_inliers + 3` are found (a point amid a uniform surface)."""
+        c = self.config
+        h, w = gray.shape
+        u, v = float(uv[0]), float(uv[1])
+        z0 = sample_depth(depth, [(u, v)])[0]
+        pts: list = []
+        for r in (c.patch_radius, 2 * c.patch_radius, 4 * c.patch_radius):
+            x0, x1 = max(0, int(u) - r), min(w, int(u) + r + 1)
+            y0, y1 = max(0, int(v) - r), min(h, int(v) + r + 1)
+            if x1 <= x0 or y1 <= y0:
+                break
+            m = np.zeros((h, w), np.uint8)
+            region = np.ones((y1 - y0, x1 - x0), bool)
+            if support is not None:
+                region &= support[y0:y1, x0:x1].astype(bool)
+            elif np.isfinite(z0):
+                with np.errstate(invalid="ignore"):
+                    region &= np.abs(depth[y0:y1, x0:x1] - z0) < c.support_depth
+            m[y0:y1, x0:x1] = region
+            corners = cv2.goodFeaturesToTrack(gray, c.max_features, c.quality, c.min_distance, mask=m, blockSize=5)
+            pts = [] if corners is None else list(corners.reshape(-1, 2))
+            if len(pts) >= c.min_inliers + 3:
+                break
+        for du in (-4, 0, 4):
+            for dv in (-4, 0, 4):
+                q = (u + du, v + dv)
+                if 0 <= q[0] < w and 0 <= q[1] < h:
+                    pts.append(np.array(q, np.float32))
+        return np.array(pts, np.float32).reshape(-1, 2)
+
+    def _template(self, gray, uv):
+        r = self.config.template_radius
+        h, w = gray.shape
+        u, v = int(round(uv[0])), int(round(uv[1]))
+        if u - r < 0 or v - r < 0 or u + r + 1 > w or v + r + 1 > h:
+            return None
+        return gray[v - r:v + r + 1, u - r:u + r + 1].copy()
+
+    # -- API ------------------------------------------------------------------------
+    def reset(self, gray, points, depth, intrinsics, T_world_cam=None, support=None) -> list[TrackedPoint]:
+        gray = _gray(gray)
+        if np.shape(depth) != gray.shape:
+            raise ValueError(f"depth shape {np.shape(depth)} differs from the image's {gray.shape}")
+        self.tracks = []
+        for pid, uv in points.items():
+            uv = np.asarray(uv, float)
+            z = sample_depth(depth, [uv])[0]
+            pos = lift([uv], depth, intrinsics, T_world_cam)[0]
+            sup = None if support is None else support.get(pid)
+            feats = self._seed(gray, uv, depth, sup)
+            tp = TrackedPoint(pid, uv.copy(), pos, TrackState.TRACKED, 1.0 if np.isfinite(z) else 0.5, z, len(feats))
+            self.tracks.append(_Track(tp, feats, len(feats), self._template(gray, uv), sup))
+        self._prev_pyr = self._pyramid(gray)
+        self._prev_gray = gray
+        self.frames = 0
+        return self.points()
+
+    def points(self) -> list[TrackedPoint]:
+        return [t.point for t in self.tracks]
+
+    def update(self, gray, depth, intrinsics, T_world_cam=None) -> list[TrackedPoint]:
+        c = self.config
+        gray = _gray(gray)
+        if self._prev_pyr is None:
+            raise RuntimeError("tracker: reset() first")
+        if gray.shape != self._prev_gray.shape:
+            raise ValueError(f"frame size changed from {self._prev_gray.shape} to {gray.shape}; reset the tracker")
+        if np.shape(depth) != gray.shape:
+            raise ValueError(f"depth shape {np.shape(depth)} differs from the image's {gray.shape}")
+        pyr = self._pyramid(gray)
+        active = [t for t in self.tracks if t.point.state == TrackState.TRACKED and len(t.feats)]
+        if active:
+            p0 = np.concatenate([t.feats for t in active]).reshape(-1, 1, 2)
+            lk = dict(winSize=(c.win, c.win), maxLevel=c.levels,
+                      criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 20, 0.01))
+            p1, st1, _ = cv2.calcOpticalFlowPyrLK(self._prev_pyr, pyr, p0, None, **lk)
+            p0b, st2, _ = cv2.calcOpticalFlowPyrLK(pyr, self._prev_pyr, p1, None, **lk)
+            fb = np.linalg.norm((p0b - p0).reshape(-1, 2), axis=1)
+            good_all = (st1.ravel() == 1) & (st2.ravel() == 1) & (fb < c.fb_max_px)
+            p0, p1 = p0.reshape(-1, 2), p1.reshape(-1, 2)
+            k = 0
+            for t in active:
+                n = len(t.feats)
+                self._advance(t, p0[k:k + n], p1[k:k + n], good_all[k:k + n], gray, depth, intrinsics, T_world_cam)
+                k += n
+        for t in self.tracks:
+            if t.point.state != TrackState.TRACKED:
+                self._search(t, gray, depth, intrinsics, T_world_cam)
+        self._prev_pyr = pyr
+        self._prev_gray = gray
+        self.frames += 1
+        return self.points()
+
+    def _occlude(self, t: _Track) -> None:
+        tp = t.point
+        tp.occluded_frames += 1
+        tp.state = TrackState.LOST if tp.occluded_frames > self.config.lost_after else TrackState.OCCLUDED
+        tp.confidence = 0.0
+
+    def _advance(self, t, f0, f1, good, gray, depth, intr, T) -> None:
+        c = self.config
+        tp = t.point
+        if good.sum() < c.min_inliers:
+            tp.n_features = int(good.sum())
+            tp.state = TrackState.OCCLUDED
+            tp.occluded_frames = 0
+            self._occlude(t)
+            return
+        d = f1[good] - f0[good]
+        med = np.median(d, axis=0)
+        inl = np.linalg.norm(d - med, axis=1) <= c.inlier_px
+        if inl.sum() >= c.min_inliers:
+            med = np.median(d[inl], axis=0)
+        new_uv = tp.uv + med
+        h, w = gray.shape
+        if not (0 <= new_uv[0] <= w - 1 and 0 <= new_uv[1] <= h - 1):
+            tp.occluded_frames = 0
+            self._occlude(t)
+            return
+        z = sample_depth(depth, [new_uv])[0]
+        if np.isfinite(z) and np.isfinite(tp.depth) and z < tp.depth - c.occlusion_depth_jump:
+            tp.occluded_frames = 0          # something came in front of the point
+            self._occlude(t)
+            return
+        tp.uv = new_uv
+        keep = good.copy()
+        keep[np.nonzero(good)[0][~inl]] = False
+        t.feats = f1[keep].astype(np.float32)
+        tp.n_features = len(t.feats)
+        if np.isfinite(z):
+            tp.depth = z
+            tp.position = lift([new_uv], depth, intr, T)[0]
+            tp.confidence = float(min(1.0, inl.sum() / max(1, t.n_seed) * 2))
+        else:                                # no depth here: keep the last depth along the new ray
+            pc = np.array([(new_uv[0] - intr.cx) / intr.fx, (new_uv[1] - intr.cy) / intr.fy, 1.0]) * tp.depth
+            tp.position = pc if T is None else T[:3, :3] @ pc + T[:3, 3]
+            tp.confidence = 0.5
+        tp.state = TrackState.TRACKED
+        tp.occluded_frames = 0
+        if len(t.feats) < max(c.min_inliers, t.n_seed // 2):
+            t.feats = self._seed(gray, new_uv, depth, None)
+            t.n_seed = len(t.feats)
+        tmpl = self._template(gray, new_uv)
+        if tmpl is not None and t.template is None:
+            t.template = tmpl
+
+    def _search(self, t, gray, depth, intr, T) -> None:
+        """Try to re-acquire an occluded or lost point by template matching near where it was."""
+        c = self.config
+        tp = t.point
+        if t.template is None:
+            self._occlude(t)
+            return
+        r, s = c.template_radius, c.search_px
+        h, w = gray.shape
+        u, v = int(round(tp.uv[0])), int(round(tp.uv[1]))
+        x0, y0 = max(0, u - s - r), max(0, v - s - r)
+        x1, y1 = min(w, u + s + r + 1), min(h, v + s + r + 1)
+        win = gray[y0:y1, x0:x1]
+        if win.shape[0] <= 2 * r or win.shape[1] <= 2 * r:
+            self._occlude(t)
+            return
+        res = cv2.matchTemplate(win, t.template, cv2.TM_CCOEFF_NORMED)
+        _, best, _, loc = cv2.minMaxLoc(res)
+        cand = np.array([x0 + loc[0] + r, y0 + loc[1] + r], float)
+        z = sample_depth(depth, [cand])[0]
+        depth_ok = np.isfinite(z) and (not np.isfinite(tp.depth) or abs(z - tp.depth) < c.occlusion_depth_jump)
+        if best >= c.reacquire_ncc and depth_ok:
+            tp.uv = cand
+            tp.depth = z
+            tp.position = lift([cand], depth, intr, T)[0]
+            tp.state = TrackState.TRACKED
+            tp.occluded_frames = 0
+            tp.confidence = float(best)
+            t.feats = self._seed(gray, cand, depth, None)
+            t.n_seed = len(t.feats)
+            return
+        self._occlude(t)
+
+
+TRACKERS = {"lk": (LKTracker, LKConfig)}
+
+
+def make_tracker(name: str = "lk", options: dict | None = None):
+    if name not in TRACKERS:
+        raise cfg.ConfigError(f"[perception] tracker = {name!r} is not valid: expected one of {sorted(TRACKERS)}")
+    cls, conf_cls = TRACKERS[name]
+    return cls(cfg.build(conf_cls, "perception.tracker", dict(options or {})))

@@ -1,0 +1,63 @@
+"""Lifting 2-D -> 3-D: pinhole, OpenCV camera convention, robust bilinear depth."""
+
+import numpy as np
+
+from resem3d.perception.geometry import (Intrinsics, backproject, lift, look_at, matrix_to_quat, pose_matrix,
+                                         project, quat_to_matrix, sample_depth)
+
+K = Intrinsics(500.0, 400.0, 320.0, 240.0, 640, 480)
+
+
+def test_lift_hand_computed():
+    depth = np.full((480, 640), 2.0, np.float32)
+    p = lift([(420.0, 140.0)], depth, K)[0]
+    assert np.allclose(p, [(420 - 320) / 500 * 2, (140 - 240) / 400 * 2, 2.0])   # x right, y down, z forward
+    # a camera 1 m above the origin looking straight down (x_cam = world x, y_cam = -world y)
+    T = np.eye(4)
+    T[:3, :3] = np.diag([1.0, -1.0, -1.0])
+    T[:3, 3] = (0, 0, 1.0)
+    q = lift([(420.0, 140.0)], depth, K, T)[0]
+    assert np.allclose(q, [0.4, 0.5, -1.0])
+    uv, z = project(q[None], K, T)
+    assert np.allclose(uv, [[420, 140]]) and np.isclose(z[0], 2.0)
+
+
+def test_bilinear_depth_and_holes():
+    d = np.array([[1.0, 2.0], [3.0, 4.0]]) * 0.001 + 1.0   # 1.001 .. 1.004 (no depth edge)
+    assert np.isclose(sample_depth(d, [(0.5, 0.5)])[0], 1.0025)
+    assert np.isclose(sample_depth(d, [(0.25, 0.0)])[0], 1.00125)
+    d2 = d.copy()
+    d2[0, 1] = np.nan                               # a hole: the rest renormalised
+    assert np.isclose(sample_depth(d2, [(0.5, 0.5)])[0], (1.001 + 1.003 + 1.004) / 3)
+    d3 = d.copy()
+    d3[1, 1] = 0.0                                  # 0 = no depth as well
+    assert np.isclose(sample_depth(d3, [(0.5, 0.0)])[0], 1.0015)
+
+
+def test_depth_edge_takes_the_nearest_neighbour():
+    d = np.array([[1.0, 2.0], [1.0, 2.0]], np.float32)   # 1 m foreground, 2 m background
+    assert np.isclose(sample_depth(d, [(0.3, 0.5)])[0], 1.0)
+    assert np.isclose(sample_depth(d, [(0.7, 0.5)])[0], 2.0)
+
+
+def test_hole_window_fallback_and_all_nan():
+    d = np.full((20, 20), 1.5, np.float32)
+    d[8:12, 8:12] = np.nan
+    assert np.isclose(sample_depth(d, [(9.5, 9.5)])[0], 1.5)
+    assert np.isnan(sample_depth(np.full((20, 20), np.nan), [(9.5, 9.5)])[0])
+    assert np.isnan(lift([(5, 5)], np.full((20, 20), np.nan), Intrinsics(10, 10, 10, 10, 20, 20))).all()
+    assert np.isnan(sample_depth(d, [(-3.0, 4.0)])[0])          # outside the image
+
+
+def test_backproject_matches_lift_and_pose_roundtrip():
+    rng = np.random.default_rng(0)
+    depth = rng.uniform(0.5, 1.0, (480, 640)).astype(np.float32)
+    T = look_at((0.3, -0.5, 0.6), (0, 0, 0))
+    P = backproject(depth, K, T)
+    assert np.allclose(P[100, 200], lift([(200, 100)], depth, K, T)[0])
+    q = matrix_to_quat(T[:3, :3])
+    assert np.allclose(pose_matrix(T[:3, 3], q), T)
+    assert np.allclose(quat_to_matrix(*q) @ quat_to_matrix(*q).T, np.eye(3))
+    # look_at is an OpenCV camera: z towards the target, y pointing down in the world
+    assert np.allclose(T[:3, 2], -np.array([0.3, -0.5, 0.6]) / np.linalg.norm([0.3, -0.5, 0.6]))
+    assert T[2, 1] < 0
