@@ -6,6 +6,7 @@ import threading
 import time
 from collections import defaultdict
 
+from resem3d import frames
 from resem3d.bus import Bus, load_bus_config
 from resem3d.proto import common_pb2, health_pb2, keys, sensors_pb2
 
@@ -13,6 +14,7 @@ from resem3d.proto import common_pb2, health_pb2, keys, sensors_pb2
 def status(timeout_s: float = 1.0) -> int:
     """Print the live services with their pid, uptime and counters; 1 if none."""
     with Bus(load_bus_config()) as bus:
+        time.sleep(0.3)  # let a fresh session learn its routes before asking
         tokens = bus.alive(keys.HEALTH_ALL, timeout_s=timeout_s)
         if not tokens:
             print("no live services (is `resem3d up` running?)")
@@ -30,25 +32,37 @@ def status(timeout_s: float = 1.0) -> int:
     return 0
 
 
-def monitor(seconds: float, *, min_frames: int = 0) -> int:
-    """Count RGB-D frames and joint states per key for `seconds`; print rates."""
+def monitor_counts(bus: Bus, seconds: float) -> dict[str, int]:
+    """Count RGB-D frames and joint states on any robot and camera for `seconds`."""
     counts: dict[str, int] = defaultdict(int)
     lock = threading.Lock()
 
     def counter(key: str):
-        def on_msg(_msg) -> None:
+        def on_msg(*_msg) -> None:
             with lock:
                 counts[key] += 1
         return on_msg
 
-    with Bus(load_bus_config()) as bus:
-        bus.subscribe(f"{keys.ROOT}/*/camera/*/rgbd", sensors_pb2.RgbdFrame, counter("rgbd"))
-        bus.subscribe(f"{keys.ROOT}/*/joint_state", sensors_pb2.JointState, counter("joint_state"))
-        time.sleep(seconds)
-        bad = bus.counters.get("decode_errors", 0)
+    before = bus.counters.get("decode_errors", 0)
+    subs = [bus.subscribe(f"{keys.ROOT}/*/camera/*/rgbd", sensors_pb2.RgbdFrame, counter("rgbd"),
+                          blobs=frames.RGBD_BLOBS),
+            bus.subscribe(f"{keys.ROOT}/*/joint_state", sensors_pb2.JointState, counter("joint_state"))]
+    time.sleep(seconds)
+    for sub in subs:
+        sub.undeclare()
     with lock:
-        frames = counts["rgbd"]
-        print(f"in {seconds:.1f} s: {frames} RGB-D frames ({frames / seconds:.1f} Hz), "
-              f"{counts['joint_state']} joint states ({counts['joint_state'] / seconds:.1f} Hz), "
-              f"{bad} undecodable payloads")
-    return 0 if frames >= min_frames else 1
+        result = dict(counts)
+    result.setdefault("rgbd", 0)
+    result.setdefault("joint_state", 0)
+    result["decode_errors"] = bus.counters.get("decode_errors", 0) - before
+    return result
+
+
+def monitor(seconds: float, *, min_frames: int = 0) -> int:
+    """Print the rates of RGB-D frames and joint states; 1 if fewer than min_frames frames."""
+    with Bus(load_bus_config()) as bus:
+        counts = monitor_counts(bus, seconds)
+    print(f"in {seconds:.1f} s: {counts['rgbd']} RGB-D frames ({counts['rgbd'] / seconds:.1f} Hz), "
+          f"{counts['joint_state']} joint states ({counts['joint_state'] / seconds:.1f} Hz), "
+          f"{counts['decode_errors']} undecodable payloads")
+    return 0 if counts["rgbd"] >= min_frames else 1

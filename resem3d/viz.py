@@ -49,5 +49,5 @@ def init(service: str, *, enabled: bool | None = None) -> rr.RecordingStream | N
         folder = runs_dir() / rid
         folder.mkdir(parents=True, exist_ok=True)
         stream.save(str(folder / f"{service}.rrd"))
-    stream.set_global()
+    rr.set_global_data_recording(stream)
     return stream

@@ -86,13 +86,19 @@ def test_queryable_answers_and_survives_bad_requests(endpoint):
             Bus(BusConfig(connect=[endpoint], listen=[])) as client:
         server.queryable("t/q", common_pb2.Header, health_pb2.Ack, handler,
                          on_error=lambda text: health_pb2.Ack(ok=False, error=text))
-        time.sleep(0.3)
-        assert client.request("t/q", common_pb2.Header(), health_pb2.Ack).ok
+        assert wait_for(lambda: _answers(client, "t/q"))
         failed = client.request("t/q", common_pb2.Header(frame_id="fail"), health_pb2.Ack)
         assert not failed.ok and "frame_id 'fail' is not allowed" in failed.error
         bad = client.request("t/q", sensors_pb2.JointState(robot="x"), health_pb2.Ack)
         assert not bad.ok and "bad request" in bad.error and "resem3d.Header" in bad.error
         assert client.request("t/q", common_pb2.Header(), health_pb2.Ack).ok
+
+
+def _answers(bus, key):
+    try:
+        return bus.request(key, common_pb2.Header(), health_pb2.Ack, timeout_s=0.5).ok
+    except TimeoutError:
+        return False
 
 
 def test_request_without_a_queryable_times_out_clearly(endpoint):

@@ -41,8 +41,11 @@ def test_stack_starts_announces_and_stops_cleanly(test_env, endpoint):
     try:
         assert stack.wait_ready(timeout_s=30) == []
         with Bus(BusConfig(connect=[endpoint])) as bus:
-            alive = bus.alive(keys.HEALTH_ALL)
-            assert alive == [keys.health("frame_source"), keys.health("router")]
+            expected = [keys.health("frame_source"), keys.health("router")]
+            deadline = time.monotonic() + 10
+            while bus.alive(keys.HEALTH_ALL) != expected and time.monotonic() < deadline:
+                time.sleep(0.1)
+            assert bus.alive(keys.HEALTH_ALL) == expected
             health = bus.request(keys.health("frame_source"), common_pb2.Header(), health_pb2.Health)
             assert health.state == "running" and health.service == "frame_source"
         pids = [c.process.pid for c in stack.children]
