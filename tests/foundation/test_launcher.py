@@ -61,7 +61,8 @@ def test_stack_starts_announces_and_stops_cleanly(test_env, endpoint):
 
 def test_up_reports_a_failing_service_and_stops_the_rest(test_env, endpoint, monkeypatch, capsys):
     monkeypatch.setattr(launcher, "SERVICES", [FRAME_SOURCE, CRASHING])
-    status = launcher.up(duration_s=30, router_endpoint=endpoint, out=io.StringIO())
+    monkeypatch.setenv("RESEM3D_CRASHING_AFTER_S", "4")  # after start-up, even on a loaded machine
+    status = launcher.up(duration_s=60, router_endpoint=endpoint, out=io.StringIO())
     err = capsys.readouterr().err
     assert status == 1
     assert "crashing exited with status 1" in err and "deliberate failure" in err
