@@ -78,7 +78,7 @@ class ControllerConfig:
     watchdog_s: float = 0.1
     deadline_s: float = 0.2
     compile: bool = False              # torch.compile FK + cost (~30 s on the first iteration)
-    threads: int = 2
+    threads: int = 1                   # torch threads; 1 keeps the tail short on a shared 2-core machine
     seed: int = 0
     base_position: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
     base_orientation: list[float] = field(default_factory=lambda: [1.0, 0.0, 0.0, 0.0])  # w, x, y, z
