@@ -12,6 +12,9 @@
   median displacement of its surviving features; features more than
   `inlier_px` from that median are dropped; features are re-seeded when fewer
   than half remain.
+- A point whose features all fail but whose patch is unchanged since the previous
+  frame (mean |Δgray| < `still_tol`: a uniform surface standing still) stays TRACKED
+  with confidence 0.5.
 - Occlusion: fewer than `min_inliers` survivors, or the depth at the new pixel
   closer than the point's last depth by more than `occlusion_depth_jump` (something
   in front of it), makes the point OCCLUDED: its pixel and 3-D position are held,
@@ -84,6 +87,7 @@ class LKConfig:
     search_px: int = 24
     template_radius: int = 8
     reacquire_ncc: float = 0.8
+    still_tol: float = 2.0          # mean |Δgray| under which a featureless patch counts as unchanged
 
     def __post_init__(self) -> None:
         s = "perception.tracker"
@@ -237,6 +241,16 @@ class LKTracker:
     def _advance(self, t, f0, f1, good, gray, depth, intr, T) -> None:
         c = self.config
         tp = t.point
+        z_here = sample_depth(depth, [tp.uv])[0]
+        in_front = np.isfinite(z_here) and np.isfinite(tp.depth) and z_here < tp.depth - c.occlusion_depth_jump
+        if good.sum() < c.min_inliers and not in_front and self._still(tp.uv, gray):
+            # nothing to track (a uniform surface), but nothing changed around the point either
+            z = z_here
+            if np.isfinite(z):
+                tp.depth = z
+                tp.position = lift([tp.uv], depth, intr, T)[0]
+            tp.state, tp.occluded_frames, tp.confidence = TrackState.TRACKED, 0, 0.5
+            return
         if good.sum() < c.min_inliers:
             tp.n_features = int(good.sum())
             tp.state = TrackState.OCCLUDED
@@ -280,6 +294,16 @@ class LKTracker:
         tmpl = self._template(gray, new_uv)
         if tmpl is not None and t.template is None:
             t.template = tmpl
+
+    def _still(self, uv, gray) -> bool:
+        """Whether the patch around `uv` is unchanged since the previous frame."""
+        r = self.config.patch_radius
+        h, w = gray.shape
+        u, v = int(round(uv[0])), int(round(uv[1]))
+        ys, xs = slice(max(0, v - r), min(h, v + r + 1)), slice(max(0, u - r), min(w, u + r + 1))
+        a = self._prev_gray[ys, xs].astype(np.int16)
+        b = gray[ys, xs].astype(np.int16)
+        return a.size > 0 and float(np.abs(a - b).mean()) < self.config.still_tol
 
     def _search(self, t, gray, depth, intr, T) -> None:
         """Try to re-acquire an occluded or lost point by template matching near where it was."""

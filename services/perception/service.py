@@ -1,0 +1,452 @@
+"""The perception service: a thin bus adapter over the pure core.
+
+| key (resem3d.proto.keys) | message | direction |
+|---|---|---|
+| rgbd(<robot>, <camera>) | RgbdFrame | in: the latest frame is kept |
+| ground_truth(<robot>, <camera>) | GroundTruth (sim.proto) | in, only with segmenter = "ground_truth" |
+| perception("extract") | ExtractRequest -> ExtractReply | queryable: numbered prompt, labels, 3-D points |
+| perception("refine") | RefineRequest -> RefineReply | queryable: label grid / refined 3-D points |
+| perception("track") | TrackRequest -> TrackReply | queryable: start, replace or stop tracking |
+| constraints(<robot>, <task>) | ConstraintSet | out, at rate_hz while tracking |
+
+Extraction and refinement run on the latest frame (refinement on the frame and
+masks of the extraction it names; the last `keep_extractions` are kept). Bad
+input — a frame of the wrong size or a malformed one, no masks, no valid depth,
+an unknown label — is answered with ok = false and an error that says what was
+wrong; the service keeps running. Intermediates (prompt, grid, tracked points)
+are logged to rerun unless RESEM3D_RERUN=0.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import OrderedDict
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from resem3d import config as cfg
+from resem3d import frames
+from resem3d.perception.extraction import ExtractionParams, PartExtraction, extract_parts
+from resem3d.perception.geometry import Intrinsics, lift, project, valid_depth
+from resem3d.perception.refinement import refine_geometric, refine_positional
+from resem3d.perception.segmenters import SEGMENTERS, SegmenterUnavailable, make_segmenter, masks_from_labels
+from resem3d.perception.tracker import TRACKERS, TrackState, make_tracker
+from resem3d.proto import common_pb2, constraints_pb2, keys, perception_pb2, sensors_pb2
+from resem3d.runtime import Service
+
+try:  # only for decoding the simulator's ground truth; absent in a perception-only checkout
+    from resem3d.proto import sim_pb2
+except ImportError:  # pragma: no cover
+    sim_pb2 = None
+
+
+@dataclass(kw_only=True)
+class PerceptionConfig:
+    robot: str = "panda"
+    camera: str = "front"
+    segmenter: str = "embedded"
+    segmenter_options: dict = field(default_factory=dict)
+    tracker: str = "lk"
+    tracker_options: dict = field(default_factory=dict)
+    rate_hz: float = 30.0              # ConstraintSet stream while tracking
+    width: int = 0                     # expected frame size; 0 = any
+    height: int = 0
+    contained_num: int = 2
+    cluster_eps: float = 20.0
+    cluster_solo_ratio: float = 0.0    # 0 = off (the official behaviour)
+    snap_labels: bool = False
+    positional_method: str = "faithful"
+    keep_extractions: int = 8
+
+    def __post_init__(self) -> None:
+        s = "perception"
+        for name in ("segmenter_options", "tracker_options"):   # --set NAME='{"scale": 200}'
+            value = getattr(self, name)
+            if isinstance(value, str):
+                import json
+                try:
+                    setattr(self, name, json.loads(value) if value.strip() else {})
+                except json.JSONDecodeError:
+                    cfg.check(False, s, name, value, "a table (TOML) or a JSON object")
+        for name in ("robot", "camera"):
+            value = getattr(self, name)
+            try:
+                keys.rgbd(value if name == "robot" else "r", value if name == "camera" else "c")
+            except ValueError:
+                cfg.check(False, s, name, value, "letters, digits, '_', '-', '.'")
+        cfg.check(self.segmenter in SEGMENTERS, s, "segmenter", self.segmenter, f"one of {sorted(SEGMENTERS)}")
+        cfg.check(self.tracker in TRACKERS, s, "tracker", self.tracker, f"one of {sorted(TRACKERS)}")
+        cfg.check(isinstance(self.segmenter_options, dict), s, "segmenter_options", self.segmenter_options, "a table")
+        cfg.check(isinstance(self.tracker_options, dict), s, "tracker_options", self.tracker_options, "a table")
+        cfg.check(1.0 <= self.rate_hz <= 500.0, s, "rate_hz", self.rate_hz, "1..500")
+        cfg.check(self.width >= 0 and self.height >= 0, s, "width/height", (self.width, self.height), ">= 0")
+        cfg.check(self.contained_num >= 1, s, "contained_num", self.contained_num, "an integer >= 1")
+        cfg.check(self.cluster_eps > 0, s, "cluster_eps", self.cluster_eps, "pixels > 0")
+        cfg.check(0.0 <= self.cluster_solo_ratio <= 1.0, s, "cluster_solo_ratio", self.cluster_solo_ratio, "0..1")
+        cfg.check(self.positional_method in ("faithful", "circle"), s, "positional_method",
+                  self.positional_method, "'faithful' or 'circle'")
+        cfg.check(self.keep_extractions >= 1, s, "keep_extractions", self.keep_extractions, "an integer >= 1")
+
+
+class PerceptionError(ValueError):
+    """Bad input to a request; the message is returned to the caller."""
+
+
+@dataclass
+class Frame:
+    header: common_pb2.Header
+    rgb: np.ndarray
+    depth: np.ndarray
+    intrinsics: Intrinsics
+    T_world_cam: np.ndarray
+    received: float
+
+
+@dataclass
+class Extraction:
+    id: int
+    frame: Frame
+    result: PartExtraction
+
+
+def png_image(img: np.ndarray) -> common_pb2.Image:
+    """An Image message holding `img` (RGB or gray uint8) as PNG."""
+    bgr = img[..., ::-1] if img.ndim == 3 else img
+    ok, buf = cv2.imencode(".png", np.ascontiguousarray(bgr))
+    if not ok:
+        raise RuntimeError("PNG encoding failed")
+    return common_pb2.Image(width=img.shape[1], height=img.shape[0], encoding=common_pb2.PNG, data=buf.tobytes())
+
+
+def vec3(p) -> common_pb2.Vec3:
+    return common_pb2.Vec3(x=float(p[0]), y=float(p[1]), z=float(p[2]))
+
+
+def frame_from_view(view: frames.RgbdView, expected: tuple[int, int] = (0, 0)) -> Frame:
+    """Check and convert a received frame (raises BadImage / PerceptionError saying why)."""
+    h, w = view.color.shape[:2]
+    ew, eh = expected
+    if (ew and w != ew) or (eh and h != eh):
+        raise PerceptionError(f"frame is {w}x{h}, this service expects {ew or w}x{eh or h}")
+    k = view.msg.intrinsics
+    if not (k.fx > 0 and k.fy > 0):
+        raise PerceptionError(f"frame intrinsics fx={k.fx}, fy={k.fy} are not positive")
+    intr = Intrinsics(k.fx, k.fy, k.cx, k.cy, w, h)
+    try:
+        T = view.T_world_camera
+    except ValueError as exc:
+        raise PerceptionError(f"frame camera_pose: {exc}") from None
+    return Frame(view.msg.header, np.array(view.color), np.array(view.depth_m), intr, T, time.monotonic())
+
+
+class PerceptionService(Service):
+    name = "perception"
+    Config = PerceptionConfig
+
+    # -- lifecycle --------------------------------------------------------------------
+    def start(self) -> None:
+        c = self.config
+        try:
+            self.segmenter = make_segmenter(c.segmenter, c.segmenter_options)
+        except SegmenterUnavailable as exc:
+            raise cfg.ConfigError(f"[perception] segmenter = {c.segmenter!r}: {exc}") from None
+        self.tracker = make_tracker(c.tracker, c.tracker_options)
+        self.params = ExtractionParams(contained_num=c.contained_num, cluster_eps=c.cluster_eps,
+                                       cluster_solo_ratio=c.cluster_solo_ratio or None, snap_labels=c.snap_labels)
+        self._frame_lock = threading.Lock()
+        self._track_lock = threading.Lock()
+        self._extract_lock = threading.Lock()
+        self.frame: Frame | None = None
+        self.frame_error = ""
+        self.frames_in = 0
+        self.frames_rejected = 0
+        self.extractions: OrderedDict[int, Extraction] = OrderedDict()
+        self._next_id = 1
+        self.task_id = ""
+        self.track_meta: dict[str, constraints_pb2.ConstraintPoint] = {}
+        self._tracked_seq = None
+        self._pub_seq = 0
+        self.pub = None
+        self.rr = self._init_rerun()
+        self.bus.subscribe(keys.rgbd(c.robot, c.camera), sensors_pb2.RgbdFrame, self._on_frame,
+                           blobs=frames.RGBD_BLOBS)
+        if c.segmenter == "ground_truth" and sim_pb2 is not None:
+            self.bus.subscribe(keys.ground_truth(c.robot, c.camera), sim_pb2.GroundTruth, self._on_ground_truth)
+        self.bus.queryable(keys.perception("extract"), perception_pb2.ExtractRequest, perception_pb2.ExtractReply,
+                           self._guard(self.extract, perception_pb2.ExtractReply),
+                           on_error=lambda t: perception_pb2.ExtractReply(ok=False, error=t))
+        self.bus.queryable(keys.perception("refine"), perception_pb2.RefineRequest, perception_pb2.RefineReply,
+                           self._guard(self.refine, perception_pb2.RefineReply),
+                           on_error=lambda t: perception_pb2.RefineReply(ok=False, error=t))
+        self.bus.queryable(keys.perception("track"), perception_pb2.TrackRequest, perception_pb2.TrackReply,
+                           self._guard(self.track, perception_pb2.TrackReply),
+                           on_error=lambda t: perception_pb2.TrackReply(ok=False, error=t))
+
+    def stop(self) -> None:
+        pass
+
+    def counters(self) -> dict[str, float]:
+        out = super().counters()
+        out.update(frames_in=self.frames_in, frames_rejected=self.frames_rejected,
+                   tracking=len(self.track_meta), extractions=len(self.extractions))
+        return out
+
+    def _guard(self, fn, reply_type):
+        """Answer bad input with ok=false and its reason (logged), not an exception."""
+        def handler(req):
+            try:
+                return fn(req)
+            except (PerceptionError, SegmenterUnavailable, ValueError, KeyError) as exc:
+                text = exc.args[0] if isinstance(exc, KeyError) and exc.args else str(exc)
+                self.log.warning("%s request refused: %s", fn.__name__, text)
+                return reply_type(ok=False, error=str(text))
+        return handler
+
+    # -- rerun ------------------------------------------------------------------------
+    def _init_rerun(self):
+        try:
+            from resem3d import viz
+            return viz.init(self.name)
+        except Exception as exc:  # rerun must never stop the service
+            self.log.warning("rerun disabled: %s", exc)
+            return None
+
+    def _rr(self, path: str, make) -> None:
+        if self.rr is None:
+            return
+        try:
+            import rerun as rr
+            rr.log(path, make(rr), recording=self.rr)
+        except Exception as exc:
+            self.log.debug("rerun log %s failed: %s", path, exc)
+
+    # -- inputs -----------------------------------------------------------------------
+    def _on_frame(self, msg, blobs) -> None:
+        try:
+            frame = frame_from_view(frames.RgbdView.from_message(msg, blobs), (self.config.width, self.config.height))
+        except (frames.BadImage, PerceptionError, ValueError) as exc:
+            self.frames_rejected += 1
+            self.frame_error = f"frame {msg.header.seq} rejected: {exc}"
+            if self.frames_rejected in (1, 10, 100) or self.frames_rejected % 1000 == 0:
+                self.log.warning(self.frame_error)
+            return
+        with self._frame_lock:
+            self.frame = frame
+            self.frames_in += 1
+            self.frame_error = ""
+
+    def _on_ground_truth(self, msg) -> None:
+        if not msg.HasField("segmentation"):
+            return
+        labels = frames.image_array(msg.segmentation)
+        self.segmenter.update(masks_from_labels(np.array(labels)))
+
+    def latest_frame(self) -> Frame:
+        with self._frame_lock:
+            frame = self.frame
+        if frame is None:
+            why = f" ({self.frame_error})" if self.frame_error else ""
+            raise PerceptionError(f"no RGB-D frame on {keys.rgbd(self.config.robot, self.config.camera)} yet{why}")
+        return frame
+
+    # -- extract ----------------------------------------------------------------------
+    def extract(self, req: perception_pb2.ExtractRequest) -> perception_pb2.ExtractReply:
+        frame = self.latest_frame()
+        if not valid_depth(frame.depth).any():
+            raise PerceptionError(f"frame {frame.header.seq} has no valid depth (all NaN or 0): cannot lift labels")
+        with self._extract_lock:
+            t0 = time.perf_counter()
+            masks = self.segmenter.segment(frame.rgb, frame.depth, frame.intrinsics)
+            seg_ms = (time.perf_counter() - t0) * 1e3
+            if len(masks) == 0:
+                raise PerceptionError(f"segmenter {self.config.segmenter!r} found no masks in frame {frame.header.seq}")
+            result = extract_parts(frame.rgb, masks, self.params, depth=frame.depth, intrinsics=frame.intrinsics,
+                                   T_world_cam=frame.T_world_cam)
+            result.stages_ms["segment"] = seg_ms
+            ex = Extraction(self._next_id, frame, result)
+            self._next_id += 1
+            self.extractions[ex.id] = ex
+            while len(self.extractions) > self.config.keep_extractions:
+                self.extractions.popitem(last=False)
+        reply = perception_pb2.ExtractReply(ok=True, header=frame.header, extraction_id=ex.id,
+                                            prompt=png_image(result.prompt), masks_in=result.n_masks,
+                                            masks_area=result.n_area, masks_kept=result.n_contained,
+                                            segmenter=self.config.segmenter)
+        for lab in result.labels:
+            has = lab.position is not None and bool(np.isfinite(lab.position).all())
+            pl = reply.labels.add(number=lab.number, u=lab.u, v=lab.v, has_position=has, area_px=lab.area_px,
+                                  inside_mask=lab.inside_mask, snap_px=lab.snap_px)
+            if has:
+                pl.position.CopyFrom(vec3(lab.position))
+            if req.include_masks:
+                pl.mask.CopyFrom(png_image(lab.mask.astype(np.uint8) * 255))
+        for k, v in result.stages_ms.items():
+            reply.stages_ms[k] = v
+        self._rr("perception/extract/prompt", lambda rr: rr.Image(result.prompt))
+        self.log.info("extraction %d: %d masks -> %d labels (%.0f ms)", ex.id, result.n_masks, len(result.labels),
+                      sum(result.stages_ms.values()))
+        return reply
+
+    def _extraction(self, extraction_id: int) -> Extraction:
+        if not self.extractions:
+            raise PerceptionError("no extraction yet: call extract first")
+        if extraction_id == 0:
+            return next(reversed(self.extractions.values()))
+        if extraction_id not in self.extractions:
+            raise PerceptionError(f"extraction {extraction_id} is unknown or expired; kept: {list(self.extractions)}")
+        return self.extractions[extraction_id]
+
+    # -- refine -----------------------------------------------------------------------
+    def refine(self, req: perception_pb2.RefineRequest) -> perception_pb2.RefineReply:
+        ex = self._extraction(req.extraction_id)
+        try:
+            lab = ex.result.by_number(req.label)
+        except KeyError as exc:
+            raise PerceptionError(str(exc.args[0])) from None
+        f = ex.frame
+        reply = perception_pb2.RefineReply(ok=True, extraction_id=ex.id, label=lab.number, mode=req.mode)
+        t0 = time.perf_counter()
+        if req.mode == perception_pb2.GEOMETRIC:
+            g = refine_geometric(lab.mask, (lab.u, lab.v), depth=f.depth, intrinsics=f.intrinsics,
+                                 T_world_cam=f.T_world_cam)
+            reply.stages_ms["refine_geometric"] = (time.perf_counter() - t0) * 1e3
+            reply.grid_prompt.CopyFrom(png_image(g.prompt))
+            reply.extracted_grid_label = g.extracted_label or 0
+            for cell in g.cells:
+                has = cell.position is not None and bool(np.isfinite(cell.position).all())
+                gl = reply.grid_labels.add(number=cell.number, row=cell.row, col=cell.col, canvas_x=cell.canvas_x,
+                                           canvas_y=cell.canvas_y, u=cell.u, v=cell.v, has_position=has)
+                if has:
+                    gl.position.CopyFrom(vec3(cell.position))
+            for number in req.grid_labels:
+                try:
+                    cell = g.cell(number)
+                except KeyError as exc:
+                    raise PerceptionError(str(exc.args[0])) from None
+                if cell.position is None or not np.isfinite(cell.position).all():
+                    raise PerceptionError(f"grid label {number} has no depth at ({cell.u:.0f}, {cell.v:.0f})")
+                reply.points.add(id=f"{lab.number}.{number}", kind=constraints_pb2.REGION, source_label=lab.number,
+                                 position=vec3(cell.position), confidence=1.0, track_state=constraints_pb2.STATIC,
+                                 pixel_u=cell.u, pixel_v=cell.v, camera=self.config.camera)
+            self._rr("perception/refine/grid", lambda rr: rr.Image(g.prompt))
+        elif req.mode == perception_pb2.POSITIONAL:
+            method = req.method or self.config.positional_method
+            if method not in ("faithful", "circle"):
+                raise PerceptionError(f"positional method {method!r}: expected 'faithful' or 'circle'")
+            res = refine_positional(lab.mask, f.depth, f.intrinsics, f.T_world_cam, method=method)
+            reply.stages_ms["refine_positional"] = (time.perf_counter() - t0) * 1e3
+            if res.point is None:
+                raise PerceptionError(f"label {lab.number}: no opening found (too few edge points with depth)")
+            uv, _ = project(res.point[None], f.intrinsics, f.T_world_cam)
+            reply.points.add(id=f"{lab.number}.p", kind=constraints_pb2.REGION, source_label=lab.number,
+                             position=vec3(res.point), confidence=1.0, track_state=constraints_pb2.STATIC,
+                             pixel_u=float(uv[0, 0]), pixel_v=float(uv[0, 1]), camera=self.config.camera)
+            self._rr("perception/refine/positional", lambda rr: rr.Points3D([res.point], radii=0.005))
+        else:
+            raise PerceptionError("refine mode must be GEOMETRIC or POSITIONAL")
+        return reply
+
+    # -- track ------------------------------------------------------------------------
+    def track(self, req: perception_pb2.TrackRequest) -> perception_pb2.TrackReply:
+        if req.stop:
+            with self._track_lock:
+                self.track_meta = {}
+                self.task_id = ""
+            return perception_pb2.TrackReply(ok=True, tracking=0)
+        try:
+            keys.constraints(self.config.robot, req.task_id)
+        except ValueError as exc:
+            raise PerceptionError(f"task_id: {exc}") from None
+        if not req.points:
+            raise PerceptionError("no points to track")
+        if req.extraction_id:
+            ex = self._extraction(req.extraction_id)
+            frame, support_src = ex.frame, ex.result
+        else:
+            frame, support_src = self.latest_frame(), None
+        h, w = frame.depth.shape
+        points, support, meta = {}, {}, {}
+        for p in req.points:
+            if not p.id:
+                raise PerceptionError("every point needs an id")
+            if p.id in points:
+                raise PerceptionError(f"point id {p.id!r} given twice")
+            uv = np.array([p.pixel_u, p.pixel_v])
+            if p.pixel_u == 0 and p.pixel_v == 0:
+                uv, z = project(np.array([[p.position.x, p.position.y, p.position.z]]), frame.intrinsics,
+                                frame.T_world_cam)
+                if z[0] <= 0:
+                    raise PerceptionError(f"point {p.id!r} is behind the camera")
+                uv = uv[0]
+            if not (0 <= uv[0] <= w - 1 and 0 <= uv[1] <= h - 1):
+                raise PerceptionError(f"point {p.id!r} at ({uv[0]:.1f}, {uv[1]:.1f}) is outside the {w}x{h} image")
+            points[p.id] = uv
+            meta[p.id] = p
+            if support_src is not None and p.source_label:
+                try:
+                    support[p.id] = support_src.by_number(p.source_label).mask
+                except KeyError:
+                    pass
+        gray = cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2GRAY)
+        with self._track_lock:
+            self.tracker.reset(gray, points, frame.depth, frame.intrinsics, frame.T_world_cam, support or None)
+            self.track_meta = meta
+            self.task_id = req.task_id
+            self._tracked_seq = frame.header.seq
+            self._track_frame_received = frame.received
+            self.pub = self.bus.publisher(keys.constraints(self.config.robot, req.task_id),
+                                          constraints_pb2.ConstraintSet, drop_when_congested=True)
+        self.log.info("tracking %d points for task %s", len(points), req.task_id)
+        return perception_pb2.TrackReply(ok=True, tracking=len(points))
+
+    def constraint_set(self, header: common_pb2.Header) -> constraints_pb2.ConstraintSet:
+        out = constraints_pb2.ConstraintSet(header=header, task_id=self.task_id)
+        state_map = {TrackState.TRACKED: constraints_pb2.TRACKED, TrackState.OCCLUDED: constraints_pb2.OCCLUDED,
+                     TrackState.LOST: constraints_pb2.LOST}
+        for tp in self.tracker.points():
+            src = self.track_meta[tp.id]
+            cp = out.points.add()
+            cp.CopyFrom(src)
+            cp.track_state = state_map[tp.state]
+            cp.confidence = float(tp.confidence)
+            cp.pixel_u, cp.pixel_v = float(tp.uv[0]), float(tp.uv[1])
+            cp.camera = self.config.camera
+            if np.isfinite(tp.position).all():
+                cp.position.CopyFrom(vec3(tp.position))
+        return out
+
+    def tick(self) -> float | None:
+        period = 1.0 / self.config.rate_hz
+        if not self.track_meta:
+            return period
+        with self._frame_lock:
+            frame = self.frame
+        with self._track_lock:
+            if not self.track_meta or self.pub is None:
+                return period
+            if frame is not None and frame.received > self._track_frame_received \
+                    and frame.header.seq != self._tracked_seq:
+                try:
+                    gray = cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2GRAY)
+                    self.tracker.update(gray, frame.depth, frame.intrinsics, frame.T_world_cam)
+                    self._tracked_seq = frame.header.seq
+                    self._track_frame_received = frame.received
+                    self._last_header = frame.header
+                except ValueError as exc:   # e.g. the frame size changed: stop rather than guess
+                    self.log.warning("tracking stopped: %s", exc)
+                    self.track_meta = {}
+                    return period
+            header = common_pb2.Header()
+            header.CopyFrom(getattr(self, "_last_header", None) or (frame.header if frame else header))
+            header.wall_time_ns = time.time_ns()
+            header.seq = self._pub_seq
+            header.frame_id = "world"
+            self._pub_seq += 1
+            msg = self.constraint_set(header)
+            self.pub.put(msg)
+        self._rr("perception/track/points", lambda rr: rr.Points2D(
+            [[p.pixel_u, p.pixel_v] for p in msg.points], labels=[p.id for p in msg.points]))
+        return period

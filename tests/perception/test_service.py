@@ -1,0 +1,167 @@
+"""The perception service over a private Zenoh session pair: extract, refine, track, bad input."""
+
+import socket
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from resem3d import config as cfg
+from resem3d import frames
+from resem3d.bus import Bus, BusConfig
+from resem3d.perception import synthetic as S
+from resem3d.perception.service import PerceptionConfig, PerceptionService
+from resem3d.proto import common_pb2, constraints_pb2, keys, perception_pb2, sensors_pb2
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def publish(pub, render, seq, depth=None):
+    depth = render.depth if depth is None else depth
+    d16 = np.nan_to_num(depth * 1000.0, nan=0.0).clip(0, 65535).astype(np.uint16)
+    k = render.intrinsics
+    intr = sensors_pb2.CameraIntrinsics(fx=k.fx, fy=k.fy, cx=k.cx, cy=k.cy, width=k.width, height=k.height)
+    msg = frames.rgbd_message(render.rgb, d16, camera="front", intrinsics=intr, camera_pose=render.T_world_cam,
+                              sim_time=seq * 0.1, seq=seq)
+    pub.put(msg, frames.rgbd_blobs(render.rgb, d16))
+
+
+@pytest.fixture
+def running():
+    port = free_port()
+    svc_bus = Bus(BusConfig(connect=[], listen=[f"tcp/127.0.0.1:{port}"]))
+    client = Bus(BusConfig(connect=[f"tcp/127.0.0.1:{port}"], listen=[]))
+    svc = PerceptionService(PerceptionConfig(width=640, height=480, rate_hz=30.0), svc_bus)
+    svc.start()
+    stop = threading.Event()
+
+    def loop():
+        while not stop.is_set():
+            stop.wait(svc.tick() or 0.05)
+
+    thread = threading.Thread(target=loop, daemon=True)
+    thread.start()
+    pub = client.publisher(keys.rgbd("panda", "front"), sensors_pb2.RgbdFrame)
+    deadline = time.monotonic() + 5
+    while not pub.has_subscribers and time.monotonic() < deadline:
+        time.sleep(0.02)
+    yield svc, client, pub
+    stop.set()
+    thread.join(2)
+    client.close()
+    svc_bus.close()
+
+
+def wait_for(pred, timeout=5.0):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if pred():
+            return True
+        time.sleep(0.02)
+    return False
+
+
+def test_extract_refine_track_and_bad_input(running):
+    svc, client, pub = running
+    extract = lambda: client.request(keys.perception("extract"), perception_pb2.ExtractRequest(),  # noqa: E731
+                                     perception_pb2.ExtractReply, timeout_s=30)
+    rep = extract()
+    assert not rep.ok and "no RGB-D frame" in rep.error
+
+    intr, T = S.workcell_camera(640, 480)
+    scene = S.demo_scene(0)
+    r0 = scene.render(intr, T)
+    publish(pub, r0, 0)
+    assert wait_for(lambda: svc.frames_in == 1)
+    rep = extract()
+    assert rep.ok, rep.error
+    assert rep.prompt.encoding == 7 and rep.prompt.data[:4] == b"\x89PNG"
+    assert len(rep.labels) >= 4 and rep.masks_kept <= rep.masks_area <= rep.masks_in
+    assert {"segment", "filter", "cluster", "prompt", "lift"} <= set(rep.stages_ms)
+    # the label nearest the beaker's inside, refined positionally, lands at its opening
+    inner = r0.part_mask("beaker/inner")
+    best = max(rep.labels, key=lambda l: (svc.extractions[rep.extraction_id].result.by_number(l.number).mask
+                                           & inner).sum())
+    lab = rep.labels[list(rep.labels).index(best)]
+    assert lab.has_position
+    ref = client.request(keys.perception("refine"), perception_pb2.RefineRequest(
+        extraction_id=rep.extraction_id, label=lab.number, mode=perception_pb2.POSITIONAL, method="circle"),
+        perception_pb2.RefineReply)
+    assert ref.ok, ref.error
+    bx, by = scene.objects[1].prims[0].pose[:2, 3]
+    p = ref.points[0].position
+    assert np.linalg.norm([p.x - bx, p.y - by, p.z - 0.10]) < 0.015
+    geo = client.request(keys.perception("refine"), perception_pb2.RefineRequest(
+        label=rep.labels[1].number, mode=perception_pb2.GEOMETRIC, grid_labels=[1]), perception_pb2.RefineReply)
+    assert geo.ok, geo.error
+    assert geo.grid_prompt.data[:4] == b"\x89PNG" and len(geo.grid_labels) >= 1 and len(geo.points) == 1
+    bad = client.request(keys.perception("refine"), perception_pb2.RefineRequest(label=999, mode=1),
+                         perception_pb2.RefineReply)
+    assert not bad.ok and "no label 999" in bad.error
+
+    # tracking: a ConstraintSet stream at >= 20 Hz (points on objects: the table and the
+    # background are uniform, nothing there can be tracked)
+    objects = [l for l in rep.labels if l.has_position and l.area_px < 20000]
+    sets = []
+    client.subscribe(keys.constraints("panda", "t1"), constraints_pb2.ConstraintSet, sets.append)
+    tr = client.request(keys.perception("track"), perception_pb2.TrackRequest(
+        task_id="t1", extraction_id=rep.extraction_id,
+        points=[constraints_pb2.ConstraintPoint(id=f"l{l.number}", source_label=l.number, pixel_u=l.u, pixel_v=l.v)
+                for l in objects[:5]]), perception_pb2.TrackReply)
+    assert tr.ok and tr.tracking == 5, tr.error
+    publish(pub, r0, 1)
+    time.sleep(1.0)
+    n0 = len(sets)
+    time.sleep(1.0)
+    assert len(sets) - n0 >= 20
+    assert all(pt.track_state == constraints_pb2.TRACKED for pt in sets[-1].points), \
+        [(pt.id, pt.track_state, pt.pixel_u, pt.pixel_v) for pt in sets[-1].points]
+
+    # bad input: wrong size, all-NaN depth; the service keeps answering
+    small = S.demo_scene(0).render(*S.workcell_camera(320, 240))
+    publish(pub, small, 2)
+    assert wait_for(lambda: svc.frames_rejected == 1)
+    assert "expects 640x480" in svc.frame_error
+    publish(pub, r0, 3, depth=np.full(r0.depth.shape, np.nan, np.float32))
+    assert wait_for(lambda: svc.frames_in == 3)
+    rep = extract()
+    assert not rep.ok and "no valid depth" in rep.error
+    stop = client.request(keys.perception("track"), perception_pb2.TrackRequest(stop=True), perception_pb2.TrackReply)
+    assert stop.ok
+    bad = client.request(keys.perception("track"), perception_pb2.TrackRequest(task_id="t2"),
+                         perception_pb2.TrackReply)
+    assert not bad.ok and "no points" in bad.error
+
+
+def test_ground_truth_segmenter_without_masks_is_a_clear_error():
+    port = free_port()
+    with Bus(BusConfig(connect=[], listen=[f"tcp/127.0.0.1:{port}"])) as bus:
+        svc = PerceptionService(PerceptionConfig(segmenter="ground_truth"), bus)
+        svc.start()
+        r = S.demo_scene(0).render(*S.workcell_camera(160, 120))
+        from resem3d.perception.service import Frame, frame_from_view  # noqa: F401
+        svc.frame = Frame(common_pb2.Header(seq=7), r.rgb, r.depth, r.intrinsics, r.T_world_cam, time.monotonic())
+        with pytest.raises(Exception, match="no ground-truth"):
+            svc.extract(perception_pb2.ExtractRequest())
+        svc.segmenter.update(np.zeros((0, 120, 160), bool))
+        reply = svc._guard(svc.extract, perception_pb2.ExtractReply)(perception_pb2.ExtractRequest())
+        assert not reply.ok and "found no masks" in reply.error
+
+
+def test_config_errors():
+    with pytest.raises(cfg.ConfigError, match="segmenter"):
+        cfg.build(PerceptionConfig, "perception", {"segmenter": "sam"})
+    with pytest.raises(cfg.ConfigError, match="rate_hz"):
+        cfg.build(PerceptionConfig, "perception", {"rate_hz": "0"})
+    c = cfg.build(PerceptionConfig, "perception", {"segmenter_options": '{"scale": 200}'})
+    assert c.segmenter_options == {"scale": 200}
+    port = free_port()
+    with Bus(BusConfig(connect=[], listen=[f"tcp/127.0.0.1:{port}"])) as bus:
+        svc = PerceptionService(PerceptionConfig(segmenter="fastsam", segmenter_options={"weights": "/nope.pt"}), bus)
+        with pytest.raises(cfg.ConfigError, match="weights file"):
+            svc.start()
