@@ -21,6 +21,7 @@ Queries (positions in metres, world frame; quaternions w, x, y, z):
 | get_ee_axis(axis) | tool-frame axis "x"/"y"/"z" in the world |
 | start_ee_pos(), start_ee_quat() | the tool pose when this subtask started |
 | vector_in_ee_frame(v, quat=None) | R(quat)^T v (quat defaults to the current tool orientation) |
+| ee_vector_in_world(v) | R_ee v: a tool-frame vector in the world |
 | point_in_ee_frame(p) | p in the current tool frame (the reference's get_constr_to_ee) |
 | get_constraint(cid) | tracked position of constraint "object/name" (grounded position when not tracked) |
 | get_constraint_init(cid) | its position when it was grounded |
@@ -37,6 +38,9 @@ Queries (positions in metres, world frame; quaternions w, x, y, z):
 | rotate_quat(q, axis, degrees, frame="world") | q rotated about a world (or "object": q's own) axis (transform_orientation) |
 | robot_base() | the robot base position |
 | elapsed() | simulated seconds since this subtask started |
+| ee_speed() | tool speed (m/s) over the last 0.25 s of observations (stall detection) |
+| grasp_ee_pos(), grasp_ee_quat() | the tool pose when the gripper last closed (start pose before any close) |
+| table_height() | the support surface height: the world's if it knows it, else the lowest grounded constraint |
 | swept_angle(cid, center) | degrees the constraint has swept around the vertical axis through center since this subtask started (stateful) |
 | holds_for(key, condition) | seconds `condition` has been continuously true (stateful, per key) |
 """
@@ -56,10 +60,11 @@ ProgramKind = Literal["condition", "cost", "action"]
 
 QUERY_NAMES = (
     "get_ee_pose", "get_ee_pos", "get_ee_quat", "get_ee_axis", "start_ee_pos", "start_ee_quat",
-    "vector_in_ee_frame", "point_in_ee_frame", "get_constraint", "get_constraint_init",
+    "vector_in_ee_frame", "ee_vector_in_world", "point_in_ee_frame", "get_constraint", "get_constraint_init",
     "constraint_tracked", "is_gripper_closed", "is_object_grasped", "compute_pos_diff",
     "compute_orientation_diff", "compute_vector_diff", "horizontal_distance", "vector_angle",
     "quat_angle", "quat_from_euler", "rotate_quat", "robot_base", "elapsed", "swept_angle", "holds_for",
+    "ee_speed", "grasp_ee_pos", "grasp_ee_quat", "table_height",
 )
 COST_NAMES = ("reach_cost", "orientation_cost", "axis_cost")
 ACTION_NAMES = ("execute_motion", "open_gripper", "close_gripper", "go_home")
@@ -129,12 +134,29 @@ class Primitives:
         self.grasp_distance_m = grasp_distance_m
         self.state = _SubtaskState()
         self.actions: dict[str, Callable[[], bool]] = {}
+        self.history: list[tuple[float, np.ndarray]] = []
+        pose = world.ee_pose()
+        self.grasp_pose = (pose.position.copy(), pose.quat.copy())
         self.begin_subtask()
+
+    def observe(self) -> None:
+        """Record the tool position now (the executor calls this every control iteration)."""
+        t = self.world.time()
+        if self.history and t <= self.history[-1][0]:
+            return
+        self.history.append((t, self.world.ee_pose().position.copy()))
+        while len(self.history) > 2 and self.history[1][0] < t - 1.0:
+            self.history.pop(0)
+
+    def note_gripper_closed(self) -> None:
+        pose = self.world.ee_pose()
+        self.grasp_pose = (pose.position.copy(), pose.quat.copy())
 
     def begin_subtask(self) -> None:
         pose = self.world.ee_pose()
         self.state = _SubtaskState(start_time=self.world.time(), start_pos=pose.position.copy(),
                                    start_quat=pose.quat.copy())
+        self.history = []
 
     # -- poses ----------------------------------------------------------------
     def get_ee_pose(self) -> np.ndarray:
@@ -161,6 +183,9 @@ class Primitives:
     def vector_in_ee_frame(self, v: Any, quat: Any = None) -> np.ndarray:
         q = self.world.ee_pose().quat if quat is None else geometry.quat_normalize(quat)
         return geometry.quat_to_matrix(q).T @ _v3(v)
+
+    def ee_vector_in_world(self, v: Any) -> np.ndarray:
+        return geometry.quat_to_matrix(self.world.ee_pose().quat) @ _v3(v)
 
     def point_in_ee_frame(self, p: Any) -> np.ndarray:
         pose = self.world.ee_pose()
@@ -246,6 +271,33 @@ class Primitives:
     # -- time and progress ----------------------------------------------------
     def elapsed(self) -> float:
         return float(self.world.time() - self.state.start_time)
+
+    def ee_speed(self, window_s: float = 0.25) -> float:
+        self.observe()
+        if len(self.history) < 2:
+            return float("inf")
+        t1, p1 = self.history[-1]
+        older = [h for h in self.history if h[0] <= t1 - window_s]
+        t0, p0 = older[-1] if older else self.history[0]
+        if t1 - t0 < 0.5 * window_s:
+            return float("inf")
+        return float(np.linalg.norm(p1 - p0) / (t1 - t0))
+
+    def grasp_ee_pos(self) -> np.ndarray:
+        return self.grasp_pose[0].copy()
+
+    def grasp_ee_quat(self) -> np.ndarray:
+        return self.grasp_pose[1].copy()
+
+    def table_height(self) -> float:
+        known = getattr(self.world, "table_height", None)
+        value = known() if callable(known) else None
+        if value is not None:
+            return float(value)
+        zs = [float(c.position[2]) for c in self.store.all()]
+        if not zs:
+            raise RuntimeError("table_height(): the world does not know it and nothing is grounded")
+        return min(zs)
 
     def swept_angle(self, cid: str, center: Any) -> float:
         p = self.get_constraint(cid)

@@ -1,0 +1,145 @@
+"""Grounding constraint queries into 3-D points: part-level extraction (the
+numbered visual prompt + the vision question "which label"), then region-level
+refinement (geometric: "which grid cell(s)"; positional: geometry only).
+
+Failures carry the paper's classes: ``SEGMENTATION`` when the answer is that
+no label covers the part, ``EXTRACTION`` when the answer names a label that
+does not exist or has no 3-D point, ``REFINEMENT`` when refinement gives no
+point.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from resem3d.reasoner.interfaces import GroundedConstraint, PartLabels, PerceptionClient
+from resem3d.reasoner.mllm import schemas
+from resem3d.reasoner.mllm.base import MLLM, MLLMError, Request
+from resem3d.reasoner.modules import ConstraintQuery, load_prompt
+
+
+@dataclass
+class GroundingFailure:
+    id: str
+    cause: str            # SEGMENTATION, EXTRACTION, REFINEMENT
+    message: str
+
+
+class GroundingError(RuntimeError):
+    def __init__(self, failures: list[GroundingFailure]) -> None:
+        self.failures = failures
+        self.cause = failures[0].cause
+        super().__init__("; ".join(f"{f.id}: {f.cause.lower()}: {f.message}" for f in failures))
+
+
+class Grounder:
+    def __init__(self, perception: PerceptionClient, vision: MLLM) -> None:
+        self.perception = perception
+        self.vision = vision
+        self.extract_prompt = load_prompt("extraction")
+        self.refine_prompt = load_prompt("refinement")
+        self.frames = 0
+
+    def ground(self, instruction: str, queries: Sequence[ConstraintQuery]) -> list[GroundedConstraint]:
+        """Ground every query on the latest frame; raise GroundingError listing the failures."""
+        if not queries:
+            return []
+        labels = self.perception.extract_labels()
+        self.frames += 1
+        answer = self._extract(instruction, queries, labels)
+        out: list[GroundedConstraint] = []
+        failures: list[GroundingFailure] = []
+        for q in queries:
+            try:
+                out.append(self._one(instruction, q, labels, answer.get(q.id, [])))
+            except _Fail as f:
+                failures.append(GroundingFailure(q.id, f.cause, f.message))
+        if failures:
+            raise GroundingError(failures)
+        return out
+
+    def _extract(self, instruction: str, queries: Sequence[ConstraintQuery], labels: PartLabels) -> dict:
+        ids = [q.id for q in queries]
+        listing = "\n".join(f"- {q.id}: {q.description or q.id}" for q in queries)
+        prompt = self.extract_prompt.safe_substitute(instruction=instruction, queries=listing, ids=", ".join(ids))
+        attachments = {f"label_mask/{n}": m for n, m in (labels.masks or {}).items()}
+        req = Request(kind="extract", prompt=prompt, schema=schemas.extraction(ids),
+                      images=[labels.image] if labels.image is not None else [],
+                      inputs={"frame_id": labels.frame_id, "instruction": instruction,
+                              "queries": [{"id": q.id, "object": q.object, "part": q.part, "region": q.region,
+                                           "text": q.description} for q in queries],
+                              "labels": {str(n): [float(l.pixel[0]), float(l.pixel[1])]
+                                         for n, l in sorted(labels.labels.items())}},
+                      attachments=attachments)
+        try:
+            return self.vision.ask(req)
+        except MLLMError as exc:
+            raise GroundingError([GroundingFailure(q.id, "EXTRACTION", f"vision backend: {exc}") for q in queries])
+
+    def _one(self, instruction: str, q: ConstraintQuery, labels: PartLabels, numbers: list[int]) -> GroundedConstraint:
+        if not numbers:
+            raise _Fail("SEGMENTATION", f"no label covers {q.description or q.id}")
+        unknown = [n for n in numbers if n not in labels.labels]
+        if unknown:
+            raise _Fail("EXTRACTION", f"label(s) {unknown} do not exist (labels: {sorted(labels.labels)})")
+        n = numbers[0]
+        pts = [labels.labels[k].point for k in numbers if labels.labels[k].point is not None]
+        if not pts:
+            raise _Fail("EXTRACTION", f"label {n} has no 3-D point (no depth)")
+        part_point = np.mean(np.asarray(pts, dtype=float), axis=0)
+        pixel = labels.labels[n].pixel
+        kind, point, cells = "part", part_point, ()
+        if q.mode == "geometric":
+            point, cells = self._geometric(instruction, q, labels.frame_id, n)
+            kind = "region"
+        elif q.mode == "positional":
+            point = self.perception.positional_point(labels.frame_id, n)
+            if point is None:
+                raise _Fail("REFINEMENT", f"positional refinement of label {n} found no opening")
+            kind = "region"
+        point = np.asarray(point, dtype=float).reshape(3)
+        if not np.all(np.isfinite(point)):
+            raise _Fail("REFINEMENT" if kind == "region" else "EXTRACTION", f"non-finite point {point}")
+        return GroundedConstraint(id=q.id, object=q.object, part=q.part, region=q.region, kind=kind, label=n,
+                                  frame_id=labels.frame_id, position=point, pixel=pixel, grid_labels=tuple(cells))
+
+    def _geometric(self, instruction: str, q: ConstraintQuery, frame_id: str, n: int):
+        grid = self.perception.geometric_grid(frame_id, n)
+        if not grid.cells:
+            raise _Fail("REFINEMENT", f"label {n} has no grid cells")
+        region = (q.region or q.part or q.object).replace("_", " ")
+        prompt = self.refine_prompt.safe_substitute(label=n, description=q.description, cell=grid.extracted_cell,
+                                                    region=f"the {region}")
+        aff = grid.affine
+        req = Request(kind="refine", prompt=prompt, schema=schemas.REFINEMENT,
+                      images=[img for img in [*grid.images, grid.image] if img is not None],
+                      inputs={"frame_id": frame_id, "instruction": instruction, "id": q.id, "object": q.object,
+                              "part": q.part, "region": q.region, "source_label": n,
+                              "extracted_cell": grid.extracted_cell,
+                              "cells": {str(k): [float(v[0]), float(v[1])] for k, v in sorted(grid.cells.items())},
+                              "affine": None if aff is None else {
+                                  "left": aff.left, "top": aff.top, "scale_x": aff.scale_x, "scale_y": aff.scale_y,
+                                  "offset_x": aff.offset_x, "offset_y": aff.offset_y},
+                              "cell_size": 160})
+        try:
+            answer = self.vision.ask(req)
+        except MLLMError as exc:
+            raise _Fail("REFINEMENT", f"vision backend: {exc}")
+        cells = [c for c in answer["label"] if c in grid.cells]
+        if not cells:
+            raise _Fail("REFINEMENT", f"no valid grid label chosen for the {region} ({answer['label']}, "
+                                      f"valid: {sorted(grid.cells)}): {answer.get('explanation', '')}")
+        point = self.perception.grid_point(frame_id, n, cells)
+        if point is None:
+            raise _Fail("REFINEMENT", f"grid cells {cells} of label {n} have no 3-D point")
+        return point, cells
+
+
+class _Fail(Exception):
+    def __init__(self, cause: str, message: str) -> None:
+        super().__init__(message)
+        self.cause = cause
+        self.message = message

@@ -1,0 +1,162 @@
+"""An oracle that answers the two vision questions from simulator ground truth.
+
+It answers only what an MLLM is asked (benchmarks.md): *which numbered label*
+covers the named part, and *which grid label(s)* cover the named region. It
+never gives a 3-D position, a mask or a pose: the reasoner still lifts the
+chosen labels through perception.
+
+Ground truth is a `GroundTruth` source of boolean image masks for
+(object, part, region) on a frame. Part ``""`` is the whole object.
+
+* extraction: for each query, the label whose merged mask overlaps the ground
+  truth part mask most (ties: higher IoU). Without label masks: the labels whose
+  position lies in the part mask, the one nearest the mask's centroid. No
+  overlap: ``[]`` (the program reports it as a segmentation failure: no
+  candidate mask covers the part).
+* refinement: each grid cell's square on the 640x640 canvas is mapped back to
+  the image through the request's affine map; the cell overlapping the ground
+  truth region most is chosen (ties: the cell centroid nearest the region's
+  centroid). No overlap: the cell whose image-space centroid is nearest the
+  region (the best guess an MLLM would make).
+
+Planning questions (the seven modules) go to `planner` (the template planner
+by default), because the oracle knows the scene, not the plan.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable, Protocol
+
+import numpy as np
+
+from resem3d.reasoner.mllm.base import MLLM, MLLMError, Request, check_answer
+
+
+class GroundTruth(Protocol):
+    def mask(self, frame_id: str, object: str, part: str = "", region: str = "") -> np.ndarray | None:
+        """Boolean (H, W) image mask of the object / part / region, or None if unknown."""
+
+
+class MaskGroundTruth:
+    """Ground truth from a dict {(object, part, region): mask} (all frames alike),
+    with an optional name map (e.g. the vocabulary's aliases)."""
+
+    def __init__(self, masks: dict[tuple[str, str, str], np.ndarray],
+                 alias: Callable[[str], str] | None = None) -> None:
+        self.alias = alias or (lambda s: s)
+        self.masks = {tuple(self.alias(x) for x in k): np.asarray(v, dtype=bool) for k, v in masks.items()}
+
+    def mask(self, frame_id: str, object: str, part: str = "", region: str = "") -> np.ndarray | None:
+        key = (self.alias(object), self.alias(part), self.alias(region))
+        return self.masks.get(key)
+
+
+def _lookup(gt: GroundTruth, frame_id: str, obj: str, part: str, region: str) -> np.ndarray | None:
+    """Most specific mask first: region of part, region of object, part, object."""
+    candidates = []
+    if region:
+        candidates += [(part, region), ("", region)]
+    candidates += [(part, ""), ("", "")] if part else [("", "")]
+    for p, r in candidates:
+        m = gt.mask(frame_id, obj, p, r)
+        if m is not None and np.any(m):
+            return np.asarray(m, dtype=bool)
+    return None
+
+
+class OracleBackend:
+    name = "oracle"
+
+    def __init__(self, ground_truth: GroundTruth, planner: MLLM | None = None) -> None:
+        self.gt = ground_truth
+        if planner is None:
+            from resem3d.reasoner.planner import TemplateBackend
+
+            planner = TemplateBackend()
+        self.planner = planner
+        self.answers = 0
+
+    def ask(self, request: Request) -> dict[str, Any]:
+        if request.kind == "extract":
+            answer = self._extract(request)
+        elif request.kind == "refine":
+            answer = self._refine(request)
+        else:
+            return self.planner.ask(request)
+        self.answers += 1
+        return check_answer(request, answer)
+
+    # -- extraction -------------------------------------------------------------
+    def _extract(self, request: Request) -> dict[str, Any]:
+        inputs = request.inputs
+        frame = str(inputs.get("frame_id", ""))
+        labels = {int(k): v for k, v in inputs.get("labels", {}).items()}
+        masks = {int(k.split("/", 1)[1]): v for k, v in request.attachments.items() if k.startswith("label_mask/")}
+        out: dict[str, list[int]] = {}
+        for q in inputs.get("queries", []):
+            gt = _lookup(self.gt, frame, q["object"], q.get("part", ""), "")
+            out[q["id"]] = [] if gt is None else self._best_label(gt, labels, masks)
+        return out
+
+    @staticmethod
+    def _best_label(gt: np.ndarray, labels: dict[int, Any], masks: dict[int, np.ndarray]) -> list[int]:
+        if masks:
+            best, best_key = None, (0, 0.0)
+            for n, m in sorted(masks.items()):
+                m = np.asarray(m, dtype=bool)
+                if m.shape != gt.shape:
+                    raise MLLMError(f"oracle: label mask {n} has shape {m.shape}, ground truth {gt.shape}")
+                inter = int(np.count_nonzero(m & gt))
+                if inter == 0:
+                    continue
+                iou = inter / float(np.count_nonzero(m | gt))
+                if (inter, iou) > best_key:
+                    best, best_key = n, (inter, iou)
+            return [] if best is None else [best]
+        ys, xs = np.nonzero(gt)
+        cx, cy = xs.mean(), ys.mean()
+        h, w = gt.shape
+        inside = []
+        for n, (u, v) in labels.items():
+            iu, iv = int(round(u)), int(round(v))
+            if 0 <= iu < w and 0 <= iv < h and gt[iv, iu]:
+                inside.append(((u - cx) ** 2 + (v - cy) ** 2, n))
+        return [min(inside)[1]] if inside else []
+
+    # -- refinement -------------------------------------------------------------
+    def _refine(self, request: Request) -> dict[str, Any]:
+        inputs = request.inputs
+        frame = str(inputs.get("frame_id", ""))
+        region = _lookup(self.gt, frame, inputs["object"], inputs.get("part", ""), inputs.get("region", ""))
+        cells = {int(k): v for k, v in inputs.get("cells", {}).items()}
+        if region is None or not cells:
+            return {"label": [], "explanation": "the named region is not visible"}
+        aff = inputs.get("affine")
+        if not aff:
+            raise MLLMError("oracle: refinement request lacks the grid's affine map")
+        size = float(inputs.get("cell_size", 160))
+        h, w = region.shape
+        ys, xs = np.nonzero(region)
+        rcx, rcy = xs.mean(), ys.mean()
+
+        def to_image(xs_: float, ys_: float) -> tuple[float, float]:
+            return ((xs_ - aff["offset_x"]) * aff["scale_x"] + aff["left"],
+                    (ys_ - aff["offset_y"]) * aff["scale_y"] + aff["top"])
+
+        scored = []
+        for n, (cxs, cys) in sorted(cells.items()):
+            col, row = int(cxs // size), int(cys // size)
+            x0, y0 = to_image(col * size, row * size)
+            x1, y1 = to_image((col + 1) * size, (row + 1) * size)
+            xa, xb = max(0, int(np.floor(x0))), min(w, int(np.ceil(x1)))
+            ya, yb = max(0, int(np.floor(y0))), min(h, int(np.ceil(y1)))
+            overlap = int(np.count_nonzero(region[ya:yb, xa:xb])) if xb > xa and yb > ya else 0
+            u, v = to_image(cxs, cys)
+            dist = float(np.hypot(u - rcx, v - rcy))
+            scored.append((-overlap, dist, n))
+        scored.sort()
+        best = scored[0]
+        why = (f"grid label {best[2]} covers the {inputs.get('region') or inputs.get('part')} "
+               f"({-best[0]} px of the region)" if best[0] < 0 else
+               f"no grid label covers the region; {best[2]} is the nearest")
+        return {"label": [best[2]], "explanation": why}

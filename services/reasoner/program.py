@@ -1,0 +1,405 @@
+"""The task program: plan, ground, then run the subtasks with backtracking.
+
+Loop (resem3d.md "Task program", reference-facts 1.e):
+
+    i = 0
+    while i < n:
+        if execute(subtask_i): i += 1
+        else on a failed precondition: i = max(0, i - 1)
+
+with what the reference lacks:
+
+* a retry budget: at most `max_attempts_per_subtask` tries of one subtask and
+  `max_total_attempts` (default 4 n) in all; exhaustion fails the task with
+  cause RETRY_BUDGET and names the last failure's cause;
+* self-correction: when a postcondition fails (a gripper command did not
+  grasp), a subtask times out, errs, or the tracker reports one of its
+  constraints LOST, the constraints the subtask depends on are grounded again
+  on a new frame (at most `max_regrounds` times per task); a motion subtask is
+  then retried, a gripper subtask goes back one step (after a failed close the
+  gripper is opened first).
+
+A subtask of action ``move`` runs the closed loop of `MotionRunner`: every
+`control_period_s` of simulated time, precondition (false: hold, open the
+gripper as the reference does, FAIL), lost constraints (TRACKING), postcondition
+(true: hold, success), cost program -> `CostSpec` -> controller, timeout
+(CONTROLLER). Gripper subtasks: precondition, command, then the postcondition
+polled until the gripper timeout.
+
+Progress goes to `on_event(Event)`; `status` is a snapshot in the shape of
+`TaskStatus` (proto/tasks.proto), with the enum names as strings.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+from resem3d.reasoner import sandbox
+from resem3d.reasoner.costs import CostSpec
+from resem3d.reasoner.grounding import Grounder, GroundingError
+from resem3d.reasoner.interfaces import ControllerClient, GroundedConstraint, PerceptionClient, WorldView
+from resem3d.reasoner.mllm.base import MLLM
+from resem3d.reasoner.modules import ModuleError, SubtaskPlan, TaskModules, TaskPlan
+from resem3d.reasoner.primitives import ConstraintStore, Primitives
+
+log = logging.getLogger("resem3d.reasoner.program")
+
+CAUSE_OF_OUTCOME = {"precondition": "PRECONDITION", "timeout": "CONTROLLER", "lost": "TRACKING",
+                    "error": "OTHER", "postcondition": "OTHER", "cancelled": "OTHER"}
+
+
+@dataclass(kw_only=True)
+class ProgramConfig:
+    max_attempts_per_subtask: int = 4
+    max_total_attempts: int = 0          # 0: 4 x number of subtasks
+    max_regrounds: int = 3
+    grounding_attempts: int = 2
+    control_period_s: float = 0.1
+    wall_timeout_factor: float = 5.0     # a subtask also stops after factor x its timeout of wall time
+    open_on_precondition_failure: bool = True
+    gripper_timeout_s: float = 3.0
+    condition_max_steps: int = 200_000
+    condition_timeout_s: float = 0.5
+
+    def __post_init__(self) -> None:
+        from resem3d.config import check
+
+        check(self.max_attempts_per_subtask >= 1, "reasoner", "max_attempts_per_subtask",
+              self.max_attempts_per_subtask, "an integer >= 1")
+        check(self.max_total_attempts >= 0, "reasoner", "max_total_attempts", self.max_total_attempts,
+              "an integer >= 0 (0: 4 per subtask)")
+        check(self.max_regrounds >= 0, "reasoner", "max_regrounds", self.max_regrounds, "an integer >= 0")
+        check(self.grounding_attempts >= 1, "reasoner", "grounding_attempts", self.grounding_attempts,
+              "an integer >= 1")
+        check(self.control_period_s > 0, "reasoner", "control_period_s", self.control_period_s, "seconds > 0")
+
+
+@dataclass
+class Event:
+    kind: str                     # task, stage, subtask, constraints, failure
+    state: str = ""               # PENDING, RUNNING, SUCCEEDED, FAILED, CANCELLED
+    stage: str = ""
+    index: int = -1
+    description: str = ""
+    attempts: int = 0
+    cause: str = ""               # a FailureCause name
+    message: str = ""
+    constraints: list[GroundedConstraint] = field(default_factory=list)
+
+
+@dataclass
+class SubtaskState:
+    index: int
+    description: str
+    state: str = "PENDING"
+    stage: str = ""
+    attempts: int = 0
+    failure: str = ""
+    message: str = ""
+    started_sim_time: float = 0.0
+    ended_sim_time: float = 0.0
+
+
+@dataclass
+class Status:
+    task_id: str
+    instruction: str
+    state: str = "PENDING"
+    stage: str = ""
+    subtasks: list[SubtaskState] = field(default_factory=list)
+    failure: str = ""
+    message: str = ""
+
+
+@dataclass
+class Outcome:
+    ok: bool
+    kind: str = "success"         # success, precondition, postcondition, timeout, lost, error, cancelled
+    message: str = ""
+    lost: list[str] = field(default_factory=list)
+
+
+def _truthy(value: Any) -> bool:
+    try:
+        return bool(value)
+    except ValueError:   # an array
+        raise sandbox.SandboxRuntimeError(f"condition must be a truth value, got {type(value).__name__}",
+                                          construct="ret_val")
+
+
+class TaskProgram:
+    def __init__(self, modules: TaskModules, perception: PerceptionClient, controller: ControllerClient,
+                 world: WorldView, *, vision: MLLM | None = None, config: ProgramConfig | None = None,
+                 on_event: Callable[[Event], None] | None = None, task_id: str = "task") -> None:
+        self.modules = modules
+        self.perception = perception
+        self.controller = controller
+        self.world = world
+        self.config = config or ProgramConfig()
+        self.grounder = Grounder(perception, vision or modules.backend)
+        self.store = ConstraintStore()
+        self.prims = Primitives(world, self.store)
+        self.on_event = on_event or (lambda e: None)
+        self.task_id = task_id
+        self.plan: TaskPlan | None = None
+        self.status = Status(task_id, "")
+        self._cancel = threading.Event()
+        self.regrounds = 0
+        self._programs: list[dict[str, sandbox.Program]] = []
+
+    # -- events ---------------------------------------------------------------
+    def _emit(self, event: Event) -> None:
+        try:
+            self.on_event(event)
+        except Exception:  # a broken listener must not stop the robot program
+            log.exception("status callback failed")
+
+    def _stage(self, stage: str) -> None:
+        self.status.stage = stage
+        self._emit(Event("stage", state=self.status.state, stage=stage))
+
+    def _finish(self, state: str, cause: str = "", message: str = "") -> Status:
+        self.status.state, self.status.failure, self.status.message = state, cause, message
+        self._emit(Event("task", state=state, stage=self.status.stage, cause=cause, message=message))
+        if cause:
+            self._emit(Event("failure", state=state, stage=self.status.stage, cause=cause, message=message))
+        return self.status
+
+    def cancel(self) -> None:
+        self._cancel.set()
+
+    # -- the program ------------------------------------------------------------
+    def run(self, instruction: str) -> Status:
+        self.status = Status(self.task_id, instruction, state="RUNNING")
+        self._emit(Event("task", state="RUNNING", message=instruction))
+        self._stage("planning")
+        try:
+            plan = self.modules.plan(instruction)
+            self._compile(plan)
+        except (ModuleError, sandbox.SandboxError) as exc:
+            return self._finish("FAILED", "OTHER", f"planning failed: {exc}")
+        self.plan = plan
+        self.status.subtasks = [SubtaskState(s.index, s.description) for s in plan.subtasks]
+        self._stage("grounding")
+        error = self._ground([c.id for c in plan.constraints], self.config.grounding_attempts)
+        if error is not None:
+            return self._finish("FAILED", error.cause, f"grounding failed: {error}")
+        self._stage("execution")
+        return self._loop(plan)
+
+    def _compile(self, plan: TaskPlan) -> None:
+        cfg = self.config
+        limits = dict(max_steps=cfg.condition_max_steps, timeout_s=cfg.condition_timeout_s)
+        cond, cost, action = (self.prims.api("condition"), self.prims.api("cost"), self.prims.api("action"))
+        self._programs = []
+        for s in plan.subtasks:
+            progs = {"pre": sandbox.Program(s.precondition, cond, **limits),
+                     "post": sandbox.Program(s.postcondition, cond, **limits),
+                     # actions block in trusted code: a small step budget, a wall limit of an hour
+                     "exec": sandbox.Program(s.execution, action, max_steps=10_000, timeout_s=3600.0)}
+            if s.action == "move":
+                progs["cost"] = sandbox.Program(s.cost, cost, **limits)
+            self._programs.append(progs)
+
+    def _ground(self, ids: list[str], attempts: int) -> GroundingError | None:
+        assert self.plan is not None
+        queries = [c for c in self.plan.constraints if c.id in ids]
+        error: GroundingError | None = None
+        for _ in range(attempts):
+            try:
+                grounded = self.grounder.ground(self.status.instruction, queries)
+            except GroundingError as exc:
+                error = exc
+                self._emit(Event("failure", state="RUNNING", stage="grounding", cause=exc.cause, message=str(exc)))
+                continue
+            for g in grounded:
+                self.store.put(g)
+            self.perception.track(self.store.all())
+            self._emit(Event("constraints", state="RUNNING", stage=self.status.stage, constraints=grounded,
+                             message=f"grounded {', '.join(g.id for g in grounded)}"))
+            return None
+        return error
+
+    def _loop(self, plan: TaskPlan) -> Status:
+        cfg = self.config
+        n = len(plan.subtasks)
+        budget_total = cfg.max_total_attempts or 4 * n
+        total = 0
+        i = 0
+        last: tuple[int, Outcome] | None = None
+        while i < n:
+            if self._cancel.is_set():
+                self.controller.hold()
+                return self._finish("CANCELLED", "", "cancelled")
+            sub = self.status.subtasks[i]
+            if sub.attempts >= cfg.max_attempts_per_subtask or total >= budget_total:
+                which = (f"subtask {i} ({sub.description!r}) was tried {sub.attempts} times"
+                         if sub.attempts >= cfg.max_attempts_per_subtask else f"{total} subtask attempts in all")
+                lc = f"; last failure: subtask {last[0]}: {CAUSE_OF_OUTCOME[last[1].kind]}: {last[1].message}" if last else ""
+                self.controller.hold()
+                return self._finish("FAILED", "RETRY_BUDGET", f"retry budget exhausted: {which}{lc}")
+            sub.attempts += 1
+            total += 1
+            sub.state, sub.stage, sub.failure, sub.message = "RUNNING", "execution", "", ""
+            sub.started_sim_time = self.world.time()
+            self._emit(Event("subtask", state="RUNNING", stage="execution", index=i, description=sub.description,
+                             attempts=sub.attempts))
+            outcome = self._execute(plan.subtasks[i])
+            sub.ended_sim_time = self.world.time()
+            if outcome.ok:
+                sub.state, sub.message = "SUCCEEDED", outcome.message
+                self._emit(Event("subtask", state="SUCCEEDED", stage="execution", index=i,
+                                 description=sub.description, attempts=sub.attempts))
+                i += 1
+                continue
+            if outcome.kind == "cancelled":
+                continue
+            cause = CAUSE_OF_OUTCOME[outcome.kind]
+            sub.state, sub.failure, sub.message = "FAILED", cause, outcome.message
+            last = (i, outcome)
+            self._emit(Event("subtask", state="FAILED", stage="execution", index=i, description=sub.description,
+                             attempts=sub.attempts, cause=cause, message=outcome.message))
+            step = plan.subtasks[i]
+            if outcome.kind == "precondition":
+                i = max(0, i - 1)
+                continue
+            self._self_correct(step, outcome)
+            if step.action != "move":
+                if step.action == "close_gripper":
+                    self.controller.gripper("open", cfg.gripper_timeout_s)
+                i = max(0, i - 1)
+        self.controller.hold()
+        return self._finish("SUCCEEDED")
+
+    def _self_correct(self, step: SubtaskPlan, outcome: Outcome) -> None:
+        ids = outcome.lost or step.constraints
+        if not ids or self.regrounds >= self.config.max_regrounds:
+            return
+        self.regrounds += 1
+        sub = self.status.subtasks[step.index]
+        sub.stage = "regrounding"
+        self._stage("regrounding")
+        self.controller.hold()
+        error = self._ground(list(ids), 1)
+        if error is not None:
+            sub.message += f"; re-grounding failed: {error}"
+        self._stage("execution")
+
+    # -- one subtask ------------------------------------------------------------------
+    def _execute(self, step: SubtaskPlan) -> Outcome:
+        progs = self._programs[step.index]
+        self.prims.begin_subtask()
+        result: dict[str, Outcome] = {}
+        runner = _Runner(self, step, progs, result)
+        self.prims.actions = {"execute_motion": runner.motion, "open_gripper": lambda: runner.gripper("open"),
+                              "close_gripper": lambda: runner.gripper("close"), "go_home": runner.home}
+        try:
+            progs["exec"].run()
+        except sandbox.SandboxError as exc:
+            if "outcome" not in result:
+                return Outcome(False, "error", f"execution code: {exc}")
+        finally:
+            self.prims.actions = {}
+        return result.get("outcome") or Outcome(False, "error", "the execution code ran no action")
+
+
+class _Runner:
+    """The actions bound to one subtask's programs."""
+
+    def __init__(self, program: TaskProgram, step: SubtaskPlan, progs: dict[str, sandbox.Program],
+                 result: dict[str, Outcome]) -> None:
+        self.p = program
+        self.step = step
+        self.progs = progs
+        self.result = result
+
+    def _done(self, outcome: Outcome) -> bool:
+        self.result["outcome"] = outcome
+        return outcome.ok
+
+    def _cond(self, name: str) -> bool:
+        return _truthy(self.progs[name].run().value)
+
+    def _lost(self) -> bool:
+        """The tracker lost a constraint this subtask depends on (checked before the precondition,
+        which would otherwise fail on it and backtrack instead of re-grounding)."""
+        world = self.p.world
+        lost = [c for c in self.step.constraints if (o := world.constraint(c)) is not None and o.state == "lost"]
+        if not lost:
+            return False
+        self.p.controller.hold()
+        self._done(Outcome(False, "lost", f"tracker lost {', '.join(lost)}", lost=lost))
+        return True
+
+    def _precondition_failed(self) -> bool:
+        p = self.p
+        p.controller.hold()
+        if p.config.open_on_precondition_failure and p.world.gripper_closed():
+            p.controller.gripper("open", p.config.gripper_timeout_s)
+        return self._done(Outcome(False, "precondition", "precondition is false"))
+
+    def motion(self) -> bool:
+        p, cfg, step = self.p, self.p.config, self.step
+        if "outcome" in self.result:
+            raise RuntimeError("one action per subtask")
+        world = p.world
+        start, wall_start = world.time(), time.monotonic()
+        deps = step.constraints
+        try:
+            while True:
+                if p._cancel.is_set():
+                    p.controller.hold()
+                    return self._done(Outcome(False, "cancelled", "cancelled"))
+                p.prims.observe()
+                if self._lost():
+                    return False
+                if not self._cond("pre"):
+                    return self._precondition_failed()
+                if self._cond("post"):
+                    p.controller.hold()
+                    return self._done(Outcome(True, "success", f"done in {world.time() - start:.2f} s"))
+                spec = self.progs["cost"].run().value
+                if not isinstance(spec, CostSpec) or not spec.terms:
+                    return self._done(Outcome(False, "error", f"cost program returned {type(spec).__name__}, "
+                                                              "not a cost (reach_cost, ...)"))
+                p.controller.track(spec)
+                if (world.time() - start > step.timeout_s
+                        or time.monotonic() - wall_start > cfg.wall_timeout_factor * step.timeout_s):
+                    p.controller.hold()
+                    return self._done(Outcome(False, "timeout", f"postcondition not reached in {step.timeout_s:g} s"))
+                world.wait(cfg.control_period_s)
+        except sandbox.SandboxError as exc:
+            p.controller.hold()
+            return self._done(Outcome(False, "error", str(exc)))
+
+    def gripper(self, action: str) -> bool:
+        p, cfg, step = self.p, self.p.config, self.step
+        if "outcome" in self.result:
+            raise RuntimeError("one action per subtask")
+        try:
+            if self._lost():
+                return False
+            if not self._cond("pre"):
+                return self._precondition_failed()
+            ok = p.controller.gripper(action, cfg.gripper_timeout_s)  # type: ignore[arg-type]
+            if action == "close":
+                p.prims.note_gripper_closed()
+            deadline = p.world.time() + min(step.timeout_s, cfg.gripper_timeout_s)
+            while True:
+                if self._cond("post"):
+                    return self._done(Outcome(True, "success", f"gripper {action}"))
+                if p.world.time() >= deadline:
+                    why = "" if ok else " (the gripper did not finish)"
+                    return self._done(Outcome(False, "postcondition", f"after {action} the postcondition is false{why}"))
+                p.world.wait(cfg.control_period_s)
+        except sandbox.SandboxError as exc:
+            return self._done(Outcome(False, "error", str(exc)))
+
+    def home(self) -> bool:
+        p = self.p
+        ok = p.controller.home(self.step.timeout_s)
+        return self._done(Outcome(ok, "success" if ok else "timeout", "home" if ok else "home not reached"))

@@ -1,0 +1,184 @@
+"""The task program on kinematic fakes: the ten benchmark tasks, backtracking,
+self-correction, budgets and failure causes."""
+
+import math
+
+import numpy as np
+import pytest
+
+from resem3d.reasoner.modules import TaskModules
+from resem3d.reasoner.planner import TemplateBackend, TemplateParams
+from resem3d.reasoner.program import ProgramConfig, TaskProgram
+
+
+def run(env, config=None, params=None, instruction=None):
+    events = []
+    planner = TemplateBackend(params) if params else env.vision.planner
+    env.vision.planner = planner
+    prog = TaskProgram(TaskModules(env.vision), env.perception, env.controller, env.scene, vision=env.vision,
+                       config=config, on_event=events.append, task_id="t1")
+    status = prog.run(instruction or env.instruction)
+    return prog, status, events
+
+
+def horiz(a, b):
+    return float(np.hypot(a[0] - b[0], a[1] - b[1]))
+
+
+def sweep(trace, point, center, below_z):
+    total, last = 0.0, None
+    for _, _, pts in trace:
+        p, c = pts[point], pts[center]
+        if p[2] >= below_z:
+            last = None
+            continue
+        a = math.atan2(p[1] - c[1], p[0] - c[0])
+        if last is not None:
+            total += (a - last + math.pi) % (2 * math.pi) - math.pi
+        last = a
+    return abs(math.degrees(total))
+
+
+@pytest.mark.parametrize("task", ["mug_to_plate", "open_drawer", "pen_into_holder", "press_toaster_lever",
+                                  "pour_beaker_into_flask", "tube_into_rack", "stir_beaker", "grind_in_mortar",
+                                  "flask_onto_stirrer", "dropper_over_tube"])
+def test_benchmark_tasks_succeed_on_the_fake(fakes, task):
+    env = fakes.make(task)
+    start = {k: v.copy() for k, v in env.scene.points.items()}
+    prog, status, events = run(env)
+    assert status.state == "SUCCEEDED", (status.failure, status.message,
+                                         [(s.description, s.state, s.message) for s in status.subtasks])
+    assert all(s.state == "SUCCEEDED" for s in status.subtasks)
+    pts, trace = env.scene.points, env.scene.trace
+    if task == "mug_to_plate":
+        assert horiz(pts["mug/body"], pts["plate/body"]) < 0.015 and not env.scene.closed
+        assert pts["mug/body"][2] - pts["plate/body"][2] < start["mug/body"][2] + 0.02
+    elif task == "open_drawer":
+        assert start["drawer/handle"][0] - pts["drawer/handle"][0] > 0.17
+    elif task == "pen_into_holder":
+        assert horiz(pts["pen/end"], pts["pen_holder/opening"]) < 0.012
+        assert pts["pen/end"][2] < pts["pen_holder/opening"][2] - 0.015
+    elif task == "press_toaster_lever":
+        assert min(ee[2] for _, ee, _ in trace) < start["toaster/lever_top"][2] - 0.045
+    elif task == "pour_beaker_into_flask":
+        tilts = [math.degrees(math.acos(np.clip((p["beaker/opening"] - p["beaker/body"])[2]
+                                                / np.linalg.norm(p["beaker/opening"] - p["beaker/body"]), -1, 1)))
+                 for _, _, p in trace if horiz(p["beaker/opening"], p["flask/opening"]) < 0.08]
+        assert max(tilts) > 100
+    elif task == "tube_into_rack":
+        assert horiz(pts["test_tube/body"], pts["rack/hole"]) < 0.012
+        assert pts["test_tube/body"][2] < pts["rack/hole"][2]
+    elif task == "stir_beaker":
+        assert sweep(trace, "glass_rod/end", "beaker/opening", start["beaker/opening"][2]) >= 720
+    elif task == "grind_in_mortar":
+        assert sweep(trace, "pestle/head", "mortar/bowl", start["mortar/bowl"][2]) >= 1080
+    elif task == "flask_onto_stirrer":
+        assert horiz(pts["erlenmeyer_flask/body"], pts["magnetic_stirrer/top_plate"]) < 0.015
+        assert not env.scene.closed
+    elif task == "dropper_over_tube":
+        ok = [t for t, _, p in trace if horiz(p["dropper/tip"], p["test_tube/opening"]) < 0.015
+              and 0.01 < p["dropper/tip"][2] - p["test_tube/opening"][2] < 0.05]
+        assert ok and ok[-1] - ok[0] >= 1.0
+    kinds = {e.kind for e in events}
+    assert {"task", "stage", "subtask", "constraints"} <= kinds
+    assert events[-1].kind == "task" and events[-1].state == "SUCCEEDED"
+
+
+def test_refined_points_are_used_and_handed_to_the_tracker(fakes):
+    env = fakes.make("mug_to_plate")
+    prog, status, events = run(env)
+    handle = prog.store.get("mug/handle")
+    body = prog.store.get("mug/body")
+    assert handle.kind == "region" and handle.grid_labels == (1,)
+    assert np.allclose(handle.position, fakes.SCENES["mug_to_plate"][1]["mug/handle"])      # refined
+    assert np.allclose(body.position - fakes.SCENES["mug_to_plate"][1]["mug/body"], fakes.PART_OFFSET)  # part level
+    assert sorted(env.perception.track_calls[0]) == ["mug/body", "mug/handle", "plate/body"]
+    kinds = [r.kind for r in env.vision.requests]
+    assert kinds.count("extract") == 1 and kinds.count("refine") == 1
+    for m in ("task_planner", "constraint_extraction", "constraint_refinement", "preconditions_building",
+              "cost_function_building", "subtask_execution", "postconditions_building"):
+        assert m in kinds
+
+
+def test_backtracks_when_the_object_slips(fakes):
+    env = fakes.make("mug_to_plate")
+    env.scene.slip_at = 1.6          # while carrying the mug
+    prog, status, events = run(env)
+    assert status.state == "SUCCEEDED"
+    pre = [e for e in events if e.kind == "subtask" and e.state == "FAILED" and e.cause == "PRECONDITION"]
+    assert pre, "a precondition failure was expected"
+    assert "open" in env.controller.gripper_calls[env.controller.gripper_calls.index("close") + 1:]
+    assert max(s.attempts for s in status.subtasks) >= 2
+    assert horiz(env.scene.points["mug/body"], env.scene.points["plate/body"]) < 0.015
+
+
+def test_a_failed_grasp_re_grounds_and_goes_back(fakes):
+    env = fakes.make("pen_into_holder")
+    env.scene.fail_grasps = 1
+    prog, status, events = run(env)
+    assert status.state == "SUCCEEDED"
+    assert env.perception.extractions == 2
+    failed = [e for e in events if e.kind == "subtask" and e.state == "FAILED"]
+    assert failed[0].description.startswith("close the gripper") and failed[0].cause == "OTHER"
+    assert any(e.kind == "stage" and e.stage == "regrounding" for e in events)
+
+
+def test_a_lost_constraint_is_re_grounded(fakes):
+    env = fakes.make("mug_to_plate")
+    env.scene.lose_at = (0.3, "mug/handle")
+    prog, status, events = run(env)
+    assert status.state == "SUCCEEDED"
+    assert env.perception.extractions == 2
+    lost = [e for e in events if e.kind == "subtask" and e.cause == "TRACKING"]
+    assert lost and "mug/handle" in lost[0].message
+
+
+def test_retry_budget_exhaustion_names_the_cause(fakes):
+    env = fakes.make("press_toaster_lever")
+    env.scene.moving = False
+    cfg = ProgramConfig(max_attempts_per_subtask=2, max_regrounds=1)
+    prog, status, events = run(env, config=cfg, params=TemplateParams(move_timeout_s=1.0))
+    assert status.state == "FAILED" and status.failure == "RETRY_BUDGET"
+    assert "CONTROLLER" in status.message and "tried 2 times" in status.message
+    assert events[-1].kind == "failure" and events[-1].cause == "RETRY_BUDGET"
+
+
+def test_total_budget_bounds_endless_backtracking(fakes):
+    env = fakes.make("mug_to_plate")
+    env.scene.fail_grasps = 10 ** 6       # never holds anything
+    cfg = ProgramConfig(max_attempts_per_subtask=100, max_total_attempts=25)
+    prog, status, events = run(env, config=cfg)
+    assert status.state == "FAILED" and status.failure == "RETRY_BUDGET"
+    assert "25 subtask attempts" in status.message
+    assert sum(s.attempts for s in status.subtasks) == 25
+
+
+def test_segmentation_failure_is_reported(fakes):
+    env = fakes.make("mug_to_plate")
+    env.vision.missing = {"mug/handle"}
+    prog, status, events = run(env)
+    assert status.state == "FAILED" and status.failure == "SEGMENTATION"
+    assert "mug/handle" in status.message
+    assert env.perception.extractions == 2        # grounding_attempts
+
+
+def test_unknown_instruction_fails_in_planning(fakes):
+    env = fakes.make("mug_to_plate")
+    prog, status, events = run(env, instruction="Sing a song about robots.")
+    assert status.state == "FAILED" and status.failure == "OTHER"
+    assert "planning failed" in status.message and "cannot understand" in status.message
+
+
+def test_cancel_stops_the_program(fakes):
+    env = fakes.make("stir_beaker")
+    holder = {}
+
+    def on_event(e):
+        if e.kind == "subtask" and e.index == 3 and e.state == "RUNNING":
+            holder["prog"].cancel()
+
+    prog = TaskProgram(TaskModules(env.vision.planner), env.perception, env.controller, env.scene,
+                       vision=env.vision, on_event=on_event)
+    holder["prog"] = prog
+    status = prog.run(env.instruction)
+    assert status.state == "CANCELLED"
