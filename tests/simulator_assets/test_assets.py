@@ -349,6 +349,13 @@ def test_region_geometry():
     moved = bx.transformed(T)
     assert moved.contains([1 - 1.9, 0.9, 0]) and not moved.contains([1 + 2.5, 0, 0])
     assert moved.contains([1 + 1.5, 0, 0]) and not moved.contains([1, 1.5, 0])
+    np.testing.assert_allclose(dc.half_extents, [0.5, 0.5, 0])
+    np.testing.assert_allclose(pt.half_extents, 0)
+    from scipy.spatial.transform import Rotation
+
+    for R in (T[:3, :3], np.diag([1.0, -1.0, -1.0]), Rotation.from_euler("xyz", [0.3, -1.2, 2.5]).as_matrix()):
+        w, x, y, z = Region("r", "point", (0, 0, 0), axes=R).quat_wxyz
+        np.testing.assert_allclose(Rotation.from_quat([x, y, z, w]).as_matrix(), R, atol=1e-12)
     with pytest.raises(ValueError):
         Region("x", "sphere", (0, 0, 0))
     with pytest.raises(ValueError):

@@ -14,21 +14,44 @@ from .common import lying_pose, make_part
 from .model import Asset, Cavity, Region
 
 
+SPOUT_DEPTH = 0.004  # how far the rim dips at the spout (m)
+SPOUT_HALF_ANGLE_DEG = 15.0
+
+
 def beaker() -> Asset:
     """250 ml Griffin low-form beaker: 70 mm outer diameter, 95 mm tall,
-    2 mm glass wall, 2.5 mm bottom (spout not modelled)."""
+    2 mm glass wall, 2.5 mm bottom, a pouring spout on +x (the rim dips
+    4 mm over +-15 deg and a gutter leads 7 mm out; region ``beaker_spout``)."""
     R, h, t, tb = 0.035, 0.095, 0.002, 0.0025
+    segs, half_ang, d, reach = 24, np.deg2rad(SPOUT_HALF_ANGLE_DEG), SPOUT_DEPTH, 0.007
     inner = [(0, tb), (R - t, tb), (R - t, h)]
-    vis = g.revolved_shell([(0, 0), (R - 0.002, 0), (R, 0.002), (R, h)], inner, 72)
-    col = g.revolved_pieces([(0, 0), (R, 0), (R, h)], inner, 24)
+    shell = g.revolved_shell([(0, 0), (R - 0.002, 0), (R, 0.002), (R, h)], inner, 72)
+    col = g.revolved_pieces([(0, 0), (R, 0), (R, h)], inner, segs)
+    # the two wall sectors either side of +x end 4 mm lower (the notch)
+    for k in (1, segs):  # pieces: [bottom, sector 0 (0..15 deg), ..., sector 23 (345..360 deg)]
+        v = col[k].vertices.copy()
+        v[:, 2] = np.minimum(v[:, 2], h - d)
+        col[k] = g.hull(v)
+    yw = R * np.sin(half_ang)  # notch half width at the wall
+    x0, x1, y1 = R - t, R + reach, 0.004
+    floor = g.prism([(x0, -yw), (x1, -y1), (x1, y1), (x0, yw)], h - d - t, h - d)
+    sides = []
+    for sgn in (-1, 1):
+        sides.append(g.prism([(x0, sgn * yw), (x1, sgn * y1), (x1, sgn * (y1 - t)), (x0, sgn * (yw - t))],
+                             h - d - t, h - 0.001))
+    notch = g.box_between([(R - t) * np.cos(half_ang) - 0.0005, -yw, h - d], [R + 0.001, yw, h + 0.001])
+    vis = g.union([g.difference(shell, [notch]), floor.copy(), *[p.copy() for p in sides]])
+    col += [floor, *sides]
     parts = [make_part("beaker", vis, col, "glass")]
     regions = [
         Region("beaker_opening", "disc", (0, 0, h), radius=R - t, part="beaker"),
         Region("beaker_body", "box", (0, 0, h / 2), extents=(R, R, h / 2), part="beaker"),
         Region("beaker_rim", "box", (0, 0, h - 0.005), extents=(R, R, 0.005), part="beaker"),
+        Region("beaker_spout", "box", ((x0 + x1) / 2, 0, h - d), extents=((x1 - x0) / 2, 0.004, 0.002),
+               part="beaker"),
     ]
     return Asset("beaker", parts, regions=regions, cavities=[Cavity("beaker", inner)],
-                 category="lab", description="250 ml glass beaker, 70 x 95 mm")
+                 category="lab", description="250 ml glass beaker, 70 x 95 mm, spout on +x")
 
 
 def erlenmeyer_flask() -> Asset:

@@ -166,6 +166,21 @@ class Region:
     def normal(self) -> np.ndarray:
         return self.axes[:, 2].copy()
 
+    @property
+    def half_extents(self) -> np.ndarray:
+        """The region as an oriented box (along ``axes``): a box's extents, a
+        disc's (radius, radius, 0), a point's zeros."""
+        if self.kind == "box":
+            return self.extents.copy()
+        if self.kind == "disc":
+            return np.array([self.radius, self.radius, 0.0])
+        return np.zeros(3)
+
+    @property
+    def quat_wxyz(self) -> np.ndarray:
+        """Orientation of ``axes`` as a quaternion (w, x, y, z)."""
+        return _quat_from_matrix(self.axes)
+
     def distance(self, points) -> np.ndarray | float:
         """Euclidean distance from point(s) (..., 3) to the region (0 inside)."""
         p = np.asarray(points, float)
@@ -207,6 +222,11 @@ class Cavity:
 
     ``contains(points)`` answers "is this point inside the liquid volume"
     (e.g. for the pouring success check), ``volume`` is in m^3.
+
+    The profile is the inner surface of the *collision* pieces (what the
+    physics engine sees; polygon faces touch it, see
+    ``geometry.revolved_pieces``), so no collision piece enters the cavity;
+    the visual's inner surface lies within about a millimetre of it.
     """
 
     name: str
@@ -471,3 +491,24 @@ def _quat_x_to(axis: np.ndarray) -> np.ndarray:
     v = np.cross(x, a)
     q = np.array([1.0 + c, *v])
     return q / np.linalg.norm(q)
+
+
+def _quat_from_matrix(R: np.ndarray) -> np.ndarray:
+    """Quaternion (w, x, y, z) of a rotation matrix (Shepperd's method)."""
+    R = np.asarray(R, float)
+    tr = np.trace(R)
+    if tr > 0:
+        S = np.sqrt(tr + 1.0) * 2
+        q = [0.25 * S, (R[2, 1] - R[1, 2]) / S, (R[0, 2] - R[2, 0]) / S, (R[1, 0] - R[0, 1]) / S]
+    elif R[0, 0] > R[1, 1] and R[0, 0] > R[2, 2]:
+        S = np.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2]) * 2
+        q = [(R[2, 1] - R[1, 2]) / S, 0.25 * S, (R[0, 1] + R[1, 0]) / S, (R[0, 2] + R[2, 0]) / S]
+    elif R[1, 1] > R[2, 2]:
+        S = np.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2]) * 2
+        q = [(R[0, 2] - R[2, 0]) / S, (R[0, 1] + R[1, 0]) / S, 0.25 * S, (R[1, 2] + R[2, 1]) / S]
+    else:
+        S = np.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1]) * 2
+        q = [(R[1, 0] - R[0, 1]) / S, (R[0, 2] + R[2, 0]) / S, (R[1, 2] + R[2, 1]) / S, 0.25 * S]
+    q = np.array(q)
+    q = q / np.linalg.norm(q)
+    return q if q[0] >= 0 else -q
