@@ -280,13 +280,28 @@ class Bus:
         self._declared.append(token)
         return token
 
-    def alive(self, key_expr: str, timeout_s: float = 1.0) -> list[str]:
-        """Key expressions of the live tokens matching `key_expr`."""
-        found = []
-        for reply in self.session.liveliness().get(key_expr, timeout=timeout_s):
-            if reply.ok is not None:
-                found.append(str(reply.ok.key_expr))
-        return sorted(found)
+    def alive(self, key_expr: str, timeout_s: float = 0.3) -> list[str]:
+        """Key expressions of the live tokens matching `key_expr`.
+
+        A liveliness subscriber with history, listened to for `timeout_s`: in
+        this Zenoh version a liveliness get() now and then misses a reply from a
+        peer reached through gossip (about 1 in 40 here), the subscriber did not.
+        """
+        found: set[str] = set()
+        lock = threading.Lock()
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            with lock:
+                if sample.kind == zenoh.SampleKind.DELETE:
+                    found.discard(str(sample.key_expr))
+                else:
+                    found.add(str(sample.key_expr))
+
+        sub = self.session.liveliness().declare_subscriber(key_expr, on_sample, history=True)
+        time.sleep(timeout_s)
+        sub.undeclare()
+        with lock:
+            return sorted(found)
 
 
 def replace(config: BusConfig, **changes) -> BusConfig:

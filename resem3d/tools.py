@@ -14,7 +14,6 @@ from resem3d.proto import common_pb2, health_pb2, keys, sensors_pb2
 def status(timeout_s: float = 1.0) -> int:
     """Print the live services with their pid, uptime and counters; 1 if none."""
     with Bus(load_bus_config()) as bus:
-        time.sleep(0.3)  # let a fresh session learn its routes before asking
         tokens = bus.alive(keys.HEALTH_ALL, timeout_s=timeout_s)
         if not tokens:
             print("no live services (is `resem3d up` running?)")

@@ -41,11 +41,8 @@ def test_stack_starts_announces_and_stops_cleanly(test_env, endpoint):
     try:
         assert stack.wait_ready(timeout_s=30) == []
         with Bus(BusConfig(connect=[endpoint])) as bus:
-            expected = [keys.health("frame_source"), keys.health("router")]
-            deadline = time.monotonic() + 10
-            while bus.alive(keys.HEALTH_ALL) != expected and time.monotonic() < deadline:
-                time.sleep(0.1)
-            assert bus.alive(keys.HEALTH_ALL) == expected
+            for _ in range(5):
+                assert bus.alive(keys.HEALTH_ALL) == [keys.health("frame_source"), keys.health("router")]
             health = bus.request(keys.health("frame_source"), common_pb2.Header(), health_pb2.Health)
             assert health.state == "running" and health.service == "frame_source"
         pids = [c.process.pid for c in stack.children]
