@@ -189,7 +189,7 @@ class TaskModules:
             if error:
                 inputs["previous_error"] = error
                 prompt_fields["subtask"] = f"{subtasks[index]}\n(Your previous code was refused: {error}. Fix it.)"
-            answer = self._ask(module, schemas.CODE, prompt_fields, inputs)
+            answer = self._ask(module, schemas.CODE, prompt_fields, dict(inputs))
             code = answer["code"]
             try:
                 sandbox.check(code, api_names(kind))

@@ -9,7 +9,7 @@ not used):
    phrase first, plurals folded), then verbs (`vocabulary.VERBS`) and
    prepositions on the words that are not object names.
 2. Each object mention takes the role of the nearest preposition before it
-   (at most 3 words back): ``in``/``on``/``over`` (destination), ``with``
+   (at most 5 words back, none across another object mention or a verb): ``in``/``on``/``over`` (destination), ``with``
    (tool), ``from`` (source), ``by`` (a part: "by its handle").
 3. An intent is chosen by rules in this order: pour, stir, grind, open, press,
    hold over, insert (a destination with an opening, role ``in``), place
@@ -104,8 +104,11 @@ def parse(instruction: str) -> Intent:
     mentions = [Mention(v, s, e) for s, e, k, v in found if k == "object"]
     verbs = {v for s, e, k, v in found if k == "verb"}
     preps = [(s, e, v) for s, e, k, v in found if k == "prep"]
-    for m in mentions:
-        before = [p for p in preps if p[1] <= m.start and m.start - p[1] <= 3]
+    verb_at = [s for s, e, k, v in found if k == "verb"]
+    for k, m in enumerate(mentions):
+        prev_end = mentions[k - 1].end if k else 0
+        before = [p for p in preps if prev_end <= p[0] and p[1] <= m.start and m.start - p[1] <= 5
+                  and not any(p[1] <= v < m.start for v in verb_at)]
         if before:
             m.role = before[-1][2]
     objs = [m.obj for m in mentions]
@@ -129,7 +132,7 @@ def parse(instruction: str) -> Intent:
 
     intent: Intent | None = None
     if "pour" in verbs or ("liquid" in words and "transfer" in words):
-        dst = dest(("in", "over", "on"))
+        dst = dest(("in", "over", "on", "to"))
         src = first(lambda m: m.role == "from") or first(lambda m: m is not dst)
         src_name = src.obj if src else "beaker"
         if dst is None:
@@ -154,10 +157,10 @@ def parse(instruction: str) -> Intent:
         tool = first(lambda m: OBJECTS[m.obj].tool_end is not None and m.role != "over")
         intent = Intent("hold", obj=tool.obj, dst=dest(("over",)).obj)
     else:
-        m, d = mover(), dest(("in", "on", "over"))
+        m, d = mover(), dest(("in", "on", "over", "to"))
         if m is not None and d is not None and m.obj != d.obj:
             dinfo = OBJECTS[d.obj]
-            if d.role == "in" and dinfo.opening is not None:
+            if dinfo.opening is not None and (d.role == "in" or (d.role == "to" and dinfo.support is None)):
                 intent = Intent("insert", obj=m.obj, dst=d.obj)
             elif dinfo.support is not None or dinfo.opening is not None:
                 intent = Intent("place", obj=m.obj, dst=d.obj)

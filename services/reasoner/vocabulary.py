@@ -68,7 +68,7 @@ OBJECTS: dict[str, ObjectInfo] = {
                       grasp=PartRef(), tool_end=PartRef("", "end", "geometric"), upright=False,
                       parts={"end": PartRef("", "end", "geometric"), "tip": PartRef("", "end", "geometric")}),
     "pen_holder": ObjectInfo(("pen holder", "pencil holder", "pen cup", "pen pot", "pencil cup",
-                              "desk organizer"), "household",
+                              "desk organizer", "holder"), "household",
                              opening=PartRef("", "opening", "positional")),
     "toaster": ObjectInfo(("toaster",), "household",
                           parts={"lever": PartRef("lever", "top", "geometric"),
@@ -142,6 +142,7 @@ PREPOSITIONS: dict[str, str] = {
     "with": "with", "using": "with", "by means of": "with",
     "from": "from", "out of": "from",
     "by": "by", "at": "by", "by its": "by", "at its": "by",
+    "to": "to", "toward": "to", "towards": "to", "next to": "to",
 }
 
 _WORD = re.compile(r"[a-z0-9]+")
