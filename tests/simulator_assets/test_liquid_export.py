@@ -32,9 +32,10 @@ def test_fill_particles_limits():
     assert particle_mass(0.004) == pytest.approx(4 / 3 * np.pi * 0.004**3 * 1000)
 
 
+@pytest.mark.parametrize("scale", [1.0, 1.5])
 @pytest.mark.parametrize("name", list_assets())
-def test_link_specs_mass_and_inertia(name):
-    a = get_asset(name)
+def test_link_specs_mass_and_inertia(name, scale):
+    a = get_asset(name, scale)
     links = link_specs(a)
     assert [ls.name for ls in links] == a.links
     assert sum(ls.mass for ls in links) == pytest.approx(a.mass, rel=1e-9)
@@ -150,3 +151,18 @@ def test_in_sapien_physics(tmp_path):
     assert np.linalg.norm(mug.pose.p - [0.3, 0, 0]) < 1e-3 and mug.pose.q[0] > 0.999
     for art, spec in arts:
         assert art.qpos[0] >= spec.limits[0] + 0.8 * spec.travel
+
+
+def test_render_arrays_keep_the_shape():
+    for name in ("mug", "cabinet", "vase"):
+        for ls in link_specs(get_asset(name)):
+            for v in ls.visuals:
+                verts, tris, normals, uvs = v.render_arrays()
+                assert verts.dtype == np.float32 and tris.dtype == np.uint32 and uvs.shape == (len(verts), 2)
+                np.testing.assert_allclose(np.linalg.norm(normals, axis=1), 1, atol=1e-5)
+                np.testing.assert_allclose(verts.min(0), v.mesh.bounds[0], atol=1e-6)
+                assert len(tris) == len(v.mesh.faces)
+                # at a box edge the normals are the faces' (flat), not averaged
+                if name == "cabinet" and v.part == "body":
+                    corner = np.all(np.isclose(verts, v.mesh.bounds[1], atol=1e-6), axis=1)
+                    assert corner.sum() >= 3  # one copy of the corner per face direction

@@ -41,6 +41,9 @@ from .model import Asset, JointSpec
 RGBA = tuple[float, float, float, float]
 
 
+CREASE_ANGLE = 0.6  # rad: edges sharper than this are shaded flat (rims, box edges)
+
+
 @dataclass
 class VisualSpec:
     part: str
@@ -48,6 +51,20 @@ class VisualSpec:
     color: RGBA
     material: str
     file: str | None = None  # set by export_asset (absolute path)
+
+    def shaded(self, crease_angle: float = CREASE_ANGLE) -> trimesh.Trimesh:
+        """The mesh with vertices split along sharp edges, so that vertex
+        normals are smooth on curved surfaces and crisp at rims and edges."""
+        return trimesh.graph.smooth_shade(self.mesh, angle=crease_angle, facet_minarea=None)
+
+    def render_arrays(self, crease_angle: float = CREASE_ANGLE):
+        """(vertices float32 (n,3), triangles uint32 (m,3), normals float32
+        (n,3), uvs float32 (n,2) zeros) for
+        ``sapien.render.RenderShapeTriangleMesh``."""
+        m = self.shaded(crease_angle)
+        v = np.asarray(m.vertices, np.float32)
+        return (v, np.asarray(m.faces, np.uint32), np.asarray(m.vertex_normals, np.float32),
+                np.zeros((len(v), 2), np.float32))
 
 
 @dataclass
@@ -139,7 +156,7 @@ def link_specs(asset: Asset) -> list[LinkSpec]:
 
 def _digest(asset: Asset) -> str:
     h = hashlib.sha1()
-    h.update(f"{asset.name}|{asset.scale!r}|v2".encode())
+    h.update(f"{asset.name}|{asset.scale!r}|v3".encode())
     for p in asset.parts:
         h.update(f"{p.name}|{p.link}|{p.color}|{p.density}|{p.friction}".encode())
         for m in [p.visual, *p.collision]:
@@ -247,7 +264,7 @@ def export_asset(asset: Asset, cache_dir: str | os.PathLike | None = None) -> Ex
         tmp = Path(tempfile.mkdtemp(prefix=folder.name + ".", dir=root))
         for ls in links:
             for v in ls.visuals:
-                v.mesh.export(tmp / Path(v.file).name, file_type="obj")
+                v.shaded().export(tmp / Path(v.file).name, file_type="obj")
             for c in ls.collisions:
                 c.mesh.export(tmp / Path(c.file).name, file_type="obj", include_normals=False)
         (tmp / urdf.name).write_text(urdf_text(asset, links))
