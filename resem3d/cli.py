@@ -51,7 +51,14 @@ def main(argv: list[str] | None = None) -> int:
         except KeyError as exc:
             print(f"resem3d run: {exc.args[0]}", file=sys.stderr)
             return 2
-        return _delegate(spec.module + ".__main__" if spec.name != "router" else spec.module, argv[2:])
+        import runpy
+
+        sys.argv = [f"resem3d run {spec.name}", *argv[2:]]
+        try:
+            runpy.run_module(spec.module, run_name="__main__", alter_sys=True)
+        except SystemExit as exc:
+            return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+        return 0
     if argv and argv[0] == "bench":
         if len(argv) < 2 or argv[1] not in BENCHMARKS:
             print(f"usage: resem3d bench {{{','.join(BENCHMARKS)}}} [--quick] [--out PATH]", file=sys.stderr)

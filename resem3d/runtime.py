@@ -28,7 +28,7 @@ import time
 from typing import ClassVar
 
 from resem3d import config as cfg
-from resem3d import logs
+from resem3d import logs, viz
 from resem3d.bus import Bus, BusConfig
 from resem3d.proto import common_pb2, health_pb2, keys
 
@@ -94,9 +94,15 @@ def run(service_cls: type[Service], argv: list[str] | None = None) -> int:
     log = logging.getLogger(f"resem3d.{service_cls.name}")
     try:
         service_config, bus_config = load_configs(service_cls, args.config, args.set)
+        bus_config = service_cls.bus_config(service_config, bus_config)
     except cfg.ConfigError as exc:
         print(f"{service_cls.name}: bad configuration: {exc}", file=sys.stderr)
         return 2
+
+    try:
+        viz.init(service_cls.name)
+    except Exception as exc:  # rerun is an aid: never a reason not to run
+        log.warning("rerun logging is off: %s", exc)
 
     stop = threading.Event()
 
@@ -108,7 +114,7 @@ def run(service_cls: type[Service], argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGINT, on_signal)
 
     try:
-        bus = Bus(service_cls.bus_config(service_config, bus_config))
+        bus = Bus(bus_config)
     except Exception as exc:  # e.g. the port is taken
         print(f"{service_cls.name}: cannot open the Zenoh session: {exc}", file=sys.stderr)
         return 3

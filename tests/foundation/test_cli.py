@@ -32,3 +32,10 @@ def test_transport_benchmark_runs_and_writes_json(tmp_path):
     assert result["bench"] == "transport" and result["lost"] == 0 and result["raw_lost"] == 0
     for key in ("fps", "p50_ms", "p99_ms", "raw_p50_ms", "raw_p99_ms", "overhead_p50_ratio", "commit", "date"):
         assert key in result
+
+
+def test_run_starts_a_service_by_name(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "resem3d.cli", "run", "router", "--set", "listen=nonsense"],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2
+    assert "router: bad configuration: [bus] connect/listen = 'nonsense' is not valid" in proc.stderr
