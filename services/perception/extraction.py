@@ -30,6 +30,8 @@ from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
+from scipy import sparse
+from sklearn.cluster import DBSCAN   # imported here, not on the first request (about 1 s)
 
 from resem3d.perception.geometry import Intrinsics, lift
 
@@ -69,9 +71,12 @@ def area_filter(masks: np.ndarray, min_ratio: float = 1e-4, max_ratio: float = 0
 
 
 def overlap_counts(masks: np.ndarray) -> np.ndarray:
-    """N x N matrix of |m_i ∧ m_j| (exact: float32 sums of 0/1 are exact below 2^24)."""
-    flat = _flat(masks).astype(np.float32)
-    return np.rint(flat @ flat.T).astype(np.int64)
+    """N x N matrix of |m_i ∧ m_j| (exact integer counts, via a sparse product: the work
+    grows with the pixels that several masks share, not with N² full images)."""
+    flat = _flat(masks)
+    rows, cols = np.nonzero(flat)
+    m = sparse.csr_matrix((np.ones(len(rows), np.int32), (rows, cols)), shape=flat.shape)
+    return np.asarray((m @ m.T).toarray(), dtype=np.int64)
 
 
 def containment_counts(masks: np.ndarray, overlap_other: float = 0.9, overlap_self: float = 0.01) -> np.ndarray:
@@ -101,11 +106,18 @@ def containment_filter(masks: np.ndarray, overlap_other: float = 0.9, overlap_se
 
 def mask_centroids(masks: np.ndarray) -> np.ndarray:
     """(int(mean x), int(mean y)) of each mask's pixels, N x 2 int (−1 for an empty mask)."""
+    masks = np.asarray(masks, dtype=bool)
     out = np.full((len(masks), 2), -1, dtype=np.int64)
-    for k, m in enumerate(masks):
-        ys, xs = np.nonzero(m)
-        if xs.size:
-            out[k] = (int(xs.mean()), int(ys.mean()))
+    if len(masks) == 0:
+        return out
+    h, w = masks.shape[1:]
+    area = masks.sum(axis=(1, 2))
+    sx = masks.sum(axis=1) @ np.arange(w, dtype=np.float64)      # Σ x over each mask's pixels
+    sy = masks.sum(axis=2) @ np.arange(h, dtype=np.float64)
+    ok = area > 0
+    # exact integer sums, then the truncated mean (int() of the float mean as in the official code)
+    out[ok, 0] = [int(v) for v in sx[ok] / area[ok]]
+    out[ok, 1] = [int(v) for v in sy[ok] / area[ok]]
     return out
 
 
@@ -121,8 +133,6 @@ def cluster_masks(masks: np.ndarray, eps_px: float = 20.0, min_samples: int = 1,
     components of the graph "centroid distance ≤ eps" (scikit-learn's neighbourhood
     includes the boundary).
     """
-    from sklearn.cluster import DBSCAN
-
     masks = np.asarray(masks, dtype=bool)
     if len(masks) == 0:
         return masks.copy(), []

@@ -1,0 +1,360 @@
+"""`resem3d bench perception`: stage timings, tracking and visual grounding at 640x480.
+
+Figures (benchmarks.md, `perception`):
+- `stages_ms` (p50 per stage: segment, filter, cluster, prompt, lift, refine_geometric,
+  refine_positional) and `extraction_ms_p50` (segment → lifted labels) on simulator
+  frames (`services/simulator`, tasks mug_to_plate and flask_onto_stirrer, depth noise
+  on) when SAPIEN renders here, else on the synthetic ray-cast scenes
+  (`resem3d.perception.synthetic`); `frames_source` says which.
+- `tracker_hz` (5 constraints, one `update` per frame, p50) and `tracker_error_px_p50`
+  on a rendered sequence with known motion (a mug sliding and weaving on the table,
+  a static beaker and box; truth = the projections of known surface points);
+  `tracker_error_px_p50_textured` on a textured image under known sub-pixel shifts.
+- `grounding` (object → scale → success rate) and `grounding_success_rate`: the scale
+  study (vase neck: positional; toaster lever and pestle head: geometric) at scales
+  0.5, 1.0, 1.5 with the embedded segmenter and an oracle that answers only what an
+  MLLM would be asked (which numbered label: the one whose lifted point is nearest the
+  target region; which grid label: likewise); success = the refined 3-D point within
+  the target region + 1 cm. The simulator's task set has no vase, toaster or pestle
+  task yet, so the scale study runs on synthetic scenes (`grounding_source`); the
+  simulator's own tasks give `grounding_sim` (mug handle, mug opening, flask opening).
+  `grounding_part_level` is the same with no refinement (the part label's point).
+- `positional_bias_mm`: the positional refinement (faithful and circle) on open
+  cylinders seen from a camera 45° above the table, per mask (inside only, rim +
+  inside, whole object): mean error (x, y, z) and mean norm in mm.
+- `labels_outside_mask_rate`, `snap_px_mean`: how often a label's plain mean lies off
+  its mask, and how far snapping moves those.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+import cv2
+import numpy as np
+
+from resem3d.bench import common
+from resem3d.perception import synthetic as S
+from resem3d.perception.extraction import ExtractionParams, extract_parts
+from resem3d.perception.geometry import Intrinsics, project
+from resem3d.perception.refinement import refine_geometric, refine_positional
+from resem3d.perception.segmenters import make_segmenter
+from resem3d.perception.tracker import LKTracker, TrackState
+
+STAGES = ("segment", "filter", "cluster", "prompt", "lift", "refine_geometric", "refine_positional")
+
+
+def box_distance(p, centre, R, half) -> float:
+    """Distance from p to an oriented box (0 inside)."""
+    q = R.T @ (np.asarray(p, float) - centre)
+    d = np.maximum(np.abs(q) - half, 0.0)
+    return float(np.linalg.norm(d))
+
+
+# -- frames ---------------------------------------------------------------------------
+def sim_frames(seeds, quick):
+    """(name, rgb, depth, intr, T, regions {name: (centre, R, half)}, gt ids→part) from the simulator."""
+    from resem3d.simulator.engine import EngineConfig, SimEngine
+
+    eng = SimEngine(EngineConfig(robot_visuals="none", depth_noise=True))
+    out = []
+    targets = {"mug_to_plate": [("mug", "handle", "geometric"), ("mug", "opening", "positional")],
+               "flask_onto_stirrer": [("flask", "opening", "positional"), ("flask", "neck", "positional")]}
+    for task, tlist in targets.items():
+        for seed in seeds:
+            eng.reset(task, seed=seed)
+            f = eng.capture("front")
+            k = f.intrinsics
+            intr = Intrinsics(k["fx"], k["fy"], k["cx"], k["cy"], k["width"], k["height"])
+            T = np.eye(4)
+            T[:3, :3], T[:3, 3] = f.rotation, f.position
+            depth = np.where(f.depth > 0, f.depth, np.nan).astype(np.float32)
+            regions = {}
+            for obj, reg, mode in tlist:
+                if obj in eng.objects:
+                    try:
+                        regions[f"{obj}/{reg}"] = (*eng.region(obj, reg), mode)
+                    except KeyError:
+                        pass
+            out.append((f"{task}/{seed}", f.rgb, depth, intr, T, regions))
+    return out
+
+
+def synthetic_frames(seeds):
+    intr, T = S.workcell_camera()
+    out = []
+    for seed in seeds:
+        r = S.demo_scene(seed).render(intr, T, depth_noise=0.004, edge_holes=True, rng=np.random.default_rng(seed))
+        out.append((f"demo/{seed}", r.rgb, r.depth, intr, T, {}))
+    return out
+
+
+def scale_scene(kind: str, scale: float, seed: int):
+    """A target object at `scale` among distractors, and its target region (centre, R, half, mode)."""
+    rng = np.random.default_rng([seed, int(scale * 10)])
+    x, y = rng.uniform(-0.05, 0.05), rng.uniform(-0.03, 0.05)
+    I = np.eye(3)
+    if kind == "vase":
+        obj = S.vase("vase", x, y, scale)
+        top = 0.12 * scale - 0.005 + 0.07 * scale
+        region = (np.array([x, y, top - 0.01]), I, np.array([0.022 * scale, 0.022 * scale, 0.01]), "positional")
+    elif kind == "toaster":
+        obj = S.toaster("toaster", x, y, scale)
+        sx, sz = 0.24 * scale, 0.17 * scale
+        region = (np.array([x + sx / 2 + 0.0175 * scale, y, sz * 0.7]), I,
+                  np.array([0.0175, 0.015, 0.0075]) * scale, "geometric")
+    elif kind == "pestle":
+        obj = S.pestle("pestle", x, y, scale)
+        L, hr = 0.14 * scale, 0.024 * scale
+        region = (np.array([x + L / 2 + hr * 0.6, y, hr]), I, np.full(3, hr), "geometric")
+    else:
+        raise ValueError(kind)
+    distractors = [S.box("box", -0.22, -0.12, size=(0.07, 0.05, 0.06), yaw=0.4),
+                   S.beaker("beaker", 0.24, -0.1, radius=0.03, height=0.08)]
+    return S.Scene([obj, *distractors]), region
+
+
+# -- grounding ------------------------------------------------------------------------
+def ground(rgb, depth, intr, T, region, seg, params, stages=None):
+    """(refined ok, part-level ok, refined distance m) for one target region."""
+    centre, R, half, mode = region
+    t0 = time.perf_counter()
+    masks = seg.segment(rgb, depth, intr)
+    seg_ms = (time.perf_counter() - t0) * 1e3
+    ex = extract_parts(rgb, masks, params, depth=depth, intrinsics=intr, T_world_cam=T)
+    ex.stages_ms["segment"] = seg_ms
+    cands = [l for l in ex.labels if l.position is not None and np.isfinite(l.position).all()]
+    if not cands:
+        return False, False, float("inf"), ex
+    lab = min(cands, key=lambda l: box_distance(l.position, centre, R, half))      # the oracle's label
+    part_ok = box_distance(lab.position, centre, R, half) <= 0.01
+    t0 = time.perf_counter()
+    point = None
+    if mode == "positional":
+        res = refine_positional(lab.mask, depth, intr, T)
+        point = res.point
+        key = "refine_positional"
+    else:
+        g = refine_geometric(lab.mask, (lab.u, lab.v), depth=depth, intrinsics=intr, T_world_cam=T)
+        ok_cells = [c for c in g.cells if c.position is not None and np.isfinite(c.position).all()]
+        if ok_cells:
+            point = min(ok_cells, key=lambda c: box_distance(c.position, centre, R, half)).position
+        key = "refine_geometric"
+    if stages is not None:
+        stages.setdefault(key, []).append((time.perf_counter() - t0) * 1e3)
+    if point is None:
+        return False, part_ok, float("inf"), ex
+    d = box_distance(point, centre, R, half)
+    return d <= 0.01, part_ok, d, ex
+
+
+# -- tracking -------------------------------------------------------------------------
+def tracking_sequence(n: int):
+    intr, T = S.workcell_camera(640, 480)
+    yaw = np.pi * 0.8
+    out_dir = np.array([np.cos(yaw), np.sin(yaw), 0])
+
+    def scene(dx, dy):
+        return S.Scene([S.mug("mug", -0.05 + dx, dy, yaw=yaw), S.beaker("b", 0.1, 0.05, radius=0.035),
+                        S.box("box", 0.0, -0.12)])
+
+    def truth(dx, dy):
+        m = np.array([-0.05 + dx, dy, 0])
+        return np.array([m + [0, -0.04, 0.09], m + [0, -0.04, 0.05], m + out_dir * 0.068 + [0, 0, 0.045],
+                         [0.1, 0.05 - 0.035, 0.1], [0.0, -0.12, 0.05]])
+
+    traj = [(0.002 * k, 0.001 * k * np.sin(k / 5)) for k in range(n)]
+    renders = [scene(*d).render(intr, T, depth_noise=0.004, rng=np.random.default_rng(k)) for k, d in enumerate(traj)]
+    return intr, T, renders, [truth(*d) for d in traj]
+
+
+def bench_tracker(n: int) -> dict:
+    intr, T, renders, truths = tracking_sequence(n)
+    uv0, _ = project(truths[0], intr, T)
+    tr = LKTracker()
+    grays = [cv2.cvtColor(r.rgb, cv2.COLOR_RGB2GRAY) for r in renders]
+    tr.reset(grays[0], {str(k): uv for k, uv in enumerate(uv0)}, renders[0].depth, intr, T)
+    errs, errs3, times, tracked = [], [], [], 0
+    for k in range(1, n):
+        t0 = time.perf_counter()
+        out = tr.update(grays[k], renders[k].depth, intr, T)
+        times.append(time.perf_counter() - t0)
+        uvt, _ = project(truths[k], intr, T)
+        for tp, u, p in zip(out, uvt, truths[k]):
+            errs.append(float(np.linalg.norm(tp.uv - u)))
+            errs3.append(float(np.linalg.norm(tp.position - p)))
+            tracked += tp.state == TrackState.TRACKED
+    # textured: a random texture under known sub-pixel shifts
+    rng = np.random.default_rng(0)
+    tex = cv2.GaussianBlur(rng.integers(0, 255, (680, 840)).astype(np.uint8), (0, 0), 2.0)
+    shifts = np.cumsum(np.column_stack([np.full(n, 1.7), 0.8 * np.sin(np.arange(n) / 3)]), 0)
+    seq = [cv2.warpAffine(tex, np.float32([[1, 0, sx - 100], [0, 1, sy - 100]]), (640, 480), flags=cv2.INTER_CUBIC)
+           for sx, sy in shifts]
+    flat = np.ones((480, 640), np.float32)
+    pts = {f"p{k}": (100.0 + 100 * k, 150.0 + 40 * k) for k in range(5)}
+    tt = LKTracker()
+    tt.reset(seq[0], pts, flat, intr)
+    errs_t, times_t = [], []
+    for k in range(1, n):
+        t0 = time.perf_counter()
+        out = tt.update(seq[k], flat, intr)
+        times_t.append(time.perf_counter() - t0)
+        errs_t += [float(np.linalg.norm(tp.uv - (np.array(p) + shifts[k] - shifts[0]))) for tp, p in zip(out, pts.values())]
+    return {"tracker_hz": 1.0 / float(np.median(times)), "tracker_update_ms_p50": float(np.median(times)) * 1e3,
+            "tracker_update_ms_p99": common.percentile(np.array(times) * 1e3, 99),
+            "tracker_error_px_p50": common.percentile(errs, 50), "tracker_error_px_p90": common.percentile(errs, 90),
+            "tracker_error_3d_mm_p50": common.percentile(np.array(errs3) * 1e3, 50),
+            "tracker_tracked_fraction": tracked / max(1, len(errs)),
+            "tracker_error_px_p50_textured": common.percentile(errs_t, 50),
+            "tracker_hz_textured": 1.0 / float(np.median(times_t)),
+            "tracker_frames": n, "tracker_points": 5}
+
+
+# -- positional bias -------------------------------------------------------------------
+def positional_bias(cases) -> dict:
+    intr, T = S.workcell_camera(640, 480, eye=(0.0, -0.5, 0.5))
+    out: dict = {}
+    for x, y, r, h in cases:
+        rd = S.Scene([S.beaker("b", x, y, radius=r, height=h)]).render(intr, T, depth_noise=0.004,
+                                                                          rng=np.random.default_rng(1))
+        c = np.array([x, y, h])
+        for mname, mask in (("inside", rd.part_mask("b/inner")), ("rim_and_inside", rd.part_mask("b/rim", "b/inner")),
+                            ("whole_object", rd.object_mask("b"))):
+            for method in ("faithful", "circle"):
+                res = refine_positional(mask, rd.depth, intr, T, method=method)
+                if res.point is not None:
+                    out.setdefault(f"{method}/{mname}", []).append((res.point - c) * 1e3)
+    return {k: {"mean_xyz_mm": np.mean(v, 0).round(2).tolist(),
+                "mean_norm_mm": round(float(np.mean(np.linalg.norm(v, axis=1))), 2), "n": len(v)}
+            for k, v in out.items()}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="resem3d bench perception", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--quick", action="store_true", help="1 seed per case, 20 tracking frames")
+    parser.add_argument("--out", default=None, help="JSON path (default benchmarks/results/perception.json)")
+    parser.add_argument("--source", choices=["auto", "sim", "synthetic"], default="auto",
+                        help="frames for the stage timings: the simulator's, or synthetic")
+    parser.add_argument("--seeds", type=int, default=None, help="seeds per case (default 1 quick, 3 full)")
+    args = parser.parse_args(argv)
+    n_seeds = args.seeds or (1 if args.quick else 3)
+    seeds = list(range(n_seeds))
+    n_track = 20 if args.quick else 60
+    os.environ.setdefault("OMP_NUM_THREADS", "2")
+    seg = make_segmenter("embedded")
+    params = ExtractionParams()
+    t_start = time.perf_counter()
+
+    frames, source, sim_error = [], "synthetic", ""
+    if args.source in ("auto", "sim"):
+        try:
+            frames = sim_frames(seeds, args.quick)
+            source = "simulator"
+        except Exception as exc:  # no SAPIEN / no Vulkan here
+            sim_error = f"{type(exc).__name__}: {exc}"
+            if args.source == "sim":
+                raise
+    if not frames:
+        frames = synthetic_frames(seeds)
+
+    stages: dict[str, list[float]] = {}
+    extraction_ms, outside, snaps, n_labels = [], 0, [], 0
+    sim_ground: dict[str, list] = {}
+    sim_part: dict[str, list] = {}
+    for name, rgb, depth, intr, T, regions in frames:
+        if regions:
+            for key, region in regions.items():
+                ok, part_ok, _d, ex = ground(rgb, depth, intr, T, region, seg, params, stages)
+                sim_ground.setdefault(key, []).append(ok)
+                sim_part.setdefault(key, []).append(part_ok)
+        else:
+            t0 = time.perf_counter()
+            masks = seg.segment(rgb, depth, intr)
+            seg_ms = (time.perf_counter() - t0) * 1e3
+            ex = extract_parts(rgb, masks, params, depth=depth, intrinsics=intr, T_world_cam=T)
+            ex.stages_ms["segment"] = seg_ms
+            lab = max(ex.labels[1:] or ex.labels, key=lambda l: -abs(l.area_px - 3000))
+            t0 = time.perf_counter()
+            refine_geometric(lab.mask, (lab.u, lab.v), depth=depth, intrinsics=intr, T_world_cam=T)
+            stages.setdefault("refine_geometric", []).append((time.perf_counter() - t0) * 1e3)
+            t0 = time.perf_counter()
+            refine_positional(lab.mask, depth, intr, T)
+            stages.setdefault("refine_positional", []).append((time.perf_counter() - t0) * 1e3)
+        for k, v in ex.stages_ms.items():
+            stages.setdefault(k, []).append(v)
+        extraction_ms.append(sum(ex.stages_ms[k] for k in ("segment", "filter", "cluster", "prompt", "lift")))
+        n_labels += len(ex.labels)
+        outside += sum(not l.inside_mask for l in ex.labels)
+        snapped = extract_parts(rgb, ex.filtered_masks, ExtractionParams(snap_labels=True, min_ratio=0.0,
+                                                                         max_ratio=1.0, contained_num=10**6))
+        snaps += [l.snap_px for l in snapped.labels if l.snap_px > 0]
+
+    # scale study (synthetic)
+    grounding, grounding_part, dists = {}, {}, {}
+    scales = (0.5, 1.0, 1.5)
+    intr, T = S.workcell_camera()
+    for kind in ("vase", "toaster", "pestle"):
+        grounding[kind], grounding_part[kind] = {}, {}
+        for scale in scales:
+            oks, parts = [], []
+            for seed in seeds:
+                scene, region = scale_scene(kind, scale, seed)
+                r = scene.render(intr, T, depth_noise=0.004, edge_holes=True, rng=np.random.default_rng(seed))
+                ok, part_ok, d, _ = ground(r.rgb, r.depth, intr, T, region, seg, params, stages)
+                oks.append(ok)
+                parts.append(part_ok)
+                dists.setdefault(kind, []).append(d)
+            grounding[kind][str(scale)] = float(np.mean(oks))
+            grounding_part[kind][str(scale)] = float(np.mean(parts))
+    all_ok = [v for k in grounding.values() for v in k.values()]
+
+    track = bench_tracker(n_track)
+    bias = positional_bias([(0.0, 0.0, 0.04, 0.10), (0.10, 0.05, 0.03, 0.12), (-0.10, 0.08, 0.05, 0.08)])
+
+    figures = {
+        "frames_source": source,
+        "stages_ms": {k: common.percentile(stages.get(k, []), 50) for k in STAGES},
+        "extraction_ms_p50": common.percentile(extraction_ms, 50),
+        "extraction_frames": len(frames),
+        **track,
+        "grounding": grounding,
+        "grounding_success_rate": float(np.mean(all_ok)),
+        "grounding_part_level": grounding_part,
+        "grounding_source": "synthetic (no vase/toaster/pestle task in the simulator yet)",
+        "grounding_distance_mm_p50": {k: common.percentile(np.array(v) * 1e3, 50) for k, v in dists.items()},
+        "grounding_sim": {k: float(np.mean(v)) for k, v in sim_ground.items()},
+        "grounding_sim_part_level": {k: float(np.mean(v)) for k, v in sim_part.items()},
+        "positional_bias_mm": bias,
+        "labels_outside_mask_rate": outside / max(1, n_labels),
+        "snap_px_mean": float(np.mean(snaps)) if snaps else 0.0,
+        "wall_s": time.perf_counter() - t_start,
+    }
+    if sim_error:
+        figures["simulator_unavailable"] = sim_error
+    result = common.result("perception", {"quick": args.quick, "seeds": n_seeds, "width": 640, "height": 480,
+                                          "segmenter": "embedded", "tracker": "lk", "source": args.source,
+                                          "depth_noise": "sigma = 0.004 z^2 (+ edge holes)"}, figures)
+    path = common.write(result, args.out)
+    rows = [("frames", f"{source} ({len(frames)})")]
+    rows += [(f"stage {k} ms p50", v) for k, v in figures["stages_ms"].items() if v is not None]
+    rows += [("extraction ms p50", figures["extraction_ms_p50"]), ("tracker Hz (5 pts)", track["tracker_hz"]),
+             ("tracker error px p50", track["tracker_error_px_p50"]),
+             ("tracker error px p50 (textured)", track["tracker_error_px_p50_textured"])]
+    for kind, per in grounding.items():
+        rows.append((f"grounding {kind}", " ".join(f"{s}:{v:.2f}" for s, v in per.items())))
+    rows.append(("grounding success rate", figures["grounding_success_rate"]))
+    for k, v in figures["grounding_sim"].items():
+        rows.append((f"grounding sim {k}", v))
+    for k, v in bias.items():
+        rows.append((f"positional {k} mm", f"{v['mean_xyz_mm']} |{v['mean_norm_mm']}|"))
+    rows.append(("labels outside their mask", figures["labels_outside_mask_rate"]))
+    common.print_table(rows)
+    print(f"wrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
