@@ -382,3 +382,19 @@ def test_cavity_profile():
 
 def test_generators_are_the_registry_ones():
     assert _GENERATORS["mug"] is household.mug and _GENERATORS["beaker"] is lab.beaker
+
+
+def test_task_and_scale_study_targets_exist():
+    from resem3d.simulator.assets import SCALE_STUDY_SCALES, SCALE_STUDY_TARGETS, TASK_TARGETS
+
+    assert len(TASK_TARGETS) == 10
+    for task, targets in TASK_TARGETS.items():
+        for asset, region in targets:
+            a = get_asset(asset)
+            if region.endswith("*"):
+                assert any(r.name.startswith(region[:-1]) for r in a.regions), (task, asset, region)
+            else:
+                a.region(region)
+    for asset, region in SCALE_STUDY_TARGETS.items():
+        for s in SCALE_STUDY_SCALES:
+            get_asset(asset, s).region(region)

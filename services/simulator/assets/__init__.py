@@ -16,10 +16,10 @@ from .export import CollisionSpec, ExportedAsset, LinkSpec, VisualSpec, export_a
 from .liquid import LIQUID_COLOR, WATER_DENSITY, fill_particles, particle_mass
 from .materials import MATERIALS, Material, material
 from .model import Asset, Cavity, JointSpec, Part, Region
-from .registry import get_asset, list_assets
+from .registry import SCALE_STUDY_SCALES, SCALE_STUDY_TARGETS, TASK_TARGETS, get_asset, list_assets
 
 __all__ = [
     "Asset", "Part", "JointSpec", "Region", "Cavity", "Material", "MATERIALS", "material",
-    "get_asset", "list_assets", "fill_particles", "particle_mass", "LIQUID_COLOR", "WATER_DENSITY",
+    "get_asset", "list_assets", "TASK_TARGETS", "SCALE_STUDY_TARGETS", "SCALE_STUDY_SCALES", "fill_particles", "particle_mass", "LIQUID_COLOR", "WATER_DENSITY",
     "export_asset", "link_specs", "urdf_text", "LinkSpec", "VisualSpec", "CollisionSpec", "ExportedAsset",
 ]

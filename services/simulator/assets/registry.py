@@ -55,3 +55,24 @@ def get_asset(name: str, scale: float = 1.0) -> Asset:
         if key not in _CACHE:
             _CACHE[key] = base.scaled(float(scale))
     return _CACHE[key].copy()
+
+
+# The regions each benchmark task refers to (benchmarks.md, "refinement the
+# task needs"): task -> list of (asset, region). A convenience for the task
+# definitions and the scoring; "rack_hole_*" means any of the rack's holes.
+TASK_TARGETS: dict[str, list[tuple[str, str]]] = {
+    "mug_to_plate": [("mug", "mug_handle"), ("plate", "plate_top")],
+    "open_drawer": [("cabinet", "drawer_handle")],
+    "pen_into_holder": [("pen", "pen_end"), ("pen_holder", "holder_opening")],
+    "press_toaster_lever": [("toaster", "lever_top")],
+    "pour_beaker_into_flask": [("erlenmeyer_flask", "flask_opening"), ("beaker", "beaker_spout")],
+    "tube_into_rack": [("test_tube_rack", "rack_hole_*"), ("test_tube", "tube_body")],
+    "stir_beaker": [("glass_rod", "rod_end"), ("beaker", "beaker_opening")],
+    "grind_in_mortar": [("pestle", "pestle_head"), ("mortar", "mortar_bowl")],
+    "flask_onto_stirrer": [("erlenmeyer_flask", "flask_neck"), ("magnetic_stirrer", "stirrer_top_plate")],
+    "dropper_over_tube": [("dropper", "dropper_tip"), ("test_tube", "tube_opening")],
+}
+
+# The scale study's objects and target regions, at scales 0.5, 1.0, 1.5.
+SCALE_STUDY_TARGETS: dict[str, str] = {"vase": "vase_neck", "toaster": "lever_top", "pestle": "pestle_head"}
+SCALE_STUDY_SCALES: tuple[float, ...] = (0.5, 1.0, 1.5)
