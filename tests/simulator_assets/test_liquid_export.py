@@ -166,3 +166,31 @@ def test_render_arrays_keep_the_shape():
                 if name == "cabinet" and v.part == "body":
                     corner = np.all(np.isclose(verts, v.mesh.bounds[1], atol=1e-6), axis=1)
                     assert corner.sum() >= 3  # one copy of the corner per face direction
+
+
+def test_revolute_joint_export_in_sapien(tmp_path):
+    """A hinged door: the URDF joint origin is the hinge, link geometry is
+    expressed about it, and q = pi/2 swings the door about +z."""
+    sapien = pytest.importorskip("sapien")
+    from resem3d.simulator.assets import Asset, JointSpec, Part
+    from resem3d.simulator.assets import geometry as g
+
+    frame = g.box_between([-0.1, -0.1, 0], [0.1, 0.1, 0.02])
+    door = g.box_between([0.1, 0.0, 0.03], [0.2, 0.01, 0.1])
+    hinge = np.array([0.1, 0.0, 0.0])
+    a = Asset("hinged", [Part("frame", frame.copy(), [frame], (1, 1, 1, 1), 500.0),
+                         Part("door", door.copy(), [door], (1, 0, 0, 1), 500.0, link="door")],
+              joints=[JointSpec("hinge", "revolute", "base", "door", (0, 0, 1), hinge, (0.0, np.pi))])
+    ls = {l.name: l for l in link_specs(a)}
+    np.testing.assert_allclose(ls["door"].collisions[0].mesh.bounds[0], [0.0, 0.0, 0.03], atol=1e-12)
+    scene = sapien.Scene([sapien.physx.PhysxCpuSystem()])
+    loader = scene.create_urdf_loader()
+    loader.fix_root_link = True
+    art = loader.load(str(export_asset(a, tmp_path).urdf_physics))
+    art.set_qpos(np.array([np.pi / 2]))
+    door_link = next(l for l in art.links if l.name == "door")
+    pose = door_link.entity_pose
+    np.testing.assert_allclose(pose.p, hinge, atol=1e-6)
+    R = pose.to_transformation_matrix()[:3, :3]
+    far = R @ np.array([0.1, 0.0, 0.0]) + pose.p  # the door's free edge
+    np.testing.assert_allclose(far, [0.1, 0.1, 0.0], atol=1e-6)

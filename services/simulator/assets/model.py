@@ -75,6 +75,11 @@ class Part:
         """density x collision volume (kg), i.e. what the physics engine gets."""
         return self.density * self.volume
 
+    @property
+    def transparent(self) -> bool:
+        """Translucent material (glass): depth sensors may miss it."""
+        return self.color[3] < 1.0
+
 
 @dataclass
 class JointSpec:
