@@ -10,15 +10,21 @@ when at least 0.15 m above the base and 0.3 m from its axis. A trial succeeds
 when the tool comes within 1 cm of the target within `--max-steps` steps;
 `reach_steps_p50` is over successful trials.
 
-- ours: `resem3d.controller.core.ArmController` (halton-spline noise, γ = 0.95
-  cost-to-go, adaptive β for η in [10, 20], mean step 0.98, Savitzky-Golay),
-  `step_ms` = one whole controller iteration (MPPI, safety clamp, progress);
+- ours: `resem3d.controller.core.ArmController` with the controller service's
+  defaults (halton-spline noise, γ = 0.95 cost-to-go, adaptive β for η in
+  [10, 20], mean step 0.98, Savitzky-Golay; noise variance 0.3, IK seed and
+  guide sample, antithetic pairs, fine approach) except the velocity
+  regulariser (off, so the cost is exactly the baseline's); `step_ms` = one
+  whole controller iteration (IK upkeep, MPPI, safety clamp, progress);
 - baseline: `pytorch_mppi.MPPI` 0.9.1 with Gaussian noise of the same variance,
   the discount γ^t applied inside its running cost, `lambda_` as given; its
   `step_ms` = one `command()` call.
 
 Trials alternate between the two, so machine load affects both alike. Also
-measured: our controller with the official noise variance 10 (same targets).
+measured on the same targets: our MPPI with the official parameters only
+(`official_params_*`: noise variance 10, no IK seed or guide, no antithetic
+pairs, no fine approach). The baseline's `lambda_` = 1 was the best of
+{0.01, 0.1, 1, 10} on 6 quick-run targets.
 """
 
 from __future__ import annotations
@@ -132,7 +138,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--compile", action="store_true", help="torch.compile our FK + cost (compile time excluded)")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--no-official", action="store_true", help="skip the noise variance 10 variant")
+    parser.add_argument("--no-official", action="store_true", help="skip the official-parameters variant")
     args = parser.parse_args(argv)
 
     from resem3d.controller.core import ArmController
@@ -143,8 +149,9 @@ def main(argv: list[str] | None = None) -> int:
     n_targets = args.targets or (6 if args.quick else 30)
     defaults = ControllerConfig()
     noise_var = args.noise_var if args.noise_var is not None else defaults.noise_var
+    # the service's defaults, less the velocity regulariser, so that the cost is exactly the baseline's
     svc_cfg = ControllerConfig(samples=args.samples, horizon=args.horizon, noise_var=noise_var,
-                               compile=args.compile, seed=args.seed)
+                               compile=args.compile, seed=args.seed, velocity_weight=0.0)
     spec = get_robot("panda")
     ours = ArmController(spec, core_config(svc_cfg))
     dt = ours.cfg.mppi.dt
@@ -152,8 +159,9 @@ def main(argv: list[str] | None = None) -> int:
                     ours.cfg.mppi.gamma, args.baseline_lambda)
     official = None
     if not args.no_official:
-        official = ArmController(spec, core_config(ControllerConfig(samples=args.samples, horizon=args.horizon,
-                                                                    noise_var=10.0, seed=args.seed)))
+        official = ArmController(spec, core_config(ControllerConfig(
+            samples=args.samples, horizon=args.horizon, noise_var=10.0, seed=args.seed, velocity_weight=0.0,
+            antithetic=False, ik_guide=False, fine_distance=0.0, ik_seed_distance=1e9)))
     targets = make_targets(ours.arm, n_targets, seed=1000 + args.seed)
     # warm-up (first-call costs, compilation), not measured
     warm = make_targets(ours.arm, 1, seed=999)[0]
@@ -167,7 +175,7 @@ def main(argv: list[str] | None = None) -> int:
         if official is not None:
             res_off.append(run_ours(official, target, args.max_steps))
         print(f"target {i + 1}/{len(targets)}: ours {res_ours[-1][0]} steps, baseline {res_base[-1][0]} steps"
-              + (f", official noise {res_off[-1][0]} steps" if official is not None else ""), flush=True)
+              + (f", official params {res_off[-1][0]} steps" if official is not None else ""), flush=True)
 
     t_ours = [t for _, ts in res_ours for t in ts]
     t_base = [t for _, ts in res_base for t in ts]
@@ -189,8 +197,8 @@ def main(argv: list[str] | None = None) -> int:
     if official is not None:
         osr, osteps = _summary(res_off)
         t_off = [t for _, ts in res_off for t in ts]
-        figures.update({"official_noise_var_reach_success_rate": osr, "official_noise_var_reach_steps_p50": osteps,
-                        "official_noise_var_step_ms_p50": common.percentile(t_off, 50)})
+        figures.update({"official_params_reach_success_rate": osr, "official_params_reach_steps_p50": osteps,
+                        "official_params_step_ms_p50": common.percentile(t_off, 50)})
     params = {"robot": "panda", "samples": args.samples, "horizon": args.horizon, "dt": dt,
               "noise_var": noise_var, "velocity_limit": [float(v) for v in ours.u_max],
               "targets": n_targets, "max_steps": args.max_steps, "success_radius_m": 0.01,

@@ -19,8 +19,20 @@ no_progress and timeout are reported, not enforced: the controller keeps
 following the spec until the reasoner sends another (or an empty one).
 
 When a position target is farther than `ik_seed_distance` from the tool, the
-nominal sequence is seeded towards a damped least-squares IK solution (a
-joint-space straight line at up to `ik_seed_speed` of the velocity limit).
+nominal sequence is seeded towards a damped least-squares IK solution (with
+random restarts when IK stalls at the joint limits): a joint-space straight
+line at up to `ik_seed_speed` of the velocity limit. The same line, from the
+current state, is offered to MPPI as one extra sample at every iteration
+(`ik_guide`), so that the optimiser can leave a local minimum of the task-space
+cost when the line is better; the IK goal is recomputed when the target moves
+by more than 1 cm. The cost MPPI minimises is the spec's, plus (when
+`velocity_weight` > 0 and the spec has no velocity term) w·‖u‖²: without it a
+position-only goal leaves the Panda's 4-D null space free and the arm keeps
+drifting in it while the tool holds still.
+
+Fine approach (`fine_distance` > 0, not in the official code): below that
+position error the sampling σ shrinks linearly with the error, to at least
+`fine_min_scale`·σ, so the arm settles instead of hovering about the target.
 """
 
 from __future__ import annotations
@@ -28,7 +40,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Mapping
 
 import numpy as np
@@ -36,8 +48,8 @@ import torch
 
 from resem3d.robots import RobotSpec
 
-from .costs import BaseFrame, CostFunction, CostSpec, CostSpecError
-from .ik import solve_ik
+from .costs import BaseFrame, CostFunction, CostSpec, CostSpecError, CostTerm
+from .ik import solve_ik_restarts
 from .kinematics import ArmModel, TorchFK
 from .mppi import MPPI, MPPIConfig, NonFiniteCost
 from .safety import EStop, check_state, safe_command
@@ -52,6 +64,11 @@ class CoreConfig:
     limit_margin: float = 0.0           # rad kept from the position limits by the safety clamp
     ik_seed_distance: float = 0.15      # m
     ik_seed_speed: float = 0.6          # fraction of u_max
+    ik_restarts: int = 8                # random restarts when IK stalls at the limits
+    ik_guide: bool = True               # offer the line towards the IK solution as a sample
+    fine_distance: float = 0.0          # m; > 0: σ shrinks linearly below this position error ...
+    fine_min_scale: float = 0.2         # ... down to this fraction of σ
+    velocity_weight: float = 0.0        # > 0: a velocity term added to specs that have none
     progress_fraction: float = 0.01
     compile: bool = False               # torch.compile the FK + cost (first call compiles, ~30 s)
 
@@ -83,6 +100,7 @@ class ArmController:
         self.mppi = MPPI(self.cfg.mppi, self.n, self.u_max)
         self.estop = EStop()
         self.cost: CostFunction | None = None
+        self.q_goal: np.ndarray | None = None
         self.constraints: dict[str, np.ndarray] = {}
         self.u_prev = torch.zeros(self.n)
         self._evaluate = self._rollout_cost
@@ -101,6 +119,8 @@ class ArmController:
             self.cost = None
             self.mppi.reset()
             return
+        if self.cfg.velocity_weight > 0 and not any(t.kind == "velocity" for t in spec.terms):
+            spec = replace(spec, terms=spec.terms + (CostTerm(kind="velocity", weight=self.cfg.velocity_weight),))
         cost = CostFunction(spec, lower=self.spec.lower, upper=self.spec.upper, base=self.base,
                             constraints=self.constraints, sphere_radii=self.fk.sphere_radii)
         same = self.cost is not None and bool(spec.id) and spec.id == self.cost.spec.id
@@ -108,6 +128,7 @@ class ArmController:
         if not same:
             self.mppi.reset()
             self._seeded = False
+            self.q_goal = None
             self._reset_progress(now_s)
 
     @property
@@ -128,6 +149,7 @@ class ArmController:
         self.best_cost_s = now_s
         self.converged = False
         self.iterations = 0
+        self._last_pos_error = math.inf
 
     # -- one iteration -----------------------------------------------------------
     def _rollout_cost(self, q: torch.Tensor, u: torch.Tensor, u_prev: torch.Tensor) -> torch.Tensor:
@@ -135,20 +157,35 @@ class ArmController:
         fk = self.fk.forward(q.reshape(K * H, n), spheres=self.cost.needs_spheres)
         return self.cost(q, u, u_prev, fk)
 
-    def _maybe_seed(self, q: np.ndarray, pos: np.ndarray) -> None:
-        self._seeded = True
-        target = self.cost.position_target()
-        if target is None or np.linalg.norm(target - pos) <= self.cfg.ik_seed_distance:
-            return
-        q_goal, err = solve_ik(self.arm, q, target, self.cost.orientation_target())
-        dq = q_goal - q
+    def _line_to(self, q: np.ndarray, q_goal: np.ndarray) -> torch.Tensor:
+        """Constant joint velocity from q towards q_goal, at most ik_seed_speed of u_max."""
         horizon_s = self.cfg.mppi.horizon * self.cfg.mppi.dt
-        u = dq / horizon_s
+        u = (q_goal - q) / horizon_s
         peak = np.max(np.abs(u) / (self.u_max * self.cfg.ik_seed_speed))
         if peak > 1:
             u = u / peak
-        self.mppi.seed_mean(torch.tensor(u, dtype=torch.float32))
-        log.debug("seeded MPPI towards IK solution (residual %.3f m)", err)
+        return torch.tensor(u, dtype=torch.float32)
+
+    def _update_ik_goal(self, q: np.ndarray, pos: np.ndarray) -> None:
+        """Seed on a new goal; keep the IK goal current while the target moves."""
+        target = self.cost.position_target()
+        if target is None:
+            self.q_goal = None
+            return
+        if not self._seeded:
+            self._seeded = True
+            self.q_goal_target = None
+            if np.linalg.norm(target - pos) <= self.cfg.ik_seed_distance:
+                return
+            q_goal, err, rot_err = solve_ik_restarts(self.arm, q, target, self.cost.orientation_target(),
+                                                     restarts=self.cfg.ik_restarts)
+            self.q_goal, self.q_goal_target = q_goal, target.copy()
+            self.mppi.seed_mean(self._line_to(q, q_goal))
+            log.debug("seeded MPPI towards IK solution (residual %.3f m, %.3f rad)", err, rot_err)
+        elif self.q_goal is not None and np.linalg.norm(target - self.q_goal_target) > 0.01:
+            self.q_goal, _, _ = solve_ik_restarts(self.arm, self.q_goal, target, self.cost.orientation_target(),
+                                                  restarts=0)
+            self.q_goal_target = target.copy()
 
     def step(self, q, now_s: float) -> StepResult:
         zero = np.zeros(self.n)
@@ -166,13 +203,16 @@ class ArmController:
             self.u_prev.zero_()
             return StepResult(zero, "waiting", f"no position yet for constraint(s) {self.cost.missing_constraints}")
         pos, rot = self.arm.tool_pose(q)
-        if not self._seeded:
-            self._maybe_seed(q, pos)
+        self._update_ik_goal(q, pos)
+        guide = self._line_to(q, self.q_goal) if (self.cfg.ik_guide and self.q_goal is not None) else None
         t0 = time.perf_counter()
         u_prev = self.u_prev
         try:
+            scale = 1.0
+            if self.cfg.fine_distance > 0 and self._last_pos_error < self.cfg.fine_distance:
+                scale = max(self.cfg.fine_min_scale, self._last_pos_error / self.cfg.fine_distance)
             u, info = self.mppi.step(torch.tensor(q, dtype=torch.float32),
-                                     lambda qq, uu: self._evaluate(qq, uu, u_prev))
+                                     lambda qq, uu: self._evaluate(qq, uu, u_prev), guide, scale)
         except NonFiniteCost as exc:
             log.warning("rejected MPPI step: %s", exc)
             self.u_prev.zero_()
@@ -183,6 +223,7 @@ class ArmController:
         self.u_prev = torch.tensor(cmd, dtype=torch.float32)
         # progress: the current state's own cost (one configuration, no control terms)
         pe, re, je = self.cost.errors(pos, rot, q)
+        self._last_pos_error = math.inf if math.isnan(pe) else pe
         state_cost = self._state_cost(q)
         spec = self.cost.spec
         if state_cost < self.best_cost * (1 - self.cfg.progress_fraction) - 1e-9:

@@ -4,7 +4,9 @@ Per call (`MPPI.step(q0, cost_fn)`):
 1. warm start: the mean control sequence μ (H x n) is shifted by one step, the
    last element repeated;
 2. K samples U_k = clamp(μ + δ_k, −u_max, u_max); sample K−2 is the mean
-   itself (δ = 0) and sample K−1 the null (braking) sequence U = 0;
+   itself (δ = 0) and sample K−1 the null (braking) sequence U = 0; an optional
+   guide sequence (the controller passes a joint-space line towards an IK
+   solution) replaces sample K−3 and is weighted like any other sample;
 3. rollouts of the kinematic model q_{t+1} = q_t + u_t·Δt, batched FK in torch,
    step costs c_{k,t} from the cost function;
 4. cost-to-go S_k = Σ_t γ^t c_{k,t} (γ = 0.95), S̃ = S − min S, weights
@@ -24,7 +26,11 @@ design matrix B (H x n_knots) with its rows scaled to unit norm, so each step's
 marginal standard deviation is exactly σ; and a pool of `noise_pool` batches is
 drawn from one scrambled Halton sequence (SciPy qmc, seeded) and cycled, so
 consecutive calls see different, still low-discrepancy samples. δ is scaled by
-σ = sqrt(noise_var) per joint (official variance 10).
+σ = sqrt(noise_var) per joint (official variance 10). With `antithetic` (not in
+the official code) the second half of the samples are the mirror images −δ of
+the first: near the optimum a pair costs about the same, so their noise cancels
+in the weighted mean instead of making the arm jitter (the η band forces the
+mean over at least ~10 samples even when holding still).
 
 Non-finite rollout costs are replaced by +inf (the sample gets zero weight);
 if no sample has a finite cost the call raises `NonFiniteCost` and μ is left
@@ -34,7 +40,7 @@ unchanged.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Callable
 
 import numpy as np
@@ -65,6 +71,7 @@ class MPPIConfig:
     spline_degree: int = 2
     noise_pool: int = 16
     null_sample: bool = True
+    antithetic: bool = True            # second half of the samples mirrors the first (−δ)
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -150,7 +157,12 @@ class MPPI:
         if not (torch.isfinite(self.u_max).all() and (self.u_max > 0).all()):
             raise ValueError(f"u_max must be finite and > 0, got {self.u_max.tolist()}")
         self.sigma = math.sqrt(cfg.noise_var)
-        self.pool = (halton_spline_noise(cfg, nu, cfg.noise_pool) * self.sigma).to(dtype)
+        if cfg.antithetic:
+            half = halton_spline_noise(replace(cfg, samples=(cfg.samples + 1) // 2), nu, cfg.noise_pool)
+            pool = torch.cat((half, -half), 1)[:, :cfg.samples]
+        else:
+            pool = halton_spline_noise(cfg, nu, cfg.noise_pool)
+        self.pool = (pool * self.sigma).to(dtype)
         self.pool_index = 0
         self.sg = torch.tensor(savgol_matrix(cfg.horizon, cfg.sg_window, cfg.sg_order), dtype=dtype)
         self.discount = cfg.gamma ** torch.arange(cfg.horizon, dtype=dtype)
@@ -169,14 +181,16 @@ class MPPI:
     def shift(self) -> None:
         self.mean = torch.cat((self.mean[1:], self.mean[-1:]), 0)
 
-    def sample(self) -> torch.Tensor:
+    def sample(self, guide: torch.Tensor | None = None, noise_scale: float = 1.0) -> torch.Tensor:
         delta = self.pool[self.pool_index]
         self.pool_index = (self.pool_index + 1) % self.pool.shape[0]
-        U = self.mean + delta
+        U = self.mean + delta * noise_scale if noise_scale != 1.0 else self.mean + delta
         U = torch.maximum(torch.minimum(U, self.u_max), -self.u_max)
         U[-2] = self.mean                      # the mean itself is always a sample
         if self.cfg.null_sample:
             U[-1] = 0.0                        # braking
+        if guide is not None:                  # an extra candidate sequence (e.g. towards an IK solution)
+            U[-3] = torch.maximum(torch.minimum(guide.expand(self.cfg.horizon, self.nu), self.u_max), -self.u_max)
         return U
 
     def rollout(self, q0: torch.Tensor, U: torch.Tensor) -> torch.Tensor:
@@ -197,10 +211,13 @@ class MPPI:
             self.beta = min(max(new, 1e-8), 1e8)
         return e / eta, eta
 
-    def step(self, q0, rollout_cost: Callable[[torch.Tensor, torch.Tensor], torch.Tensor]) -> tuple[torch.Tensor, StepInfo]:
+    def step(self, q0, rollout_cost: Callable[[torch.Tensor, torch.Tensor], torch.Tensor],
+             guide: torch.Tensor | None = None, noise_scale: float = 1.0) -> tuple[torch.Tensor, StepInfo]:
+        """One iteration from q0; `guide` ((n,) or (H, n)) replaces sample K-3 when given;
+        `noise_scale` multiplies σ for this call."""
         q0 = torch.as_tensor(q0, dtype=self.dtype)
         self.shift()
-        U = self.sample()
+        U = self.sample(guide, noise_scale)
         q = self.rollout(q0, U)
         c = rollout_cost(q, U)                                  # (K, H)
         S = (c * self.discount).sum(1)

@@ -60,7 +60,10 @@ class ControllerConfig:
     `noise_var` defaults to 0.3 (rad/s)², not the official 10: with the kinematic
     model at dt = 1/15 s and velocity limits of about 1 rad/s, variance 10
     saturates almost every sample at the limits and the closed loop stalls a few
-    centimetres from the target (the `mppi` benchmark measures both).
+    centimetres from the target (the `mppi` benchmark measures both). The other
+    MPPI parameters are the official ones. `ik_guide`, `antithetic`,
+    `fine_distance` and `velocity_weight` are this project's additions (see
+    `core` and `mppi`); set them to false / 0 for the official algorithm.
     """
 
     robot: str = "panda"
@@ -75,6 +78,11 @@ class ControllerConfig:
     velocity_scale: float = 0.5        # of the URDF velocity limits
     limit_margin: float = 0.0          # rad, kept from the position limits
     ik_seed_distance: float = 0.15     # m
+    ik_guide: bool = True              # offer the line towards the IK solution as a sample
+    antithetic: bool = True            # mirrored noise pairs
+    fine_distance: float = 0.05        # m: sampling noise shrinks below this position error ...
+    fine_min_scale: float = 0.2        # ... to this fraction
+    velocity_weight: float = 0.1       # velocity term added to specs without one (0 = off)
     watchdog_s: float = 0.1
     deadline_s: float = 0.2
     compile: bool = False              # torch.compile FK + cost (~30 s on the first iteration)
@@ -95,6 +103,10 @@ class ControllerConfig:
         cfg.check(self.beta_adapt_iters >= 1, s, "beta_adapt_iters", self.beta_adapt_iters, "an integer >= 1")
         cfg.check(0 < self.velocity_scale <= 1, s, "velocity_scale", self.velocity_scale, "0 < scale <= 1")
         cfg.check(self.limit_margin >= 0, s, "limit_margin", self.limit_margin, "rad >= 0")
+        cfg.check(self.fine_distance >= 0, s, "fine_distance", self.fine_distance, "metres >= 0 (0 = off)")
+        cfg.check(0 < self.fine_min_scale <= 1, s, "fine_min_scale", self.fine_min_scale, "0 < scale <= 1")
+        cfg.check(self.velocity_weight >= 0 and math.isfinite(self.velocity_weight), s, "velocity_weight",
+                  self.velocity_weight, "a finite weight >= 0")
         cfg.check(self.watchdog_s > 0, s, "watchdog_s", self.watchdog_s, "seconds > 0")
         cfg.check(self.deadline_s > 0, s, "deadline_s", self.deadline_s, "seconds > 0")
         cfg.check(self.threads >= 1, s, "threads", self.threads, "an integer >= 1")
@@ -123,9 +135,11 @@ def core_config(c: ControllerConfig):
     from .mppi import MPPIConfig
 
     return CoreConfig(mppi=MPPIConfig(samples=c.samples, horizon=c.horizon, dt=c.step_dt, noise_var=c.noise_var,
-                                      gamma=c.gamma, beta_adapt_iters=c.beta_adapt_iters, seed=c.seed),
+                                      gamma=c.gamma, beta_adapt_iters=c.beta_adapt_iters, seed=c.seed,
+                                      antithetic=c.antithetic),
                       velocity_scale=c.velocity_scale, limit_margin=c.limit_margin,
-                      ik_seed_distance=c.ik_seed_distance, compile=c.compile)
+                      ik_seed_distance=c.ik_seed_distance, ik_guide=c.ik_guide, fine_distance=c.fine_distance,
+                      fine_min_scale=c.fine_min_scale, velocity_weight=c.velocity_weight, compile=c.compile)
 
 
 def joint_positions(msg: sensors_pb2.JointState, names: tuple[str, ...]) -> np.ndarray:

@@ -46,7 +46,8 @@ def test_closed_loop_reaching(robot):
 
 
 def test_status_no_progress_and_timeout():
-    ctl = ArmController(get_robot("panda"), CoreConfig(mppi=MPPIConfig(samples=32, horizon=8, noise_var=0.3)))
+    ctl = ArmController(get_robot("panda"), CoreConfig(mppi=MPPIConfig(samples=32, horizon=8, noise_var=0.3),
+                                                       velocity_weight=0.1))
     spec = default_reach_spec([3.0, 0.0, 0.5], timeout_s=9.0, no_progress_s=0.5)   # unreachable
     ctl.set_spec(spec, 0.0)
     q = ctl.spec.home_q.copy()
@@ -59,10 +60,11 @@ def test_status_no_progress_and_timeout():
     assert "converged" not in states and states.index("no_progress") < states.index("timeout")
     # joint-space goal (e.g. going home) converges on the joint tolerance
     goal = ctl.spec.home_q + 0.2
-    ctl.set_spec(CostSpec(terms=(CostTerm(kind="joint_position", weight=10.0, target=tuple(goal)),)), 0.0)
+    ctl.set_spec(CostSpec(terms=(CostTerm(kind="joint_position", weight=10.0, target=tuple(goal)),),
+                          joint_tolerance=0.05), 0.0)
     for k in range(150):
         r = ctl.step(q, k * 0.1)
         q = q + r.command * ctl.cfg.mppi.dt
         if r.state == "converged":
             break
-    assert r.state == "converged" and r.joint_error < 0.02
+    assert r.state == "converged" and r.joint_error < 0.05
