@@ -1,0 +1,580 @@
+"""The reasoner service: a thin bus adapter over the task program.
+
+| key (resem3d.proto.keys) | message | direction |
+|---|---|---|
+| REASONER_TASK | TaskRequest -> TaskStatus | queryable: start a task (answers at once; one task at a time) |
+| task_status(<robot>) | TaskStatus | out: every change of the task's state, stage or subtasks |
+| joint_state(<robot>) | JointState | in: tool pose, gripper, sim time |
+| SIM_CLOCK | Header | in: sim time |
+| constraints(<robot>, <task>) | ConstraintSet | in: tracked constraint points |
+| controller_cost(<robot>) | CostSpec (controller.proto) | out: the goal of the current motion subtask |
+| cmd_gripper(<robot>) | GripperCommand | out |
+| perception("extract" / "refine" / "track") | perception.proto | requests |
+| sim("reset" / "evaluate" / "ground_truth") | sim.proto | requests (env tasks; oracle backend) |
+
+Backends (`planner`, `vision`): ``template`` (offline planner; planning only),
+``oracle`` (vision from the simulator's ground truth, planning from the
+templates), ``openai`` (an OpenAI-compatible endpoint: `openai_base_url`,
+`openai_model`, key in `$OPENAI_API_KEY`); with `replay_dir` set, every
+backend is wrapped in a `ReplayBackend` in `replay_mode`.
+
+Grasp state: the simulator's JointState says whether the last gripper command
+was close and the finger opening; closed with the fingers apart by more than
+`empty_grasp_opening_m` counts as holding something (no privileged state).
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any, Literal, Sequence
+
+import numpy as np
+
+from resem3d import config as cfg
+from resem3d.proto import common_pb2, constraints_pb2, control_pb2, controller_pb2, keys, perception_pb2
+from resem3d.proto import sensors_pb2, sim_pb2, tasks_pb2
+from resem3d.reasoner.costs import CostSpec
+from resem3d.reasoner.geometry import quat_to_matrix
+from resem3d.reasoner.interfaces import (ConstraintObservation, GridAffine, GridLabels, GroundedConstraint,
+                                         PartLabel, PartLabels, Pose)
+from resem3d.reasoner.mllm import MLLM, OpenAIBackend, OpenAIConfig, OracleBackend, ReplayBackend
+from resem3d.reasoner.modules import TaskModules
+from resem3d.reasoner.planner import TemplateBackend
+from resem3d.reasoner.program import Event, ProgramConfig, Status, TaskProgram
+from resem3d.reasoner.vocabulary import canonical
+from resem3d.runtime import Service
+
+TRACK_STATES = {constraints_pb2.TRACKED: "tracked", constraints_pb2.OCCLUDED: "occluded",
+                constraints_pb2.LOST: "lost", constraints_pb2.STATIC: "static"}
+
+
+@dataclass(kw_only=True)
+class ReasonerConfig:
+    robot: str = "panda"
+    camera: str = "front"
+    planner: Literal["template", "openai"] = "template"
+    vision: Literal["oracle", "openai"] = "oracle"
+    openai_base_url: str = ""
+    openai_model: str = "gpt-4o"
+    openai_timeout_s: float = 60.0
+    replay_dir: str = ""
+    replay_mode: Literal["record", "replay", "auto"] = "auto"
+    request_timeout_s: float = 20.0          # bus requests to perception and the simulator
+    control_period_s: float = 0.1
+    max_attempts_per_subtask: int = 4
+    max_regrounds: int = 3
+    gripper_timeout_s: float = 3.0
+    empty_grasp_opening_m: float = 0.003
+    base_position: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    table_height: float = float("nan")       # NaN: unknown (the lowest grounded point is used)
+    home_joints: list[float] = field(default_factory=lambda: [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
+    evaluate: bool = True                    # ask the simulator for its verdict after an env task
+
+    def __post_init__(self) -> None:
+        cfg.check(self.planner in ("template", "openai"), "reasoner", "planner", self.planner, "template or openai")
+        cfg.check(self.vision in ("oracle", "openai"), "reasoner", "vision", self.vision, "oracle or openai")
+        cfg.check(self.replay_mode in ("record", "replay", "auto"), "reasoner", "replay_mode", self.replay_mode,
+                  "record, replay or auto")
+        cfg.check(len(self.base_position) == 3, "reasoner", "base_position", self.base_position, "3 numbers")
+        cfg.check(self.request_timeout_s > 0, "reasoner", "request_timeout_s", self.request_timeout_s, "seconds > 0")
+        cfg.check(self.control_period_s > 0, "reasoner", "control_period_s", self.control_period_s, "seconds > 0")
+        cfg.check((self.planner != "openai" and self.vision != "openai") or bool(self.openai_base_url) or
+                  bool(self.replay_dir and self.replay_mode == "replay"), "reasoner", "openai_base_url",
+                  self.openai_base_url, "an endpoint URL when planner or vision is openai")
+
+
+# ---------------------------------------------------------------------------
+# Messages <-> core types (pure)
+# ---------------------------------------------------------------------------
+def _vec(v) -> np.ndarray:
+    return np.array([v.x, v.y, v.z], dtype=float)
+
+
+def cost_spec_to_proto(spec: CostSpec, spec_id: str) -> controller_pb2.CostSpec:
+    msg = controller_pb2.CostSpec(id=spec_id, timeout_s=600.0, no_progress_s=600.0)
+    msg.header.wall_time_ns = time.time_ns()
+    for t in spec.terms:
+        term = msg.terms.add(weight=t.weight)
+        if t.kind == "position":
+            term.kind = "position"
+            term.target_position.x, term.target_position.y, term.target_position.z = t.target
+        elif t.kind == "quaternion":
+            term.kind = "orientation"
+            o = term.target_orientation
+            o.w, o.x, o.y, o.z = t.target
+        else:
+            term.kind = "axis"
+            term.tool_axis.x, term.tool_axis.y, term.tool_axis.z = t.ee_vector
+            term.world_axis.x, term.world_axis.y, term.world_axis.z = t.target
+            term.angle = t.degree
+    return msg
+
+
+def status_to_proto(status: Status, sim_time: float = 0.0, success_check: bool = False) -> tasks_pb2.TaskStatus:
+    msg = tasks_pb2.TaskStatus(task_id=status.task_id, instruction=status.instruction,
+                               state=tasks_pb2.RunState.Value(status.state), stage=status.stage,
+                               message=status.message, success_check=success_check)
+    msg.header.wall_time_ns = time.time_ns()
+    msg.header.sim_time = sim_time
+    if status.failure:
+        msg.failure = tasks_pb2.FailureCause.Value(status.failure)
+    for s in status.subtasks:
+        sub = msg.subtasks.add(index=s.index, description=s.description, state=tasks_pb2.RunState.Value(s.state),
+                               stage=s.stage, attempts=s.attempts, message=s.message,
+                               started_sim_time=s.started_sim_time, ended_sim_time=s.ended_sim_time)
+        if s.failure:
+            sub.failure = tasks_pb2.FailureCause.Value(s.failure)
+    return msg
+
+
+def fit_affine(cells: Sequence[perception_pb2.GridLabel]) -> GridAffine | None:
+    """The canvas -> image map of a label grid, fitted per axis from the grid
+    labels' canvas and image centroids (None with fewer than 2 distinct x or y)."""
+    xs = np.array([[c.canvas_x, c.u] for c in cells], dtype=float)
+    ys = np.array([[c.canvas_y, c.v] for c in cells], dtype=float)
+    if len(cells) < 2 or np.ptp(xs[:, 0]) < 1e-6 or np.ptp(ys[:, 0]) < 1e-6:
+        return None
+    ax, bx = np.polyfit(xs[:, 0], xs[:, 1], 1)
+    ay, by = np.polyfit(ys[:, 0], ys[:, 1], 1)
+    return GridAffine(left=float(bx), top=float(by), scale_x=float(ax), scale_y=float(ay), offset_x=0.0, offset_y=0.0)
+
+
+def _decode_mask(img: common_pb2.Image) -> np.ndarray | None:
+    if not img.data:
+        return None
+    import cv2
+
+    arr = cv2.imdecode(np.frombuffer(img.data, np.uint8), cv2.IMREAD_GRAYSCALE)
+    return None if arr is None else arr > 127
+
+
+# ---------------------------------------------------------------------------
+# Clients over the bus
+# ---------------------------------------------------------------------------
+class BusWorld:
+    """WorldView from JointState, the sim clock and the task's ConstraintSet stream."""
+
+    def __init__(self, bus, config: ReasonerConfig) -> None:
+        self.bus = bus
+        self.config = config
+        self._cv = threading.Condition()
+        self._state: sensors_pb2.JointState | None = None
+        self._time = 0.0
+        self._constraints: dict[str, ConstraintObservation] = {}
+        self._task_sub = None
+        bus.subscribe(keys.joint_state(config.robot), sensors_pb2.JointState, self._on_state)
+        bus.subscribe(keys.SIM_CLOCK, common_pb2.Header, self._on_clock)
+
+    def follow_task(self, task_id: str) -> None:
+        with self._cv:
+            self._constraints = {}
+        if self._task_sub is not None:
+            try:
+                self._task_sub.undeclare()
+            except Exception:
+                pass
+        self._task_sub = self.bus.subscribe(keys.constraints(self.config.robot, task_id),
+                                            constraints_pb2.ConstraintSet, self._on_constraints)
+
+    def _on_state(self, msg: sensors_pb2.JointState) -> None:
+        with self._cv:
+            self._state = msg
+            if msg.header.sim_time > self._time:
+                self._time = msg.header.sim_time
+            self._cv.notify_all()
+
+    def _on_clock(self, msg: common_pb2.Header) -> None:
+        with self._cv:
+            if msg.sim_time > self._time:
+                self._time = msg.sim_time
+                self._cv.notify_all()
+
+    def _on_constraints(self, msg: constraints_pb2.ConstraintSet) -> None:
+        with self._cv:
+            for p in msg.points:
+                self._constraints[p.id] = ConstraintObservation(p.id, _vec(p.position),
+                                                                TRACK_STATES.get(p.track_state, "tracked"))
+
+    def wait_ready(self, timeout_s: float) -> bool:
+        with self._cv:
+            return self._cv.wait_for(lambda: self._state is not None, timeout_s)
+
+    # WorldView
+    def time(self) -> float:
+        with self._cv:
+            return self._time
+
+    def wait(self, seconds: float) -> None:
+        with self._cv:
+            target = self._time + seconds
+            self._cv.wait_for(lambda: self._time >= target, timeout=max(0.5, 4 * seconds))
+
+    def _joint_state(self) -> sensors_pb2.JointState:
+        with self._cv:
+            if self._state is None:
+                raise RuntimeError(f"no JointState on {keys.joint_state(self.config.robot)} yet")
+            return self._state
+
+    def ee_pose(self) -> Pose:
+        s = self._joint_state().ee_pose
+        o = s.orientation
+        return Pose(_vec(s.position), np.array([o.w, o.x, o.y, o.z]) if (o.w, o.x, o.y, o.z) != (0, 0, 0, 0)
+                    else np.array([1.0, 0.0, 0.0, 0.0]))
+
+    def gripper_closed(self) -> bool:
+        return bool(self._joint_state().gripper_closed)
+
+    def grasped(self) -> bool | None:
+        s = self._joint_state()
+        if not s.gripper_closed:
+            return None
+        return bool(s.gripper_opening > self.config.empty_grasp_opening_m)
+
+    def base_position(self) -> np.ndarray:
+        return np.asarray(self.config.base_position, dtype=float)
+
+    def table_height(self) -> float | None:
+        h = self.config.table_height
+        return None if math.isnan(h) else float(h)
+
+    def constraint(self, cid: str) -> ConstraintObservation | None:
+        with self._cv:
+            return self._constraints.get(cid)
+
+    def gripper_opening(self) -> float:
+        return float(self._joint_state().gripper_opening)
+
+
+class BusController:
+    """ControllerClient: CostSpec on controller_cost(robot), GripperCommand on cmd_gripper(robot)."""
+
+    def __init__(self, bus, config: ReasonerConfig, world: BusWorld) -> None:
+        self.config = config
+        self.world = world
+        self.cost_pub = bus.publisher(keys.controller_cost(config.robot), controller_pb2.CostSpec)
+        self.grip_pub = bus.publisher(keys.cmd_gripper(config.robot), control_pb2.GripperCommand)
+        self._status: controller_pb2.ControllerStatus | None = None
+        self._cv = threading.Condition()
+        self._n = 0
+        self._spec_id = ""
+        bus.subscribe(keys.controller_status(config.robot), controller_pb2.ControllerStatus, self._on_status)
+
+    def _on_status(self, msg: controller_pb2.ControllerStatus) -> None:
+        with self._cv:
+            self._status = msg
+            self._cv.notify_all()
+
+    def track(self, spec: CostSpec) -> None:
+        if not self._spec_id:
+            self._n += 1
+            self._spec_id = f"reasoner-{self._n}"
+        self.cost_pub.put(cost_spec_to_proto(spec, self._spec_id))
+
+    def hold(self) -> None:
+        self._spec_id = ""
+        msg = controller_pb2.CostSpec(id="")
+        msg.header.wall_time_ns = time.time_ns()
+        self.cost_pub.put(msg)
+
+    def gripper(self, action: str, timeout_s: float) -> bool:
+        msg = control_pb2.GripperCommand(robot=self.config.robot, action=control_pb2.GRIPPER_CLOSE
+                                         if action == "close" else control_pb2.GRIPPER_OPEN)
+        msg.header.wall_time_ns = time.time_ns()
+        self.grip_pub.put(msg)
+        want_closed = action == "close"
+        start = self.world.time()
+        last, still = None, 0
+        while self.world.time() - start < timeout_s:
+            self.world.wait(self.config.control_period_s)
+            try:
+                closed, opening = self.world.gripper_closed(), self.world.gripper_opening()
+            except RuntimeError:
+                continue
+            if closed == want_closed:
+                still = still + 1 if last is not None and abs(opening - last) < 1e-4 else 0
+                if still >= 2:
+                    return True
+            last = opening
+        return False
+
+    def home(self, timeout_s: float) -> bool:
+        self._n += 1
+        spec_id = f"reasoner-home-{self._n}"
+        msg = controller_pb2.CostSpec(id=spec_id, timeout_s=timeout_s)
+        msg.terms.add(kind="joint_position", weight=1.0, joint_target=list(self.config.home_joints))
+        self.cost_pub.put(msg)
+        deadline = time.monotonic() + timeout_s
+        with self._cv:
+            ok = self._cv.wait_for(lambda: self._status is not None and self._status.spec_id == spec_id
+                                   and self._status.state == controller_pb2.CONTROLLER_CONVERGED,
+                                   timeout=max(0.0, deadline - time.monotonic()))
+        self.hold()
+        return bool(ok)
+
+
+class BusPerception:
+    """PerceptionClient over perception("extract" / "refine" / "track")."""
+
+    def __init__(self, bus, config: ReasonerConfig, *, include_masks: bool) -> None:
+        self.bus = bus
+        self.config = config
+        self.include_masks = include_masks
+        self.task_id = "task"
+        self.last_prompt: bytes = b""
+
+    def _req(self, verb: str, msg, reply_type):
+        reply = self.bus.request(keys.perception(verb), msg, reply_type, timeout_s=self.config.request_timeout_s)
+        if not reply.ok:
+            raise RuntimeError(f"perception {verb}: {reply.error}")
+        return reply
+
+    def extract_labels(self) -> PartLabels:
+        reply = self._req("extract", perception_pb2.ExtractRequest(include_masks=self.include_masks),
+                          perception_pb2.ExtractReply)
+        labels, masks = {}, {}
+        for lab in reply.labels:
+            labels[lab.number] = PartLabel(lab.number, (lab.u, lab.v),
+                                           _vec(lab.position) if lab.has_position else None, lab.area_px)
+            m = _decode_mask(lab.mask) if self.include_masks else None
+            if m is not None:
+                masks[lab.number] = m
+        self.last_prompt = bytes(reply.prompt.data)
+        return PartLabels(str(reply.extraction_id), labels, image=self.last_prompt or None, masks=masks or None,
+                          image_size=(reply.prompt.width, reply.prompt.height))
+
+    def _refine(self, frame_id: str, label: int, mode, cells: Sequence[int] = ()) -> perception_pb2.RefineReply:
+        return self._req("refine", perception_pb2.RefineRequest(extraction_id=int(frame_id), label=label, mode=mode,
+                                                                grid_labels=list(cells)), perception_pb2.RefineReply)
+
+    def geometric_grid(self, frame_id: str, label: int) -> GridLabels:
+        reply = self._refine(frame_id, label, perception_pb2.GEOMETRIC)
+        cells = {g.number: (g.canvas_x, g.canvas_y) for g in reply.grid_labels}
+        images = [self.last_prompt] if self.last_prompt else []
+        return GridLabels(frame_id, label, cells, reply.extracted_grid_label or None, fit_affine(reply.grid_labels),
+                          image=bytes(reply.grid_prompt.data) or None, images=images)
+
+    def grid_point(self, frame_id: str, label: int, cells: Sequence[int]) -> np.ndarray | None:
+        reply = self._refine(frame_id, label, perception_pb2.GEOMETRIC, cells)
+        pts = [_vec(p.position) for p in reply.points]
+        return np.mean(pts, axis=0) if pts else None
+
+    def positional_point(self, frame_id: str, label: int) -> np.ndarray | None:
+        reply = self._refine(frame_id, label, perception_pb2.POSITIONAL)
+        return _vec(reply.points[0].position) if reply.points else None
+
+    def track(self, constraints: Sequence[GroundedConstraint]) -> None:
+        req = perception_pb2.TrackRequest(task_id=self.task_id)
+        for c in constraints:
+            p = req.points.add(id=c.id, object=c.object, source_label=c.label, confidence=1.0,
+                               kind=constraints_pb2.REGION if c.kind == "region" else constraints_pb2.PART,
+                               camera=self.config.camera)
+            p.position.x, p.position.y, p.position.z = (float(v) for v in c.position)
+            # pixel 0, 0: perception places the point by projecting its position (they may come from
+            # different extractions)
+        self._req("track", req, perception_pb2.TrackReply)
+
+
+class SimGroundTruth:
+    """The oracle's ground truth from sim("ground_truth"): part masks from the
+    segmentation image, region masks from the region boxes projected into the
+    camera and intersected with the object's pixels."""
+
+    def __init__(self, bus, config: ReasonerConfig) -> None:
+        self.bus = bus
+        self.config = config
+        self._cache: tuple[float, sim_pb2.GroundTruth, np.ndarray] | None = None
+
+    def _gt(self) -> tuple[sim_pb2.GroundTruth, np.ndarray]:
+        now = time.monotonic()
+        if self._cache is None or now - self._cache[0] > 0.5:
+            gt = self.bus.request(keys.sim("ground_truth"),
+                                  sim_pb2.GroundTruthRequest(camera=self.config.camera, segmentation=True),
+                                  sim_pb2.GroundTruth, timeout_s=self.config.request_timeout_s)
+            img = gt.segmentation
+            seg = np.frombuffer(img.data, dtype="<u4")
+            seg = seg.reshape(img.height, img.step // 4)[:, :img.width] if img.step else seg.reshape(img.height, img.width)
+            self._cache = (now, gt, seg)
+        return self._cache[1], self._cache[2]
+
+    @staticmethod
+    def _match(name: str, candidates: Sequence[str]) -> str | None:
+        want = canonical(name)
+        canon = {c: canonical(c) for c in candidates}
+        for c, k in canon.items():
+            if k == want:
+                return c
+        for c, k in canon.items():
+            if k.startswith(want) or want.startswith(k) or want in k or k in want:
+                return c
+        return None
+
+    def mask(self, frame_id: str, object: str, part: str = "", region: str = "") -> np.ndarray | None:
+        gt, seg = self._gt()
+        objs = {o.name: o for o in gt.scene.objects}
+        alias = {"drawer": "cabinet", "flask": "erlenmeyer_flask"}
+        name = self._match(object, list(objs)) or self._match(alias.get(object, object), list(objs))
+        if name is None:
+            return None
+        ids_obj = [l.id for l in gt.scene.labels if l.object == name]
+        obj_mask = np.isin(seg, ids_obj)
+        if region:
+            regs = {r.name: r for r in objs[name].regions}
+            wanted = [f"{part}_{region}" if part else "", region, f"{object}_{region}", f"{name}_{region}"]
+            hit = next((regs[w] for w in wanted if w in regs), None)
+            if hit is None:
+                ends = sorted((r for r in regs if r.endswith(f"_{region}")), key=len)
+                hit = regs[ends[0]] if ends else None
+            if hit is None:
+                return None
+            return self._project(gt, hit, seg.shape) & obj_mask
+        if part:
+            ids = [l.id for l in gt.scene.labels if l.object == name and canonical(l.part) == canonical(part)]
+            if ids:
+                return np.isin(seg, ids)
+            regs = {r.name: r for r in objs[name].regions}
+            hit = next((r for n, r in regs.items() if n.endswith(f"_{part}") or n == part), None)
+            return None if hit is None else self._project(gt, hit, seg.shape) & obj_mask
+        return obj_mask
+
+    @staticmethod
+    def _project(gt: sim_pb2.GroundTruth, region: sim_pb2.SimRegion, shape: tuple[int, int]) -> np.ndarray:
+        import cv2
+
+        k = gt.intrinsics
+        cam = gt.camera_pose
+        r_wc = quat_to_matrix([cam.orientation.w, cam.orientation.x, cam.orientation.y, cam.orientation.z])
+        t_wc = _vec(cam.position)
+        rq = region.pose.orientation
+        r_reg = quat_to_matrix([rq.w, rq.x, rq.y, rq.z]) if (rq.w, rq.x, rq.y, rq.z) != (0, 0, 0, 0) else np.eye(3)
+        c = _vec(region.pose.position)
+        h = np.maximum(_vec(region.half_extents), 0.002)
+        corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * h
+        world = c + corners @ r_reg.T
+        camera = (world - t_wc) @ r_wc
+        camera = camera[camera[:, 2] > 1e-3]
+        out = np.zeros(shape, np.uint8)
+        if len(camera) >= 3:
+            uv = np.stack([k.fx * camera[:, 0] / camera[:, 2] + k.cx, k.fy * camera[:, 1] / camera[:, 2] + k.cy], 1)
+            hull = cv2.convexHull(np.round(uv).astype(np.int32))
+            cv2.fillConvexPoly(out, hull, 1)
+        return out.astype(bool)
+
+
+def make_backends(config: ReasonerConfig, bus=None) -> tuple[MLLM, MLLM]:
+    """(planning backend, vision backend) for the configuration."""
+    def wrap(b: MLLM, ns: str) -> MLLM:
+        if config.replay_dir:
+            return ReplayBackend(config.replay_dir, None if config.replay_mode == "replay" else b,
+                                 mode=config.replay_mode, namespace=ns)
+        return b
+
+    def openai() -> MLLM:
+        return OpenAIBackend(OpenAIConfig(base_url=config.openai_base_url, model=config.openai_model,
+                                          timeout_s=config.openai_timeout_s))
+
+    live = not (config.replay_dir and config.replay_mode == "replay")
+    template = TemplateBackend()
+    planner = template if config.planner == "template" else wrap(openai() if live else template,
+                                                                  f"openai:{config.openai_model}")
+    if config.vision == "oracle":
+        if bus is None:
+            raise cfg.ConfigError("[reasoner] vision = 'oracle' needs the simulator's ground truth on the bus")
+        vision: MLLM = OracleBackend(SimGroundTruth(bus, config), planner=planner)
+    else:
+        vision = wrap(openai() if live else template, f"openai:{config.openai_model}")
+    return planner, vision
+
+
+# ---------------------------------------------------------------------------
+# The service
+# ---------------------------------------------------------------------------
+class ReasonerService(Service):
+    name = "reasoner"
+    Config = ReasonerConfig
+
+    def start(self) -> None:
+        c = self.config
+        self.world = BusWorld(self.bus, c)
+        self.controller = BusController(self.bus, c, self.world)
+        self.perception = BusPerception(self.bus, c, include_masks=c.vision == "oracle")
+        self.planner, self.vision = make_backends(c, self.bus)
+        self.status_pub = self.bus.publisher(keys.task_status(c.robot), tasks_pb2.TaskStatus)
+        self.bus.queryable(keys.REASONER_TASK, tasks_pb2.TaskRequest, tasks_pb2.TaskStatus, self.on_task)
+        self._lock = threading.Lock()
+        self._program: TaskProgram | None = None
+        self._thread: threading.Thread | None = None
+        self._last = tasks_pb2.TaskStatus()
+
+    def stop(self) -> None:
+        if self._program is not None:
+            self._program.cancel()
+
+    def _publish(self, status: Status, success_check: bool = False) -> tasks_pb2.TaskStatus:
+        msg = status_to_proto(status, self.world.time(), success_check)
+        self._last = msg
+        self.status_pub.put(msg)
+        return msg
+
+    def on_task(self, req: tasks_pb2.TaskRequest) -> tasks_pb2.TaskStatus:
+        with self._lock:
+            if self._thread is not None and self._thread.is_alive():
+                if req.options.get("cancel") == "true" and self._program is not None:
+                    self._program.cancel()
+                    return self._last
+                return tasks_pb2.TaskStatus(task_id=req.task_id, instruction=req.instruction,
+                                            state=tasks_pb2.FAILED, failure=tasks_pb2.OTHER,
+                                            message=f"busy with task {self._last.task_id!r}")
+            task_id = req.task_id or f"task-{int(time.time())}"
+            pc = ProgramConfig(max_attempts_per_subtask=self.config.max_attempts_per_subtask,
+                               max_regrounds=self.config.max_regrounds, control_period_s=self.config.control_period_s,
+                               gripper_timeout_s=self.config.gripper_timeout_s)
+            holder: dict[str, TaskProgram] = {}
+
+            def on_event(_e: Event) -> None:
+                if "p" in holder:
+                    self._publish(holder["p"].status)
+
+            program = TaskProgram(TaskModules(self.planner), self.perception, self.controller, self.world,
+                                  vision=self.vision, config=pc, on_event=on_event, task_id=task_id)
+            holder["p"] = program
+            self._program = program
+            self._thread = threading.Thread(target=self._run, args=(program, req, task_id), daemon=True,
+                                            name=f"task-{task_id}")
+            self._thread.start()
+            return tasks_pb2.TaskStatus(task_id=task_id, instruction=req.instruction, state=tasks_pb2.PENDING)
+
+    def _run(self, program: TaskProgram, req: tasks_pb2.TaskRequest, task_id: str) -> None:
+        instruction = req.instruction
+        try:
+            if req.env:
+                reset = self.bus.request(keys.sim("reset"), sim_pb2.ResetRequest(task=req.env, seed=req.seed),
+                                         sim_pb2.ResetReply, timeout_s=self.config.request_timeout_s * 3)
+                if not reset.ok:
+                    raise RuntimeError(f"simulator reset failed: {reset.error}")
+                instruction = instruction or reset.scene.instruction
+            if not self.world.wait_ready(self.config.request_timeout_s):
+                raise RuntimeError(f"no JointState on {keys.joint_state(self.config.robot)}")
+            self.perception.task_id = task_id
+            self.world.follow_task(task_id)
+            status = program.run(instruction)
+            verdict = False
+            if req.env and self.config.evaluate:
+                ev = self.bus.request(keys.sim("evaluate"), sim_pb2.EvaluateRequest(), sim_pb2.EvaluateReply,
+                                      timeout_s=self.config.request_timeout_s)
+                verdict = bool(ev.ok and ev.success)
+            self._publish(status, verdict)
+        except Exception as exc:  # report, never die silently
+            self.log.exception("task %s failed", task_id)
+            program.status.state, program.status.failure = "FAILED", "OTHER"
+            program.status.message = f"{type(exc).__name__}: {exc}"
+            program.status.instruction = instruction
+            self._publish(program.status)
+        finally:
+            try:
+                self.perception.bus.request(keys.perception("track"), perception_pb2.TrackRequest(task_id=task_id,
+                                            stop=True), perception_pb2.TrackReply, timeout_s=2.0)
+            except Exception:
+                pass

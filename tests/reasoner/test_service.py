@@ -1,0 +1,253 @@
+"""The reasoner's bus adapter: message conversions, the oracle's ground truth
+from simulator messages, and a whole task over a private Zenoh session pair
+against a fake robot, perception and simulator."""
+
+import socket
+import threading
+import time
+
+import cv2
+import numpy as np
+import pytest
+
+from resem3d.bus import Bus, BusConfig
+from resem3d.controller.costs import spec_from_proto
+from resem3d.proto import common_pb2, constraints_pb2, control_pb2, controller_pb2, keys, perception_pb2
+from resem3d.proto import sensors_pb2, sim_pb2, tasks_pb2
+from resem3d.reasoner.costs import CostSpec, axis_cost, orientation_cost, reach_cost
+from resem3d.reasoner.program import Status, SubtaskState
+from resem3d.reasoner.service import (ReasonerConfig, ReasonerService, SimGroundTruth, cost_spec_to_proto,
+                                      fit_affine, status_to_proto)
+from resem3d import config as cfg
+
+
+def test_cost_spec_matches_the_controllers_wire_contract():
+    spec = 10 * reach_cost([0.1, 0.2, 0.3]) + 2 * orientation_cost([0, 1, 0, 0]) + \
+        0.05 * axis_cost([0, 0, 0.2], [0, 0, -1], 135)
+    theirs = spec_from_proto(cost_spec_to_proto(spec, "s1"))
+    assert theirs.id == "s1" and [t.kind for t in theirs.terms] == ["position", "orientation", "axis"]
+    assert theirs.terms[0].target == (0.1, 0.2, 0.3) and theirs.terms[0].weight == 10
+    assert theirs.terms[1].target == (0.0, 1.0, 0.0, 0.0)
+    assert theirs.terms[2].axis == (0.0, 0.0, 1.0) and theirs.terms[2].world_axis == (0.0, 0.0, -1.0)
+    assert theirs.terms[2].angle == 135
+
+
+def test_status_to_proto():
+    st = Status("t", "Open the drawer.", state="FAILED", stage="execution", failure="RETRY_BUDGET", message="m",
+                subtasks=[SubtaskState(0, "open the gripper", state="FAILED", attempts=2, failure="PRECONDITION")])
+    msg = status_to_proto(st, 1.5)
+    assert msg.state == tasks_pb2.FAILED and msg.failure == tasks_pb2.RETRY_BUDGET and msg.header.sim_time == 1.5
+    assert msg.subtasks[0].failure == tasks_pb2.PRECONDITION and msg.subtasks[0].attempts == 2
+
+
+def test_fit_affine():
+    cells = [perception_pb2.GridLabel(number=1, canvas_x=80, canvas_y=80, u=10, v=20),
+             perception_pb2.GridLabel(number=2, canvas_x=240, canvas_y=400, u=14, v=28)]
+    a = fit_affine(cells)
+    assert np.allclose(a.to_image(80, 80), (10, 20)) and np.allclose(a.to_image(240, 400), (14, 28))
+    assert fit_affine(cells[:1]) is None
+
+
+def test_config_needs_an_endpoint_for_openai():
+    with pytest.raises(cfg.ConfigError, match="openai_base_url"):
+        ReasonerConfig(planner="openai")
+    ReasonerConfig(vision="openai", openai_base_url="http://127.0.0.1:1/v1")
+
+
+# -- a small world seen from above ---------------------------------------------------
+W, H = 160, 120
+FX = 200.0
+CAM_T = np.array([0.5, -0.2, 1.0])     # looking straight down: camera z = -world z, camera y = -world y
+
+
+def project(p):
+    x, y, z = p
+    return FX * (x - CAM_T[0]) / (CAM_T[2] - z) + W / 2, FX * (-(y - CAM_T[1])) / (CAM_T[2] - z) + H / 2
+
+
+def png(mask):
+    ok, buf = cv2.imencode(".png", mask.astype(np.uint8) * 255)
+    return common_pb2.Image(width=mask.shape[1], height=mask.shape[0], encoding=common_pb2.PNG, data=buf.tobytes())
+
+
+def ground_truth_message(lever_top):
+    gt = sim_pb2.GroundTruth(camera="front")
+    gt.intrinsics.fx, gt.intrinsics.fy, gt.intrinsics.cx, gt.intrinsics.cy = FX, FX, W / 2, H / 2
+    gt.intrinsics.width, gt.intrinsics.height = W, H
+    gt.camera_pose.position.x, gt.camera_pose.position.y, gt.camera_pose.position.z = CAM_T
+    gt.camera_pose.orientation.x = 1.0      # 180 deg about x
+    obj = gt.scene.objects.add(name="toaster", parts=["body", "lever"])
+    reg = obj.regions.add(name="lever_top", part="lever")
+    reg.pose.position.x, reg.pose.position.y, reg.pose.position.z = lever_top
+    reg.pose.orientation.w = 1.0
+    reg.half_extents.x, reg.half_extents.y, reg.half_extents.z = 0.01, 0.01, 0.003
+    gt.scene.labels.add(id=1, object="toaster", part="body")
+    gt.scene.labels.add(id=2, object="toaster", part="lever")
+    seg = np.zeros((H, W), np.uint32)
+    seg[20:50, 20:70] = 1
+    u, v = project(lever_top)
+    seg[int(v) - 5:int(v) + 12, int(u) - 5:int(u) + 6] = 2
+    gt.segmentation.width, gt.segmentation.height, gt.segmentation.step = W, H, 4 * W
+    gt.segmentation.encoding = common_pb2.LABEL_U32
+    gt.segmentation.data = seg.astype("<u4").tobytes()
+    return gt, seg
+
+
+class FakeBusGT:
+    def __init__(self, msg):
+        self.msg = msg
+
+    def request(self, key, req, reply_type, timeout_s=0):
+        assert key == keys.sim("ground_truth") and req.segmentation
+        return self.msg
+
+
+def test_sim_ground_truth_masks():
+    lever = np.array([0.5, -0.2, 0.15])
+    msg, seg = ground_truth_message(lever)
+    gt = SimGroundTruth(FakeBusGT(msg), ReasonerConfig())
+    assert np.array_equal(gt.mask("f", "toaster", "lever"), seg == 2)
+    assert np.array_equal(gt.mask("f", "toaster"), seg > 0)
+    top = gt.mask("f", "toaster", "lever", "top")
+    ys, xs = np.nonzero(top)
+    u, v = project(lever)
+    assert top.sum() > 4 and abs(xs.mean() - u) < 1.5 and abs(ys.mean() - v) < 1.5
+    assert gt.mask("f", "mug") is None
+
+
+# -- end to end over the bus ------------------------------------------------------------
+def free_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class FakeStack:
+    """Robot + controller + perception + simulator ground truth on the bus, around FakeScene."""
+
+    def __init__(self, bus, env):
+        self.bus, self.env, self.scene = bus, env, env.scene
+        self.lever = self.scene.points["toaster/lever_top"].copy()
+        self.gt, self.seg = ground_truth_message(self.lever)
+        self.task_id = None
+        self.specs = 0
+        self.lock = threading.Lock()
+        self.state_pub = bus.publisher(keys.joint_state("panda"), sensors_pb2.JointState)
+        bus.subscribe(keys.controller_cost("panda"), controller_pb2.CostSpec, self.on_cost)
+        bus.subscribe(keys.cmd_gripper("panda"), control_pb2.GripperCommand, self.on_gripper)
+        bus.queryable(keys.perception("extract"), perception_pb2.ExtractRequest, perception_pb2.ExtractReply,
+                      self.extract)
+        bus.queryable(keys.perception("refine"), perception_pb2.RefineRequest, perception_pb2.RefineReply, self.refine)
+        bus.queryable(keys.perception("track"), perception_pb2.TrackRequest, perception_pb2.TrackReply, self.track)
+        bus.queryable(keys.sim("ground_truth"), sim_pb2.GroundTruthRequest, sim_pb2.GroundTruth, lambda r: self.gt)
+        self.cset_pub = None
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self.loop, daemon=True)
+        self.thread.start()
+
+    def on_cost(self, msg):
+        with self.lock:
+            self.specs += 1
+            if not msg.terms:
+                self.scene.spec = None
+                return
+            spec = CostSpec()
+            for t in msg.terms:
+                if t.kind == "position":
+                    p = t.target_position
+                    spec = spec + t.weight * reach_cost([p.x, p.y, p.z])
+            self.scene.spec = spec if spec.terms else None
+
+    def on_gripper(self, msg):
+        with self.lock:
+            if msg.action == control_pb2.GRIPPER_CLOSE:
+                self.scene.close_gripper()
+            else:
+                self.scene.closed, self.scene.attached = False, None
+
+    def extract(self, req):
+        assert req.include_masks
+        r = perception_pb2.ExtractReply(ok=True, extraction_id=7)
+        r.prompt.CopyFrom(png(np.zeros((H, W), bool)))
+        body = r.labels.add(number=1, u=45, v=35, has_position=True, area_px=1500)
+        body.position.x, body.position.y, body.position.z = 0.4, 0.0, 0.1
+        body.mask.CopyFrom(png(self.seg == 1))
+        lever = r.labels.add(number=2, u=project(self.lever)[0], v=project(self.lever)[1] + 3, has_position=True)
+        lever.position.x, lever.position.y, lever.position.z = self.lever + [0.0, 0.0, -0.02]
+        lever.mask.CopyFrom(png(self.seg == 2))
+        return r
+
+    def refine(self, req):
+        assert req.extraction_id == 7 and req.label == 2 and req.mode == perception_pb2.GEOMETRIC
+        r = perception_pb2.RefineReply(ok=True, extraction_id=7, label=2, mode=req.mode, extracted_grid_label=2)
+        u, v = project(self.lever)
+        r.grid_labels.add(number=1, row=0, col=0, canvas_x=80, canvas_y=80, u=u - 2, v=v - 3)
+        r.grid_labels.add(number=2, row=1, col=1, canvas_x=240, canvas_y=240, u=u + 2, v=v + 7)
+        if req.grid_labels:
+            assert list(req.grid_labels) == [1], "the oracle should pick the cell over the lever top"
+            p = r.points.add(id="r", kind=constraints_pb2.REGION)
+            p.position.x, p.position.y, p.position.z = self.lever
+        return r
+
+    def track(self, req):
+        if not req.stop:
+            self.task_id = req.task_id
+            assert [p.id for p in req.points] == ["toaster/lever_top"]
+            self.cset_pub = self.bus.publisher(keys.constraints("panda", req.task_id), constraints_pb2.ConstraintSet)
+        return perception_pb2.TrackReply(ok=True, tracking=len(req.points))
+
+    def loop(self):
+        while not self.stop.is_set():
+            with self.lock:
+                self.scene.wait(0.05)
+                s = self.scene
+                msg = sensors_pb2.JointState(robot="panda", gripper_closed=s.closed,
+                                             gripper_opening=(0.02 if s.attached else 0.0) if s.closed else 0.08)
+                msg.header.sim_time = s.t
+                msg.ee_pose.position.x, msg.ee_pose.position.y, msg.ee_pose.position.z = s.ee
+                o = msg.ee_pose.orientation
+                o.w, o.x, o.y, o.z = s.quat
+            self.state_pub.put(msg)
+            if self.cset_pub is not None:
+                cs = constraints_pb2.ConstraintSet(task_id=self.task_id)
+                p = cs.points.add(id="toaster/lever_top", track_state=constraints_pb2.TRACKED)
+                p.position.x, p.position.y, p.position.z = self.scene.points["toaster/lever_top"]
+                self.cset_pub.put(cs)
+            time.sleep(0.01)
+
+
+def test_a_task_over_the_bus(fakes):
+    port = free_port()
+    svc_bus = Bus(BusConfig(connect=[], listen=[f"tcp/127.0.0.1:{port}"]))
+    other = Bus(BusConfig(connect=[f"tcp/127.0.0.1:{port}"], listen=[]))
+    env = fakes.make("press_toaster_lever")
+    stack = FakeStack(other, env)
+    svc = ReasonerService(ReasonerConfig(vision="oracle", planner="template", request_timeout_s=5.0), svc_bus)
+    svc.start()
+    statuses = []
+    other.subscribe(keys.task_status("panda"), tasks_pb2.TaskStatus, statuses.append)
+    try:
+        time.sleep(0.3)
+        reply = other.request(keys.REASONER_TASK, tasks_pb2.TaskRequest(task_id="t7",
+                              instruction="Push the toaster lever down."), tasks_pb2.TaskStatus, timeout_s=5.0)
+        assert reply.state == tasks_pb2.PENDING and reply.task_id == "t7"
+        busy = other.request(keys.REASONER_TASK, tasks_pb2.TaskRequest(task_id="t8", instruction="Open the drawer."),
+                             tasks_pb2.TaskStatus, timeout_s=5.0)
+        assert busy.state == tasks_pb2.FAILED and "busy" in busy.message
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and not (statuses and statuses[-1].state in (
+                tasks_pb2.SUCCEEDED, tasks_pb2.FAILED)):
+            time.sleep(0.05)
+        last = statuses[-1]
+        assert last.state == tasks_pb2.SUCCEEDED, last
+        assert [s.state for s in last.subtasks] == [tasks_pb2.SUCCEEDED] * len(last.subtasks)
+        assert stack.task_id == "t7" and stack.specs > 0
+        assert min(ee[2] for _, ee, _ in env.scene.trace) < stack.lever[2] - 0.045
+        stages = {s.stage for s in statuses}
+        assert {"planning", "grounding", "execution"} <= stages
+    finally:
+        stack.stop.set()
+        stack.thread.join(2)
+        svc.stop()
+        other.close()
+        svc_bus.close()
