@@ -31,29 +31,80 @@ def _center_of_mass(parts: list[Part]) -> np.ndarray:
     return acc / tot
 
 
+def _cross2(a, b) -> float:
+    return float(a[0] * b[1] - a[1] * b[0])
+
+
+def _hull_2d(p: np.ndarray) -> np.ndarray:
+    """Convex hull (counter-clockwise) of 2-D points, monotone chain."""
+    p = np.unique(np.round(p, 12), axis=0)
+    if len(p) < 3:
+        return p
+
+    def half(points):
+        out = []
+        for q in points:
+            while len(out) >= 2 and _cross2(out[-1] - out[-2], q - out[-2]) <= 0:
+                out.pop()
+            out.append(q)
+        return out
+
+    lower, upper = half(p), half(p[::-1])
+    return np.array(lower[:-1] + upper[:-1])
+
+
+def _inside_polygon(poly: np.ndarray, q: np.ndarray, margin: float) -> bool:
+    if len(poly) < 3:
+        return False
+    for i in range(len(poly)):
+        a, b = poly[i], poly[(i + 1) % len(poly)]
+        e = b - a
+        if _cross2(e, q - a) / np.linalg.norm(e) < margin:
+            return False
+    return True
+
+
 def lying_pose(parts: list[Part]) -> np.ndarray:
-    """The most probable stable pose, among those with the asset's z axis
-    near horizontal, of the convex hull of all collision pieces (resting on
-    z = 0). For elongated objects (pen, rod, tube, dropper, pestle)."""
+    """The pose lying on a table, for elongated objects (pen, rod, tube,
+    dropper, pestle): among the faces of the convex hull of all collision
+    pieces whose normal is near horizontal in the asset frame (the object's
+    z axis ends up horizontal) and that hold the centre of mass above them
+    (stable), the one with the lowest centre of mass; ties go to the first
+    face found. The result puts that face on z = 0, the object's axis along
+    +x and the centre of mass above the table origin. Deterministic.
+    """
     pts = np.vstack([c.vertices for p in parts for c in p.collision])
     h = trimesh.convex.convex_hull(pts)
     com = _center_of_mass(parts)
-    transforms, probs = trimesh.poses.compute_stable_poses(h, center_mass=com)
+    normals = np.unique(np.round(h.face_normals, 6), axis=0)
     best = None
-    for T, pr in zip(transforms, probs):
-        if abs((T[:3, :3] @ [0, 0, 1])[2]) < 0.5 and (best is None or pr > best[1]):
-            best = (T, pr)
+    for n in normals:
+        n = n / np.linalg.norm(n)
+        if abs(n[2]) > 0.5:
+            continue
+        d = h.vertices @ n
+        dmax = d.max()
+        on_face = h.vertices[d > dmax - 1e-7]
+        # 2-D basis of the face plane
+        u = np.cross(n, [0.0, 0.0, 1.0])
+        u /= np.linalg.norm(u)
+        w = np.cross(n, u)
+        poly = _hull_2d(np.c_[on_face @ u, on_face @ w])
+        if not _inside_polygon(poly, np.array([com @ u, com @ w]), 1e-6):
+            continue
+        height = dmax - com @ n
+        if best is None or height < best[0] - 1e-9:
+            best = (height, n)
     if best is None:
-        raise ValueError("lying_pose: no stable pose with a horizontal axis")
-    T = np.array(best[0], float)
-    # Put the object's centre of mass above the table origin, axis along x.
-    z_axis = T[:3, :3] @ [0, 0, 1]
-    yaw = -np.arctan2(z_axis[1], z_axis[0])
-    Rz = np.array([[np.cos(yaw), -np.sin(yaw), 0, 0], [np.sin(yaw), np.cos(yaw), 0, 0],
-                   [0, 0, 1, 0], [0, 0, 0, 1]])
-    T = Rz @ T
-    c = T[:3, :3] @ com + T[:3, 3]
-    T[0, 3] -= c[0]
-    T[1, 3] -= c[1]
-    T[2, 3] -= (T[:3, :3] @ pts.T + T[:3, 3:4])[2].min()
+        raise ValueError("lying_pose: no stable face with a horizontal axis")
+    n = best[1]
+    # R (world = R @ asset) takes n to -z (the face down) and the asset z
+    # axis, projected into the face plane, to +x: rows x_new, (-n) x x_new, -n.
+    z_img = np.array([0.0, 0.0, 1.0]) - n[2] * n
+    x_new = z_img / np.linalg.norm(z_img)
+    R = np.stack([x_new, np.cross(-n, x_new), -n])
+    T = np.eye(4)
+    T[:3, :3] = R
+    c = R @ com
+    T[:3, 3] = [-c[0], -c[1], -(pts @ R.T)[:, 2].min()]
     return T

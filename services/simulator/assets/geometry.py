@@ -188,16 +188,6 @@ def smooth_profile(control_rz, n: int) -> np.ndarray:
     return resample(np.array(out), n)
 
 
-def _frame(tangent, up_hint):
-    t = tangent / np.linalg.norm(tangent)
-    b = np.cross(t, up_hint)
-    if np.linalg.norm(b) < 1e-9:
-        b = np.cross(t, [1.0, 0.0, 0.0])
-    b = b / np.linalg.norm(b)
-    n = np.cross(b, t)
-    return t, n, b
-
-
 def sweep(path, half_n: float, half_b: float, sides: int = 12, binormal_hint=(0, 1, 0)):
     """Elliptical tube along a 3-D path (e.g. a mug handle).
 

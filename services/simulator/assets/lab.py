@@ -8,6 +8,7 @@ Glass walls keep their real thickness (1.2-2 mm) in the collision pieces too.
 from __future__ import annotations
 
 import numpy as np
+import trimesh
 
 from . import geometry as g
 from .common import lying_pose, make_part
@@ -122,8 +123,6 @@ def test_tube_rack() -> Asset:
     zt0, zt1, tb = 0.076, 0.080, 0.004
     ys = [-yh + pitch * (i + 0.5) for i in range(n)]
     top = g.box_between([-X, -yh, zt0], [X, yh, zt1])
-    import trimesh
-
     holes = [trimesh.creation.cylinder(hole_r, 0.02, sections=48,
                                        transform=trimesh.transformations.translation_matrix([0, y, (zt0 + zt1) / 2]))
              for y in ys]
