@@ -38,6 +38,7 @@ def test_registry_lists_the_suite_objects():
         get_asset("teapot")
     with pytest.raises(ValueError):
         get_asset("mug", scale=0)
+    assert get_asset("mug", np.float32(0.5)).scale == 0.5
 
 
 @pytest.mark.parametrize("name", ALL)

@@ -7,6 +7,7 @@ every call returns an independent deep copy, so callers may mutate it.
 
 from __future__ import annotations
 
+import numbers
 from collections.abc import Callable
 
 from . import household, lab
@@ -43,7 +44,7 @@ def get_asset(name: str, scale: float = 1.0) -> Asset:
     """The asset ``name`` uniformly scaled by ``scale`` (1.0 = real size)."""
     if name not in _GENERATORS:
         raise KeyError(f"unknown asset {name!r}; known: {list_assets()}")
-    if not (isinstance(scale, (int, float)) and scale > 0):
+    if isinstance(scale, bool) or not (isinstance(scale, numbers.Real) and scale > 0):
         raise ValueError(f"scale: must be a positive number, got {scale!r}")
     key = (name, float(scale))
     if key not in _CACHE:
