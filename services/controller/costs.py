@@ -275,19 +275,21 @@ class DistanceGrid:
         dist = np.maximum(dist - 0.5 * voxel, 0.0)
         self.voxel = voxel
         self.lo = torch.tensor(lo, dtype=dtype)
-        self.shape = torch.tensor(shape)
-        self.strides = torch.tensor([shape[1] * shape[2], shape[2], 1])
+        self.inv_voxel = 1.0 / voxel
+        self.max_index = torch.tensor(shape - 1, dtype=dtype)
+        self.strides = torch.tensor([shape[1] * shape[2], shape[2], 1], dtype=dtype)
         self.grid = torch.tensor(dist.ravel(), dtype=dtype)
 
     def __call__(self, x: torch.Tensor) -> torch.Tensor:
-        """Distances (...,) at points x (..., 3)."""
+        """Distances (...,) at points x (..., 3).
+
+        Points outside the grid read its nearest border voxel, which lies at
+        least `pad` from every obstacle point less a voxel: far enough for no cost.
+        """
         if self.grid is None:
             return torch.full(x.shape[:-1], self.far, dtype=x.dtype)
-        ijk = torch.floor((x - self.lo) / self.voxel).long()
-        inside = ((ijk >= 0) & (ijk < self.shape)).all(-1)
-        flat = (ijk.clamp(min=0) * self.strides).sum(-1).clamp(max=self.grid.numel() - 1)
-        d = self.grid[flat]
-        return torch.where(inside, d, torch.full_like(d, self.far))
+        ijk = torch.minimum(((x - self.lo) * self.inv_voxel).clamp_(min=0.0), self.max_index).floor_()
+        return self.grid[(ijk @ self.strides).long()]
 
 
 @dataclass

@@ -5,6 +5,7 @@ import torch
 from resem3d.controller.core import ArmController, CoreConfig
 from resem3d.controller.costs import CostSpec, CostTerm, default_reach_spec
 from resem3d.controller.mppi import MPPIConfig
+from resem3d.controller.service import ControllerConfig, core_config
 from resem3d.robots import get_robot
 
 torch.set_num_threads(1)
@@ -68,3 +69,33 @@ def test_status_no_progress_and_timeout():
         if r.state == "converged":
             break
     assert r.state == "converged" and r.joint_error < 0.05
+
+
+def test_collision_term_keeps_the_arm_clear_of_an_obstacle():
+    """A ball of points on the straight path: without the term the arm cuts through it, with it it goes round."""
+    ctl = ArmController(get_robot("panda"), core_config(ControllerConfig(samples=256)))
+    p0, _ = ctl.arm.tool_pose(ctl.spec.home_q)
+    target = p0 + np.array([0.0, 0.45, -0.15])
+    d = np.random.default_rng(0).normal(size=(300, 3))
+    ball = (p0 + target) / 2 + 0.06 * d / np.linalg.norm(d, axis=1, keepdims=True)
+    radii = ctl.fk.sphere_radii.numpy()
+    clearance = {}
+    for use in (False, True):
+        terms = [CostTerm(kind="position", weight=10.0, target=tuple(target))]
+        if use:
+            terms.append(CostTerm(kind="collision", weight=100.0, points=ball, margin=0.02))
+        ctl.set_spec(CostSpec(terms=tuple(terms)), 0.0)
+        q = ctl.spec.home_q.copy()
+        worst = np.inf
+        reached = False
+        for k in range(150):
+            r = ctl.step(q, k / 15)
+            q = q + r.command / 15
+            sph = ctl.fk.forward(torch.tensor(q, dtype=torch.float32).view(1, -1), spheres=True).spheres[0].numpy()
+            worst = min(worst, (np.linalg.norm(sph[:, None] - ball[None], axis=-1).min(1) - radii).min())
+            if np.linalg.norm(ctl.arm.tool_pose(q)[0] - target) < 0.01:
+                reached = True
+                break
+        clearance[use] = (worst, reached)
+    assert clearance[False][0] < 0, clearance          # the test scene does put the ball in the way
+    assert clearance[True][0] > 0 and clearance[True][1], clearance
