@@ -406,6 +406,29 @@ def _elements(x: Any) -> int:
     return 1
 
 
+def _deep_elements(x: Any, limit: int) -> int:
+    """Elements of nested lists/tuples (aliases counted each time), stopping once above `limit`."""
+    total = 0
+    stack = [x]
+    while stack:
+        v = stack.pop()
+        if isinstance(v, np.ndarray):
+            total += int(v.size)
+        elif isinstance(v, (list, tuple)):
+            total += len(v)
+            if total > limit:
+                return total
+            stack.extend(e for e in v if isinstance(e, (list, tuple, np.ndarray)))
+        if total > limit:
+            return total
+    return total
+
+
+_ALLOWED_DTYPES = {None, float, int, bool, np.float64, np.float32, np.int64, np.int32, np.bool_,
+                   "float", "float64", "float32", "int", "int64", "int32", "bool"}
+MAX_FLOPS = 50_000_000          # one matrix product / inversion
+
+
 def _nbytes(x: Any) -> int:
     if isinstance(x, np.ndarray):
         return int(x.nbytes)
@@ -484,6 +507,8 @@ def _make_guards(budget: _Budget) -> dict[str, Callable]:
                     if len(sa) >= 1 and len(sb) >= 1:
                         n = math.prod(sa[:-1]) * (math.prod(sb[:-2]) * sb[-1] if len(sb) >= 2 else 1)
                         budget.check_elements(n, "matrix product")
+                        if n * sa[-1] > MAX_FLOPS:
+                            raise SandboxLimit(f"matrix product of {sa} and {sb} is too expensive", construct="@")
                 else:
                     try:
                         shape = np.broadcast_shapes(sa, sb)
@@ -525,6 +550,13 @@ def _make_guards(budget: _Budget) -> dict[str, Callable]:
     return {_GUARD_BINOP: binop, _GUARD_CMP: compare, _GUARD_ATTR: attr, _GUARD_SIZE: size}
 
 
+def _dtype_ok(d: Any) -> bool:
+    try:
+        return d in _ALLOWED_DTYPES
+    except TypeError:
+        return False
+
+
 def _int_arg(x: Any, what: str) -> int:
     if not _is_int(x):
         raise SandboxRuntimeError(f"{what} must be an integer, got {type(x).__name__}", construct=what)
@@ -549,6 +581,20 @@ def _make_builtins(budget: _Budget, log: list[str]) -> dict[str, Any]:
         call.__name__ = fn.__name__
         return call
 
+    add = _make_guards(budget)[_GUARD_BINOP]
+
+    def safe_sum(values: Any, start: Any = 0) -> Any:
+        if not isinstance(start, (int, float, np.number)) or isinstance(start, bool):
+            raise SandboxError("sum() start must be a number (no list or string concatenation)", construct="sum")
+        total = start
+        for k, v in enumerate(values):
+            if isinstance(v, (list, tuple, str, dict)):
+                raise SandboxError("sum() of sequences is not allowed", construct="sum")
+            total = add("add", total, v)
+            if (k & 1023) == 1023 and time.monotonic() > budget.deadline:
+                raise SandboxLimit(f"time limit of {budget.timeout_s:g} s exceeded", construct="time")
+        return total
+
     def safe_print(*args: Any) -> None:
         if len(log) < 1000:
             log.append(" ".join(str(a)[:200] for a in args))
@@ -564,7 +610,7 @@ def _make_builtins(budget: _Budget, log: list[str]) -> dict[str, Any]:
         return float(x)
 
     return {
-        "abs": abs, "min": min, "max": max, "sum": sum, "len": len, "round": round,
+        "abs": abs, "min": min, "max": max, "sum": safe_sum, "len": len, "round": round,
         "float": safe_float, "int": safe_int, "bool": bool, "range": safe_range,
         "list": sized(list), "tuple": sized(tuple), "dict": sized(dict), "enumerate": enumerate,
         "zip": zip, "all": all, "any": any, "sorted": sized(sorted), "reversed": reversed,
@@ -594,8 +640,16 @@ class _NumpyNamespace:
                     raise SandboxError(f"np.{name} cannot take a function argument", construct=f"np.{name}")
                 if isinstance(v, type) and v not in (float, int, bool, np.float64, np.float32, np.int64):
                     raise SandboxError(f"np.{name}: type argument {v!r} is not allowed", construct=f"np.{name}")
-            total = sum(_elements(v) for v in (*args, *kwargs.values()) if isinstance(v, (np.ndarray, list, tuple)))
-            budget.check_elements(total, f"np.{name} input")
+            if "dtype" in kwargs and not _dtype_ok(kwargs["dtype"]):
+                raise SandboxError(f"np.{name}: dtype {kwargs['dtype']!r} is not allowed (numbers and bool only)",
+                                   construct=f"np.{name}")
+            total = 0
+            for v in (*args, *kwargs.values()):
+                if isinstance(v, (np.ndarray, list, tuple)):
+                    total += _deep_elements(v, budget.max_elements)
+                    budget.check_elements(total, f"np.{name} input")
+                if isinstance(v, np.ndarray) and v.dtype.kind not in "biuf":
+                    raise SandboxError(f"np.{name}: arrays of {v.dtype} are not allowed", construct=f"np.{name}")
             if name in ("zeros", "ones", "full"):
                 if name != "reshape":  # reshape keeps the size
                     shape = args[0] if args else kwargs.get("shape", ())
@@ -625,9 +679,15 @@ class _NumpyNamespace:
                 if len(sa) >= 1 and len(sb) >= 1:
                     n = math.prod(sa[:-1]) * (math.prod(sb[:-2]) * sb[-1] if len(sb) >= 2 else 1)
                     budget.check_elements(n, f"np.{name}")
+                    if n * sa[-1] > MAX_FLOPS:
+                        raise SandboxLimit(f"np.{name} of shapes {sa} and {sb} is too expensive", construct=f"np.{name}")
+            elif name in ("linalg.inv", "linalg.det") and args:
+                shape = np.shape(args[0])
+                if len(shape) >= 2 and math.prod(shape) * shape[-1] > MAX_FLOPS:
+                    raise SandboxLimit(f"np.{name} of shape {shape} is too expensive", construct=f"np.{name}")
             result = fn(*args, **kwargs)
-            if isinstance(result, np.ndarray) and result.dtype == object:
-                raise SandboxError(f"np.{name} made an object array, which is not allowed",
+            if isinstance(result, np.ndarray) and result.dtype.kind not in "biuf":
+                raise SandboxError(f"np.{name} made an array of {result.dtype}, which is not allowed",
                                    construct=f"np.{name}")
             return budget.allocate(result)
 
@@ -658,7 +718,7 @@ class _Tracer:
             if b.steps > b.max_steps:
                 raise SandboxLimit(f"step budget of {b.max_steps} exhausted (an endless loop?)",
                                    line=frame.f_lineno, construct="steps")
-            if (b.steps & 255) == 0 and time.monotonic() > b.deadline:
+            if time.monotonic() > b.deadline:
                 raise SandboxLimit(f"time limit of {b.timeout_s:g} s exceeded", line=frame.f_lineno,
                                    construct="time")
         return self.local_trace

@@ -110,6 +110,17 @@ STOPPED_AT_RUN_TIME = [
     ("ret_val = '%0999999999d' % 1", "formatting"),
     ("ret_val = np.eye(100000)", "elements"),
     ("ret_val = np.array([1, 2], dtype=object)", "object"),
+    ("ret_val = np.array([1, 2], dtype='O')", "dtype"),
+    ("ret_val = np.zeros(10, dtype='U100000000')", "dtype"),
+    ("ret_val = np.array(['a', 'b'])", "not allowed"),
+    ("x = [[1] * 100000] * 100000\nret_val = np.array(x)", "elements"),
+    ("ret_val = sum([[1] * 100000] * 100000, [])", "sum"),
+    ("ret_val = sum([[1], [2]])", "sum"),
+    ("a = np.ones((1000, 1000))\nret_val = a @ a", "expensive"),
+    ("a = np.ones((500, 500))\nret_val = np.dot(a, a)", "expensive"),
+    ("a = np.ones((1000, 1000))\nret_val = np.linalg.inv(a)", "expensive"),
+    ("a = np.ones(1000000)\nfor i in range(100):\n    a = a + 1.0", "bytes"),
+    ("x = list(range(100000))\nfor i in range(1000):\n    y = sorted(x)", "bytes"),
 ]
 
 
