@@ -22,6 +22,13 @@ FAULT with the reason) and the previous goal is kept.
 
 Timers of a goal (timeout, no progress) use the joint state's sim time when it
 is set (> 0), the wall clock otherwise.
+
+Base frame check: goals are in the world frame and the controller maps them
+with `base_position` / `base_orientation`. When the joint state carries the
+robot's own `ee_pose`, the controller compares it with base · FK(q); a
+difference above `base_check_m` is logged (at most every 5 s), counted and
+appended to the status message, since every world-frame goal would then be
+missed by that much.
 """
 
 from __future__ import annotations
@@ -85,6 +92,7 @@ class ControllerConfig:
     velocity_weight: float = 0.1       # velocity term added to specs without one (0 = off)
     watchdog_s: float = 0.1
     deadline_s: float = 0.2
+    base_check_m: float = 0.01         # tolerated |base·FK(q) - reported ee_pose| (0 = no check)
     compile: bool = False              # torch.compile FK + cost (~30 s on the first iteration)
     threads: int = 1                   # torch threads; 1 keeps the tail short on a shared 2-core machine
     seed: int = 0
@@ -109,6 +117,7 @@ class ControllerConfig:
                   self.velocity_weight, "a finite weight >= 0")
         cfg.check(self.watchdog_s > 0, s, "watchdog_s", self.watchdog_s, "seconds > 0")
         cfg.check(self.deadline_s > 0, s, "deadline_s", self.deadline_s, "seconds > 0")
+        cfg.check(self.base_check_m >= 0, s, "base_check_m", self.base_check_m, "metres >= 0 (0 = off)")
         cfg.check(self.threads >= 1, s, "threads", self.threads, "an integer >= 1")
         cfg.check(len(self.base_position) == 3 and all(map(math.isfinite, self.base_position)), s,
                   "base_position", self.base_position, "3 finite numbers (m)")
@@ -181,7 +190,10 @@ class ControllerService(Service):
         self.spec_error = ""
         self.seq = 0
         self.pub_lock = threading.Lock()
-        self.counts = {"rejected_states": 0, "rejected_specs": 0, "commands": 0, "stale_ticks": 0}
+        self.counts = {"rejected_states": 0, "rejected_specs": 0, "commands": 0, "stale_ticks": 0,
+                       "base_mismatch_ticks": 0}
+        self.ee_reported: np.ndarray | None = None
+        self._base_warned_s = -math.inf
         self.last = None
         self.cmd_pub = self.bus.publisher(keys.cmd_joint_velocity(self.robot), control_pb2.JointVelocityCommand)
         self.status_pub = self.bus.publisher(keys.controller_status(self.robot), controller_pb2.ControllerStatus,
@@ -202,8 +214,15 @@ class ControllerService(Service):
         except ValueError as exc:
             self._reject_state(str(exc))
             return
+        ee = None
+        if msg.HasField("ee_pose"):
+            o = msg.ee_pose.orientation
+            if abs(o.w) + abs(o.x) + abs(o.y) + abs(o.z) > 0.5:
+                p = msg.ee_pose.position
+                ee = np.array([p.x, p.y, p.z])
         with self.lock:
             self.q = q
+            self.ee_reported = ee
             self.state_sim_time = msg.header.sim_time
             self.state_seq = msg.header.seq
             self.watchdog.feed(time.monotonic())
@@ -267,6 +286,7 @@ class ControllerService(Service):
         c: ControllerConfig = self.config
         with self.lock:
             q = None if self.q is None else self.q.copy()
+            ee_reported = self.ee_reported
             sim_time, tick = self.state_sim_time, self.state_seq
             fresh = self.watchdog.fresh(t0)
             pending, self.pending_spec = self.pending_spec, None
@@ -293,10 +313,30 @@ class ControllerService(Service):
             result = self.ctl.step(q, clock)
             self._publish_command(result.command, sim_time, tick)
             state, message = result.state, result.message
+            mismatch = self._check_base(q, ee_reported, t0)
+            if mismatch:
+                message = f"{message}; {mismatch}" if message else mismatch
             if spec_error and state != "stopped":
                 state, message = "fault", spec_error
             self._publish_status(state, message, result, sim_time)
         return max(0.0, 1.0 / c.rate_hz - (time.monotonic() - t0))
+
+    def _check_base(self, q: np.ndarray, ee_reported: np.ndarray | None, now: float) -> str:
+        c: ControllerConfig = self.config
+        if ee_reported is None or c.base_check_m <= 0:
+            return ""
+        p, _ = self.ctl.arm.tool_pose(q)
+        predicted = self.ctl.base.rotation @ p + self.ctl.base.position
+        err = float(np.linalg.norm(predicted - ee_reported))
+        if err <= c.base_check_m:
+            return ""
+        self.counts["base_mismatch_ticks"] += 1
+        text = (f"base frame mismatch: base*FK(q) is {err:.3f} m from the reported ee_pose "
+                f"(check base_position / base_orientation)")
+        if now - self._base_warned_s >= 5.0:
+            self._base_warned_s = now
+            log.warning("%s", text)
+        return text
 
     def _publish_status(self, state: str, message: str, result, sim_time: float) -> None:
         nan = math.nan

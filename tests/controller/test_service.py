@@ -61,9 +61,13 @@ def _wait(cond, timeout=5.0):
     return False
 
 
-def _state(q, seq, robot="panda", names=PANDA.arm_joint_names):
-    return sensors_pb2.JointState(header=common_pb2.Header(sim_time=0.1 * (seq + 1), seq=seq), robot=robot,
-                                  names=list(names), position=list(q))
+def _state(q, seq, robot="panda", names=PANDA.arm_joint_names, ee=None):
+    msg = sensors_pb2.JointState(header=common_pb2.Header(sim_time=0.1 * (seq + 1), seq=seq), robot=robot,
+                                 names=list(names), position=list(q))
+    if ee is not None:
+        msg.ee_pose.position.x, msg.ee_pose.position.y, msg.ee_pose.position.z = ee
+        msg.ee_pose.orientation.w = 1.0
+    return msg
 
 
 def test_config_is_validated():
@@ -114,6 +118,17 @@ def test_service_closed_loop_watchdog_estop_and_bad_messages(buses):
     assert err < 0.03, err
     assert _wait(lambda: status.last().spec_id == "reach-1")
     assert status.last().state in (controller_pb2.CONTROLLER_RUNNING, controller_pb2.CONTROLLER_CONVERGED)
+
+    # the reported tool position agrees with base * FK: no warning; 5 cm off: the status says so
+    p_now, _ = svc.ctl.arm.tool_pose(q)
+    for k, offset, expect in ((50, 0.0, False), (51, 0.05, True)):
+        state_pub.put(_state(q, k, ee=p_now + [0, 0, offset]))
+        assert _wait(lambda: svc.state_seq == k)
+        status.clear()
+        svc.tick()
+        assert _wait(lambda: status.last() is not None)
+        assert ("base frame mismatch" in status.last().message) == expect, status.last().message
+    assert svc.counts["base_mismatch_ticks"] == 1
 
     # stale state (older than the watchdog): zero command
     time.sleep(config.watchdog_s * 1.5)
