@@ -128,10 +128,15 @@ class Primitives:
     """The primitive functions, bound to one world and one constraint store."""
 
     def __init__(self, world: WorldView, store: ConstraintStore, *,
-                 grasp_distance_m: float = GRASP_DISTANCE_M) -> None:
+                 grasp_distance_m: float = GRASP_DISTANCE_M, closed_loop: bool = True,
+                 attach_distance_m: float = 0.05) -> None:
         self.world = world
         self.store = store
         self.grasp_distance_m = grasp_distance_m
+        self.closed_loop = closed_loop
+        self.attach_distance_m = attach_distance_m
+        self.attached: dict[str, np.ndarray] = {}    # cid -> point in the tool frame at the grasp
+        self.released: dict[str, np.ndarray] = {}    # cid -> where a carried point was let go (open loop)
         self.state = _SubtaskState()
         self.actions: dict[str, Callable[[], bool]] = {}
         self.history: list[tuple[float, np.ndarray]] = []
@@ -148,9 +153,46 @@ class Primitives:
         while len(self.history) > 2 and self.history[1][0] < t - 1.0:
             self.history.pop(0)
 
+    def before_close(self) -> None:
+        """Snapshot the constraint positions before the fingers close (they may then hide them)."""
+        self.attached = {}
+        self._pre_grasp = {c.id: self.get_constraint(c.id) for c in self.store.all()}
+
     def note_gripper_closed(self) -> None:
+        """Remember the grasp pose, and which object's constraints now move with the tool
+        (the object of the grounded constraint nearest the tool, within attach_distance_m,
+        at positions taken by `before_close`)."""
         pose = self.world.ee_pose()
         self.grasp_pose = (pose.position.copy(), pose.quat.copy())
+        r = geometry.quat_to_matrix(pose.quat)
+        snap = getattr(self, "_pre_grasp", None) or {c.id: self.get_constraint(c.id) for c in self.store.all()}
+        self._pre_grasp = {}
+        best, best_d = None, self.attach_distance_m
+        for c in self.store.all():
+            d = float(np.linalg.norm(snap[c.id] - pose.position)) if c.id in snap else math.inf
+            if d < best_d:
+                best, best_d = c, d
+        self.attached = {}
+        if best is not None:
+            for c in self.store.all():
+                if c.object == best.object and c.id in snap:
+                    self.attached[c.id] = r.T @ (snap[c.id] - pose.position)
+
+    def note_gripper_opened(self) -> None:
+        pose = self.world.ee_pose()
+        r = geometry.quat_to_matrix(pose.quat)
+        for cid, local in self.attached.items():
+            self.released[cid] = pose.position + r @ local
+        self.attached = {}
+
+    def forget(self, cid: str) -> None:
+        """A constraint was grounded again: drop what was propagated for it."""
+        self.released.pop(cid, None)
+        self.attached.pop(cid, None)
+
+    def _carried(self, cid: str) -> np.ndarray:
+        pose = self.world.ee_pose()
+        return pose.position + geometry.quat_to_matrix(pose.quat) @ self.attached[cid]
 
     def begin_subtask(self) -> None:
         pose = self.world.ee_pose()
@@ -196,10 +238,20 @@ class Primitives:
 
     # -- constraints ----------------------------------------------------------
     def get_constraint(self, cid: str) -> np.ndarray:
+        """Closed loop: the tracker's position; for a carried point the tracker cannot see
+        (occluded, lost, not tracked) its rigid motion with the tool since the grasp.
+        Open loop: the grounded position, moved rigidly with the tool while carried."""
         grounded = self.store.get(cid)
+        if not self.closed_loop:
+            if cid in self.attached:
+                return self._carried(cid)
+            return np.asarray(self.released.get(cid, grounded.position), dtype=float).copy()
         obs = self.world.constraint(cid)
-        if obs is None:
-            return np.asarray(grounded.position, dtype=float).copy()
+        if obs is None or obs.state in ("occluded", "lost"):
+            if cid in self.attached:
+                return self._carried(cid)
+            if obs is None:
+                return np.asarray(grounded.position, dtype=float).copy()
         return np.asarray(obs.position, dtype=float).copy()
 
     def get_constraint_init(self, cid: str) -> np.ndarray:
@@ -207,6 +259,8 @@ class Primitives:
 
     def constraint_tracked(self, cid: str) -> bool:
         self.store.get(cid)
+        if not self.closed_loop:
+            return True
         obs = self.world.constraint(cid)
         return obs is None or obs.state != "lost"
 

@@ -26,6 +26,14 @@ gripper as the reference does, FAIL), lost constraints (TRACKING), postcondition
 (CONTROLLER). Gripper subtasks: precondition, command, then the postcondition
 polled until the gripper timeout.
 
+Carried points: when the gripper closes, the constraints of the object nearest
+the tool are attached to it; while the tracker cannot see them (occluded, lost:
+the fingers hide them) they move rigidly with the tool, and their loss does not
+trigger re-grounding. Ablations (benchmarks.md): ``refine=False`` grounds
+part-level points only (CoPa-like); ``closed_loop=False`` freezes constraints at
+extraction, moves carried points with the tool, never tracks and never grounds
+again (ReKep-like without re-perception).
+
 Progress goes to `on_event(Event)`; `status` is a snapshot in the shape of
 `TaskStatus` (proto/tasks.proto), with the enum names as strings.
 """
@@ -62,6 +70,9 @@ class ProgramConfig:
     wall_timeout_factor: float = 5.0     # a subtask also stops after factor x its timeout of wall time
     open_on_precondition_failure: bool = True
     gripper_timeout_s: float = 3.0
+    refine: bool = True                  # False: the no-refine ablation (part-level points only, CoPa-like)
+    closed_loop: bool = True             # False: the open-loop ablation (constraints frozen at extraction,
+                                         # carried points moved with the tool, no tracking, no re-grounding)
     condition_max_steps: int = 200_000
     condition_timeout_s: float = 0.5
 
@@ -142,7 +153,7 @@ class TaskProgram:
         self.config = config or ProgramConfig()
         self.grounder = Grounder(perception, vision or modules.backend)
         self.store = ConstraintStore()
-        self.prims = Primitives(world, self.store)
+        self.prims = Primitives(world, self.store, closed_loop=self.config.closed_loop)
         self.on_event = on_event or (lambda e: None)
         self.task_id = task_id
         self.plan: TaskPlan | None = None
@@ -182,6 +193,9 @@ class TaskProgram:
             self._compile(plan)
         except (ModuleError, sandbox.SandboxError) as exc:
             return self._finish("FAILED", "OTHER", f"planning failed: {exc}")
+        if not self.config.refine:
+            for c in plan.constraints:
+                c.mode = "none"
         self.plan = plan
         self.status.subtasks = [SubtaskState(s.index, s.description) for s in plan.subtasks]
         self._stage("grounding")
@@ -218,7 +232,9 @@ class TaskProgram:
                 continue
             for g in grounded:
                 self.store.put(g)
-            self.perception.track(self.store.all())
+                self.prims.forget(g.id)
+            if self.config.closed_loop:
+                self.perception.track(self.store.all())
             self._emit(Event("constraints", state="RUNNING", stage=self.status.stage, constraints=grounded,
                              message=f"grounded {', '.join(g.id for g in grounded)}"))
             return None
@@ -270,14 +286,14 @@ class TaskProgram:
             self._self_correct(step, outcome)
             if step.action != "move":
                 if step.action == "close_gripper":
-                    self.controller.gripper("open", cfg.gripper_timeout_s)
+                    self.gripper("open")
                 i = max(0, i - 1)
         self.controller.hold()
         return self._finish("SUCCEEDED")
 
     def _self_correct(self, step: SubtaskPlan, outcome: Outcome) -> None:
         ids = outcome.lost or step.constraints
-        if not ids or self.regrounds >= self.config.max_regrounds:
+        if not ids or self.regrounds >= self.config.max_regrounds or not self.config.closed_loop:
             return
         self.regrounds += 1
         sub = self.status.subtasks[step.index]
@@ -288,6 +304,16 @@ class TaskProgram:
         if error is not None:
             sub.message += f"; re-grounding failed: {error}"
         self._stage("execution")
+
+    def gripper(self, action: str) -> bool:
+        if action == "close":
+            self.prims.before_close()
+        ok = self.controller.gripper(action, self.config.gripper_timeout_s)  # type: ignore[arg-type]
+        if action == "close":
+            self.prims.note_gripper_closed()
+        else:
+            self.prims.note_gripper_opened()
+        return ok
 
     # -- one subtask ------------------------------------------------------------------
     def _execute(self, step: SubtaskPlan) -> Outcome:
@@ -328,7 +354,10 @@ class _Runner:
         """The tracker lost a constraint this subtask depends on (checked before the precondition,
         which would otherwise fail on it and backtrack instead of re-grounding)."""
         world = self.p.world
-        lost = [c for c in self.step.constraints if (o := world.constraint(c)) is not None and o.state == "lost"]
+        if not self.p.config.closed_loop:
+            return False
+        lost = [c for c in self.step.constraints if (o := world.constraint(c)) is not None and o.state == "lost"
+                and c not in self.p.prims.attached]
         if not lost:
             return False
         self.p.controller.hold()
@@ -339,7 +368,7 @@ class _Runner:
         p = self.p
         p.controller.hold()
         if p.config.open_on_precondition_failure and p.world.gripper_closed():
-            p.controller.gripper("open", p.config.gripper_timeout_s)
+            p.gripper("open")
         return self._done(Outcome(False, "precondition", "precondition is false"))
 
     def motion(self) -> bool:
@@ -385,9 +414,7 @@ class _Runner:
                 return False
             if not self._cond("pre"):
                 return self._precondition_failed()
-            ok = p.controller.gripper(action, cfg.gripper_timeout_s)  # type: ignore[arg-type]
-            if action == "close":
-                p.prims.note_gripper_closed()
+            ok = p.gripper(action)
             deadline = p.world.time() + min(step.timeout_s, cfg.gripper_timeout_s)
             while True:
                 if self._cond("post"):

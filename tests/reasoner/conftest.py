@@ -41,6 +41,8 @@ class FakeScene:
         self.fail_grasps = 0
         self.slip_at = None              # sim time at which a held object slips out
         self.lose_at = None              # (sim time, constraint id) the tracker loses
+        self.disturb = None              # (object, radius, displacement): moved once the tool comes near
+        self.hidden_while_held = False   # the tracker loses a carried object's points (gripper occlusion)
         self.rng = np.random.default_rng(seed)
         self.ticks = 0
         self.trace = []                  # (t, ee, points) after every wait
@@ -55,6 +57,15 @@ class FakeScene:
             self._step(dt)
         self.t += dt
         self.trace.append((self.t, self.ee.copy(), {k: v.copy() for k, v in self.points.items()}))
+        if self.disturb is not None:
+            obj, radius, delta = self.disturb
+            near = [k for k in self.points if k.split("/")[0] == obj
+                    and np.linalg.norm(self.points[k] - self.ee) < radius]
+            if near and self.attached != obj:
+                for k in self.points:
+                    if k.split("/")[0] == obj:
+                        self.points[k] = self.points[k] + np.asarray(delta, float)
+                self.disturb = None
         if self.lose_at is not None and self.t >= self.lose_at[0]:
             self.lost.add(self.lose_at[1])
             self.lose_at = None
@@ -80,6 +91,8 @@ class FakeScene:
     def constraint(self, cid):
         if cid not in self.tracked:
             return None
+        if self.hidden_while_held and self.attached == cid.split("/")[0]:
+            return ConstraintObservation(cid, self.points[cid] + 0.05, "lost")   # a stale, wrong position
         return ConstraintObservation(cid, self.points[cid].copy(), "lost" if cid in self.lost else "tracked")
 
     # motion --------------------------------------------------------------------

@@ -182,3 +182,45 @@ def test_cancel_stops_the_program(fakes):
     holder["prog"] = prog
     status = prog.run(env.instruction)
     assert status.state == "CANCELLED"
+
+
+def test_disturbance_is_followed_in_closed_loop(fakes):
+    env = fakes.make("mug_to_plate")
+    env.scene.disturb = ("mug", 0.15, (0.05, 0.05, 0.0))
+    prog, status, events = run(env)
+    assert env.scene.disturb is None, "the disturbance should have happened"
+    assert status.state == "SUCCEEDED"
+    assert horiz(env.scene.points["mug/body"], env.scene.points["plate/body"]) < 0.015
+
+
+def test_open_loop_ablation_misses_a_moved_object(fakes):
+    env = fakes.make("mug_to_plate")
+    env.scene.disturb = ("mug", 0.15, (0.05, 0.05, 0.0))
+    prog, status, events = run(env, config=ProgramConfig(closed_loop=False, max_total_attempts=20))
+    assert status.state == "FAILED" and status.failure == "RETRY_BUDGET"
+    assert env.perception.track_calls == [] and env.perception.extractions == 1
+
+
+def test_open_loop_ablation_succeeds_on_a_static_scene(fakes):
+    env = fakes.make("pen_into_holder")
+    prog, status, events = run(env, config=ProgramConfig(closed_loop=False))
+    assert status.state == "SUCCEEDED"
+    assert horiz(env.scene.points["pen/end"], env.scene.points["pen_holder/opening"]) < 0.012
+
+
+def test_no_refine_ablation_uses_part_level_points(fakes):
+    env = fakes.make("mug_to_plate")
+    prog, status, events = run(env, config=ProgramConfig(refine=False))
+    handle = prog.store.get("mug/handle")
+    assert handle.kind == "part"
+    assert np.allclose(handle.position - fakes.SCENES["mug_to_plate"][1]["mug/handle"], fakes.PART_OFFSET)
+    assert not [r for r in env.vision.requests if r.kind == "refine"]
+
+
+def test_carried_points_hidden_by_the_gripper_move_with_the_tool(fakes):
+    env = fakes.make("pen_into_holder")
+    env.scene.hidden_while_held = True
+    prog, status, events = run(env)
+    assert status.state == "SUCCEEDED"
+    assert not [e for e in events if e.cause == "TRACKING"]
+    assert horiz(env.scene.points["pen/end"], env.scene.points["pen_holder/opening"]) < 0.012
