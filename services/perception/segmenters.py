@@ -57,6 +57,13 @@ class EmbeddedConfig:
     smooth: int = 5               # box size for smoothing depth before normals (0 = off)
     min_part_px: int = 60         # smallest geometric part kept
     depth_regions: bool = True    # also propose the regions between geometric edges, whatever their colour
+    shape_parts: bool = True      # split regions into a core and thin protrusions (necks, handles, levers)
+    shape_ratio: float = 0.8      # opening radius as a share of the region's largest inscribed radius
+    shading_regions: bool = False # also propose Felzenszwalb regions of the plain RGB image (shading splits faces)
+    shading_downscale: int = 2
+    median: int = 5               # median filter on depth before the edges (0/1 = off; 3 or 5) ...
+    median_min_k: float = 0.006   # ... applied only when the noise k is above this (it erodes thin rims)
+    noise_k: float = -1.0         # depth noise sigma = k·z²; < 0: estimated from the frame; gates the creases
 
     def __post_init__(self) -> None:
         s = "perception.segmenter.embedded"
@@ -90,10 +97,37 @@ def normals_from_depth(depth: np.ndarray, intr: Intrinsics, step: int = 3, smoot
     return n / np.linalg.norm(n, axis=2, keepdims=True)
 
 
-def geometric_edges(depth: np.ndarray, intr: Intrinsics, *, depth_jump: float = 0.03, normal_deg: float = 40.0,
-                    normal_step: int = 3, smooth: int = 5) -> np.ndarray:
-    """Boolean map of depth jumps, normal creases and missing depth."""
+def estimate_noise_k(depth: np.ndarray) -> float:
+    """k of a depth noise σ = k·z², from the residual of a 3x3 median (robust MAD)."""
     ok = valid_depth(depth)
+    if ok.sum() < 100:
+        return 0.0
+    d = np.where(ok, depth, 0).astype(np.float32)
+    med = cv2.medianBlur(d, 3)
+    good = ok & (med > 0)
+    z = d[good]
+    r = np.abs(d[good] - med[good]) / np.maximum(z * z, 1e-6)
+    # the median of |x − median3(x)| of Gaussian noise is about 0.45 σ
+    return float(np.median(r) / 0.45)
+
+
+def geometric_edges(depth: np.ndarray, intr: Intrinsics, *, depth_jump: float = 0.03, normal_deg: float = 40.0,
+                    normal_step: int = 3, smooth: int = 5, median: int = 5, noise_k: float = -1.0,
+                    median_min_k: float = 0.0) -> np.ndarray:
+    """Boolean map of depth jumps, normal creases and missing depth.
+
+    Depth is median-filtered first (`median` 3 or 5) when the noise k exceeds
+    `median_min_k`. Creases are kept only where the
+    depth noise (σ = k·z², k given or estimated) leaves the normals reliable: where the
+    smoothed noise σ/smooth is under a third of the height change that a crease of
+    `normal_deg` makes over `normal_step` pixels.
+    """
+    ok = valid_depth(depth)
+    k = estimate_noise_k(depth) if noise_k < 0 else noise_k
+    if median in (3, 5) and k > median_min_k:
+        d = cv2.medianBlur(np.where(ok, depth, 0).astype(np.float32), median)
+        ok = ok & (d > 0)
+        depth = np.where(ok, d, np.nan).astype(np.float32)
     z = np.where(ok, depth, np.nan).astype(np.float64)
     edge = ~ok
     with np.errstate(invalid="ignore"):
@@ -112,7 +146,44 @@ def geometric_edges(depth: np.ndarray, intr: Intrinsics, *, depth_jump: float = 
     crease = np.zeros_like(edge)
     crease[:, s // 2: s // 2 + cx.shape[1]] |= cx
     crease[s // 2: s // 2 + cy.shape[0], :] |= cy
+    if k > 0:
+        with np.errstate(invalid="ignore"):
+            sigma = k * z * z / max(1, smooth)
+            change = s * z / intr.fx * np.tan(np.radians(normal_deg))
+            crease &= sigma < change / 3
     return edge | crease
+
+
+def shape_parts(region: np.ndarray, ratio: float = 0.5, min_px: int = 60) -> list[np.ndarray]:
+    """Split a 2-D region into its core and its thin protrusions by a morphological opening.
+
+    The opening radius is `ratio` times the region's largest inscribed radius (distance
+    transform), so what is much thinner than the region's body (a flask's neck, a mug's
+    handle, a toaster's lever, a pestle's handle) falls off the core. Returns the core and
+    each protrusion of at least `min_px` pixels, or nothing when the region has none.
+    """
+    ys, xs = np.nonzero(region)
+    y0, y1, x0, x1 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
+    pad = 2
+    crop = np.zeros((y1 - y0 + 2 * pad, x1 - x0 + 2 * pad), np.uint8)
+    crop[pad:-pad, pad:-pad] = region[y0:y1, x0:x1]
+    r = int(ratio * cv2.distanceTransform(crop, cv2.DIST_L2, 5).max())
+    if r < 2:
+        return []
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+    core = cv2.morphologyEx(crop, cv2.MORPH_OPEN, k)
+    rest = crop & ~cv2.dilate(core, np.ones((3, 3), np.uint8))
+    n, comp, stats, _ = cv2.connectedComponentsWithStats(rest, connectivity=8)
+    parts = [comp == i for i in range(1, n) if stats[i, cv2.CC_STAT_AREA] >= min_px]
+    if not parts:
+        return []
+    out = []
+    for p in [core > 0, *parts]:
+        full = np.zeros_like(region)
+        full[y0:y1, x0:x1] = p[pad:-pad, pad:-pad] & region[y0:y1, x0:x1]
+        out.append(full)
+    # give the protrusions back the ring lost to the dilation, within the region
+    return out
 
 
 class EmbeddedSegmenter:
@@ -121,20 +192,21 @@ class EmbeddedSegmenter:
     def __init__(self, config: EmbeddedConfig | None = None) -> None:
         self.config = config or EmbeddedConfig()
 
-    def colour_regions(self, rgb: np.ndarray) -> np.ndarray:
+    def colour_regions(self, rgb: np.ndarray, colour_space: str | None = None, downscale: int | None = None) -> np.ndarray:
         from skimage.segmentation import felzenszwalb
 
         c = self.config
+        colour_space = colour_space or c.colour_space
+        ds = downscale or c.downscale
         img = np.asarray(rgb)
-        if c.colour_space == "chroma":
+        if colour_space == "chroma":
             f = img.astype(np.float32)
             f = f / np.maximum(f.mean(2, keepdims=True), 8.0) * 100.0
             img = np.clip(f, 0, 255).astype(np.uint8)
-        if c.downscale > 1:
-            img = cv2.resize(img, (rgb.shape[1] // c.downscale, rgb.shape[0] // c.downscale),
-                             interpolation=cv2.INTER_AREA)
-        labels = felzenszwalb(img, scale=c.scale, sigma=c.sigma, min_size=max(1, c.min_size // c.downscale ** 2))
-        if c.downscale > 1:
+        if ds > 1:
+            img = cv2.resize(img, (rgb.shape[1] // ds, rgb.shape[0] // ds), interpolation=cv2.INTER_AREA)
+        labels = felzenszwalb(img, scale=c.scale, sigma=c.sigma, min_size=max(1, c.min_size // ds ** 2))
+        if ds > 1:
             labels = cv2.resize(labels.astype(np.int32), (rgb.shape[1], rgb.shape[0]),
                                 interpolation=cv2.INTER_NEAREST)
         return labels
@@ -152,16 +224,24 @@ class EmbeddedSegmenter:
             if np.shape(depth) != (h, w):
                 raise ValueError(f"depth shape {np.shape(depth)} differs from the image's {(h, w)}")
             geo = geometric_edges(depth, intrinsics, depth_jump=c.depth_jump, normal_deg=c.normal_deg,
-                                  normal_step=c.normal_step, smooth=c.smooth)
+                                  normal_step=c.normal_step, smooth=c.smooth, median=c.median, noise_k=c.noise_k,
+                                  median_min_k=c.median_min_k)
         kernel = np.ones((5, 5), np.uint8)
         if geo is not None and c.depth_regions:
             n, comp, stats, _ = cv2.connectedComponentsWithStats((~geo).astype(np.uint8), connectivity=4)
             for k in range(1, n):
                 if stats[k, cv2.CC_STAT_AREA] >= c.min_part_px:
                     masks.append(cv2.dilate((comp == k).astype(np.uint8), kernel).astype(bool) & ~(comp > 0) | (comp == k))
+        if c.shading_regions:
+            shade = self.colour_regions(rgb, "rgb", c.shading_downscale)
+            for lab in np.unique(shade):
+                masks.append(shade == lab)
+        max_area = 0.2 * h * w
         for lab in np.unique(labels):
             region = labels == lab
             masks.append(region)
+            if c.shape_parts and 4 * c.min_part_px <= region.sum() <= max_area:
+                masks.extend(shape_parts(region, c.shape_ratio, c.min_part_px))
             if geo is None:
                 continue
             inner = (region & ~geo).astype(np.uint8)
