@@ -20,6 +20,7 @@ class FakeChatServer:
 
     def __init__(self):
         self.script = []          # list of (kind, value)
+        self.model = None         # or a function: request body -> answer text
         self.requests = []
         server = self
 
@@ -32,7 +33,10 @@ class FakeChatServer:
                 body = json.loads(self.rfile.read(length))
                 server.requests.append({"path": self.path, "body": body,
                                         "auth": self.headers.get("authorization")})
-                kind, value = server.script.pop(0) if server.script else ("status", 500)
+                if server.model is not None:
+                    kind, value = "content", server.model(body)
+                else:
+                    kind, value = server.script.pop(0) if server.script else ("status", 500)
                 if kind == "sleep":
                     time.sleep(value)
                     kind, value = "content", "{}"
@@ -221,3 +225,48 @@ def test_oracle_refinement_picks_the_cell_over_the_region():
     answer = OracleBackend(gt).ask(req)
     # region x 60..80 -> canvas 320..620 (cols 2,3), y 10..20 -> canvas 20..170 (row 0 mostly)
     assert answer["label"][0] in (3, 4)
+
+
+MODULE_OF_TITLE = {"TaskPlanner": "task_planner", "ConstraintExtraction": "constraint_extraction",
+                   "ConstraintRefinement": "constraint_refinement", "PreconditionsBuilding": "preconditions_building",
+                   "CostFunctionBuilding": "cost_function_building", "SubtaskExecution": "subtask_execution",
+                   "PostconditionsBuilding": "postconditions_building"}
+
+
+def template_model(body):
+    """A 'language model' that reads the rendered prompt (not the structured inputs) and
+    answers as the template planner would."""
+    import re
+
+    from resem3d.reasoner.planner import TemplateBackend
+
+    text = body["messages"][1]["content"][0]["text"]
+    kind = MODULE_OF_TITLE[text.split()[1]]
+    instruction = re.findall(r"^Instruction: (.*)$", text, re.M)[-1]     # the last one: not the example's
+    inputs = {"instruction": instruction}
+    m = re.search(r"^Subtask (\d+): (.*)$", text, re.M)
+    if m:
+        inputs.update(subtask_index=int(m.group(1)), subtask=m.group(2))
+    answer = TemplateBackend().ask(Request(kind=kind, prompt="", schema={}, inputs=inputs))
+    return "Here is the answer:\n```json\n" + json.dumps(answer) + "\n```"
+
+
+def test_the_seven_modules_over_an_openai_endpoint_then_offline(server, tmp_path):
+    from resem3d.reasoner.modules import TaskModules
+    from resem3d.reasoner.planner import TemplateBackend
+
+    instruction = "Put the test tube into the rack."
+    server.model = template_model
+    live = ReplayBackend(tmp_path, backend(server), mode="record", namespace="gpt")
+    plan = TaskModules(live).plan(instruction)
+    expected = TaskModules(TemplateBackend()).plan(instruction)
+    assert plan.to_dict()["subtasks"] == expected.to_dict()["subtasks"]
+    kinds = {r["body"]["messages"][1]["content"][0]["text"].split()[1] for r in server.requests}
+    assert kinds == set(MODULE_OF_TITLE)
+    calls = len(server.requests)
+    offline = ReplayBackend(tmp_path, mode="replay", namespace="gpt")
+    again = TaskModules(offline).plan(instruction)
+    assert again.to_dict() == {**plan.to_dict(), "backend": again.backend}
+    assert len(server.requests) == calls and offline.hits == calls
+    with pytest.raises(Exception, match="no recorded answer"):
+        TaskModules(offline).plan("Open the drawer.")

@@ -210,3 +210,12 @@ def test_policy_check_cli(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "line 2" in err and "import" in err
     assert policy_main(["check", str(tmp_path / "missing.py")]) == 2
+
+
+def test_policy_plan_cli_writes_a_plan_that_checks(tmp_path, capsys):
+    out = tmp_path / "plan.json"
+    assert policy_main(["plan", "Stir the solution in the beaker with the glass rod.", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "glass_rod/end" in text and "geometric" in text and "[close_gripper]" in text
+    assert policy_main(["check", str(out)]) == 0
+    assert policy_main(["plan", "Sing."]) == 1
