@@ -200,7 +200,7 @@ class TemplateParams:
     insert_above_m: float = 0.06
     insert_depth_m: float = 0.03
     pull_m: float = 0.20
-    press_m: float = 0.06
+    press_m: float = 0.065
     stir_radius_m: float = 0.012
     stir_deg: float = 760.0
     grind_radius_m: float = 0.015
@@ -281,16 +281,30 @@ class _Builder:
         self.subtasks.append(s)
 
     # orientation pieces ---------------------------------------------------------
-    def _orient(self, style: str, cid: str) -> tuple[str, str, str]:
-        """(setup code, cost term, check) for the grasp orientation."""
+    def _orient(self, style: str, cid: str, along: str | None = None) -> tuple[str, str, str, str]:
+        """(setup code, cost term, extra cost lines, check) for the grasp orientation.
+
+        top: tool z down; with `along` (a second point of the object: the mug's body for its
+        handle, a tool's end for its body) the fingers close across the horizontal line through
+        the two points (tool y perpendicular to it), as for a handle or a lying pen.
+        side: tool z horizontal towards the object from the robot's side, fingers closing
+        horizontally; side_vertical: fingers closing vertically (a horizontal bar handle)."""
         p = self.p
-        if style == "side":
+        if style in ("side", "side_vertical"):
             setup = (f"d = robot_base() - get_constraint_init('{cid}')\n"
                      "d = np.array([d[0], d[1], 0.0])\nd = d / np.linalg.norm(d)\n")
-            return (setup, f"{_v(p.axis_w)} * axis_cost('z', -d) + {_v(p.axis_w)} * axis_cost('y', [0.0, 0.0, 1.0], 90)",
+            fingers = "axis_cost('y', [0.0, 0.0, 1.0], 90)" if style == "side" else "axis_cost('x', [0.0, 0.0, 1.0], 90)"
+            return (setup, f"{_v(p.axis_w)} * axis_cost('z', -d) + {_v(p.axis_w)} * {fingers}", "",
                     f"compute_vector_diff(get_ee_axis('z'), -d, {_v(p.axis_tol_deg)})")
-        return ("", f"{_v(p.axis_w)} * axis_cost('z', {DOWN})",
-                f"compute_vector_diff(get_ee_axis('z'), {DOWN}, {_v(p.axis_tol_deg)})")
+        if along is None:
+            return ("", f"{_v(p.axis_w)} * axis_cost('z', {DOWN})", "",
+                    f"compute_vector_diff(get_ee_axis('z'), {DOWN}, {_v(p.axis_tol_deg)})")
+        setup = (f"a = get_constraint('{cid}') - get_constraint('{along}')\n"
+                 "a = np.array([a[0], a[1], 0.0])\n")
+        extra = f"if np.linalg.norm(a) > 0.01:\n    ret_val = ret_val + {_v(p.axis_w)} * axis_cost('y', a, 90)\n"
+        check = (f"compute_vector_diff(get_ee_axis('z'), {DOWN}, {_v(p.axis_tol_deg)}) and "
+                 f"(np.linalg.norm(a) <= 0.01 or compute_vector_diff(get_ee_axis('y'), a, {_v(1.5 * p.axis_tol_deg)}, 90))")
+        return (setup, f"{_v(p.axis_w)} * axis_cost('z', {DOWN})", extra, check)
 
     # motion templates -----------------------------------------------------------
     def open_gripper(self, why: str = "") -> None:
@@ -301,12 +315,12 @@ class _Builder:
         self.add(SubtaskSpec("close the gripper", "close_gripper", "ret_val = True",
                              "ret_val = is_gripper_closed()", timeout_s=self.p.gripper_timeout_s))
 
-    def pick(self, obj: str, grasp: PartRef, style: str, lift: float | None = None) -> str:
+    def pick(self, obj: str, grasp: PartRef, style: str, lift: float | None = None, along: str | None = None) -> str:
         p = self.p
         cid = self.ref(obj, grasp)
         desc = grasp.describe(obj)
-        setup, orient_cost, orient_ok = self._orient(style, cid)
-        off = f"{_v(p.approach_m)} * d" if style == "side" else f"np.array([0.0, 0.0, {_v(p.approach_m)}])"
+        setup, orient_cost, extra, orient_ok = self._orient(style, cid, along)
+        off = f"{_v(p.approach_m)} * d" if style.startswith("side") else f"np.array([0.0, 0.0, {_v(p.approach_m)}])"
         self.open_gripper()
         self.add(SubtaskSpec(
             f"move the gripper to the approach pose of {desc}", "move",
@@ -314,14 +328,14 @@ class _Builder:
             f"{setup}target = get_constraint('{cid}') + {off}\n"
             f"ret_val = compute_pos_diff(get_ee_pos(), target, {_v(1.5 * p.pos_tol_m)}) and {orient_ok}",
             cost=f"{setup}target = get_constraint('{cid}') + {off}\n"
-                 f"ret_val = {_v(p.reach_w)} * reach_cost(target) + {orient_cost}",
-            timeout_s=p.move_timeout_s, constraints=[cid]))
+                 f"ret_val = {_v(p.reach_w)} * reach_cost(target) + {orient_cost}\n{extra}",
+            timeout_s=p.move_timeout_s, constraints=[cid] + ([along] if along else [])))
         self.add(SubtaskSpec(
             f"move the gripper to {desc}", "move",
             f"ret_val = constraint_tracked('{cid}') and not is_gripper_closed()",
             f"ret_val = compute_pos_diff(get_ee_pos(), get_constraint('{cid}'), {_v(0.8 * p.pos_tol_m)})",
-            cost=f"{setup}ret_val = {_v(p.reach_w)} * reach_cost(get_constraint('{cid}')) + {orient_cost}",
-            timeout_s=p.move_timeout_s, constraints=[cid]))
+            cost=f"{setup}ret_val = {_v(p.reach_w)} * reach_cost(get_constraint('{cid}')) + {orient_cost}\n{extra}",
+            timeout_s=p.move_timeout_s, constraints=[cid] + ([along] if along else [])))
         self.add(SubtaskSpec(
             f"close the gripper to grasp {desc}", "close_gripper",
             f"ret_val = compute_pos_diff(get_ee_pos(), get_constraint('{cid}'), {_v(p.grasp_tol_m)})",
@@ -417,7 +431,7 @@ class _Builder:
 
 
 def _grasp_style(obj: str) -> str:
-    return "side" if obj in ("beaker", "drawer") else "top"
+    return {"beaker": "side", "drawer": "side_vertical"}.get(obj, "top")
 
 
 def build(instruction: str, params: TemplateParams | None = None) -> TaskTemplate:
@@ -430,8 +444,17 @@ def build(instruction: str, params: TemplateParams | None = None) -> TaskTemplat
     name = intent.obj.replace("_", " ")
     grasp = intent.grasp or info.grasp
 
+    def along_of(obj: str, ref: PartRef) -> str | None:
+        """A second point of the object that fixes the finger direction of a top grasp."""
+        oinfo = OBJECTS[obj]
+        if _grasp_style(obj) != "top":
+            return None
+        if ref != PartRef():
+            return b.ref(obj, PartRef())
+        return b.ref(obj, oinfo.tool_end) if oinfo.tool_end else None
+
     if kind in ("pick", "place", "insert"):
-        grip = b.pick(intent.obj, grasp, _grasp_style(intent.obj))
+        grip = b.pick(intent.obj, grasp, _grasp_style(intent.obj), along=along_of(intent.obj, grasp))
         if kind == "pick":
             pass
         elif kind == "place":
@@ -479,7 +502,7 @@ def build(instruction: str, params: TemplateParams | None = None) -> TaskTemplat
             b.release_and_retreat(intent.obj)
     elif kind == "open":
         handle = intent.grasp or info.grasp
-        cid = b.pick("drawer", handle, "side", lift=0.0)
+        cid = b.pick("drawer", handle, _grasp_style("drawer"), lift=0.0)
         b.subtasks.pop()          # no lift: pull instead
         for c in b.constraints.values():
             c.subtasks = [i for i in c.subtasks if i < len(b.subtasks)]
@@ -506,7 +529,7 @@ def build(instruction: str, params: TemplateParams | None = None) -> TaskTemplat
         cid = b.ref("toaster", lever)
         desc = lever.describe("toaster")
         b.close_gripper_empty()
-        _, orient_cost, orient_ok = b._orient("top", cid)
+        _, orient_cost, _, orient_ok = b._orient("top", cid)
         b.add(SubtaskSpec(
             f"move the gripper above {desc}", "move", f"ret_val = constraint_tracked('{cid}')",
             f"target = get_constraint('{cid}') + np.array([0.0, 0.0, {_v(0.6 * p.approach_m)}])\n"
@@ -555,7 +578,7 @@ def build(instruction: str, params: TemplateParams | None = None) -> TaskTemplat
             timeout_s=p.move_timeout_s, constraints=[grip]))
     elif kind in ("stir", "grind"):
         dinfo = OBJECTS[intent.dst]
-        grip = b.pick(intent.obj, grasp, _grasp_style(intent.obj), lift=0.20)
+        grip = b.pick(intent.obj, grasp, _grasp_style(intent.obj), lift=0.20, along=along_of(intent.obj, grasp))
         end = b.ref(intent.obj, info.tool_end or PartRef())
         center = b.ref(intent.dst, dinfo.opening or PartRef())
         dname = (dinfo.opening or PartRef()).describe(intent.dst)
@@ -575,7 +598,7 @@ def build(instruction: str, params: TemplateParams | None = None) -> TaskTemplat
                 3 * p.pos_tol_m, (0.04, 0.2), keep_down=True)
     elif kind == "hold":
         dinfo = OBJECTS[intent.dst]
-        grip = b.pick(intent.obj, grasp, _grasp_style(intent.obj))
+        grip = b.pick(intent.obj, grasp, _grasp_style(intent.obj), along=along_of(intent.obj, grasp))
         end = b.ref(intent.obj, info.tool_end or PartRef())
         tref = intent.target_part or dinfo.opening or PartRef()
         target = b.ref(intent.dst, tref)

@@ -227,6 +227,8 @@ SCENES = {
     "pen_into_holder": ("Put the pen into the pen holder.",
                         {"pen/body": (0.4, 0.2, 0.08), "pen/end": (0.4, 0.2, 0.02),
                          "pen_holder/opening": (0.3, -0.1, 0.1)}),
+    "pen_lying": ("Put the pen into the pen holder.",
+                  {"pen/body": (0.4, 0.2, 0.01), "pen/end": (0.4, 0.27, 0.01), "pen_holder/opening": (0.3, -0.1, 0.1)}),
     "press_toaster_lever": ("Push the toaster lever down.", {"toaster/lever_top": (0.5, -0.2, 0.15)}),
     "pour_beaker_into_flask": ("Pour the liquid from the beaker into the flask.",
                                {"beaker/body": (0.45, 0.15, 0.06), "beaker/opening": (0.45, 0.15, 0.11),

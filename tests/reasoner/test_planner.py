@@ -102,7 +102,7 @@ def test_modules_plan_from_the_template_backend(fakes):
     assert moves and all(s.cost and s.timeout_s > 0 for s in moves)
     assert {c.id for c in plan.constraints} == {"dropper/body", "dropper/tip", "test_tube/opening"}
     d = plan.to_dict()
-    assert d["subtasks"][1]["constraints"] == ["dropper/body"]
+    assert d["subtasks"][1]["constraints"] == ["dropper/body", "dropper/tip"]
 
 
 class ScriptedLLM:

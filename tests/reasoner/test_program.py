@@ -224,3 +224,17 @@ def test_carried_points_hidden_by_the_gripper_move_with_the_tool(fakes):
     assert status.state == "SUCCEEDED"
     assert not [e for e in events if e.cause == "TRACKING"]
     assert horiz(env.scene.points["pen/end"], env.scene.points["pen_holder/opening"]) < 0.012
+
+
+def test_a_lying_tool_is_grasped_across_and_turned_end_down(fakes):
+    env = fakes.make("pen_lying")
+    prog, status, events = run(env)
+    assert status.state == "SUCCEEDED"
+    from resem3d.reasoner.geometry import quat_rotate
+
+    # the fingers (tool y) closed across the pen's axis (world y): tool y along world x
+    fingers = quat_rotate(prog.prims.grasp_ee_quat(), [0, 1, 0])
+    assert abs(fingers[1]) < 0.25
+    p = env.scene.points
+    assert horiz(p["pen/end"], p["pen_holder/opening"]) < 0.012 and p["pen/end"][2] < p["pen_holder/opening"][2]
+    assert p["pen/body"][2] - p["pen/end"][2] > 0.06       # standing end down
