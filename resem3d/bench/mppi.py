@@ -136,7 +136,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--noise-var", type=float, default=None, help="default: the controller service's")
     parser.add_argument("--baseline-lambda", type=float, default=1.0)
     parser.add_argument("--threads", type=int, default=1)
-    parser.add_argument("--compile", action="store_true", help="torch.compile our FK + cost (compile time excluded)")
+    parser.add_argument("--compile", action="store_true", help="torch.compile our batched FK (compile time excluded)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--no-official", action="store_true", help="skip the official-parameters variant")
     args = parser.parse_args(argv)

@@ -70,7 +70,7 @@ class CoreConfig:
     fine_min_scale: float = 0.2         # ... down to this fraction of σ
     velocity_weight: float = 0.0        # > 0: a velocity term added to specs that have none
     progress_fraction: float = 0.01
-    compile: bool = False               # torch.compile the FK + cost (first call compiles, ~30 s)
+    compile: bool = False               # torch.compile the batched FK (the first iteration compiles, ~20 s)
 
 
 @dataclass
@@ -104,8 +104,10 @@ class ArmController:
         self.constraints: dict[str, np.ndarray] = {}
         self.u_prev = torch.zeros(self.n)
         self._evaluate = self._rollout_cost
+        self._fk_batch = self.fk.forward
         if self.cfg.compile:
-            self._evaluate = torch.compile(self._rollout_cost, dynamic=False)
+            # only the FK: it does not depend on the goal, so a new cost spec never recompiles
+            self._fk_batch = torch.compile(self.fk.forward, dynamic=False)
         self._reset_progress(0.0)
 
     # -- inputs ------------------------------------------------------------------
@@ -154,7 +156,7 @@ class ArmController:
     # -- one iteration -----------------------------------------------------------
     def _rollout_cost(self, q: torch.Tensor, u: torch.Tensor, u_prev: torch.Tensor) -> torch.Tensor:
         K, H, n = q.shape
-        fk = self.fk.forward(q.reshape(K * H, n), spheres=self.cost.needs_spheres)
+        fk = self._fk_batch(q.reshape(K * H, n), spheres=self.cost.needs_spheres)
         return self.cost(q, u, u_prev, fk)
 
     def _line_to(self, q: np.ndarray, q_goal: np.ndarray) -> torch.Tensor:

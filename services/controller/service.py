@@ -93,7 +93,7 @@ class ControllerConfig:
     watchdog_s: float = 0.1
     deadline_s: float = 0.2
     base_check_m: float = 0.01         # tolerated |base·FK(q) - reported ee_pose| (0 = no check)
-    compile: bool = False              # torch.compile FK + cost (~30 s on the first iteration)
+    compile: bool = False              # torch.compile the batched FK (~15-20 s on the first iteration; ~15% faster steps)
     threads: int = 1                   # torch threads; 1 keeps the tail short on a shared 2-core machine
     seed: int = 0
     base_position: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
