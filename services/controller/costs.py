@@ -143,6 +143,33 @@ def validate_spec(spec: CostSpec) -> CostSpec:
     return spec
 
 
+def spec_from_dicts(terms, **spec_fields) -> CostSpec:
+    """A validated CostSpec from term dicts in the reasoner's `CostTerm.to_dict()` form.
+
+    {"kind": "position", "weight": w, "target": [x, y, z]},
+    {"kind": "quaternion", "weight": w, "target": [w, x, y, z]},
+    {"kind": "axis", "weight": w, "target": world_axis, "ee_vector": [..], "degree": deg};
+    any other dict is taken as this module's CostTerm fields.
+    """
+    out = []
+    for i, d in enumerate(terms):
+        d = dict(d)
+        kind = ALIASES.get(d.get("kind", ""), d.get("kind", ""))
+        try:
+            if kind == "axis" and "ee_vector" in d:
+                out.append(CostTerm(kind="axis", weight=float(d["weight"]), axis=tuple(map(float, d["ee_vector"])),
+                                    world_axis=tuple(map(float, d["target"])), angle=float(d.get("degree", 0.0))))
+            else:
+                d["kind"] = kind
+                for key in ("target", "offset", "axis", "world_axis"):
+                    if key in d:
+                        d[key] = tuple(map(float, d[key]))
+                out.append(CostTerm(**d))
+        except (TypeError, ValueError, KeyError) as exc:
+            raise CostSpecError(f"term {i}: {exc}") from None
+    return validate_spec(CostSpec(terms=tuple(out), **spec_fields))
+
+
 # -- conversion from and to the bus message ------------------------------------
 def spec_from_proto(msg) -> CostSpec:
     """A validated CostSpec from a `resem3d.proto.controller_pb2.CostSpec` message."""
@@ -437,5 +464,5 @@ class CostFunction:
 
 
 __all__ = ["KINDS", "CostSpecError", "CostTerm", "CostSpec", "default_reach_spec", "validate_spec",
-           "spec_from_proto", "spec_to_proto", "CostFunction", "BaseFrame", "DistanceGrid",
+           "spec_from_proto", "spec_to_proto", "spec_from_dicts", "CostFunction", "BaseFrame", "DistanceGrid",
            "quat_to_matrix", "matrix_to_quat", "replace"]

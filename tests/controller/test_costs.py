@@ -74,6 +74,31 @@ def test_proto_round_trip_and_bad_messages():
         spec_from_proto(bad)
 
 
+def test_reasoner_term_dicts():
+    from resem3d.controller.costs import spec_from_dicts
+
+    spec = spec_from_dicts([{"kind": "position", "weight": 10, "target": [0.4, 0, 0.3]},
+                            {"kind": "quaternion", "weight": 2, "target": [1, 0, 0, 0]},
+                            {"kind": "axis", "weight": 0.05, "target": [0, 0, 1], "ee_vector": [1, 0, 0],
+                             "degree": 135}], id="x")
+    assert [t.kind for t in spec.terms] == ["position", "orientation", "axis"]
+    assert spec.terms[2].axis == (1, 0, 0) and spec.terms[2].world_axis == (0, 0, 1) and spec.terms[2].angle == 135
+    with pytest.raises(CostSpecError, match="term 0"):
+        spec_from_dicts([{"kind": "position", "weight": 1, "target": [0, 0, 0], "colour": "red"}])
+    with pytest.raises(CostSpecError, match="not finite"):
+        spec_from_dicts([{"kind": "position", "weight": 1, "target": [0, float("nan"), 0]}])
+
+
+def test_axis_term_in_degrees(panda):
+    arm, _ = panda
+    q = arm.spec.home_q
+    _, R = arm.tool_pose(q)
+    z = R[:, 2]                                   # tool z in the base frame
+    spec = CostSpec(terms=(CostTerm(kind="axis", weight=1.0, axis=(0, 0, 1), world_axis=tuple(z), angle=30.0),))
+    _, c = _eval(panda, spec, [q])
+    assert c[0] == pytest.approx(30.0, abs=0.05)   # aligned (0 deg) vs wanted 30 deg (float32 acos near 1)
+
+
 def _eval(panda, spec, q, base=None, constraints=None):
     arm, fk = panda
     cost = CostFunction(spec, lower=arm.spec.lower, upper=arm.spec.upper, base=base, constraints=constraints,
