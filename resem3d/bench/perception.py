@@ -82,11 +82,11 @@ def sim_frames(seeds, quick):
     return out
 
 
-def synthetic_frames(seeds):
+def synthetic_frames(seeds, depth_k):
     intr, T = S.workcell_camera()
     out = []
     for seed in seeds:
-        r = S.demo_scene(seed).render(intr, T, depth_noise=0.004, edge_holes=True, rng=np.random.default_rng(seed))
+        r = S.demo_scene(seed).render(intr, T, depth_noise=depth_k, edge_holes=True, rng=np.random.default_rng(seed))
         out.append((f"demo/{seed}", r.rgb, r.depth, intr, T, {}))
     return out
 
@@ -118,40 +118,49 @@ def scale_scene(kind: str, scale: float, seed: int):
 
 # -- grounding ------------------------------------------------------------------------
 def ground(rgb, depth, intr, T, region, seg, params, stages=None):
-    """(refined ok, part-level ok, refined distance m) for one target region."""
+    """Success of one target region: {"faithful": bool, "circle": bool, "part": bool, "dist_mm": {...}}.
+
+    "faithful" is the reference pipeline (positional refinement as the official code);
+    "circle" the same with the improved positional variant (identical for geometric targets);
+    "part" the part-level label's own point (no refinement).
+    """
     centre, R, half, mode = region
     t0 = time.perf_counter()
     masks = seg.segment(rgb, depth, intr)
     seg_ms = (time.perf_counter() - t0) * 1e3
     ex = extract_parts(rgb, masks, params, depth=depth, intrinsics=intr, T_world_cam=T)
     ex.stages_ms["segment"] = seg_ms
+    out = {"faithful": False, "circle": False, "part": False, "dist_mm": {}, "extraction": ex}
     cands = [l for l in ex.labels if l.position is not None and np.isfinite(l.position).all()]
     if not cands:
-        return False, False, float("inf"), ex
+        return out
     lab = min(cands, key=lambda l: box_distance(l.position, centre, R, half))      # the oracle's label
-    part_ok = box_distance(lab.position, centre, R, half) <= 0.01
-    t0 = time.perf_counter()
-    point = None
+    out["part"] = box_distance(lab.position, centre, R, half) <= 0.01
+    points = {}
     if mode == "positional":
-        res = refine_positional(lab.mask, depth, intr, T)
-        point = res.point
-        key = "refine_positional"
+        for method in ("faithful", "circle"):
+            t0 = time.perf_counter()
+            points[method] = refine_positional(lab.mask, depth, intr, T, method=method).point
+            if stages is not None and method == "faithful":
+                stages.setdefault("refine_positional", []).append((time.perf_counter() - t0) * 1e3)
     else:
+        t0 = time.perf_counter()
         g = refine_geometric(lab.mask, (lab.u, lab.v), depth=depth, intrinsics=intr, T_world_cam=T)
+        if stages is not None:
+            stages.setdefault("refine_geometric", []).append((time.perf_counter() - t0) * 1e3)
         ok_cells = [c for c in g.cells if c.position is not None and np.isfinite(c.position).all()]
-        if ok_cells:
-            point = min(ok_cells, key=lambda c: box_distance(c.position, centre, R, half)).position
-        key = "refine_geometric"
-    if stages is not None:
-        stages.setdefault(key, []).append((time.perf_counter() - t0) * 1e3)
-    if point is None:
-        return False, part_ok, float("inf"), ex
-    d = box_distance(point, centre, R, half)
-    return d <= 0.01, part_ok, d, ex
+        best = min(ok_cells, key=lambda c: box_distance(c.position, centre, R, half)).position if ok_cells else None
+        points = {"faithful": best, "circle": best}
+    for method, point in points.items():
+        if point is not None:
+            d = box_distance(point, centre, R, half)
+            out[method] = d <= 0.01
+            out["dist_mm"][method] = d * 1e3
+    return out
 
 
 # -- tracking -------------------------------------------------------------------------
-def tracking_sequence(n: int):
+def tracking_sequence(n: int, depth_k: float):
     intr, T = S.workcell_camera(640, 480)
     yaw = np.pi * 0.8
     out_dir = np.array([np.cos(yaw), np.sin(yaw), 0])
@@ -166,12 +175,12 @@ def tracking_sequence(n: int):
                          [0.1, 0.05 - 0.035, 0.1], [0.0, -0.12, 0.05]])
 
     traj = [(0.002 * k, 0.001 * k * np.sin(k / 5)) for k in range(n)]
-    renders = [scene(*d).render(intr, T, depth_noise=0.004, rng=np.random.default_rng(k)) for k, d in enumerate(traj)]
+    renders = [scene(*d).render(intr, T, depth_noise=depth_k, rng=np.random.default_rng(k)) for k, d in enumerate(traj)]
     return intr, T, renders, [truth(*d) for d in traj]
 
 
-def bench_tracker(n: int) -> dict:
-    intr, T, renders, truths = tracking_sequence(n)
+def bench_tracker(n: int, depth_k: float) -> dict:
+    intr, T, renders, truths = tracking_sequence(n, depth_k)
     uv0, _ = project(truths[0], intr, T)
     tr = LKTracker()
     grays = [cv2.cvtColor(r.rgb, cv2.COLOR_RGB2GRAY) for r in renders]
@@ -213,11 +222,11 @@ def bench_tracker(n: int) -> dict:
 
 
 # -- positional bias -------------------------------------------------------------------
-def positional_bias(cases) -> dict:
+def positional_bias(cases, depth_k: float) -> dict:
     intr, T = S.workcell_camera(640, 480, eye=(0.0, -0.5, 0.5))
     out: dict = {}
     for x, y, r, h in cases:
-        rd = S.Scene([S.beaker("b", x, y, radius=r, height=h)]).render(intr, T, depth_noise=0.004,
+        rd = S.Scene([S.beaker("b", x, y, radius=r, height=h)]).render(intr, T, depth_noise=depth_k,
                                                                           rng=np.random.default_rng(1))
         c = np.array([x, y, h])
         for mname, mask in (("inside", rd.part_mask("b/inner")), ("rim_and_inside", rd.part_mask("b/rim", "b/inner")),
@@ -239,6 +248,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--source", choices=["auto", "sim", "synthetic"], default="auto",
                         help="frames for the stage timings: the simulator's, or synthetic")
     parser.add_argument("--seeds", type=int, default=None, help="seeds per case (default 1 quick, 3 full)")
+    parser.add_argument("--depth-noise", type=float, default=0.01,
+                        help="k of the synthetic scenes' depth noise sigma = k z^2 (the simulator's default: 0.01)")
     args = parser.parse_args(argv)
     n_seeds = args.seeds or (1 if args.quick else 3)
     seeds = list(range(n_seeds))
@@ -246,6 +257,7 @@ def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("OMP_NUM_THREADS", "2")
     seg = make_segmenter("embedded")
     params = ExtractionParams()
+    depth_k = args.depth_noise
     t_start = time.perf_counter()
 
     frames, source, sim_error = [], "synthetic", ""
@@ -258,18 +270,18 @@ def main(argv: list[str] | None = None) -> int:
             if args.source == "sim":
                 raise
     if not frames:
-        frames = synthetic_frames(seeds)
+        frames = synthetic_frames(seeds, depth_k)
 
     stages: dict[str, list[float]] = {}
     extraction_ms, outside, snaps, n_labels = [], 0, [], 0
-    sim_ground: dict[str, list] = {}
-    sim_part: dict[str, list] = {}
+    sim_ground: dict[str, dict[str, list]] = {"faithful": {}, "circle": {}, "part": {}}
     for name, rgb, depth, intr, T, regions in frames:
         if regions:
             for key, region in regions.items():
-                ok, part_ok, _d, ex = ground(rgb, depth, intr, T, region, seg, params, stages)
-                sim_ground.setdefault(key, []).append(ok)
-                sim_part.setdefault(key, []).append(part_ok)
+                g = ground(rgb, depth, intr, T, region, seg, params, stages)
+                ex = g["extraction"]
+                for variant in sim_ground:
+                    sim_ground[variant].setdefault(key, []).append(g[variant])
         else:
             t0 = time.perf_counter()
             masks = seg.segment(rgb, depth, intr)
@@ -293,26 +305,30 @@ def main(argv: list[str] | None = None) -> int:
         snaps += [l.snap_px for l in snapped.labels if l.snap_px > 0]
 
     # scale study (synthetic)
-    grounding, grounding_part, dists = {}, {}, {}
+    variants = ("faithful", "circle", "part")
+    grounding = {v: {} for v in variants}
+    dists: dict[str, list] = {}
     scales = (0.5, 1.0, 1.5)
     intr, T = S.workcell_camera()
     for kind in ("vase", "toaster", "pestle"):
-        grounding[kind], grounding_part[kind] = {}, {}
+        for v in variants:
+            grounding[v][kind] = {}
         for scale in scales:
-            oks, parts = [], []
+            res = {v: [] for v in variants}
             for seed in seeds:
                 scene, region = scale_scene(kind, scale, seed)
-                r = scene.render(intr, T, depth_noise=0.004, edge_holes=True, rng=np.random.default_rng(seed))
-                ok, part_ok, d, _ = ground(r.rgb, r.depth, intr, T, region, seg, params, stages)
-                oks.append(ok)
-                parts.append(part_ok)
-                dists.setdefault(kind, []).append(d)
-            grounding[kind][str(scale)] = float(np.mean(oks))
-            grounding_part[kind][str(scale)] = float(np.mean(parts))
-    all_ok = [v for k in grounding.values() for v in k.values()]
+                r = scene.render(intr, T, depth_noise=depth_k, edge_holes=True, rng=np.random.default_rng(seed))
+                g = ground(r.rgb, r.depth, intr, T, region, seg, params, stages)
+                for v in variants:
+                    res[v].append(g[v])
+                dists.setdefault(kind, []).append(g["dist_mm"].get("faithful", float("inf")))
+            for v in variants:
+                grounding[v][kind][str(scale)] = float(np.mean(res[v]))
+    rate = {v: float(np.mean([x for k in grounding[v].values() for x in k.values()])) for v in variants}
 
-    track = bench_tracker(n_track)
-    bias = positional_bias([(0.0, 0.0, 0.04, 0.10), (0.10, 0.05, 0.03, 0.12), (-0.10, 0.08, 0.05, 0.08)])
+    track = bench_tracker(n_track, depth_k)
+    cyl = [(0.0, 0.0, 0.04, 0.10), (0.10, 0.05, 0.03, 0.12), (-0.10, 0.08, 0.05, 0.08)]
+    bias = {f"k={k:g}": positional_bias(cyl, k) for k in sorted({0.0, 0.004, depth_k})}
 
     figures = {
         "frames_source": source,
@@ -320,13 +336,15 @@ def main(argv: list[str] | None = None) -> int:
         "extraction_ms_p50": common.percentile(extraction_ms, 50),
         "extraction_frames": len(frames),
         **track,
-        "grounding": grounding,
-        "grounding_success_rate": float(np.mean(all_ok)),
-        "grounding_part_level": grounding_part,
+        "grounding": grounding["faithful"],
+        "grounding_success_rate": rate["faithful"],
+        "grounding_circle": grounding["circle"],
+        "grounding_success_rate_circle": rate["circle"],
+        "grounding_part_level": grounding["part"],
+        "grounding_success_rate_part_level": rate["part"],
         "grounding_source": "synthetic (no vase/toaster/pestle task in the simulator yet)",
-        "grounding_distance_mm_p50": {k: common.percentile(np.array(v) * 1e3, 50) for k, v in dists.items()},
-        "grounding_sim": {k: float(np.mean(v)) for k, v in sim_ground.items()},
-        "grounding_sim_part_level": {k: float(np.mean(v)) for k, v in sim_part.items()},
+        "grounding_distance_mm_p50": {k: common.percentile(v, 50) for k, v in dists.items()},
+        "grounding_sim": {v: {k: float(np.mean(x)) for k, x in sim_ground[v].items()} for v in variants},
         "positional_bias_mm": bias,
         "labels_outside_mask_rate": outside / max(1, n_labels),
         "snap_px_mean": float(np.mean(snaps)) if snaps else 0.0,
@@ -336,20 +354,24 @@ def main(argv: list[str] | None = None) -> int:
         figures["simulator_unavailable"] = sim_error
     result = common.result("perception", {"quick": args.quick, "seeds": n_seeds, "width": 640, "height": 480,
                                           "segmenter": "embedded", "tracker": "lk", "source": args.source,
-                                          "depth_noise": "sigma = 0.004 z^2 (+ edge holes)"}, figures)
+                                          "depth_noise_k": depth_k,
+                                          "depth_noise": "sigma = k z^2 plus holes at depth edges"}, figures)
     path = common.write(result, args.out)
     rows = [("frames", f"{source} ({len(frames)})")]
     rows += [(f"stage {k} ms p50", v) for k, v in figures["stages_ms"].items() if v is not None]
     rows += [("extraction ms p50", figures["extraction_ms_p50"]), ("tracker Hz (5 pts)", track["tracker_hz"]),
              ("tracker error px p50", track["tracker_error_px_p50"]),
              ("tracker error px p50 (textured)", track["tracker_error_px_p50_textured"])]
-    for kind, per in grounding.items():
-        rows.append((f"grounding {kind}", " ".join(f"{s}:{v:.2f}" for s, v in per.items())))
-    rows.append(("grounding success rate", figures["grounding_success_rate"]))
-    for k, v in figures["grounding_sim"].items():
-        rows.append((f"grounding sim {k}", v))
-    for k, v in bias.items():
-        rows.append((f"positional {k} mm", f"{v['mean_xyz_mm']} |{v['mean_norm_mm']}|"))
+    for variant in variants:
+        for kind, per in grounding[variant].items():
+            rows.append((f"grounding {variant} {kind}", " ".join(f"{s}:{v:.2f}" for s, v in per.items())))
+        rows.append((f"grounding {variant} success rate", rate[variant]))
+    for variant, per in figures["grounding_sim"].items():
+        for k, v in per.items():
+            rows.append((f"grounding sim {variant} {k}", v))
+    for noise, per in bias.items():
+        for k, v in per.items():
+            rows.append((f"positional {noise} {k} mm", f"{v['mean_xyz_mm']} |{v['mean_norm_mm']}|"))
     rows.append(("labels outside their mask", figures["labels_outside_mask_rate"]))
     common.print_table(rows)
     print(f"wrote {path}")

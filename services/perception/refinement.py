@@ -19,10 +19,14 @@ Where the official code has no guard (no KDE peak found: the peak lies at an end
 the grid) the grid's highest density is taken.
 
 Positional, improved (`method="circle"`), selectable, not the default: takes the
-edge points within `top_band` of the 98th-percentile height (the rim), fits a
+edge points within `top_band` below the `top_rank`-th highest edge point (the rim;
+the rank ignores a few outliers, and unlike a percentile it does not sink into the
+table when the mask's edge is mostly elsewhere), fits a
 horizontal circle to them (algebraic least squares, twice, dropping points over
 3·MAD from the first fit) and returns its centre at the 90th-percentile height of
-those points. It does not need both ends of a diameter to be visible, so it is not
+those points. Its edge is taken `inset` (2) px inside the mask, so that a mask that
+spills a pixel or two over the silhouette (whose pixels see the table behind) and
+the holes at depth edges do not put the rim on the table. It does not need both ends of a diameter to be visible, so it is not
 pulled towards the camera by an opening seen at a slant.
 
 Heights are along `up` (world +z by default); the official code's subtraction of
@@ -274,13 +278,21 @@ def _fit_circle(xy: np.ndarray) -> tuple[np.ndarray, float]:
 
 def refine_positional(mask: np.ndarray, depth: np.ndarray, intrinsics: Intrinsics, T_world_cam=None, *,
                       method: str = "faithful", bw: float = 0.02, n_grid: int = 300, peak_height: float = 0.1,
-                      band: float = 0.01, top: float = 0.02, top_band: float = 0.01,
+                      band: float = 0.01, top: float = 0.02, top_band: float = 0.01, top_rank: int = 10,
+                      inset: int | None = None,
                       up=(0.0, 0.0, 1.0)) -> PositionalRefinement:
     """The centre of an opening at rim height from a mask's edge (module docstring)."""
     mask = np.asarray(mask, dtype=bool)
     if mask.shape != np.shape(depth):
         raise ValueError(f"mask shape {mask.shape} differs from depth shape {np.shape(depth)}")
-    edges = edge_pixels(mask)
+    if inset is None:
+        inset = 0 if method == "faithful" else 2
+    edge_mask = mask
+    if inset > 0:
+        eroded = cv2.erode(mask.astype(np.uint8), np.ones((2 * inset + 1, 2 * inset + 1), np.uint8)) > 0
+        if eroded.sum() >= 0.2 * mask.sum():
+            edge_mask = eroded
+    edges = edge_pixels(edge_mask)
     if len(edges) == 0:
         return PositionalRefinement(None, method)
     pts = lift(edges.astype(float), depth, intrinsics, T_world_cam, interpolation="nearest")
@@ -306,7 +318,8 @@ def refine_positional(mask: np.ndarray, depth: np.ndarray, intrinsics: Intrinsic
         i, j = idx[pair[0]], idx[pair[1]]
         return PositionalRefinement((pts[i] + pts[j]) / 2, method, tz, edges[[i, j]], pts[idx], pts)
     if method == "circle":
-        zt = np.percentile(z, 98)
+        zs = np.sort(z)[::-1]
+        zt = zs[min(top_rank, len(zs)) - 1]
         idx = np.nonzero(z >= zt - top_band)[0]
         if len(idx) < 3:
             return PositionalRefinement(None, method, float(zt), candidates=pts[idx], edge_points=pts)

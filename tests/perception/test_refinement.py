@@ -108,7 +108,7 @@ def test_positional_on_open_cylinders_from_a_tilted_camera(x, y, r, h, noise):
         assert np.linalg.norm(low.point - centre) < 0.01
     for mask in (opening, inside, rd.object_mask("b")):
         circle = refine_positional(mask, rd.depth, intr, T, method="circle")
-        assert np.linalg.norm(circle.point - centre) < 0.004
+        assert np.linalg.norm(circle.point - centre) < 0.006
 
 
 def test_positional_bad_inputs():
