@@ -28,7 +28,10 @@ cost when the line is better; the IK goal is recomputed when the target moves
 by more than 1 cm. The cost MPPI minimises is the spec's, plus (when
 `velocity_weight` > 0 and the spec has no velocity term) w·‖u‖²: without it a
 position-only goal leaves the Panda's 4-D null space free and the arm keeps
-drifting in it while the tool holds still.
+drifting in it while the tool holds still; and (when `joint_limit_weight` > 0
+and the spec has no joint_limits term) a joint-limit penalty, so that rollouts,
+which integrate without clamping, do not count on passing through a limit that
+the safety clamp will enforce.
 
 Fine approach (`fine_distance` > 0, not in the official code): below that
 position error the sampling σ shrinks linearly with the error, to at least
@@ -69,6 +72,8 @@ class CoreConfig:
     fine_distance: float = 0.0          # m; > 0: σ shrinks linearly below this position error ...
     fine_min_scale: float = 0.2         # ... down to this fraction of σ
     velocity_weight: float = 0.0        # > 0: a velocity term added to specs that have none
+    joint_limit_weight: float = 0.0     # > 0: a joint_limits term added to specs that have none ...
+    joint_limit_margin: float = 0.02    # ... with this margin (rad)
     progress_fraction: float = 0.01
     compile: bool = False               # torch.compile the batched FK (the first iteration compiles, ~20 s)
 
@@ -101,6 +106,8 @@ class ArmController:
         self.estop = EStop()
         self.cost: CostFunction | None = None
         self.q_goal: np.ndarray | None = None
+        self.q_goal_target: np.ndarray | None = None
+        self._seeded = False
         self.constraints: dict[str, np.ndarray] = {}
         self.u_prev = torch.zeros(self.n)
         self._evaluate = self._rollout_cost
@@ -121,8 +128,15 @@ class ArmController:
             self.cost = None
             self.mppi.reset()
             return
-        if self.cfg.velocity_weight > 0 and not any(t.kind == "velocity" for t in spec.terms):
-            spec = replace(spec, terms=spec.terms + (CostTerm(kind="velocity", weight=self.cfg.velocity_weight),))
+        kinds = {t.kind for t in spec.terms}
+        extra = []
+        if self.cfg.velocity_weight > 0 and "velocity" not in kinds:
+            extra.append(CostTerm(kind="velocity", weight=self.cfg.velocity_weight))
+        if self.cfg.joint_limit_weight > 0 and "joint_limits" not in kinds:
+            extra.append(CostTerm(kind="joint_limits", weight=self.cfg.joint_limit_weight,
+                                  margin=self.cfg.joint_limit_margin))
+        if extra:
+            spec = replace(spec, terms=spec.terms + tuple(extra))
         cost = CostFunction(spec, lower=self.spec.lower, upper=self.spec.upper, base=self.base,
                             constraints=self.constraints, sphere_radii=self.fk.sphere_radii)
         same = self.cost is not None and bool(spec.id) and spec.id == self.cost.spec.id

@@ -69,8 +69,9 @@ class ControllerConfig:
     saturates almost every sample at the limits and the closed loop stalls a few
     centimetres from the target (the `mppi` benchmark measures both). The other
     MPPI parameters are the official ones. `ik_guide`, `antithetic`,
-    `fine_distance` and `velocity_weight` are this project's additions (see
-    `core` and `mppi`); set them to false / 0 for the official algorithm.
+    `fine_distance`, `velocity_weight` and `joint_limit_weight` are this
+    project's additions (see `core` and `mppi`); set them to false / 0 (and
+    `ik_seed_distance` very large) for the official algorithm.
     """
 
     robot: str = "panda"
@@ -90,6 +91,8 @@ class ControllerConfig:
     fine_distance: float = 0.05        # m: sampling noise shrinks below this position error ...
     fine_min_scale: float = 0.2        # ... to this fraction
     velocity_weight: float = 0.1       # velocity term added to specs without one (0 = off)
+    joint_limit_weight: float = 10.0   # joint_limits term added to specs without one (0 = off) ...
+    joint_limit_margin: float = 0.02   # ... with this margin, rad
     watchdog_s: float = 0.1
     deadline_s: float = 0.2
     base_check_m: float = 0.01         # tolerated |base·FK(q) - reported ee_pose| (0 = no check)
@@ -115,6 +118,9 @@ class ControllerConfig:
         cfg.check(0 < self.fine_min_scale <= 1, s, "fine_min_scale", self.fine_min_scale, "0 < scale <= 1")
         cfg.check(self.velocity_weight >= 0 and math.isfinite(self.velocity_weight), s, "velocity_weight",
                   self.velocity_weight, "a finite weight >= 0")
+        cfg.check(self.joint_limit_weight >= 0 and math.isfinite(self.joint_limit_weight), s,
+                  "joint_limit_weight", self.joint_limit_weight, "a finite weight >= 0")
+        cfg.check(self.joint_limit_margin >= 0, s, "joint_limit_margin", self.joint_limit_margin, "rad >= 0")
         cfg.check(self.watchdog_s > 0, s, "watchdog_s", self.watchdog_s, "seconds > 0")
         cfg.check(self.deadline_s > 0, s, "deadline_s", self.deadline_s, "seconds > 0")
         cfg.check(self.base_check_m >= 0, s, "base_check_m", self.base_check_m, "metres >= 0 (0 = off)")
@@ -148,7 +154,9 @@ def core_config(c: ControllerConfig):
                                       antithetic=c.antithetic),
                       velocity_scale=c.velocity_scale, limit_margin=c.limit_margin,
                       ik_seed_distance=c.ik_seed_distance, ik_guide=c.ik_guide, fine_distance=c.fine_distance,
-                      fine_min_scale=c.fine_min_scale, velocity_weight=c.velocity_weight, compile=c.compile)
+                      fine_min_scale=c.fine_min_scale, velocity_weight=c.velocity_weight,
+                      joint_limit_weight=c.joint_limit_weight, joint_limit_margin=c.joint_limit_margin,
+                      compile=c.compile)
 
 
 def joint_positions(msg: sensors_pb2.JointState, names: tuple[str, ...]) -> np.ndarray:
