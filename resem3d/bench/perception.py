@@ -82,6 +82,48 @@ def sim_frames(seeds, quick):
     return out
 
 
+# The scale study's targets in the simulator: (task, object, candidate region names, refinement).
+SIM_SCALE = {"vase": (None, "vase", ("neck", "vase_neck", "opening"), "positional"),
+             "toaster": ("press_toaster_lever", "toaster", ("lever_top", "lever"), "geometric"),
+             "pestle": ("grind_in_mortar", "pestle", ("head", "pestle_head"), "geometric")}
+
+
+def sim_scale_study(seeds, scales, seg, params, stages):
+    """{kind: {scale: {variant: [ok...]}}} for the scale-study objects the simulator has a task for."""
+    from resem3d.simulator.engine import EngineConfig, SimEngine
+    from resem3d.simulator.tasks import task_names
+
+    names = set(task_names())
+    todo = {k: v for k, v in SIM_SCALE.items() if v[0] in names}
+    if not todo:
+        return {}
+    eng = SimEngine(EngineConfig(robot_visuals="none", depth_noise=True))
+    out: dict = {}
+    for kind, (task, obj, regions, mode) in todo.items():
+        for scale in scales:
+            for seed in seeds:
+                eng.reset(task, seed=seed, object_scale=scale)
+                region = None
+                for rname in regions:
+                    try:
+                        region = (*eng.region(obj, rname), mode)
+                        break
+                    except KeyError:
+                        continue
+                if region is None:
+                    break
+                f = eng.capture("front")
+                k = f.intrinsics
+                intr = Intrinsics(k["fx"], k["fy"], k["cx"], k["cy"], k["width"], k["height"])
+                T = np.eye(4)
+                T[:3, :3], T[:3, 3] = f.rotation, f.position
+                depth = np.where(f.depth > 0, f.depth, np.nan).astype(np.float32)
+                g = ground(f.rgb, depth, intr, T, region, seg, params, stages)
+                for v in ("faithful", "circle", "part"):
+                    out.setdefault(kind, {}).setdefault(str(scale), {}).setdefault(v, []).append(g[v])
+    return out
+
+
 def synthetic_frames(seeds, depth_k):
     intr, T = S.workcell_camera()
     out = []
@@ -324,6 +366,18 @@ def main(argv: list[str] | None = None) -> int:
                 dists.setdefault(kind, []).append(g["dist_mm"].get("faithful", float("inf")))
             for v in variants:
                 grounding[v][kind][str(scale)] = float(np.mean(res[v]))
+    sim_scale: dict = {}
+    if source == "simulator":
+        try:
+            sim_scale = sim_scale_study(seeds, scales, seg, params, stages)
+        except Exception as exc:
+            sim_error = f"scale study: {type(exc).__name__}: {exc}"
+    grounding_source = {kind: "synthetic" for kind in grounding["faithful"]}
+    for kind, per in sim_scale.items():          # simulator frames replace synthetic ones where there is a task
+        grounding_source[kind] = "simulator"
+        for scale, res in per.items():
+            for v in variants:
+                grounding[v][kind][scale] = float(np.mean(res[v]))
     rate = {v: float(np.mean([x for k in grounding[v].values() for x in k.values()])) for v in variants}
 
     track = bench_tracker(n_track, depth_k)
@@ -342,7 +396,7 @@ def main(argv: list[str] | None = None) -> int:
         "grounding_success_rate_circle": rate["circle"],
         "grounding_part_level": grounding["part"],
         "grounding_success_rate_part_level": rate["part"],
-        "grounding_source": "synthetic (no vase/toaster/pestle task in the simulator yet)",
+        "grounding_source": grounding_source,
         "grounding_distance_mm_p50": {k: common.percentile(v, 50) for k, v in dists.items()},
         "grounding_sim": {v: {k: float(np.mean(x)) for k, x in sim_ground[v].items()} for v in variants},
         "positional_bias_mm": bias,
