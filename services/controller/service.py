@@ -8,7 +8,12 @@ Subscribes (robot = `robot_id`, default the robot's name):
 - ``resem3d/<robot>/estop`` (EmergencyStop): engage halts at once (a zero command
   is sent from the callback), release resumes.
 
-Publishes at `rate_hz` (default 15):
+Publishes at `rate_hz` (default 15; `trigger = "rate"`), or once per new joint
+state (`trigger = "state"`, for the simulator's lockstep mode: the simulator
+waits for the command answering its tick, so the loop runs as fast as both
+compute; with no new state within 1/rate_hz the watchdog path still runs). The
+rollout step `dt` should equal how long a command is applied: 1/rate_hz in
+real time, the simulator's control period (1/control_hz) in lockstep:
 - ``resem3d/<robot>/cmd/joint_velocity`` (JointVelocityCommand), valid until the
   joint state's sim time + `deadline_s`, `tick` = the joint state's header seq;
 - ``resem3d/<robot>/controller/status`` (ControllerStatus).
@@ -38,6 +43,7 @@ import math
 import threading
 import time
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 
@@ -77,6 +83,7 @@ class ControllerConfig:
     robot: str = "panda"
     robot_id: str = ""                 # the robot's name on the bus; default: `robot`
     rate_hz: float = 15.0
+    trigger: Literal["rate", "state"] = "rate"
     samples: int = 512
     horizon: int = 16
     dt: float = 0.0                    # rollout step, s; 0 = 1 / rate_hz
@@ -189,6 +196,9 @@ class ControllerService(Service):
         self.ctl = ArmController(self.spec, core_config(c), base)
         self.robot = c.bus_robot
         self.lock = threading.Lock()
+        self.new_state = threading.Condition(self.lock)
+        self.state_count = 0
+        self.processed_count = 0
         self.watchdog = Watchdog(c.watchdog_s)
         self.q: np.ndarray | None = None
         self.state_sim_time = 0.0
@@ -233,7 +243,9 @@ class ControllerService(Service):
             self.ee_reported = ee
             self.state_sim_time = msg.header.sim_time
             self.state_seq = msg.header.seq
+            self.state_count += 1
             self.watchdog.feed(time.monotonic())
+            self.new_state.notify_all()
 
     def _reject_state(self, why: str) -> None:
         with self.lock:
@@ -290,9 +302,18 @@ class ControllerService(Service):
             self.counts["commands"] += 1
 
     def tick(self) -> float | None:
-        t0 = time.monotonic()
         c: ControllerConfig = self.config
+        if c.trigger == "state":
+            with self.lock:
+                if self.state_count == self.processed_count:
+                    self.new_state.wait(1.0 / c.rate_hz)
+                new = self.state_count != self.processed_count
+                fresh_now = self.watchdog.fresh(time.monotonic())
+            if not new and fresh_now:
+                return 0.0                  # this state was answered already
+        t0 = time.monotonic()
         with self.lock:
+            self.processed_count = self.state_count
             q = None if self.q is None else self.q.copy()
             ee_reported = self.ee_reported
             sim_time, tick = self.state_sim_time, self.state_seq
@@ -327,6 +348,8 @@ class ControllerService(Service):
             if spec_error and state != "stopped":
                 state, message = "fault", spec_error
             self._publish_status(state, message, result, sim_time)
+        if c.trigger == "state":
+            return 0.0
         return max(0.0, 1.0 / c.rate_hz - (time.monotonic() - t0))
 
     def _check_base(self, q: np.ndarray, ee_reported: np.ndarray | None, now: float) -> str:

@@ -166,3 +166,33 @@ def test_service_closed_loop_watchdog_estop_and_bad_messages(buses):
     assert _wait(lambda: status.last().state == controller_pb2.CONTROLLER_STOPPED)
     assert not any(cmds.last().velocity)
     svc.stop()
+
+
+def test_state_triggered_loop_answers_each_state_once(buses):
+    user, svc_bus = buses
+    config = ControllerConfig(samples=32, horizon=8, threads=1, trigger="state", rate_hz=20)
+    svc = ControllerService(config, svc_bus)
+    svc.start()
+    cmds = Rec()
+    user.subscribe(keys.cmd_joint_velocity("panda"), control_pb2.JointVelocityCommand, cmds)
+    state_pub = user.publisher(keys.joint_state("panda"), sensors_pb2.JointState)
+    spec_pub = user.publisher(keys.controller_cost("panda"), controller_pb2.CostSpec)
+    time.sleep(0.3)
+    p_home, _ = svc.ctl.arm.tool_pose(PANDA.home_q)
+    spec_pub.put(spec_to_proto(default_reach_spec(p_home + [0.1, 0, 0], id="g")))
+    time.sleep(0.1)
+    for k in (1, 2, 3):
+        state_pub.put(_state(PANDA.home_q, k))
+        svc.tick()                                    # waits for the state, then answers it
+        assert _wait(lambda: cmds.last() is not None and cmds.last().tick == k)
+        assert any(cmds.last().velocity)
+    n = len(cmds.items)
+    t = time.monotonic()
+    svc.tick()                                        # no new state, still fresh: nothing sent
+    assert time.monotonic() - t < 0.2
+    time.sleep(0.1)
+    assert len(cmds.items) == n or not any(cmds.last().velocity)
+    time.sleep(config.watchdog_s)
+    svc.tick()                                        # stale now: the watchdog sends zero
+    assert _wait(lambda: len(cmds.items) > n) and not any(cmds.last().velocity)
+    svc.stop()
