@@ -11,7 +11,9 @@
   and the forward-backward error is below `fb_max_px`. The point moves by the
   median displacement of its surviving features; features more than
   `inlier_px` from that median are dropped; features are re-seeded when fewer
-  than half remain.
+  than half remain. With `depth_scaled`, each feature's motion is first scaled by
+  z_feature / z_point (the image motion of a translation falls with depth), so that
+  features on a nearer or farther surface of the same object do not drag the point.
 - A point whose features all fail but whose patch is unchanged since the previous
   frame (mean |Δgray| < `still_tol`: a uniform surface standing still) stays TRACKED
   with confidence 0.5.
@@ -87,6 +89,8 @@ class LKConfig:
     search_px: int = 24
     template_radius: int = 8
     reacquire_ncc: float = 0.8
+    depth_scaled: bool = True       # scale each feature's motion by z_feature / z_point (perspective)
+    min_eig: float = 1e-4          # LK's minEigThreshold: higher drops edge-only (aperture) features
     still_tol: float = 2.0          # mean |Δgray| under which a featureless patch counts as unchanged
 
     def __post_init__(self) -> None:
@@ -129,6 +133,7 @@ class LKTracker:
         self.tracks: list[_Track] = []
         self._prev_pyr = None
         self._prev_shape = None
+        self._prev_depth = None
         self.frames = 0
 
     # -- helpers --------------------------------------------------------------------
@@ -193,6 +198,7 @@ class LKTracker:
             self.tracks.append(_Track(tp, feats, len(feats), self._template(gray, uv), sup))
         self._prev_pyr = self._pyramid(gray)
         self._prev_gray = gray
+        self._prev_depth = np.asarray(depth)
         self.frames = 0
         return self.points()
 
@@ -212,7 +218,7 @@ class LKTracker:
         active = [t for t in self.tracks if t.point.state == TrackState.TRACKED and len(t.feats)]
         if active:
             p0 = np.concatenate([t.feats for t in active]).reshape(-1, 1, 2)
-            lk = dict(winSize=(c.win, c.win), maxLevel=c.levels,
+            lk = dict(winSize=(c.win, c.win), maxLevel=c.levels, minEigThreshold=c.min_eig,
                       criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 20, 0.01))
             p1, st1, _ = cv2.calcOpticalFlowPyrLK(self._prev_pyr, pyr, p0, None, **lk)
             p0b, st2, _ = cv2.calcOpticalFlowPyrLK(pyr, self._prev_pyr, p1, None, **lk)
@@ -229,6 +235,7 @@ class LKTracker:
                 self._search(t, gray, depth, intrinsics, T_world_cam)
         self._prev_pyr = pyr
         self._prev_gray = gray
+        self._prev_depth = np.asarray(depth)
         self.frames += 1
         return self.points()
 
@@ -258,6 +265,11 @@ class LKTracker:
             self._occlude(t)
             return
         d = f1[good] - f0[good]
+        if c.depth_scaled and self._prev_depth is not None and np.isfinite(tp.depth):
+            # image motion of a translation scales with 1/z: bring each feature's motion to the point's depth
+            zf = sample_depth(self._prev_depth, f0[good])
+            ratio = np.where(np.isfinite(zf), zf / tp.depth, 1.0)
+            d = d * np.clip(ratio, 0.5, 2.0)[:, None]
         med = np.median(d, axis=0)
         inl = np.linalg.norm(d - med, axis=1) <= c.inlier_px
         if inl.sum() >= c.min_inliers:
