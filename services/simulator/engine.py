@@ -125,14 +125,15 @@ class SimEngine:
             raise ValueError(f"setting {setting!r} is not valid: expected 'static' or 'disturbance'")
         if not (0.25 <= object_scale <= 2.0):
             raise ValueError(f"object_scale {object_scale!r} is not valid: expected 0.25..2.0")
+        new_task = make_task(task, self, options or {})   # an unknown name fails before anything changes
         self.close_scene()
+        self.task = new_task
         self.seed = int(seed)
         self.setting = setting
         self.object_scale = float(object_scale)
         self.rng = np.random.default_rng([self.seed, 1])       # layout
         self.noise_rng = np.random.default_rng([self.seed, 2])  # depth noise
         self.disturb_rng = np.random.default_rng([self.seed, 3])
-        self.task = make_task(task, self, options or {})
 
         if self.config.render:
             self.scene = sapien.Scene()

@@ -1,0 +1,326 @@
+"""The simulator service: the engine behind the bus.
+
+Interface (keys from resem3d.proto.keys; <robot> is the configured robot):
+
+| key | message | direction |
+|---|---|---|
+| rgbd(<robot>, <camera>) | RgbdFrame (uint16 mm depth) | out, at camera_hz (simulated time) |
+| ground_truth(<robot>, <camera>) | GroundTruth (sim.proto) | out, with the frames when publish_ground_truth |
+| joint_state(<robot>) | JointState; header.seq = control tick | out, every control period |
+| SIM_CLOCK | Header; seq = control tick | out, every control period |
+| cmd_joint_velocity(<robot>) | JointVelocityCommand | in |
+| cmd_gripper(<robot>) | GripperCommand | in |
+| estop(<robot>) | EmergencyStop | in |
+| sim("reset") | ResetRequest -> ResetReply | queryable |
+| sim("evaluate") | EvaluateRequest -> EvaluateReply | queryable |
+| sim("disturb") | DisturbRequest -> DisturbReply | queryable |
+| sim("ground_truth") | GroundTruthRequest -> GroundTruth | queryable |
+
+Time. ``realtime``: one control period per 1/control_hz wall seconds (when
+the machine keeps up; the counter ``realtime_factor`` says how well).
+``lockstep``: the simulator publishes the joint state of tick n and advances
+only when a JointVelocityCommand with ``tick == n`` has arrived, or after
+``lockstep_timeout_s`` wall seconds (counted as ``lockstep_timeouts``); so a
+run gives the same result on a busy machine.
+
+Safety at the command intake: velocities beyond the joint limits are clamped
+(counted: ``commands_clamped``); a command past its ``deadline_sim_time`` (or
+older than ``command_timeout_s`` of simulated time when it has none) gives zero
+velocity (``commands_expired``); NaN, a wrong joint count, wrong names or
+another robot's name are rejected with a logged reason
+(``commands_rejected``); an engaged EmergencyStop holds the arm still and
+ignores gripper commands until released.
+"""
+
+from __future__ import annotations
+
+import threading
+import traceback
+import time
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from resem3d import config as cfg
+from resem3d import frames
+from resem3d.proto import common_pb2, control_pb2, keys, sensors_pb2, sim_pb2
+from resem3d.runtime import Service
+
+from . import messages
+from .engine import EngineConfig, SimEngine
+
+
+@dataclass(kw_only=True)
+class SimulatorConfig(EngineConfig):
+    task: str = "mug_to_plate"
+    seed: int = 0
+    setting: Literal["static", "disturbance"] = "static"
+    object_scale: float = 1.0
+    mode: Literal["realtime", "lockstep"] = "realtime"
+    lockstep_timeout_s: float = 1.0
+    camera_hz: float = 10.0
+    command_timeout_s: float = 0.25
+    publish_ground_truth: bool = False
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        s = "simulator"
+        from .tasks import task_names
+
+        names = task_names()
+        cfg.check(self.task in names, s, "task", self.task, f"one of {names}")
+        cfg.check(self.seed >= 0, s, "seed", self.seed, "a non-negative integer")
+        cfg.check(self.setting in ("static", "disturbance"), s, "setting", self.setting,
+                  "'static' or 'disturbance'")
+        cfg.check(0.25 <= self.object_scale <= 2.0, s, "object_scale", self.object_scale, "0.25..2.0")
+        cfg.check(self.mode in ("realtime", "lockstep"), s, "mode", self.mode, "'realtime' or 'lockstep'")
+        cfg.check(0.001 <= self.lockstep_timeout_s <= 60.0, s, "lockstep_timeout_s", self.lockstep_timeout_s,
+                  "0.001..60 seconds")
+        cfg.check(0.0 < self.camera_hz <= self.control_hz, s, "camera_hz", self.camera_hz, "0 < camera_hz <= control_hz")
+        cfg.check(self.command_timeout_s > 0.0, s, "command_timeout_s", self.command_timeout_s, "> 0 seconds")
+
+
+class SimulatorService(Service):
+    name = "simulator"
+    Config = SimulatorConfig
+
+    def start(self) -> None:
+        c = self.config
+        self.engine = SimEngine(c)
+        self.lock = threading.RLock()
+        self.cond = threading.Condition(self.lock)
+        self.robot_name = c.robot
+        self.engine.reset(c.task, c.seed, setting=c.setting, object_scale=c.object_scale)
+        self.tick_count = 0              # control ticks since start (lockstep tick, header.seq)
+        self.frame_seq = 0
+        self.command: control_pb2.JointVelocityCommand | None = None
+        self.command_received_sim = 0.0
+        self.estop = False
+        self.pending_gripper: bool | None = None
+        self.stats = {"commands_in": 0, "commands_clamped": 0, "commands_expired": 0, "commands_rejected": 0,
+                      "lockstep_timeouts": 0, "frames_out": 0, "estop_engaged": 0}
+        self.camera_every = max(1, int(round(c.control_hz / c.camera_hz)))
+        self.wall_start = time.monotonic()
+        self.sim_start = 0.0
+        self.next_wall = time.monotonic()
+        r = self.robot_name
+        self.pub_state = self.bus.publisher(keys.joint_state(r), sensors_pb2.JointState)
+        self.pub_clock = self.bus.publisher(keys.SIM_CLOCK, common_pb2.Header)
+        self.pub_rgbd = {cam: self.bus.publisher(keys.rgbd(r, cam), sensors_pb2.RgbdFrame, drop_when_congested=True)
+                         for cam in c.cameras} if c.render else {}
+        self.pub_gt = {cam: self.bus.publisher(keys.ground_truth(r, cam), sim_pb2.GroundTruth,
+                                               drop_when_congested=True)
+                       for cam in c.cameras} if (c.render and c.publish_ground_truth) else {}
+        self.bus.subscribe(keys.cmd_joint_velocity(r), control_pb2.JointVelocityCommand, self._on_velocity)
+        self.bus.subscribe(keys.cmd_gripper(r), control_pb2.GripperCommand, self._on_gripper)
+        self.bus.subscribe(keys.estop(r), control_pb2.EmergencyStop, self._on_estop)
+        for verb, req_t, rep_t, handler in (
+                ("reset", sim_pb2.ResetRequest, sim_pb2.ResetReply, self._reset),
+                ("evaluate", sim_pb2.EvaluateRequest, sim_pb2.EvaluateReply, self._evaluate),
+                ("disturb", sim_pb2.DisturbRequest, sim_pb2.DisturbReply, self._disturb),
+                ("ground_truth", sim_pb2.GroundTruthRequest, sim_pb2.GroundTruth, self._ground_truth)):
+            self.bus.queryable(keys.sim(verb), req_t, rep_t, self._guarded(verb, handler, rep_t),
+                               on_error=self._error_reply(rep_t))
+        self._publish_state()
+        self.log.info("simulating %s seed %d (%s, %s mode, %s)", c.task, c.seed, c.setting, c.mode, c.robot)
+
+    @staticmethod
+    def _error_reply(reply_type):
+        def make(text: str):
+            if reply_type is sim_pb2.GroundTruth:
+                return sim_pb2.GroundTruth()   # has no error field: an empty scene says it failed
+            return reply_type(ok=False, error=text)
+        return make
+
+    def _guarded(self, verb: str, handler, reply_type):
+        """Answer a failing request with an error reply (ok=False, error=...) instead of raising."""
+        make = self._error_reply(reply_type)
+
+        def run(req):
+            try:
+                return handler(req)
+            except Exception as exc:  # noqa: BLE001 - every failure becomes a reply
+                text = f"{type(exc).__name__}: {exc}"
+                # Zenoh finishes a query when its Query object is freed; a traceback kept
+                # alive by a reference cycle would hold it (and delay the reply) until a GC run
+                traceback.clear_frames(exc.__traceback__)
+                exc.__traceback__ = None
+            self.log.warning("sim/%s failed: %s", verb, text)
+            return make(text)
+        return run
+
+    # -- intake ----------------------------------------------------------------
+    def _reject(self, reason: str) -> None:
+        self.stats["commands_rejected"] += 1
+        self.log.warning("rejected a joint velocity command: %s", reason)
+
+    def _on_velocity(self, msg: control_pb2.JointVelocityCommand) -> None:
+        with self.cond:
+            self.stats["commands_in"] += 1
+            robot = self.engine.robot
+            if msg.robot and msg.robot != self.robot_name:
+                return self._reject(f"robot {msg.robot!r} is not {self.robot_name!r}")
+            if msg.names and list(msg.names) != list(robot.desc.arm_joints):
+                return self._reject(f"joint names {list(msg.names)} are not {robot.desc.arm_joints}")
+            v = np.asarray(msg.velocity, float)
+            if v.shape[0] != len(robot.arm_idx):
+                return self._reject(f"expected {len(robot.arm_idx)} joint velocities, got {v.shape[0]}")
+            if not np.all(np.isfinite(v)):
+                return self._reject("command contains NaN or infinite values")
+            self.command = msg
+            self.command_received_sim = self.engine.sim_time
+            self.cond.notify_all()
+
+    def _on_gripper(self, msg: control_pb2.GripperCommand) -> None:
+        with self.lock:
+            if msg.robot and msg.robot != self.robot_name:
+                return
+            if self.estop:
+                self.log.warning("gripper command ignored: emergency stop engaged")
+                return
+            if msg.action == control_pb2.GRIPPER_CLOSE:
+                self.pending_gripper = True
+            elif msg.action == control_pb2.GRIPPER_OPEN:
+                self.pending_gripper = False
+
+    def _on_estop(self, msg: control_pb2.EmergencyStop) -> None:
+        with self.cond:
+            if msg.engaged and not self.estop:
+                self.stats["estop_engaged"] += 1
+                self.log.warning("emergency stop engaged: %s", msg.reason or "(no reason)")
+            elif not msg.engaged and self.estop:
+                self.log.info("emergency stop released")
+            self.estop = bool(msg.engaged)
+            self.cond.notify_all()
+
+    def _velocity_now(self) -> np.ndarray:
+        n = len(self.engine.robot.arm_idx)
+        cmd = self.command
+        if self.estop or cmd is None:
+            return np.zeros(n)
+        now = self.engine.sim_time
+        deadline = cmd.deadline_sim_time if cmd.deadline_sim_time > 0 else \
+            self.command_received_sim + self.config.command_timeout_s
+        if now > deadline + 1e-9:
+            self.stats["commands_expired"] += 1
+            self.command = None
+            return np.zeros(n)
+        v = np.asarray(cmd.velocity, float)
+        clamped, _ = self.engine.robot.check_command(v)
+        if np.any(clamped != v):
+            self.stats["commands_clamped"] += 1
+        return clamped
+
+    # -- loop ------------------------------------------------------------------
+    def tick(self) -> float | None:
+        c = self.config
+        if c.mode == "lockstep":
+            deadline = time.monotonic() + c.lockstep_timeout_s
+            with self.cond:
+                while not (self.command is not None and self.command.tick == self.tick_count):
+                    left = deadline - time.monotonic()
+                    if left <= 0:
+                        self.stats["lockstep_timeouts"] += 1
+                        break
+                    self.cond.wait(left)
+                self._step()
+            return 0.0
+        with self.lock:
+            self._step()
+        self.next_wall += self.engine.control_dt
+        now = time.monotonic()
+        if self.next_wall < now - 1.0:      # far behind: do not try to catch up in a burst
+            self.next_wall = now
+        return max(0.0, self.next_wall - now)
+
+    def _step(self) -> None:
+        e = self.engine
+        if self.pending_gripper is not None:
+            e.set_gripper(self.pending_gripper)
+            self.pending_gripper = None
+        v = self._velocity_now()
+        e.step(v)
+        self.tick_count += 1
+        self._publish_state()
+        if self.pub_rgbd and e.tick % self.camera_every == 0:
+            self._publish_frames()
+
+    def _publish_state(self) -> None:
+        e = self.engine
+        self.pub_state.put(messages.joint_state(self.robot_name, e.joint_state(), e.sim_time, self.tick_count))
+        self.pub_clock.put(messages.header(e.sim_time, self.tick_count))
+
+    def _publish_frames(self) -> None:
+        for cam, pub in self.pub_rgbd.items():
+            frame = self.engine.capture(cam)
+            msg, blobs = messages.rgbd(frame, self.frame_seq)
+            pub.put(msg, blobs)
+            if cam in self.pub_gt:
+                self.pub_gt[cam].put(self._gt_message(cam, frame))
+        self.frame_seq += 1
+        self.stats["frames_out"] += 1
+
+    # -- queryables --------------------------------------------------------------
+    def _scene(self) -> sim_pb2.SceneDescription:
+        return messages.scene(self.engine.describe(), self.robot_name, list(self.engine.cameras), self.tick_count)
+
+    def _reset(self, req: sim_pb2.ResetRequest) -> sim_pb2.ResetReply:
+        with self.cond:
+            task = req.task or self.config.task
+            self.engine.reset(task, int(req.seed), setting=req.setting or "static",
+                              object_scale=req.object_scale or 1.0, options=dict(req.options))
+            self.command = None
+            self.pending_gripper = None
+            self.next_wall = time.monotonic()
+            self._publish_state()
+            self.log.info("reset to %s seed %d (%s)", task, req.seed, req.setting or "static")
+            return sim_pb2.ResetReply(ok=True, scene=self._scene())
+
+    def _evaluate(self, _req: sim_pb2.EvaluateRequest) -> sim_pb2.EvaluateReply:
+        with self.lock:
+            ok, details = self.engine.evaluate()
+            return messages.evaluation(self.engine.task.name, ok, details, self.engine.sim_time)
+
+    def _disturb(self, req: sim_pb2.DisturbRequest) -> sim_pb2.DisturbReply:
+        with self.lock:
+            d = self.engine.disturb(req.object or None, req.distance or None,
+                                    req.direction if req.has_direction else None)
+            pose = self.engine.objects[d["object"]].pose
+            dx, dy, dz = d["displacement"]
+            return sim_pb2.DisturbReply(ok=True, object=d["object"], displacement=common_pb2.Vec3(x=dx, y=dy, z=dz),
+                                        pose=messages.pose_msg(pose.p, pose.q))
+
+    def _gt_message(self, camera: str, frame=None) -> sim_pb2.GroundTruth:
+        e = self.engine
+        held = e.grasped
+        msg = sim_pb2.GroundTruth(header=messages.header(e.sim_time, self.tick_count), scene=self._scene(),
+                                  held=held is not None, held_object=held or "")
+        if camera:
+            if frame is None:
+                frame = e.capture(camera, noise=False)
+            msg.camera = camera
+            msg.segmentation.CopyFrom(messages.label_image(frame.ids))
+            msg.intrinsics.CopyFrom(messages.intrinsics_msg(frame.intrinsics))
+            msg.camera_pose.CopyFrom(frames.matrix_pose(messages.camera_matrix(frame)))
+        return msg
+
+    def _ground_truth(self, req: sim_pb2.GroundTruthRequest) -> sim_pb2.GroundTruth:
+        with self.lock:
+            if req.camera and req.camera not in self.engine.cameras:
+                raise KeyError(f"no camera {req.camera!r}; configured: {sorted(self.engine.cameras)}")
+            return self._gt_message(req.camera if req.segmentation else "")
+
+    def counters(self) -> dict[str, float]:
+        out = super().counters()
+        out.update({k: float(v) for k, v in self.stats.items()})
+        robot = self.engine.robot
+        out["commands_clamped_engine"] = float(robot.stats.clamped) if robot else 0.0
+        wall = time.monotonic() - self.wall_start
+        out["sim_time"] = self.engine.sim_time
+        out["realtime_factor"] = self.tick_count * self.engine.control_dt / wall if wall > 0 else 0.0
+        return out
+
+    def stop(self) -> None:
+        with self.lock:
+            self.engine.close_scene()
