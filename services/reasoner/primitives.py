@@ -129,12 +129,13 @@ class Primitives:
 
     def __init__(self, world: WorldView, store: ConstraintStore, *,
                  grasp_distance_m: float = GRASP_DISTANCE_M, closed_loop: bool = True,
-                 attach_distance_m: float = 0.05) -> None:
+                 attach_distance_m: float = 0.05, fusion_gate_m: float = 0.03) -> None:
         self.world = world
         self.store = store
         self.grasp_distance_m = grasp_distance_m
         self.closed_loop = closed_loop
         self.attach_distance_m = attach_distance_m
+        self.fusion_gate_m = fusion_gate_m
         self.attached: dict[str, np.ndarray] = {}    # cid -> point in the tool frame at the grasp
         self.released: dict[str, np.ndarray] = {}    # cid -> where a carried point was let go (open loop)
         self.state = _SubtaskState()
@@ -238,8 +239,11 @@ class Primitives:
 
     # -- constraints ----------------------------------------------------------
     def get_constraint(self, cid: str) -> np.ndarray:
-        """Closed loop: the tracker's position; for a carried point the tracker cannot see
-        (occluded, lost, not tracked) its rigid motion with the tool since the grasp.
+        """Closed loop: the tracker's position. A carried point (its object was nearest the
+        tool when the gripper closed, and the gripper does not report an empty grasp) is
+        predicted by its rigid motion with the tool; the tracker's estimate is used only
+        while it is tracked and within `fusion_gate_m` of that prediction (near the fingers
+        the tracker is often occluded or jumps to the gripper).
         Open loop: the grounded position, moved rigidly with the tool while carried."""
         grounded = self.store.get(cid)
         if not self.closed_loop:
@@ -247,11 +251,14 @@ class Primitives:
                 return self._carried(cid)
             return np.asarray(self.released.get(cid, grounded.position), dtype=float).copy()
         obs = self.world.constraint(cid)
-        if obs is None or obs.state in ("occluded", "lost"):
-            if cid in self.attached:
-                return self._carried(cid)
-            if obs is None:
-                return np.asarray(grounded.position, dtype=float).copy()
+        if cid in self.attached and self.world.grasped() is not False:
+            predicted = self._carried(cid)
+            if (obs is not None and obs.state == "tracked"
+                    and float(np.linalg.norm(np.asarray(obs.position) - predicted)) < self.fusion_gate_m):
+                return np.asarray(obs.position, dtype=float).copy()
+            return predicted
+        if obs is None:
+            return np.asarray(grounded.position, dtype=float).copy()
         return np.asarray(obs.position, dtype=float).copy()
 
     def get_constraint_init(self, cid: str) -> np.ndarray:

@@ -69,6 +69,8 @@ class ProgramConfig:
     control_period_s: float = 0.1
     wall_timeout_factor: float = 5.0     # a subtask also stops after factor x its timeout of wall time
     open_on_precondition_failure: bool = True
+    precondition_patience_s: float = 0.3  # a precondition fails once false this long (sim time): one bad
+                                          # tracker frame must not drop the object
     gripper_timeout_s: float = 3.0
     refine: bool = True                  # False: the no-refine ablation (part-level points only, CoPa-like)
     closed_loop: bool = True             # False: the open-loop ablation (constraints frozen at extraction,
@@ -377,7 +379,7 @@ class _Runner:
             raise RuntimeError("one action per subtask")
         world = p.world
         start, wall_start = world.time(), time.monotonic()
-        deps = step.constraints
+        false_since: float | None = None
         try:
             while True:
                 if p._cancel.is_set():
@@ -387,7 +389,14 @@ class _Runner:
                 if self._lost():
                     return False
                 if not self._cond("pre"):
-                    return self._precondition_failed()
+                    now = world.time()
+                    false_since = now if false_since is None else false_since
+                    if now - false_since >= cfg.precondition_patience_s:
+                        return self._precondition_failed()
+                    p.controller.hold()
+                    world.wait(cfg.control_period_s)
+                    continue
+                false_since = None
                 if self._cond("post"):
                     p.controller.hold()
                     return self._done(Outcome(True, "success", f"done in {world.time() - start:.2f} s"))
