@@ -36,7 +36,7 @@ TABLE_TOP = 0.0
 
 WORKCELL_CAMERAS = {
     # name: (eye, target): fixed for every task
-    "front": ((1.25, 0.0, 0.70), (0.45, 0.0, 0.02)),
+    "front": ((1.05, 0.0, 0.60), (0.45, 0.0, 0.02)),
     "side": ((0.50, -0.95, 0.65), (0.50, 0.0, 0.05)),
 }
 
@@ -52,8 +52,9 @@ class EngineConfig:
 
     grasp: 'assisted' attaches an object when the closing fingers both touch
     it (default; see robot.py), 'physical' relies on friction alone.
-    robot_visuals: 'full' loads the URDF's visual meshes, 'none' renders the
-    robot invisible (the fast option; its links still collide).
+    robot_visuals: 'full' loads the URDF's visual meshes, 'simple' renders
+    its collision meshes instead (coarser, faster), 'none' renders the robot
+    invisible (fastest; its links still collide).
     """
 
     robot: str = "panda"
@@ -64,7 +65,7 @@ class EngineConfig:
     width: int = 640
     height: int = 480
     grasp: Literal["assisted", "physical"] = "assisted"
-    robot_visuals: Literal["full", "none"] = "full"
+    robot_visuals: Literal["full", "simple", "none"] = "full"
     depth_noise: bool = False
     glass_holes: bool = False
 
@@ -82,8 +83,8 @@ class EngineConfig:
         cfg.check(16 <= self.width <= 1920 and 16 <= self.height <= 1080, s, "width/height",
                   (self.width, self.height), "16..1920 x 16..1080")
         cfg.check(self.grasp in ("assisted", "physical"), s, "grasp", self.grasp, "'assisted' or 'physical'")
-        cfg.check(self.robot_visuals in ("full", "none"), s, "robot_visuals", self.robot_visuals,
-                  "'full' or 'none'")
+        cfg.check(self.robot_visuals in ("full", "simple", "none"), s, "robot_visuals", self.robot_visuals,
+                  "'full', 'simple' or 'none'")
 
 
 @dataclass
@@ -145,7 +146,8 @@ class SimEngine:
         base = sapien.Pose([0, 0, TABLE_TOP], [np.cos(desc.base_yaw / 2), 0, 0, np.sin(desc.base_yaw / 2)])
         self.robot = Robot(self.scene, desc, base,
                            physics_dt=self.physics_dt,
-                           with_visuals=self.config.render and self.config.robot_visuals == "full")
+                           with_visuals=self.config.render and self.config.robot_visuals != "none",
+                           simple_visuals=self.config.robot_visuals == "simple")
         self._ignore_base_table_contacts()
         self.objects = {}
         for spec in self.task.build():

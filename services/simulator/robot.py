@@ -154,13 +154,15 @@ class Robot:
     """A loaded robot: velocity commands in, joint state out."""
 
     def __init__(self, scene, desc: RobotDescription, base_pose, *, physics_dt: float,
-                 with_visuals: bool = True) -> None:
+                 with_visuals: bool = True, simple_visuals: bool = False) -> None:
         import sapien
 
         self.desc = desc
         self.scene = scene
         loader = scene.create_urdf_loader()
         loader.fix_root_link = True
+        if with_visuals and simple_visuals:
+            loader.collision_is_visual = True   # coarse collision meshes, rendered grey (fast)
         srdf = str(desc.srdf) if desc.srdf and desc.srdf.is_file() else None
         urdf = str(desc.urdf) if with_visuals else str(_without_visuals(desc.urdf))
         try:

@@ -1,0 +1,60 @@
+"""Rendering with the software Vulkan driver (skipped when scripts/setup_vulkan.sh has not run)."""
+
+import numpy as np
+import pytest
+
+pytest.importorskip("sapien")
+from resem3d.simulator import vulkan  # noqa: E402
+
+if vulkan.find_icd() is None:
+    pytest.skip("no software Vulkan driver: run scripts/setup_vulkan.sh", allow_module_level=True)
+
+from resem3d.simulator import cli  # noqa: E402
+from resem3d.simulator.camera import DepthNoise, apply_depth_noise  # noqa: E402
+from resem3d.simulator.engine import EngineConfig, SimEngine  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def sim():
+    s = SimEngine(EngineConfig(width=160, height=120, cameras=["front", "side"], robot_visuals="none"))
+    s.reset("mug_to_plate", seed=0)
+    return s
+
+
+def test_frame_depth_and_parts(sim):
+    f = sim.capture("front")
+    assert f.rgb.shape == (120, 160, 3) and f.rgb.dtype == np.uint8
+    labels = sim.label_parts()
+    names = {labels[i] for i in np.unique(f.ids) if i in labels}
+    assert ("mug", "body") in names and ("plate", "plate") in names and ("table", "top") in names
+    # depth agrees with the geometry: the mug's pixels back-project onto the mug
+    mug_id = next(i for i, v in labels.items() if v == ("mug", "body"))
+    v, u = np.argwhere(f.ids == mug_id).mean(0).round().astype(int)
+    z = f.depth[v, u]
+    k = f.intrinsics
+    p_cam = np.array([(u + 0.5 - k["cx"]) / k["fx"] * z, (v + 0.5 - k["cy"]) / k["fy"] * z, z])
+    p_world = f.rotation @ p_cam + f.position
+    mug = sim.task.position("mug")
+    assert np.linalg.norm(p_world[:2] - mug[:2]) < 0.05 and -0.01 < p_world[2] - mug[2] < 0.10
+
+
+def test_depth_noise_model():
+    rng = np.random.default_rng(0)
+    depth = np.full((60, 80), 2.0, np.float32)
+    depth[:, 40:] = 1.0
+    noisy = apply_depth_noise(depth, rng, DepthNoise(enabled=True))
+    far = noisy[5:55, 5:35]
+    near = noisy[5:55, 45:75]
+    assert abs(far.std() / near.std() - 4.0) < 1.0       # sigma grows with z^2
+    assert abs(far.std() - 0.04) < 0.01                   # 2% at 2 m
+    edge = noisy[:, 39:41]
+    assert (edge == 0).mean() > 0.4 and (noisy[:, 10] == 0).mean() == 0
+
+
+def test_cli_writes_three_pngs(tmp_path, capsys):
+    out = tmp_path / "f.png"
+    assert cli.main(["--task", "flask_onto_stirrer", "--seed", "1", "--width", "160", "--height", "120",
+                     "--save", str(out)]) == 0
+    for name in ("f.png", "f_depth.png", "f_seg.png"):
+        assert (tmp_path / name).stat().st_size > 100
+    assert "flask/neck" in capsys.readouterr().out
