@@ -134,33 +134,41 @@ def sample_depth(depth: np.ndarray, uv: np.ndarray, *, edge_tol: float = 0.02,
     """
     depth = np.asarray(depth, dtype=np.float64)
     h, w = depth.shape
-    uv = np.atleast_2d(np.asarray(uv, dtype=np.float64))
-    out = np.full(len(uv), np.nan)
-    ok = valid_depth(depth)
-    for k, (u, v) in enumerate(uv):
-        if not (np.isfinite(u) and np.isfinite(v)) or u < -0.5 or v < -0.5 or u > w - 0.5 or v > h - 0.5:
-            continue
-        u = min(max(u, 0.0), w - 1.0)
-        v = min(max(v, 0.0), h - 1.0)
-        x0, y0 = int(np.floor(u)), int(np.floor(v))
-        x1, y1 = min(x0 + 1, w - 1), min(y0 + 1, h - 1)
-        ax, ay = u - x0, v - y0
-        cand = [(y0, x0, (1 - ax) * (1 - ay)), (y0, x1, ax * (1 - ay)),
-                (y1, x0, (1 - ax) * ay), (y1, x1, ax * ay)]
-        vals = [(depth[y, x], wt) for y, x, wt in cand if ok[y, x]]
-        if vals:
-            d = np.array([a for a, _ in vals])
-            wts = np.array([b for _, b in vals])
-            if d.max() - d.min() > edge_tol or wts.sum() <= 1e-12:
-                out[k] = d[int(np.argmax(wts))]
-            else:
-                out[k] = float((d * wts).sum() / wts.sum())
-            continue
-        ya, yb = max(0, y0 - hole_radius), min(h, y0 + hole_radius + 2)
-        xa, xb = max(0, x0 - hole_radius), min(w, x0 + hole_radius + 2)
-        win = depth[ya:yb, xa:xb][ok[ya:yb, xa:xb]]
+    uv = np.atleast_2d(np.asarray(uv, dtype=np.float64)).reshape(-1, 2)
+    n = len(uv)
+    out = np.full(n, np.nan)
+    if n == 0:
+        return out
+    u, v = uv[:, 0], uv[:, 1]
+    inside = np.isfinite(u) & np.isfinite(v) & (u >= -0.5) & (v >= -0.5) & (u <= w - 0.5) & (v <= h - 0.5)
+    u = np.clip(np.where(inside, u, 0.0), 0.0, w - 1.0)
+    v = np.clip(np.where(inside, v, 0.0), 0.0, h - 1.0)
+    x0, y0 = np.floor(u).astype(int), np.floor(v).astype(int)
+    x1, y1 = np.minimum(x0 + 1, w - 1), np.minimum(y0 + 1, h - 1)
+    ax, ay = u - x0, v - y0
+    ys = np.stack([y0, y0, y1, y1], 1)
+    xs = np.stack([x0, x1, x0, x1], 1)
+    wts = np.stack([(1 - ax) * (1 - ay), ax * (1 - ay), (1 - ax) * ay, ax * ay], 1)
+    d = depth[ys, xs]
+    ok = np.isfinite(d) & (d > 0)
+    wv = np.where(ok, wts, 0.0)
+    dv = np.where(ok, d, np.nan)
+    any_ok = ok.any(1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        spread = np.nanmax(np.where(ok, d, -np.inf), 1) - np.nanmin(np.where(ok, d, np.inf), 1)
+        blend = (np.nan_to_num(dv) * wv).sum(1) / wv.sum(1)
+    # nearest valid neighbour: the largest weight among the valid ones
+    nearest = d[np.arange(n), np.argmax(np.where(ok, wts + 1e-9, -1.0), 1)]
+    use_nearest = any_ok & ((spread > edge_tol) | (wv.sum(1) <= 1e-12))
+    out = np.where(any_ok, np.where(use_nearest, nearest, blend), np.nan)
+    for k in np.nonzero(inside & ~any_ok)[0]:       # a hole: median of the window around it
+        ya, yb = max(0, y0[k] - hole_radius), min(h, y0[k] + hole_radius + 2)
+        xa, xb = max(0, x0[k] - hole_radius), min(w, x0[k] + hole_radius + 2)
+        win = depth[ya:yb, xa:xb]
+        win = win[np.isfinite(win) & (win > 0)]
         if win.size:
             out[k] = float(np.median(win))
+    out[~inside] = np.nan
     return out
 
 

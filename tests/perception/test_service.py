@@ -11,7 +11,7 @@ from resem3d import config as cfg
 from resem3d import frames
 from resem3d.bus import Bus, BusConfig
 from resem3d.perception import synthetic as S
-from resem3d.perception.service import PerceptionConfig, PerceptionService
+from resem3d.perception.service import Frame, PerceptionConfig, PerceptionService
 from resem3d.proto import common_pb2, constraints_pb2, keys, perception_pb2, sensors_pb2
 
 
@@ -165,3 +165,22 @@ def test_config_errors():
         svc = PerceptionService(PerceptionConfig(segmenter="fastsam", segmenter_options={"weights": "/nope.pt"}), bus)
         with pytest.raises(cfg.ConfigError, match="weights file"):
             svc.start()
+
+
+def test_rerun_logging_on_does_not_break_requests(tmp_path, monkeypatch):
+    monkeypatch.setenv("RESEM3D_RERUN", "1")
+    monkeypatch.setenv("RESEM3D_RUNS_DIR", str(tmp_path))
+    monkeypatch.setenv("RESEM3D_RECORDING_ID", "test-perception")
+    port = free_port()
+    with Bus(BusConfig(connect=[], listen=[f"tcp/127.0.0.1:{port}"])) as bus:
+        svc = PerceptionService(PerceptionConfig(), bus)
+        svc.start()
+        assert svc.rr is not None
+        r = S.demo_scene(0).render(*S.workcell_camera(320, 240))
+        svc.frame = Frame(common_pb2.Header(seq=1), r.rgb, r.depth, r.intrinsics, r.T_world_cam, time.monotonic())
+        rep = svc.extract(perception_pb2.ExtractRequest())
+        assert rep.ok and len(rep.labels) > 0
+        ref = svc.refine(perception_pb2.RefineRequest(label=rep.labels[0].number, mode=perception_pb2.GEOMETRIC))
+        assert ref.ok
+        svc.rr.flush()
+    assert (tmp_path / "test-perception" / "perception.rrd").stat().st_size > 0
