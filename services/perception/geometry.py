@@ -132,7 +132,7 @@ def sample_depth(depth: np.ndarray, uv: np.ndarray, *, edge_tol: float = 0.02,
       (2·hole_radius + 1)² window around the pixel is taken; NaN when that window is empty too.
     Points outside the image give NaN.
     """
-    depth = np.asarray(depth, dtype=np.float64)
+    depth = np.asarray(depth)           # indexed first, converted after: no full-image copy
     h, w = depth.shape
     uv = np.atleast_2d(np.asarray(uv, dtype=np.float64)).reshape(-1, 2)
     n = len(uv)
@@ -149,7 +149,7 @@ def sample_depth(depth: np.ndarray, uv: np.ndarray, *, edge_tol: float = 0.02,
     ys = np.stack([y0, y0, y1, y1], 1)
     xs = np.stack([x0, x1, x0, x1], 1)
     wts = np.stack([(1 - ax) * (1 - ay), ax * (1 - ay), (1 - ax) * ay, ax * ay], 1)
-    d = depth[ys, xs]
+    d = depth[ys, xs].astype(np.float64)
     ok = np.isfinite(d) & (d > 0)
     wv = np.where(ok, wts, 0.0)
     dv = np.where(ok, d, np.nan)
@@ -164,7 +164,7 @@ def sample_depth(depth: np.ndarray, uv: np.ndarray, *, edge_tol: float = 0.02,
     for k in np.nonzero(inside & ~any_ok)[0]:       # a hole: median of the window around it
         ya, yb = max(0, y0[k] - hole_radius), min(h, y0[k] + hole_radius + 2)
         xa, xb = max(0, x0[k] - hole_radius), min(w, x0[k] + hole_radius + 2)
-        win = depth[ya:yb, xa:xb]
+        win = depth[ya:yb, xa:xb].astype(np.float64)
         win = win[np.isfinite(win) & (win > 0)]
         if win.size:
             out[k] = float(np.median(win))
@@ -187,7 +187,7 @@ def lift(uv, depth: np.ndarray, intr: Intrinsics, T_world_cam: np.ndarray | None
         h, w = depth.shape
         xi = np.clip(uv[:, 0].astype(int), 0, w - 1)
         yi = np.clip(uv[:, 1].astype(int), 0, h - 1)
-        z = np.asarray(depth, dtype=np.float64)[yi, xi]
+        z = np.asarray(depth)[yi, xi].astype(np.float64)
         z = np.where(valid_depth(z), z, np.nan)
     else:
         raise ValueError(f"interpolation {interpolation!r}: expected 'bilinear' or 'nearest'")

@@ -155,16 +155,19 @@ class LKTracker:
             y0, y1 = max(0, int(v) - r), min(h, int(v) + r + 1)
             if x1 <= x0 or y1 <= y0:
                 break
-            m = np.zeros((h, w), np.uint8)
             region = np.ones((y1 - y0, x1 - x0), bool)
             if support is not None:
                 region &= support[y0:y1, x0:x1].astype(bool)
             elif np.isfinite(z0):
                 with np.errstate(invalid="ignore"):
                     region &= np.abs(depth[y0:y1, x0:x1] - z0) < c.support_depth
-            m[y0:y1, x0:x1] = region
-            corners = cv2.goodFeaturesToTrack(gray, c.max_features, c.quality, c.min_distance, mask=m, blockSize=5)
-            pts = [] if corners is None else list(corners.reshape(-1, 2))
+            if min(region.shape) < 7:
+                continue
+            # on the crop only (a whole-image call costs ~2 ms); corners within 2 px of the
+            # crop's border are dropped by OpenCV, which the doubling radius makes up for
+            corners = cv2.goodFeaturesToTrack(np.ascontiguousarray(gray[y0:y1, x0:x1]), c.max_features, c.quality,
+                                              c.min_distance, mask=region.astype(np.uint8), blockSize=5)
+            pts = [] if corners is None else list(corners.reshape(-1, 2) + np.array([x0, y0], np.float32))
             if len(pts) >= c.min_inliers + 3:
                 break
         for du in (-4, 0, 4):
