@@ -129,3 +129,104 @@ class Expert:
         self.goto(point - pre * approach, R, symmetric=False, tol=0.01)
         self.goto(point, R, symmetric=False, speed=0.1)
         self.close()
+
+    # -- object-centred moves (the object is held rigidly) ----------------------
+    def object_pose(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        from .objects import quat_to_matrix
+
+        pose = self.sim.objects[name].pose
+        return np.asarray(pose.p, float), quat_to_matrix(pose.q)
+
+    def upright(self, name: str) -> np.ndarray:
+        """The object's rotation turned (minimally) so that its z axis points up."""
+        _, R = self.object_pose(name)
+        z = R[:, 2]
+        axis = np.cross(z, [0.0, 0.0, 1.0])
+        s = np.linalg.norm(axis)
+        angle = math.atan2(s, z[2])
+        if s < 1e-9:
+            return R
+        return Rotation.from_rotvec(axis / s * angle).as_matrix() @ R
+
+    def move_object(self, name: str, R_obj, point_local, point_world, *, free_yaw: bool = False, **kw) -> bool:
+        """Move the TCP so that the held object's `point_local` reaches `point_world`
+        with the object's rotation `R_obj` (uses the grasp as it is now).
+
+        free_yaw: the object is symmetric about the world vertical; turn R_obj
+        about it so that the gripper points away from the robot's base (the
+        comfortable posture)."""
+        p_o, R_o = self.object_pose(name)
+        p_t, R_t = self.tcp()
+        rel_p = R_o.T @ (p_t - p_o)
+        rel_R = R_o.T @ R_t
+        R_obj = np.asarray(R_obj, float)
+        p_target = np.asarray(point_world, float) - R_obj @ np.asarray(point_local, float)
+        if not free_yaw:
+            return self.goto(p_target + R_obj @ rel_p, R_obj @ rel_R, symmetric=False, **kw)
+        # the object is symmetric about the vertical: among turns about it, take the
+        # TCP pose whose IK solution stays nearest the home posture, go there in joint space
+        pivot = np.asarray(point_world, float)
+        best = None
+        for a in np.linspace(0, 2 * np.pi, 12, endpoint=False):
+            Rz = Rotation.from_euler("z", a).as_matrix()
+            Ro = Rz @ R_obj
+            pt = pivot - Ro @ np.asarray(point_local, float)
+            pos, rot = pt + Ro @ rel_p, Ro @ rel_R
+            q = self.solve_ik(pos, rot)
+            if q is not None:
+                cost = float(np.sum((q - self.home) ** 2)) + 0.3 * float(np.sum((q - self.sim.robot.q) ** 2))
+                if best is None or cost < best[0]:
+                    best = (cost, q, pos, rot)
+        if best is None:
+            raise ExpertFailed(f"no IK solution to bring {name} to {pivot.round(3).tolist()}")
+        _, q, pos, rot = best
+        self.move_joints(q)
+        return self.goto(pos, rot, symmetric=False, **kw)
+
+    def solve_ik(self, pos, R, seeds=None, iters: int = 200) -> np.ndarray | None:
+        """Joint positions placing the TCP at (pos, R), within joint limits, or None."""
+        robot = self.sim.robot
+        seeds = seeds if seeds is not None else [robot.q, self.home]
+        margin = 0.05
+        lo, hi = robot.lower + margin, robot.upper - margin
+        for seed in seeds:
+            q = np.clip(np.asarray(seed, float).copy(), lo, hi)
+            for _ in range(iters):
+                p, Rc, J = robot.tcp_jacobian(q)
+                e = np.concatenate([pos - p, Rotation.from_matrix(R @ Rc.T).as_rotvec()])
+                if np.linalg.norm(e[:3]) < 1e-4 and np.linalg.norm(e[3:]) < 1e-3:
+                    return q
+                JJt = J @ J.T + 1e-4 * np.eye(6)
+                dq = J.T @ np.linalg.solve(JJt, e)
+                null = (np.eye(len(q)) - J.T @ np.linalg.solve(JJt, J)) @ (0.1 * (self.home - q))
+                step = dq + null
+                n = np.max(np.abs(step))
+                if n > 0.3:
+                    step *= 0.3 / n
+                q = np.clip(q + step, lo, hi)
+        return None
+
+    def move_joints(self, q_goal, *, max_s: float = 8.0, tol: float = 0.01) -> None:
+        """Joint-space move at up to half the velocity limits."""
+        robot = self.sim.robot
+        q_goal = np.asarray(q_goal, float)
+        for _ in range(int(max_s / self.sim.control_dt)):
+            err = q_goal - robot.q
+            if np.max(np.abs(err)) < tol:
+                break
+            v = 3.0 * err
+            scale = np.max(np.abs(v) / (0.5 * robot.vmax))
+            if scale > 1.0:
+                v /= scale
+            self.sim.step(v)
+        self.sim.step(np.zeros(len(robot.q)))
+
+    def grasp_lying(self, name: str, along: float, min_z: float = 0.012) -> None:
+        """Grasp an object lying on the table from above, `along` metres from its origin
+        along its length (local z), the fingers closing across it."""
+        p_o, R_o = self.object_pose(name)
+        axis = R_o[:, 2]
+        point = p_o + axis * along
+        point[2] = max(point[2], min_z)
+        yaw = math.atan2(-axis[1], -axis[0])
+        self.grasp_at(point, top_down(yaw))

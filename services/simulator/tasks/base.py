@@ -23,7 +23,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from ..objects import ObjectSpec, quat_about, quat_to_matrix
+from ..objects import ObjectSpec, quat_about, quat_mul, quat_to_matrix
 
 TASKS: dict[str, type["Task"]] = {}
 
@@ -112,6 +112,20 @@ class Task:
         import sapien
 
         self.obj(name).set_pose(sapien.Pose([x, y, z], list(quat_about((0, 0, 1), yaw))))
+
+    def place_lying(self, name: str, x: float, y: float, yaw: float, height: float) -> None:
+        """Lay a long object (length along its local z) on the table, its origin at (x, y)."""
+        import sapien
+
+        q = quat_mul(quat_about((0, 0, 1), yaw), quat_about((0, 1, 0), math.pi / 2))
+        self.obj(name).set_pose(sapien.Pose([x, y, height], list(q)))
+
+    def axis(self, name: str) -> np.ndarray:
+        return self.rotation(name)[:, 2]
+
+    def point(self, name: str, local) -> np.ndarray:
+        """A point given in the object's frame, in the world."""
+        return self.position(name) + self.rotation(name) @ np.asarray(local, float)
 
     def region(self, name: str, region: str):
         return self.obj(name).region_world(region)
