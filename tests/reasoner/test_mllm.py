@@ -270,3 +270,20 @@ def test_the_seven_modules_over_an_openai_endpoint_then_offline(server, tmp_path
     assert len(server.requests) == calls and offline.hits == calls
     with pytest.raises(Exception, match="no recorded answer"):
         TaskModules(offline).plan("Open the drawer.")
+
+
+def test_oracle_prefers_a_label_drawn_on_the_part_over_a_big_covering_mask():
+    h, w = 60, 80
+    mug = _disk(h, w, 30, 30, 8)
+    table = np.ones((h, w), bool)             # a merged mask over everything, drawn off the mug
+    own = mug.copy()
+    own[30:, :] = False                       # the mug's upper half, drawn on the mug
+    gt = MaskGroundTruth({("mug", "", ""): mug})
+    req = Request(kind="extract", prompt="", schema=schemas.extraction(["mug/body"]),
+                  inputs={"frame_id": "f", "queries": [{"id": "mug/body", "object": "mug", "part": ""}],
+                          "labels": {"1": [70, 50], "2": [30, 25]}},
+                  attachments={"label_mask/1": table, "label_mask/2": own})
+    assert OracleBackend(gt).ask(req) == {"mug/body": [2]}
+    req.attachments = {"label_mask/1": table}          # only the big one, and it is drawn off the mug
+    req.inputs["labels"] = {"1": [70, 50]}
+    assert OracleBackend(gt).ask(req) == {"mug/body": []}

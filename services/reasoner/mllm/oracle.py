@@ -8,11 +8,14 @@ chosen labels through perception.
 Ground truth is a `GroundTruth` source of boolean image masks for
 (object, part, region) on a frame. Part ``""`` is the whole object.
 
-* extraction: for each query, the label whose merged mask overlaps the ground
-  truth part mask most (ties: higher IoU). Without label masks: the labels whose
-  position lies in the part mask, the one nearest the mask's centroid. No
-  overlap: ``[]`` (the program reports it as a segmentation failure: no
-  candidate mask covers the part).
+* extraction: an MLLM sees where each number is drawn, so the candidates are
+  the labels drawn on the part (position inside the ground-truth part mask,
+  dilated by `position_slack_px`); among them the one whose merged mask has the
+  highest IoU with the part. If no number is drawn on the part, the label of
+  highest IoU, if that IoU is at least `min_iou` (a mask that covers the part
+  but is drawn just off it). Otherwise ``[]``: the program reports a
+  segmentation failure (no candidate mask covers the part). Without label
+  masks: the label drawn on the part nearest its centroid.
 * refinement: each grid cell's square on the 640x640 canvas is mapped back to
   the image through the request's affine map; the cell overlapping the ground
   truth region most is chosen (ties: the cell centroid nearest the region's
@@ -64,11 +67,28 @@ def _lookup(gt: GroundTruth, frame_id: str, obj: str, part: str, region: str) ->
     return None
 
 
+def _dilate(mask: np.ndarray, r: int) -> np.ndarray:
+    """Binary dilation by a (2r+1)^2 square (numpy only)."""
+    if r <= 0:
+        return mask
+    out = mask.copy()
+    h, w = mask.shape
+    for dy in range(-r, r + 1):
+        for dx in range(-r, r + 1):
+            ys, yd = (slice(0, h - dy), slice(dy, h)) if dy >= 0 else (slice(-dy, h), slice(0, h + dy))
+            xs, xd = (slice(0, w - dx), slice(dx, w)) if dx >= 0 else (slice(-dx, w), slice(0, w + dx))
+            out[yd, xd] |= mask[ys, xs]
+    return out
+
+
 class OracleBackend:
     name = "oracle"
 
-    def __init__(self, ground_truth: GroundTruth, planner: MLLM | None = None) -> None:
+    def __init__(self, ground_truth: GroundTruth, planner: MLLM | None = None, *,
+                 position_slack_px: int = 3, min_iou: float = 0.2) -> None:
         self.gt = ground_truth
+        self.position_slack_px = position_slack_px
+        self.min_iou = min_iou
         if planner is None:
             from resem3d.reasoner.planner import TemplateBackend
 
@@ -98,29 +118,34 @@ class OracleBackend:
             out[q["id"]] = [] if gt is None else self._best_label(gt, labels, masks)
         return out
 
-    @staticmethod
-    def _best_label(gt: np.ndarray, labels: dict[int, Any], masks: dict[int, np.ndarray]) -> list[int]:
+    def _best_label(self, gt: np.ndarray, labels: dict[int, Any], masks: dict[int, np.ndarray]) -> list[int]:
+        h, w = gt.shape
+        near = _dilate(gt, self.position_slack_px)
+
+        def drawn_on(n: int) -> bool:
+            if n not in labels:
+                return False
+            u, v = labels[n]
+            iu, iv = int(u), int(v)
+            return 0 <= iu < w and 0 <= iv < h and bool(near[iv, iu])
+
         if masks:
-            best, best_key = None, (0, 0.0)
+            scored = []
             for n, m in sorted(masks.items()):
                 m = np.asarray(m, dtype=bool)
                 if m.shape != gt.shape:
                     raise MLLMError(f"oracle: label mask {n} has shape {m.shape}, ground truth {gt.shape}")
                 inter = int(np.count_nonzero(m & gt))
-                if inter == 0:
-                    continue
-                iou = inter / float(np.count_nonzero(m | gt))
-                if (inter, iou) > best_key:
-                    best, best_key = n, (inter, iou)
-            return [] if best is None else [best]
+                if inter:
+                    scored.append((inter / float(np.count_nonzero(m | gt)), n))
+            on_part = [x for x in scored if drawn_on(x[1])]
+            if on_part:
+                return [max(on_part)[1]]
+            best = max(scored, default=None)
+            return [best[1]] if best is not None and best[0] >= self.min_iou else []
         ys, xs = np.nonzero(gt)
         cx, cy = xs.mean(), ys.mean()
-        h, w = gt.shape
-        inside = []
-        for n, (u, v) in labels.items():
-            iu, iv = int(round(u)), int(round(v))
-            if 0 <= iu < w and 0 <= iv < h and gt[iv, iu]:
-                inside.append(((u - cx) ** 2 + (v - cy) ** 2, n))
+        inside = [((u - cx) ** 2 + (v - cy) ** 2, n) for n, (u, v) in labels.items() if drawn_on(n)]
         return [min(inside)[1]] if inside else []
 
     # -- refinement -------------------------------------------------------------
