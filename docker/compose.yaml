@@ -27,3 +27,95 @@ services:
     - 9090:9090
     - 9876:9876
     restart: unless-stopped
+  simulator:
+    build:
+      context: ..
+      dockerfile: docker/Dockerfile
+      args:
+        EXTRA: simulator
+        VULKAN: '1'
+    image: resem3d/simulator:latest
+    command:
+    - python
+    - -m
+    - resem3d.simulator
+    environment:
+      RESEM3D_BUS_MODE: client
+      RESEM3D_BUS_CONNECT: tcp/zenohd:7447
+      RESEM3D_RERUN_URL: rerun+http://viewer:9876/proxy
+      RESEM3D_RECORDING_ID: ${RESEM3D_RECORDING_ID:-compose}
+    depends_on:
+    - zenohd
+    - viewer
+    volumes:
+    - ../runs:/app/runs
+    restart: unless-stopped
+  perception:
+    build:
+      context: ..
+      dockerfile: docker/Dockerfile
+      args:
+        EXTRA: perception
+        VULKAN: '0'
+    image: resem3d/perception:latest
+    command:
+    - python
+    - -m
+    - resem3d.perception
+    environment:
+      RESEM3D_BUS_MODE: client
+      RESEM3D_BUS_CONNECT: tcp/zenohd:7447
+      RESEM3D_RERUN_URL: rerun+http://viewer:9876/proxy
+      RESEM3D_RECORDING_ID: ${RESEM3D_RECORDING_ID:-compose}
+    depends_on:
+    - zenohd
+    - viewer
+    volumes:
+    - ../runs:/app/runs
+    restart: unless-stopped
+  controller:
+    build:
+      context: ..
+      dockerfile: docker/Dockerfile
+      args:
+        EXTRA: controller
+        VULKAN: '0'
+    image: resem3d/controller:latest
+    command:
+    - python
+    - -m
+    - resem3d.controller
+    environment:
+      RESEM3D_BUS_MODE: client
+      RESEM3D_BUS_CONNECT: tcp/zenohd:7447
+      RESEM3D_RERUN_URL: rerun+http://viewer:9876/proxy
+      RESEM3D_RECORDING_ID: ${RESEM3D_RECORDING_ID:-compose}
+    depends_on:
+    - zenohd
+    - viewer
+    volumes:
+    - ../runs:/app/runs
+    restart: unless-stopped
+  reasoner:
+    build:
+      context: ..
+      dockerfile: docker/Dockerfile
+      args:
+        EXTRA: reasoner
+        VULKAN: '0'
+    image: resem3d/reasoner:latest
+    command:
+    - python
+    - -m
+    - resem3d.reasoner
+    environment:
+      RESEM3D_BUS_MODE: client
+      RESEM3D_BUS_CONNECT: tcp/zenohd:7447
+      RESEM3D_RERUN_URL: rerun+http://viewer:9876/proxy
+      RESEM3D_RECORDING_ID: ${RESEM3D_RECORDING_ID:-compose}
+    depends_on:
+    - zenohd
+    - viewer
+    volumes:
+    - ../runs:/app/runs
+    restart: unless-stopped

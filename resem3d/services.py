@@ -51,7 +51,7 @@ CATALOGUE: list[ServiceSpec] = [
 ]
 
 # The services this checkout ships, in start order: both launchers run exactly these.
-ENABLED: tuple[str, ...] = ()
+ENABLED: tuple[str, ...] = ("simulator", "perception", "controller", "reasoner")
 SERVICES: list[ServiceSpec] = [s for s in CATALOGUE if s.name in ENABLED]
 
 
