@@ -271,6 +271,8 @@ class SimEngine:
     def _update_grasp(self) -> None:
         if self.config.grasp != "assisted" or not self.robot.gripper_closed or self.attachment is not None:
             return
+        if self.robot.gripper_opening < 2 * self.robot.desc.finger_closed + 0.003:
+            return   # the fingers closed on nothing (they may touch something from outside)
         touch = list(self.touching().values())
         if len(touch) < 2:
             return

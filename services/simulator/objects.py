@@ -21,6 +21,7 @@ local z). Helpers build hollow shapes (rings of boxes, cone shells) from them.
 from __future__ import annotations
 
 import math
+import zlib
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -340,12 +341,18 @@ def build_object(scene, spec: ObjectSpec, *, visuals: bool = True) -> BuiltObjec
                                         link.friction, link.damping)
                 lb.set_joint_name(f"{spec.name}/{link.name}_joint")
             builders[link.name] = lb
-        ab.set_name(spec.name)
         articulation = ab.build(fix_root_link=(spec.kind != "dynamic"))
+        articulation.set_name(spec.name)
         for link, comp in zip(spec.links, articulation.links):
             links[link.name] = comp
         for j in articulation.active_joints:
             j.set_drive_properties(0.0, 0.0)
+        # the links of one object do not collide with each other (a drawer slides in its carcass)
+        bit = 1 << (8 + (zlib.crc32(spec.name.encode()) % 16))
+        for comp in articulation.links:
+            for shape in comp.collision_shapes:
+                g = shape.get_collision_groups()
+                shape.set_collision_groups([g[0], g[1], g[2] | bit, g[3]])
         root = articulation
     built_visuals = []
     for link in (spec.links if visuals else []):

@@ -103,12 +103,12 @@ def toaster(name: str = "toaster", travel: float = 0.06) -> ObjectSpec:
             Geom("box", (hx - 0.02, 0.015, 0.005), "body", (0.0, -hy + 0.035, 2 * hz - 0.005)),
             Geom("box", (hx - 0.02, 0.015, 0.005), "body", (0.0, hy - 0.035, 2 * hz - 0.005)),
             Geom("box", (0.003, 0.01, 0.05), "body", (-hx - 0.003, 0.05, 0.11))]       # lever guide
-    lever = [Geom("box", (0.02, 0.015, 0.006), "lever", (-0.02, 0.0, 0.0))]
+    lever = [Geom("box", (0.025, 0.015, 0.006), "lever", (-0.025, 0.0, 0.0))]
     top_z = 0.16
     links = [Link("body", body, density=600.0),
              Link("lever", lever, parent="body", joint="prismatic", joint_pos=(-hx - 0.006, 0.05, top_z),
                   joint_axis=(0.0, 0.0, -1.0), limits=(0.0, travel), damping=2.0, density=400.0)]
-    regions = [Region("lever_top", "lever", (-0.02, 0.0, 0.006), (0.02, 0.015, 0.004), "lever"),
+    regions = [Region("lever_top", "lever", (-0.025, 0.0, 0.006), (0.025, 0.015, 0.004), "lever"),
                Region("slot", "body", (0.0, 0.0, 2 * hz), (hx - 0.02, 0.03, 0.01), "body")]
     colors = {"body": (0.75, 0.76, 0.78, 1.0), "lever": (0.12, 0.12, 0.12, 1.0)}
     return ObjectSpec(name, links, colors, regions, kind="static", material="metal")

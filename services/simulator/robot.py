@@ -3,7 +3,8 @@
 Control model (what a real arm's velocity interface does, e.g. UR's speedj):
 each commanded joint velocity is clamped to the joint's velocity limit,
 integrated into a position target that is clamped to the joint's position
-limits, and both the target position and the velocity are given to PhysX's
+limits and to MAX_LAG around the joint's actual position (so a blocked arm
+does not wind up and jump when freed), and both the target position and the velocity are given to PhysX's
 joint drives (stiffness 1000, damping 100 on the Panda). Gravity and Coriolis
 forces are compensated every physics step with the articulation's passive
 forces, so a zero command holds the arm still.
@@ -33,6 +34,9 @@ import numpy as np
 log = logging.getLogger("resem3d.simulator.robot")
 # SAPIEN's Pinocchio wrapper uses a member that pin 4 deprecates
 warnings.filterwarnings("ignore", category=DeprecationWarning, module="sapien.wrapper.pinocchio_model")
+
+
+MAX_LAG = 0.05   # rad: how far a joint's integrated target may run ahead of the joint
 
 
 @dataclass
@@ -262,6 +266,9 @@ class Robot:
     def before_physics_step(self) -> None:
         """Integrate the velocity target, apply drives and gravity compensation."""
         q_next = self.q_target + self.v_target * self.physics_dt
+        # anti-windup: a blocked joint's target stays within MAX_LAG of where the joint is
+        q_now = self.articulation.qpos[self.arm_idx]
+        q_next = np.clip(q_next, q_now - MAX_LAG, q_now + MAX_LAG)
         q_next = np.clip(q_next, self.lower, self.upper)
         v = np.where((q_next <= self.lower) | (q_next >= self.upper), 0.0, self.v_target)
         self.q_target = q_next

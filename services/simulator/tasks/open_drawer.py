@@ -1,0 +1,69 @@
+"""open_drawer: "Open the drawer."
+
+Task Description:
+    A cabinet stands on the table with its drawer facing the robot. The robot
+    must grasp the drawer's handle (the geometric cue) and pull the drawer out.
+
+Randomizations:
+    Cabinet centre x in [0.76, 0.80], y in [-0.12, 0.12], yaw (about its
+    facing the robot) uniform in [-20, 20] deg; the drawer starts closed.
+
+Success Conditions:
+    The drawer's joint is at least 70% of its travel.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .. import props
+from ..scripted import horizontal
+from .base import Task, register
+
+TRAVEL = 0.20
+
+
+@register
+class OpenDrawer(Task):
+    name = "open_drawer"
+    scene = "household"
+    instruction = "Open the drawer."
+    target = "cabinet"
+    fixtures = ()
+    disturb_region = "handle"
+
+    def build(self):
+        return [props.cabinet(travel=TRAVEL)]
+
+    def randomize(self, rng):
+        yaw = math.radians(float(rng.uniform(-20, 20)))
+        self.place("cabinet", float(rng.uniform(0.76, 0.80)), float(rng.uniform(-0.12, 0.12)), yaw=yaw)
+
+    def fraction(self) -> float:
+        (pos, lo, hi), = [v for v in self._joints().values()]
+        return (pos - lo) / (hi - lo)
+
+    def _joints(self):
+        art = self.obj("cabinet").articulation
+        return {j.name: (float(q), float(j.limits[0][0]), float(j.limits[0][1]))
+                for j, q in zip(art.active_joints, art.qpos)}
+
+    def evaluate(self):
+        f = self.fraction()
+        return f >= 0.7, {"open_fraction": f, "held": self.sim.grasped == "cabinet"}
+
+    def demo(self, x):
+        c, R, _ = self.region("cabinet", "handle")
+        out = -R[:, 0]                       # the drawer opens along the cabinet's -x
+        approach = math.atan2(-out[1], -out[0])
+        # from the front, the gripper horizontal, the fingers closing on the bar from above and below
+        x.grasp_at(c, horizontal(approach, close_vertical=True), pre=0.08)
+        travel = TRAVEL * self.sim.object_scale
+        p, Rg = x.tcp()
+        x.goto(p + out * travel * 0.9, Rg, symmetric=False, speed=0.08, tol=0.01, strict=False)
+        x.open()
+        p, Rg = x.tcp()
+        x.goto(p + out * 0.06, Rg, symmetric=False, strict=False, max_s=3.0)   # back off the handle
+        x.up(0.08, strict=False)
