@@ -15,6 +15,8 @@ import threading
 from resem3d import launcher
 from resem3d.services import SERVICES
 
+FIRST_FRAME_TIMEOUT_S = 60.0
+
 
 def _free_endpoint() -> str:
     with socket.socket() as s:
@@ -45,6 +47,10 @@ def main(argv: list[str] | None = None) -> int:
             return 1
         print(f"stack up: {', '.join(['router', *(s.name for s in SERVICES)])}; logs in {stack.run_dir / 'logs'}")
         with Bus(BusConfig(connect=[endpoint])) as bus:
+            # The simulator's first rendered frame compiles its shaders (5-10 s here).
+            first = monitor_counts(bus, FIRST_FRAME_TIMEOUT_S, until_first_frame=True)
+            if first["rgbd"] == 0:
+                print(f"resem3d demo: no RGB-D frame within {FIRST_FRAME_TIMEOUT_S:.0f} s", file=sys.stderr)
             counts = monitor_counts(bus, args.seconds)
         print(f"in {args.seconds:.1f} s: {counts['rgbd']} RGB-D frames ({counts['rgbd'] / args.seconds:.1f} Hz), "
               f"{counts['joint_state']} joint states ({counts['joint_state'] / args.seconds:.1f} Hz), "

@@ -31,22 +31,29 @@ def status(timeout_s: float = 1.0) -> int:
     return 0
 
 
-def monitor_counts(bus: Bus, seconds: float) -> dict[str, int]:
-    """Count RGB-D frames and joint states on any robot and camera for `seconds`."""
+def monitor_counts(bus: Bus, seconds: float, *, until_first_frame: bool = False) -> dict[str, int]:
+    """Count RGB-D frames and joint states on any robot and camera for `seconds`
+    (or until the first RGB-D frame, with `until_first_frame`)."""
     counts: dict[str, int] = defaultdict(int)
     lock = threading.Lock()
+    first_frame = threading.Event()
 
     def counter(key: str):
         def on_msg(*_msg) -> None:
             with lock:
                 counts[key] += 1
+            if key == "rgbd":
+                first_frame.set()
         return on_msg
 
     before = bus.counters.get("decode_errors", 0)
     subs = [bus.subscribe(f"{keys.ROOT}/*/camera/*/rgbd", sensors_pb2.RgbdFrame, counter("rgbd"),
                           blobs=frames.RGBD_BLOBS),
             bus.subscribe(f"{keys.ROOT}/*/joint_state", sensors_pb2.JointState, counter("joint_state"))]
-    time.sleep(seconds)
+    if until_first_frame:
+        first_frame.wait(seconds)
+    else:
+        time.sleep(seconds)
     for sub in subs:
         sub.undeclare()
     with lock:
