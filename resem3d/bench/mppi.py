@@ -14,7 +14,8 @@ when the tool comes within 1 cm of the target within `--max-steps` steps;
   defaults (halton-spline noise, γ = 0.95 cost-to-go, adaptive β for η in
   [10, 20], mean step 0.98, Savitzky-Golay; noise variance 0.3, IK seed and
   guide sample, antithetic pairs, fine approach) except the velocity and
-  joint-limit regularisers (off, so the cost is exactly the baseline's); `step_ms` = one
+  joint-limit regularisers and the IK attraction (off, so the rollout cost is
+  exactly the baseline's); `step_ms` = one
   whole controller iteration (IK upkeep, MPPI, safety clamp, progress);
 - baseline: `pytorch_mppi.MPPI` 0.9.1 with Gaussian noise of the same variance,
   the discount γ^t applied inside its running cost, `lambda_` as given; its
@@ -151,7 +152,8 @@ def main(argv: list[str] | None = None) -> int:
     noise_var = args.noise_var if args.noise_var is not None else defaults.noise_var
     # the service's defaults, less the velocity regulariser, so that the cost is exactly the baseline's
     svc_cfg = ControllerConfig(samples=args.samples, horizon=args.horizon, noise_var=noise_var,
-                               compile=args.compile, seed=args.seed, velocity_weight=0.0, joint_limit_weight=0.0)
+                               compile=args.compile, seed=args.seed, velocity_weight=0.0, joint_limit_weight=0.0,
+                               ik_attraction=0.0)
     spec = get_robot("panda")
     ours = ArmController(spec, core_config(svc_cfg))
     dt = ours.cfg.mppi.dt
@@ -161,7 +163,7 @@ def main(argv: list[str] | None = None) -> int:
     if not args.no_official:
         official = ArmController(spec, core_config(ControllerConfig(
             samples=args.samples, horizon=args.horizon, noise_var=10.0, seed=args.seed, velocity_weight=0.0,
-            joint_limit_weight=0.0,
+            joint_limit_weight=0.0, ik_attraction=0.0,
             antithetic=False, ik_guide=False, fine_distance=0.0, ik_seed_distance=1e9)))
     targets = make_targets(ours.arm, n_targets, seed=1000 + args.seed)
     # warm-up (first-call costs, compilation), not measured

@@ -26,11 +26,15 @@ def _error(arm: ArmModel, q, target_pos, target_rot) -> tuple[float, float]:
 
 
 def solve_ik_restarts(arm: ArmModel, q0, target_pos, target_rot=None, *, restarts: int = 8, seed: int = 0,
-                      pos_tol: float = 2e-3, rot_tol: float = 2e-2, **kw) -> tuple[np.ndarray, float, float]:
+                      pos_tol: float = 2e-3, rot_tol: float = 2e-2, lower=None, upper=None,
+                      **kw) -> tuple[np.ndarray, float, float]:
     """(q, position error m, rotation error rad): `solve_ik` from q0, then from random starts if needed."""
     rng = np.random.default_rng(seed)
     best = None
-    starts = [np.asarray(q0, dtype=float)] + [rng.uniform(arm.spec.lower, arm.spec.upper) for _ in range(restarts)]
+    lo = arm.spec.lower if lower is None else np.asarray(lower, dtype=float)
+    hi = arm.spec.upper if upper is None else np.asarray(upper, dtype=float)
+    kw.update(lower=lo, upper=hi)
+    starts = [np.clip(np.asarray(q0, dtype=float), lo, hi)] + [rng.uniform(lo, hi) for _ in range(restarts)]
     for start in starts:
         q, _ = solve_ik(arm, start, target_pos, target_rot, **kw)
         pe, re = _error(arm, q, target_pos, target_rot)
@@ -43,10 +47,12 @@ def solve_ik_restarts(arm: ArmModel, q0, target_pos, target_rot=None, *, restart
 
 
 def solve_ik(arm: ArmModel, q0, target_pos, target_rot=None, *, iters: int = 200, damping: float = 1e-2,
-             tol: float = 1e-4, max_step: float = 0.2, rot_weight: float = 0.5) -> tuple[np.ndarray, float]:
-    """(q, final position error m) from q0 towards the target pose (base frame)."""
+             tol: float = 1e-4, max_step: float = 0.2, rot_weight: float = 0.5, lower=None,
+             upper=None) -> tuple[np.ndarray, float]:
+    """(q, final position error m) from q0 towards the target pose (base frame), within [lower, upper]."""
     q = np.array(q0, dtype=float)
-    lo, hi = arm.spec.lower, arm.spec.upper
+    lo = arm.spec.lower if lower is None else np.asarray(lower, dtype=float)
+    hi = arm.spec.upper if upper is None else np.asarray(upper, dtype=float)
     target_pos = np.asarray(target_pos, dtype=float)
     err_norm = np.inf
     for _ in range(iters):

@@ -74,9 +74,9 @@ class ControllerConfig:
     model at dt = 1/15 s and velocity limits of about 1 rad/s, variance 10
     saturates almost every sample at the limits and the closed loop stalls a few
     centimetres from the target (the `mppi` benchmark measures both). The other
-    MPPI parameters are the official ones. `ik_guide`, `antithetic`,
-    `fine_distance`, `velocity_weight` and `joint_limit_weight` are this
-    project's additions (see `core` and `mppi`); set them to false / 0 (and
+    MPPI parameters are the official ones. `ik_guide`, `ik_attraction`,
+    `antithetic`, `fine_distance`, `velocity_weight` and `joint_limit_weight`
+    are this project's additions (see `core` and `mppi`); set them to false / 0 (and
     `ik_seed_distance` very large) for the official algorithm.
     """
 
@@ -94,6 +94,7 @@ class ControllerConfig:
     limit_margin: float = 0.0          # rad, kept from the position limits
     ik_seed_distance: float = 0.15     # m
     ik_guide: bool = True              # offer the line towards the IK solution as a sample
+    ik_attraction: float = 5.0         # joint-space pull towards an exact IK solution (0 = off)
     antithetic: bool = True            # mirrored noise pairs
     fine_distance: float = 0.05        # m: sampling noise shrinks below this position error ...
     fine_min_scale: float = 0.2        # ... to this fraction
@@ -121,6 +122,8 @@ class ControllerConfig:
         cfg.check(self.beta_adapt_iters >= 1, s, "beta_adapt_iters", self.beta_adapt_iters, "an integer >= 1")
         cfg.check(0 < self.velocity_scale <= 1, s, "velocity_scale", self.velocity_scale, "0 < scale <= 1")
         cfg.check(self.limit_margin >= 0, s, "limit_margin", self.limit_margin, "rad >= 0")
+        cfg.check(self.ik_attraction >= 0 and math.isfinite(self.ik_attraction), s, "ik_attraction",
+                  self.ik_attraction, "a finite weight >= 0")
         cfg.check(self.fine_distance >= 0, s, "fine_distance", self.fine_distance, "metres >= 0 (0 = off)")
         cfg.check(0 < self.fine_min_scale <= 1, s, "fine_min_scale", self.fine_min_scale, "0 < scale <= 1")
         cfg.check(self.velocity_weight >= 0 and math.isfinite(self.velocity_weight), s, "velocity_weight",
@@ -160,7 +163,8 @@ def core_config(c: ControllerConfig):
                                       gamma=c.gamma, beta_adapt_iters=c.beta_adapt_iters, seed=c.seed,
                                       antithetic=c.antithetic),
                       velocity_scale=c.velocity_scale, limit_margin=c.limit_margin,
-                      ik_seed_distance=c.ik_seed_distance, ik_guide=c.ik_guide, fine_distance=c.fine_distance,
+                      ik_seed_distance=c.ik_seed_distance, ik_guide=c.ik_guide, ik_attraction=c.ik_attraction,
+                      fine_distance=c.fine_distance,
                       fine_min_scale=c.fine_min_scale, velocity_weight=c.velocity_weight,
                       joint_limit_weight=c.joint_limit_weight, joint_limit_margin=c.joint_limit_margin,
                       compile=c.compile)

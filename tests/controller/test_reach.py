@@ -99,3 +99,26 @@ def test_collision_term_keeps_the_arm_clear_of_an_obstacle():
         clearance[use] = (worst, reached)
     assert clearance[False][0] < 0, clearance          # the test scene does put the ball in the way
     assert clearance[True][0] > 0 and clearance[True][1], clearance
+
+
+def test_full_pose_reaching_with_service_defaults():
+    from resem3d.controller.costs import matrix_to_quat
+
+    ctl = ArmController(get_robot("panda"), core_config(ControllerConfig(samples=128)))
+    rng = np.random.default_rng(11)
+    done = []
+    while len(done) < 3:
+        qg = rng.uniform(ctl.spec.lower, ctl.spec.upper)
+        p, R = ctl.arm.tool_pose(qg)
+        if p[2] < 0.15 or np.linalg.norm(p[:2]) < 0.3:
+            continue
+        ctl.set_spec(default_reach_spec(p, matrix_to_quat(R)), 0.0)
+        q = ctl.spec.home_q.copy()
+        for k in range(200):
+            r = ctl.step(q, k / 15)
+            q = q + r.command / 15
+            if r.state == "converged":
+                break
+        done.append((r.state, r.position_error, r.orientation_error))
+    assert all(s == "converged" for s, _, _ in done), done
+    assert all(pe < 0.01 and re < 0.05 for _, pe, re in done)
