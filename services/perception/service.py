@@ -418,6 +418,15 @@ class PerceptionService(Service):
                 cp.position.CopyFrom(vec3(tp.position))
         return out
 
+    def _next_delay(self, period: float) -> float:
+        """Seconds to the next tick of a fixed-rate clock (work time does not slow the stream)."""
+        now = time.monotonic()
+        nxt = getattr(self, "_next_tick", now) + period
+        if nxt < now - period:          # far behind (a stall): restart the clock
+            nxt = now + period
+        self._next_tick = nxt
+        return max(0.0, nxt - now)
+
     def tick(self) -> float | None:
         period = 1.0 / self.config.rate_hz
         if not self.track_meta:
@@ -449,4 +458,4 @@ class PerceptionService(Service):
             self.pub.put(msg)
         self._rr("perception/track/points", lambda rr: rr.Points2D(
             [[p.pixel_u, p.pixel_v] for p in msg.points], labels=[p.id for p in msg.points]))
-        return period
+        return self._next_delay(period)
