@@ -10,6 +10,7 @@ point.
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 from typing import Sequence
 
@@ -19,6 +20,9 @@ from resem3d.reasoner.interfaces import GroundedConstraint, PartLabels, Percepti
 from resem3d.reasoner.mllm import schemas
 from resem3d.reasoner.mllm.base import MLLM, MLLMError, Request
 from resem3d.reasoner.modules import ConstraintQuery, load_prompt
+
+
+log = logging.getLogger("resem3d.reasoner.grounding")
 
 
 @dataclass
@@ -75,9 +79,11 @@ class Grounder:
                                          for n, l in sorted(labels.labels.items())}},
                       attachments=attachments)
         try:
-            return self.vision.ask(req)
+            answer = self.vision.ask(req)
         except MLLMError as exc:
             raise GroundingError([GroundingFailure(q.id, "EXTRACTION", f"vision backend: {exc}") for q in queries])
+        log.info("frame %s: %d labels; extraction answer %s", labels.frame_id, len(labels.labels), answer)
+        return answer
 
     def _one(self, instruction: str, q: ConstraintQuery, labels: PartLabels, numbers: list[int]) -> GroundedConstraint:
         if not numbers:
@@ -133,6 +139,8 @@ class Grounder:
             raise _Fail("REFINEMENT", f"no valid grid label chosen for the {region} ({answer['label']}, "
                                       f"valid: {sorted(grid.cells)}): {answer.get('explanation', '')}")
         point = self.perception.grid_point(frame_id, n, cells)
+        log.info("%s: label %d, grid %s (extracted cell %s), chose %s (%s) -> %s", q.id, n, sorted(grid.cells),
+                 grid.extracted_cell, cells, answer.get("explanation", ""), point)
         if point is None:
             raise _Fail("REFINEMENT", f"grid cells {cells} of label {n} have no 3-D point")
         return point, cells

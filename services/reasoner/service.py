@@ -72,6 +72,7 @@ class ReasonerConfig:
     table_height: float = float("nan")       # NaN: unknown (the lowest grounded point is used)
     home_joints: list[float] = field(default_factory=lambda: [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
     evaluate: bool = True                    # ask the simulator for its verdict after an env task
+    settle_s: float = 1.5                    # sim seconds to let objects come to rest before the verdict
 
     def __post_init__(self) -> None:
         cfg.check(self.planner in ("template", "openai"), "reasoner", "planner", self.planner, "template or openai")
@@ -562,6 +563,9 @@ class ReasonerService(Service):
             status = program.run(instruction)
             verdict = False
             if req.env and self.config.evaluate:
+                end = self.world.time() + self.config.settle_s
+                while self.world.time() < end and not program._cancel.is_set():
+                    self.world.wait(0.1)
                 ev = self.bus.request(keys.sim("evaluate"), sim_pb2.EvaluateRequest(), sim_pb2.EvaluateReply,
                                       timeout_s=self.config.request_timeout_s)
                 verdict = bool(ev.ok and ev.success)

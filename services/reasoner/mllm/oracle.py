@@ -16,10 +16,11 @@ Ground truth is a `GroundTruth` source of boolean image masks for
   but is drawn just off it). Otherwise ``[]``: the program reports a
   segmentation failure (no candidate mask covers the part). Without label
   masks: the label drawn on the part nearest its centroid.
-* refinement: each grid cell's square on the 640x640 canvas is mapped back to
-  the image through the request's affine map; the cell overlapping the ground
-  truth region most is chosen (ties: the cell centroid nearest the region's
-  centroid). No overlap: the cell whose image-space centroid is nearest the
+* refinement: the refined point is the centroid of the chosen cell's part
+  pixels, so the cells whose centroid (mapped back through the request's
+  affine map) lies on the ground-truth region come first; among them, and
+  otherwise, the cell whose square overlaps the region most (ties: the centroid
+  nearest the region's centroid). No overlap: the cell whose image-space centroid is nearest the
   region (the best guess an MLLM would make).
 
 Planning questions (the seven modules) go to `planner` (the template planner
@@ -163,6 +164,7 @@ class OracleBackend:
         h, w = region.shape
         ys, xs = np.nonzero(region)
         rcx, rcy = xs.mean(), ys.mean()
+        near = _dilate(region, self.position_slack_px)
 
         def to_image(xs_: float, ys_: float) -> tuple[float, float]:
             return ((xs_ - aff["offset_x"]) * aff["scale_x"] + aff["left"],
@@ -178,10 +180,17 @@ class OracleBackend:
             overlap = int(np.count_nonzero(region[ya:yb, xa:xb])) if xb > xa and yb > ya else 0
             u, v = to_image(cxs, cys)
             dist = float(np.hypot(u - rcx, v - rcy))
-            scored.append((-overlap, dist, n))
+            iu, iv = int(u), int(v)
+            on = bool(0 <= iu < w and 0 <= iv < h and near[iv, iu])
+            scored.append((not on, -overlap, dist, n))
         scored.sort()
         best = scored[0]
-        why = (f"grid label {best[2]} covers the {inputs.get('region') or inputs.get('part')} "
-               f"({-best[0]} px of the region)" if best[0] < 0 else
-               f"no grid label covers the region; {best[2]} is the nearest")
-        return {"label": [best[2]], "explanation": why}
+        what = inputs.get("region") or inputs.get("part")
+        if not best[0]:
+            why = f"grid label {best[3]} lies on the {what} ({-best[1]} px of the region in its cell)"
+        elif best[1] < 0:
+            why = f"grid label {best[3]} covers the {what} ({-best[1]} px of the region)"
+        else:
+            why = f"no grid label covers the region; {best[3]} is the nearest"
+        return {"label": [best[3]], "explanation": why}
+
