@@ -105,6 +105,8 @@ def _build(name: str, urdf: Path, srdf: Path, package_dirs, arm, gripper, mimic,
     lower, upper, vel = _urdf_limits(urdf, arm)
     state = dict(_srdf_state(srdf))
     home = np.array([state[j] for j in arm], dtype=float)
+    for a in (lower, upper, vel, home):   # specs are cached and shared: read-only arrays
+        a.flags.writeable = False
     return RobotSpec(name=name, urdf_path=urdf, srdf_path=srdf, package_dirs=tuple(package_dirs),
                      arm_joint_names=tuple(arm), gripper_joint_names=tuple(gripper),
                      mimic_joint_names=tuple(mimic), home_q=home, lower=lower, upper=upper,

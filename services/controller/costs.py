@@ -340,8 +340,8 @@ class CostFunction:
         self.spec = validate_spec(spec)
         self.base = base or BaseFrame()
         self.dtype = dtype
-        self.lower = torch.as_tensor(np.asarray(lower), dtype=dtype)
-        self.upper = torch.as_tensor(np.asarray(upper), dtype=dtype)
+        self.lower = torch.tensor(np.array(lower, dtype=float), dtype=dtype)
+        self.upper = torch.tensor(np.array(upper, dtype=float), dtype=dtype)
         self.sphere_radii = sphere_radii
         self.voxel = voxel
         self.terms: list[_Compiled] = []
