@@ -31,7 +31,6 @@ pairs, no fine approach). The baseline's `lambda_` = 1 was the best of
 from __future__ import annotations
 
 import argparse
-import math
 import time
 
 import numpy as np

@@ -57,7 +57,7 @@ import torch
 
 from resem3d.robots import RobotSpec
 
-from .costs import BaseFrame, CostFunction, CostSpec, CostSpecError, CostTerm
+from .costs import BaseFrame, CostFunction, CostSpec, CostTerm
 from .ik import solve_ik_restarts
 from .kinematics import ArmModel, TorchFK
 from .mppi import MPPI, MPPIConfig, NonFiniteCost
