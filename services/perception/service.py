@@ -32,6 +32,7 @@ from resem3d import frames
 from resem3d.perception.extraction import ExtractionParams, PartExtraction, extract_parts
 from resem3d.perception.geometry import Intrinsics, lift, project, valid_depth
 from resem3d.perception.refinement import refine_geometric, refine_positional
+from resem3d.perception.reground import make_reference, reground
 from resem3d.perception.segmenters import SEGMENTERS, SegmenterUnavailable, make_segmenter, masks_from_labels
 from resem3d.perception.tracker import TRACKERS, TrackState, make_tracker
 from resem3d.proto import common_pb2, constraints_pb2, keys, perception_pb2, sensors_pb2
@@ -60,6 +61,8 @@ class PerceptionConfig:
     snap_labels: bool = False
     positional_method: str = "faithful"
     keep_extractions: int = 8
+    reground: bool = True              # look for LOST points again in a fresh extraction
+    reground_interval_s: float = 2.0   # at most one re-grounding attempt per interval
 
     def __post_init__(self) -> None:
         s = "perception"
@@ -89,6 +92,7 @@ class PerceptionConfig:
         cfg.check(self.positional_method in ("faithful", "circle"), s, "positional_method",
                   self.positional_method, "'faithful' or 'circle'")
         cfg.check(self.keep_extractions >= 1, s, "keep_extractions", self.keep_extractions, "an integer >= 1")
+        cfg.check(self.reground_interval_s > 0, s, "reground_interval_s", self.reground_interval_s, "seconds > 0")
 
 
 class PerceptionError(ValueError):
@@ -169,6 +173,10 @@ class PerceptionService(Service):
         self.track_meta: dict[str, constraints_pb2.ConstraintPoint] = {}
         self._tracked_seq = None
         self._pub_seq = 0
+        self.refs: dict = {}
+        self.regrounded = 0
+        self._regrounding = False
+        self._last_reground = -1e9
         self.pub = None
         self.rr = self._init_rerun()
         self.bus.subscribe(keys.rgbd(c.robot, c.camera), sensors_pb2.RgbdFrame, self._on_frame,
@@ -191,7 +199,7 @@ class PerceptionService(Service):
     def counters(self) -> dict[str, float]:
         out = super().counters()
         out.update(frames_in=self.frames_in, frames_rejected=self.frames_rejected,
-                   tracking=len(self.track_meta), extractions=len(self.extractions))
+                   tracking=len(self.track_meta), extractions=len(self.extractions), regrounded=self.regrounded)
         return out
 
     def _guard(self, fn, reply_type):
@@ -354,6 +362,7 @@ class PerceptionService(Service):
         if req.stop:
             with self._track_lock:
                 self.track_meta = {}
+                self.refs = {}
                 self.task_id = ""
             return perception_pb2.TrackReply(ok=True, tracking=0)
         try:
@@ -390,10 +399,19 @@ class PerceptionService(Service):
                     support[p.id] = support_src.by_number(p.source_label).mask
                 except KeyError:
                     pass
+            if support_src is not None and p.id not in support:   # the label most present around the pixel
+                ui, vi = int(round(uv[0])), int(round(uv[1]))
+                win = (slice(max(0, vi - 3), vi + 4), slice(max(0, ui - 3), ui + 4))
+                counts = [(int(lab.mask[win].sum()), -lab.area_px, k) for k, lab in enumerate(support_src.labels)]
+                best = max(counts)
+                if best[0] > 0:
+                    support[p.id] = support_src.labels[best[2]].mask
+        refs = {pid: make_reference(frame.rgb, m, points[pid]) for pid, m in support.items() if m.any()}
         gray = cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2GRAY)
         with self._track_lock:
             self.tracker.reset(gray, points, frame.depth, frame.intrinsics, frame.T_world_cam, support or None)
             self.track_meta = meta
+            self.refs = refs
             self.task_id = req.task_id
             self._tracked_seq = frame.header.seq
             self._track_frame_received = frame.received
@@ -401,6 +419,42 @@ class PerceptionService(Service):
                                           constraints_pb2.ConstraintSet, drop_when_congested=True)
         self.log.info("tracking %d points for task %s", len(points), req.task_id)
         return perception_pb2.TrackReply(ok=True, tracking=len(points))
+
+    def _maybe_reground(self, frame: Frame, lost: list[str]) -> None:
+        now = time.monotonic()
+        if not self.config.reground or self._regrounding or now - self._last_reground < self.config.reground_interval_s:
+            return
+        self._regrounding = True
+        self._last_reground = now
+        threading.Thread(target=self._reground_worker, args=(frame, lost), daemon=True,
+                         name="perception-reground").start()
+
+    def _reground_worker(self, frame: Frame, lost: list[str]) -> None:
+        """Segment the frame, find each lost point's part again, re-seed the tracker there."""
+        try:
+            with self._extract_lock:
+                masks = self.segmenter.segment(frame.rgb, frame.depth, frame.intrinsics)
+                if len(masks) == 0:
+                    return
+                ex = extract_parts(frame.rgb, masks, self.params)
+            cands = [l.mask for l in ex.labels]
+            for pid in lost:
+                ref = self.refs.get(pid)
+                found = None if ref is None else reground(ref, frame.rgb, cands)
+                if found is None:
+                    continue
+                with self._track_lock:
+                    if pid not in self.track_meta:
+                        continue
+                    tp = self.tracker.replace(pid, found.uv, frame.intrinsics, frame.T_world_cam,
+                                              support=cands[found.index])
+                    self.refs[pid] = make_reference(frame.rgb, cands[found.index], found.uv)
+                self.regrounded += 1
+                self.log.info("re-grounded %s at (%.0f, %.0f), score %.2f", pid, tp.uv[0], tp.uv[1], found.score)
+        except Exception:
+            self.log.exception("re-grounding failed")
+        finally:
+            self._regrounding = False
 
     def constraint_set(self, header: common_pb2.Header) -> constraints_pb2.ConstraintSet:
         out = constraints_pb2.ConstraintSet(header=header, task_id=self.task_id)
@@ -456,6 +510,9 @@ class PerceptionService(Service):
             self._pub_seq += 1
             msg = self.constraint_set(header)
             self.pub.put(msg)
+            lost = [tp.id for tp in self.tracker.points() if tp.state == TrackState.LOST and tp.id in self.refs]
+        if lost and frame is not None:
+            self._maybe_reground(frame, lost)
         self._rr("perception/track/points", lambda rr: rr.Points2D(
             [[p.pixel_u, p.pixel_v] for p in msg.points], labels=[p.id for p in msg.points]))
         return self._next_delay(period)

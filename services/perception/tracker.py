@@ -208,6 +208,29 @@ class LKTracker:
     def points(self) -> list[TrackedPoint]:
         return [t.point for t in self.tracks]
 
+    def replace(self, pid: str, uv, intrinsics: Intrinsics, T_world_cam=None, support=None,
+                depth: np.ndarray | None = None) -> TrackedPoint:
+        """Re-seed point `pid` at `uv` on the last frame the tracker saw (after re-grounding)."""
+        if self._prev_pyr is None:
+            raise RuntimeError("tracker: reset() first")
+        depth = self._prev_depth if depth is None else depth
+        for t in self.tracks:
+            if t.point.id == pid:
+                uv = np.asarray(uv, float)
+                tp = t.point
+                tp.uv = uv.copy()
+                tp.depth = sample_depth(depth, [uv])[0]
+                tp.position = lift([uv], depth, intrinsics, T_world_cam)[0]
+                tp.state, tp.occluded_frames = TrackState.TRACKED, 0
+                tp.confidence = 1.0 if np.isfinite(tp.depth) else 0.5
+                t.support = support
+                t.feats = self._seed(self._prev_gray, uv, depth, support)
+                t.n_seed = len(t.feats)
+                tp.n_features = len(t.feats)
+                t.template = self._template(self._prev_gray, uv)
+                return tp
+        raise KeyError(f"no tracked point {pid!r}")
+
     def update(self, gray, depth, intrinsics, T_world_cam=None) -> list[TrackedPoint]:
         c = self.config
         gray = _gray(gray)

@@ -11,6 +11,7 @@ from resem3d import config as cfg
 from resem3d import frames
 from resem3d.bus import Bus, BusConfig
 from resem3d.perception import synthetic as S
+from resem3d.perception.geometry import project
 from resem3d.perception.service import Frame, PerceptionConfig, PerceptionService
 from resem3d.proto import common_pb2, constraints_pb2, keys, perception_pb2, sensors_pb2
 
@@ -184,3 +185,33 @@ def test_rerun_logging_on_does_not_break_requests(tmp_path, monkeypatch):
         assert ref.ok
         svc.rr.flush()
     assert (tmp_path / "test-perception" / "perception.rrd").stat().st_size > 0
+
+
+def test_service_regrounds_a_lost_point():
+    """The tracked object jumps 8 cm between frames: LOST, then found again by a fresh extraction."""
+    port = free_port()
+    with Bus(BusConfig(connect=[], listen=[f"tcp/127.0.0.1:{port}"])) as bus:
+        svc = PerceptionService(PerceptionConfig(tracker_options={"lost_after": 1}, reground_interval_s=0.1), bus)
+        svc.start()
+        intr, T = S.workcell_camera(640, 480)
+
+        def scene(mx, my):
+            return S.Scene([S.beaker("beaker", mx, my, radius=0.035, height=0.09, color=(70, 150, 220)),
+                            S.box("box", -0.15, -0.1), S.mug("mug", 0.15, 0.05)])
+
+        ra, rb = scene(0.0, 0.0).render(intr, T), scene(0.07, -0.05).render(intr, T)
+        svc.frame = Frame(common_pb2.Header(seq=1), ra.rgb, ra.depth, intr, T, time.monotonic())
+        rep = svc.extract(perception_pb2.ExtractRequest())
+        uv = project(np.array([[0.0, -0.035, 0.09]]), intr, T)[0][0]
+        assert svc.track(perception_pb2.TrackRequest(task_id="t", extraction_id=rep.extraction_id, points=[
+            constraints_pb2.ConstraintPoint(id="rim", pixel_u=uv[0], pixel_v=uv[1])])).ok
+        assert "rim" in svc.refs
+        for seq in range(2, 6):
+            svc.frame = Frame(common_pb2.Header(seq=seq), rb.rgb, rb.depth, intr, T, time.monotonic())
+            svc.tick()
+        assert wait_for(lambda: svc.regrounded == 1, timeout=30)
+        svc.frame = Frame(common_pb2.Header(seq=9), rb.rgb, rb.depth, intr, T, time.monotonic())
+        svc.tick()
+        tp = svc.tracker.points()[0]
+        assert tp.state.name == "TRACKED"
+        assert np.linalg.norm(tp.position - [0.07, -0.085, 0.09]) < 0.015
