@@ -31,6 +31,7 @@ pairs, no fine approach). The baseline's `lambda_` = 1 was the best of
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
 import numpy as np
@@ -164,6 +165,7 @@ def main(argv: list[str] | None = None) -> int:
             samples=args.samples, horizon=args.horizon, noise_var=10.0, seed=args.seed, velocity_weight=0.0,
             joint_limit_weight=0.0, ik_attraction=0.0,
             antithetic=False, ik_guide=False, fine_distance=0.0, ik_seed_distance=1e9)))
+    load_before = os.getloadavg()[0]
     targets = make_targets(ours.arm, n_targets, seed=1000 + args.seed)
     # warm-up (first-call costs, compilation), not measured
     warm = make_targets(ours.arm, 1, seed=999)[0]
@@ -206,7 +208,8 @@ def main(argv: list[str] | None = None) -> int:
               "targets": n_targets, "max_steps": args.max_steps, "success_radius_m": 0.01,
               "cost": "10*|p_tool - p*|", "gamma": ours.cfg.mppi.gamma, "baseline": "pytorch_mppi 0.9.1",
               "baseline_lambda": args.baseline_lambda, "threads": args.threads, "compile": args.compile,
-              "seed": args.seed, "quick": args.quick, "torch": torch.__version__}
+              "seed": args.seed, "quick": args.quick, "torch": torch.__version__,
+              "load_avg_1min": [round(load_before, 2), round(os.getloadavg()[0], 2)], "cpus": os.cpu_count()}
     result = common.result("mppi", params, figures)
     path = common.write(result, args.out)
     common.print_table([(k, v) for k, v in figures.items()])
