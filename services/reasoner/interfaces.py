@@ -62,7 +62,7 @@ class PartLabels:
 
     frame_id: str
     labels: dict[int, PartLabel]
-    image: np.ndarray | None = None       # RGB with the numbers drawn (what the MLLM sees)
+    image: np.ndarray | bytes | None = None   # RGB array or PNG bytes with the numbers drawn (what the MLLM sees)
     masks: dict[int, np.ndarray] | None = None   # merged label masks (for the oracle), optional
     image_size: tuple[int, int] = (0, 0)  # (width, height)
 
@@ -94,8 +94,8 @@ class GridLabels:
     cells: dict[int, tuple[float, float]]     # grid label -> centroid on the canvas
     extracted_cell: int | None                # the grid label holding the part-level point
     affine: GridAffine | None = None
-    image: np.ndarray | None = None           # the canvas with the grid labels drawn
-    images: list[np.ndarray] = field(default_factory=list)  # extra context images, optional
+    image: np.ndarray | bytes | None = None   # the canvas with the grid labels drawn (array or PNG)
+    images: list = field(default_factory=list)  # extra context images (arrays or PNG bytes), optional
 
 
 @dataclass
@@ -136,6 +136,9 @@ class WorldView(Protocol):
 
     def constraint(self, cid: str) -> ConstraintObservation | None:
         """The tracked position of constraint `cid`; None if not tracked."""
+
+    # Optional: ``table_height() -> float | None``, the support surface's height; without it the
+    # primitives use the lowest grounded constraint point.
 
 
 @runtime_checkable

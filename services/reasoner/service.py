@@ -534,9 +534,20 @@ class ReasonerService(Service):
                                gripper_timeout_s=self.config.gripper_timeout_s)
             holder: dict[str, TaskProgram] = {}
 
+            evaluating = bool(req.env and self.config.evaluate)
+
             def on_event(_e: Event) -> None:
-                if "p" in holder:
-                    self._publish(holder["p"].status)
+                if "p" not in holder:
+                    return
+                st = holder["p"].status
+                if evaluating and st.state in ("SUCCEEDED", "FAILED", "CANCELLED"):
+                    # the final state goes out once, with the simulator's verdict (after settling)
+                    msg = status_to_proto(st, self.world.time())
+                    msg.state, msg.stage = tasks_pb2.RUNNING, "evaluation"
+                    self._last = msg
+                    self.status_pub.put(msg)
+                    return
+                self._publish(st)
 
             program = TaskProgram(TaskModules(self.planner), self.perception, self.controller, self.world,
                                   vision=self.vision, config=pc, on_event=on_event, task_id=task_id)
@@ -569,6 +580,10 @@ class ReasonerService(Service):
                 ev = self.bus.request(keys.sim("evaluate"), sim_pb2.EvaluateRequest(), sim_pb2.EvaluateReply,
                                       timeout_s=self.config.request_timeout_s)
                 verdict = bool(ev.ok and ev.success)
+                details = ", ".join(f"{k}={v:g}" for k, v in sorted(ev.metrics.items()))
+                verdict_text = (f"simulator: {'success' if verdict else 'failure'} ({details})" if ev.ok
+                                else f"simulator evaluate failed: {ev.error}")
+                status.message = f"{status.message}; {verdict_text}" if status.message else verdict_text
             self._publish(status, verdict)
         except Exception as exc:  # report, never die silently
             self.log.exception("task %s failed", task_id)

@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 
 from resem3d.bus import Bus, BusConfig
-from resem3d.controller.costs import spec_from_proto
 from resem3d.proto import common_pb2, constraints_pb2, control_pb2, controller_pb2, keys, perception_pb2
 from resem3d.proto import sensors_pb2, sim_pb2, tasks_pb2
 from resem3d.reasoner.costs import CostSpec, axis_cost, orientation_cost, reach_cost
@@ -22,6 +21,7 @@ from resem3d import config as cfg
 
 
 def test_cost_spec_matches_the_controllers_wire_contract():
+    spec_from_proto = pytest.importorskip("resem3d.controller.costs").spec_from_proto   # needs torch
     spec = 10 * reach_cost([0.1, 0.2, 0.3]) + 2 * orientation_cost([0, 1, 0, 0]) + \
         0.05 * axis_cost([0, 0, 0.2], [0, 0, -1], 135)
     theirs = spec_from_proto(cost_spec_to_proto(spec, "s1"))
