@@ -3,7 +3,8 @@
 Subscribes (robot = `robot_id`, default the robot's name):
 - ``resem3d/<robot>/joint_state`` (JointState): positions of the arm joints by name;
 - ``resem3d/<robot>/constraints/*`` (ConstraintSet): tracked points by id; a goal
-  term with a `constraint_id` follows its point at every iteration;
+  term with a `constraint_id` follows its point at every iteration (a point
+  reported LOST does not move the target: the last known position is kept);
 - ``resem3d/<robot>/controller/cost`` (CostSpec): the goal; an empty one clears it;
 - ``resem3d/<robot>/estop`` (EmergencyStop): engage halts at once (a zero command
   is sent from the callback), release resumes.
@@ -259,6 +260,8 @@ class ControllerService(Service):
     def on_constraints(self, msg: constraints_pb2.ConstraintSet) -> None:
         points = {}
         for p in msg.points:
+            if p.track_state == constraints_pb2.LOST:
+                continue                    # keep following the last position the tracker was sure of
             xyz = np.array([p.position.x, p.position.y, p.position.z])
             if p.id and np.isfinite(xyz).all():
                 points[p.id] = xyz

@@ -196,3 +196,46 @@ def test_state_triggered_loop_answers_each_state_once(buses):
     svc.tick()                                        # stale now: the watchdog sends zero
     assert _wait(lambda: len(cmds.items) > n) and not any(cmds.last().velocity)
     svc.stop()
+
+
+def test_goal_follows_constraint_points(buses):
+    from resem3d.controller.costs import CostSpec, CostTerm
+    from resem3d.proto import constraints_pb2
+
+    user, svc_bus = buses
+    svc = ControllerService(ControllerConfig(samples=32, horizon=8, threads=1), svc_bus)
+    svc.start()
+    state_pub = user.publisher(keys.joint_state("panda"), sensors_pb2.JointState)
+    spec_pub = user.publisher(keys.controller_cost("panda"), controller_pb2.CostSpec)
+    cons_pub = user.publisher(keys.constraints("panda", "task1"), constraints_pb2.ConstraintSet)
+    time.sleep(0.3)
+    spec = CostSpec(id="follow", terms=(CostTerm(kind="position", weight=10.0, constraint_id="mug/handle",
+                                                 offset=(0.0, 0.0, 0.1)),))
+    spec_pub.put(spec_to_proto(spec))
+    state_pub.put(_state(PANDA.home_q, 1))
+    assert _wait(lambda: svc.state_seq == 1)
+    svc.tick()
+    assert svc.last.state == controller_pb2.CONTROLLER_WAITING and "mug/handle" in svc.last.message
+
+    def send(xyz, track=constraints_pb2.TRACKED):
+        msg = constraints_pb2.ConstraintSet(task_id="task1")
+        pt = msg.points.add(id="mug/handle", track_state=track)
+        pt.position.x, pt.position.y, pt.position.z = xyz
+        cons_pub.put(msg)
+
+    send([0.5, 0.1, 0.2])
+    assert _wait(lambda: "mug/handle" in svc.pending_points)
+    state_pub.put(_state(PANDA.home_q, 2))
+    assert _wait(lambda: svc.state_seq == 2)
+    svc.tick()
+    assert svc.last.state == controller_pb2.CONTROLLER_RUNNING
+    np.testing.assert_allclose(svc.ctl.cost.position_target(), [0.5, 0.1, 0.3], atol=1e-6)
+    send([0.9, 0.9, 0.9], track=constraints_pb2.LOST)     # a lost point does not move the goal
+    time.sleep(0.2)
+    svc.tick()
+    np.testing.assert_allclose(svc.ctl.cost.position_target(), [0.5, 0.1, 0.3], atol=1e-6)
+    send([0.5, 0.2, 0.2])                                  # a tracked one does
+    assert _wait(lambda: "mug/handle" in svc.pending_points)
+    svc.tick()
+    np.testing.assert_allclose(svc.ctl.cost.position_target(), [0.5, 0.2, 0.3], atol=1e-6)
+    svc.stop()
