@@ -21,11 +21,13 @@ Nothing is passed to ``exec`` before it passes `check`:
 
 At run time:
 
-* every binary operation, augmented assignment and comparison goes through a
-  guard that refuses results above the size limits *before* computing them
+* every binary and unary operation, augmented assignment, comparison and
+  subscript goes through a guard; binary operations refuse results above the
+  size limits *before* computing them
   (``10**10**10``, ``1 << 10**9``, ``[0] * 10**9``, ``"a" * 10**9``, broadcasting
   to a huge array, ``"%999999999d" % 1``) and counts the bytes the program
-  allocates (default cap 64 MB per run, cumulative);
+  allocates, as do the results of numpy functions, builtins and primitives
+  (default cap 64 MB per run, cumulative);
 * ``range``, ``list``, numpy allocation functions check their sizes;
 * a step budget: the program's frames (and only them) are traced opcode by
   opcode with ``sys.settrace`` (``frame.f_trace_opcodes``); when the budget
@@ -147,6 +149,9 @@ _GUARD_BINOP = "_sb_binop"
 _GUARD_CMP = "_sb_compare"
 _GUARD_ATTR = "_sb_attr"
 _GUARD_SIZE = "_sb_size"
+_GUARD_UNARY = "_sb_unary"
+_GUARD_ITEM = "_sb_item"
+_UNARY_NAMES = {ast.USub: "neg", ast.UAdd: "pos", ast.Not: "not_", ast.Invert: "invert"}
 
 
 def _describe(node: ast.AST) -> str:
@@ -361,6 +366,18 @@ class _Rewriter(ast.NodeTransformer):
         return ast.copy_location(ast.Call(func=ast.Name(_GUARD_SIZE, ast.Load()),
                                           args=[node], keywords=[]), node)
 
+    def visit_UnaryOp(self, node: ast.UnaryOp) -> ast.AST:
+        self.generic_visit(node)
+        return ast.copy_location(ast.Call(func=ast.Name(_GUARD_UNARY, ast.Load()),
+                                          args=[ast.Constant(_UNARY_NAMES[type(node.op)]), node.operand],
+                                          keywords=[]), node)
+
+    def visit_Subscript(self, node: ast.Subscript) -> ast.AST:
+        self.generic_visit(node)
+        if not isinstance(node.ctx, ast.Load):
+            return node
+        return ast.copy_location(ast.Call(func=ast.Name(_GUARD_ITEM, ast.Load()), args=[node], keywords=[]), node)
+
     visit_ListComp = _sized
     visit_SetComp = _sized
     visit_DictComp = _sized
@@ -431,7 +448,7 @@ MAX_FLOPS = 50_000_000          # one matrix product / inversion
 
 def _nbytes(x: Any) -> int:
     if isinstance(x, np.ndarray):
-        return int(x.nbytes)
+        return int(x.nbytes) + 112
     if isinstance(x, (list, tuple, dict, set, frozenset)):
         return 8 * len(x) + 56
     if isinstance(x, str):
@@ -547,7 +564,20 @@ def _make_guards(budget: _Budget) -> dict[str, Callable]:
     def size(value: Any) -> Any:
         return budget.allocate(value)
 
-    return {_GUARD_BINOP: binop, _GUARD_CMP: compare, _GUARD_ATTR: attr, _GUARD_SIZE: size}
+    unary_ops = {"neg": lambda a: -a, "pos": lambda a: +a, "not_": lambda a: not a, "invert": lambda a: ~a}
+
+    def unary(op: str, a: Any) -> Any:
+        if op == "invert" and isinstance(a, bool):
+            raise SandboxError("~ on a bool is not allowed", construct="~")
+        result = unary_ops[op](a)
+        return budget.allocate(result) if isinstance(result, np.ndarray) else result
+
+    def item(value: Any) -> Any:
+        # fancy indexing copies; views are counted too (conservative, they are small in honest programs)
+        return budget.allocate(value) if isinstance(value, np.ndarray) else value
+
+    return {_GUARD_BINOP: binop, _GUARD_CMP: compare, _GUARD_ATTR: attr, _GUARD_SIZE: size,
+            _GUARD_UNARY: unary, _GUARD_ITEM: item}
 
 
 def _dtype_ok(d: Any) -> bool:
@@ -595,6 +625,13 @@ def _make_builtins(budget: _Budget, log: list[str]) -> dict[str, Any]:
                 raise SandboxLimit(f"time limit of {budget.timeout_s:g} s exceeded", construct="time")
         return total
 
+    def counted(fn: Callable) -> Callable:
+        def call(*args: Any, **kwargs: Any) -> Any:
+            result = fn(*args, **kwargs)
+            return budget.allocate(result) if isinstance(result, np.ndarray) else result
+        call.__name__ = fn.__name__
+        return call
+
     def safe_print(*args: Any) -> None:
         if len(log) < 1000:
             log.append(" ".join(str(a)[:200] for a in args))
@@ -610,7 +647,8 @@ def _make_builtins(budget: _Budget, log: list[str]) -> dict[str, Any]:
         return float(x)
 
     return {
-        "abs": abs, "min": min, "max": max, "sum": safe_sum, "len": len, "round": round,
+        "abs": counted(abs), "min": counted(min), "max": counted(max), "sum": safe_sum, "len": len,
+        "round": counted(round),
         "float": safe_float, "int": safe_int, "bool": bool, "range": safe_range,
         "list": sized(list), "tuple": sized(tuple), "dict": sized(dict), "enumerate": enumerate,
         "zip": zip, "all": all, "any": any, "sorted": sized(sorted), "reversed": reversed,
@@ -771,7 +809,7 @@ class Program:
         builtins = _make_builtins(budget, log)
         namespace: dict[str, Any] = {"__builtins__": builtins, "np": _NumpyNamespace(budget)}
         namespace.update(_make_guards(budget))
-        namespace.update({k: v for k, v in functions.items() if k in self.api_names})
+        namespace.update({k: _counted_api(v, budget) for k, v in functions.items() if k in self.api_names})
         tracer = _Tracer(budget)
         previous = sys.gettrace()
         sys.settrace(tracer.global_trace)
@@ -794,6 +832,18 @@ class Program:
         variables = {k: v for k, v in namespace.items()
                      if not k.startswith("_") and k not in self.api_names and k != "np"}
         return RunResult(value=variables.get(result), variables=variables, steps=budget.steps, log=log)
+
+
+def _counted_api(fn: Callable, budget: _Budget) -> Callable:
+    """A primitive whose results count against the allocation budget."""
+    if not callable(fn):
+        return fn
+
+    def call(*args: Any, **kwargs: Any) -> Any:
+        return budget.allocate(fn(*args, **kwargs))
+
+    call.__name__ = getattr(fn, "__name__", "primitive")
+    return call
 
 
 def _error_line(exc: BaseException) -> int | None:

@@ -121,6 +121,10 @@ STOPPED_AT_RUN_TIME = [
     ("a = np.ones((1000, 1000))\nret_val = np.linalg.inv(a)", "expensive"),
     ("a = np.ones(1000000)\nfor i in range(100):\n    a = a + 1.0", "bytes"),
     ("x = list(range(100000))\nfor i in range(1000):\n    y = sorted(x)", "bytes"),
+    ("a = np.ones(1000000)\nl = []\nfor i in range(1000):\n    l = l + [-a]", "bytes"),
+    ("a = np.ones(1000000)\nl = []\nfor i in range(1000):\n    l = l + [abs(a)]", "bytes"),
+    ("a = np.ones(1000)\nl = []\nfor i in range(100000):\n    l = l + [a[[0] * 1000]]", "bytes"),
+    ("l = []\nfor i in range(100000):\n    l = l + [get_constraint('a')]", ""),
 ]
 
 
