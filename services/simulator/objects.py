@@ -110,6 +110,7 @@ class ObjectSpec:
     material: str = "plastic"       # glass objects may lose depth (noise option)
     friction: float = 1.0
     scale: float = 1.0
+    angular_damping: float = 1.0    # rolling resistance (PhysX has no rolling friction)
 
     def scaled(self, s: float) -> "ObjectSpec":
         """Uniform scale of geometry, joint placements, limits of prismatic joints."""
@@ -122,7 +123,7 @@ class ObjectSpec:
                               tuple(v * s for v in link.joint_pos), link.joint_axis, limits,
                               link.damping, link.friction, link.density))
         return ObjectSpec(self.name, links, dict(self.colors), [r.scaled(s) for r in self.regions],
-                          self.kind, self.material, self.friction, self.scale * s)
+                          self.kind, self.material, self.friction, self.scale * s, self.angular_damping)
 
     @property
     def parts(self) -> list[str]:
@@ -226,13 +227,45 @@ def add_collision(builder, g: Geom, material, density: float = 1000.0) -> None:
     if g.kind == "box":
         builder.add_box_collision(pose, half_size=list(g.size), material=material, density=density)
     elif g.kind == "cylinder":
-        builder.add_cylinder_collision(pose, radius=g.size[0], half_length=g.size[1], material=material, density=density)
+        # a 16-sided convex prism: PhysX's exact cylinders roll without end on a table
+        import sapien
+
+        builder.add_convex_collision_from_file(str(_prism_file()), sapien.Pose(list(g.pos), list(g.quat)),
+                                               scale=[g.size[0], g.size[0], g.size[1]], material=material,
+                                               density=density)
     elif g.kind == "capsule":
         builder.add_capsule_collision(pose, radius=g.size[0], half_length=g.size[1], material=material, density=density)
     elif g.kind == "sphere":
         builder.add_sphere_collision(pose, radius=g.size[0], material=material, density=density)
     else:
         raise ValueError(f"unknown geom kind {g.kind!r}")
+
+
+PRISM_SIDES = 16
+
+
+def _prism_file():
+    """A unit prism (radius 1, z from -1 to 1) as an OBJ file in the project's cache."""
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[2] / ".cache" / "simulator" / f"prism{PRISM_SIDES}.obj"
+    if not path.is_file():
+        path.parent.mkdir(parents=True, exist_ok=True)
+        lines = []
+        for z in (-1.0, 1.0):
+            for i in range(PRISM_SIDES):
+                a = 2 * math.pi * (i + 0.5) / PRISM_SIDES
+                lines.append(f"v {math.cos(a):.6f} {math.sin(a):.6f} {z}")
+        n = PRISM_SIDES
+        lines.append("f " + " ".join(str(i + 1) for i in reversed(range(n))))
+        lines.append("f " + " ".join(str(n + i + 1) for i in range(n)))
+        for i in range(n):
+            j = (i + 1) % n
+            lines.append(f"f {i + 1} {j + 1} {n + j + 1} {n + i + 1}")
+        tmp = path.with_suffix(f".{id(path)}.tmp")
+        tmp.write_text("\n".join(lines) + "\n")
+        tmp.replace(path)
+    return path
 
 
 def render_shape(g: Geom, color):
@@ -319,6 +352,12 @@ def build_object(scene, spec: ObjectSpec, *, visuals: bool = True) -> BuiltObjec
         b.set_physx_body_type(spec.kind)
         root = b.build(name=spec.name)
         comp = root.find_component_by_type(sapien.physx.PhysxRigidBaseComponent)
+        if spec.kind == "dynamic":
+            comp.set_angular_damping(spec.angular_damping)
+            # a thin rod's inertia about its axis is tiny and PhysX's contacts then
+            # pump energy into rolling; keep every principal inertia >= 10% of the largest
+            inertia = np.asarray(comp.inertia, float)
+            comp.set_inertia(np.maximum(inertia, 0.1 * inertia.max()))
         links[link.name] = comp
     else:
         ab = scene.create_articulation_builder()

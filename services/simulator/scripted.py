@@ -129,6 +129,9 @@ class Expert:
         self.goto(point - pre * approach, R, symmetric=False, tol=0.01)
         self.goto(point, R, symmetric=False, speed=0.1)
         self.close()
+        if self.sim.config.grasp == "assisted" and self.sim.attachment is None:
+            raise ExpertFailed(f"grasp at {point.round(3).tolist()} closed on nothing "
+                               f"(fingers touch {self.sim.touching()})")
 
     # -- object-centred moves (the object is held rigidly) ----------------------
     def object_pose(self, name: str) -> tuple[np.ndarray, np.ndarray]:

@@ -113,12 +113,14 @@ class Task:
 
         self.obj(name).set_pose(sapien.Pose([x, y, z], list(quat_about((0, 0, 1), yaw))))
 
-    def place_lying(self, name: str, x: float, y: float, yaw: float, height: float) -> None:
-        """Lay a long object (length along its local z) on the table, its origin at (x, y)."""
+    def place_lying(self, name: str, x: float, y: float, yaw: float, height: float, length: float = 0.0) -> None:
+        """Lay a long object (length along its local z) on the table, its middle
+        (origin + length/2 along its axis) at (x, y)."""
         import sapien
 
         q = quat_mul(quat_about((0, 0, 1), yaw), quat_about((0, 1, 0), math.pi / 2))
-        self.obj(name).set_pose(sapien.Pose([x, y, height], list(q)))
+        half = 0.5 * length * self.sim.object_scale
+        self.obj(name).set_pose(sapien.Pose([x - half * math.cos(yaw), y - half * math.sin(yaw), height], list(q)))
 
     def axis(self, name: str) -> np.ndarray:
         return self.rotation(name)[:, 2]

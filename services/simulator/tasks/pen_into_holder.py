@@ -6,7 +6,7 @@ Task Description:
     into the holder through its opening (the positional cue).
 
 Randomizations:
-    Pen origin (its tip end) x in [0.40, 0.52], y in [-0.22, -0.05], lying
+    Pen middle x in [0.40, 0.52], y in [-0.22, -0.05], lying
     with yaw uniform in [-pi, pi]; holder x in [0.45, 0.60], y in [0.08,
     0.24]; at least 20 cm apart.
 
@@ -43,7 +43,7 @@ class PenIntoHolder(Task):
     def randomize(self, rng):
         pos = sample_layout(rng, {"pen": ((0.40, 0.52), (-0.22, -0.05), 0.10),
                                   "holder": ((0.45, 0.60), (0.08, 0.24), 0.06)})
-        self.place_lying("pen", *pos["pen"], yaw=float(rng.uniform(-math.pi, math.pi)), height=0.0056)
+        self.place_lying("pen", *pos["pen"], yaw=float(rng.uniform(-math.pi, math.pi)), height=0.0056, length=0.136)
         self.place("holder", *pos["holder"])
 
     def lower_end(self) -> np.ndarray:

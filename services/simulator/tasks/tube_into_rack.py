@@ -6,7 +6,7 @@ Task Description:
     through one of the rack's holes (the positional cue).
 
 Randomizations:
-    Tube origin (its bottom) x in [0.40, 0.52], y in [-0.22, -0.05], lying with
+    Tube middle x in [0.40, 0.52], y in [-0.22, -0.05], lying with
     yaw uniform in [-pi, pi]; rack x in [0.48, 0.60], y in [0.10, 0.22], yaw
     uniform in [-pi/6, pi/6].
 
@@ -40,7 +40,7 @@ class TubeIntoRack(Task):
     def randomize(self, rng):
         pos = sample_layout(rng, {"tube": ((0.40, 0.52), (-0.22, -0.05), 0.09),
                                   "rack": ((0.48, 0.60), (0.10, 0.22), 0.09)})
-        self.place_lying("tube", *pos["tube"], yaw=float(rng.uniform(-math.pi, math.pi)), height=0.0095)
+        self.place_lying("tube", *pos["tube"], yaw=float(rng.uniform(-math.pi, math.pi)), height=0.0095, length=0.12)
         self.place("rack", *pos["rack"], yaw=float(rng.uniform(-math.pi / 6, math.pi / 6)))
 
     def holes(self) -> list[str]:
