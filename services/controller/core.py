@@ -41,7 +41,8 @@ the safety clamp will enforce.
 
 Fine approach (`fine_distance` > 0, not in the official code): below that
 position error the sampling σ shrinks linearly with the error, to at least
-`fine_min_scale`·σ, so the arm settles instead of hovering about the target.
+`fine_min_scale`·σ, so the arm settles instead of hovering about the target;
+goals without a position term use the joint error against `fine_joint`.
 """
 
 from __future__ import annotations
@@ -78,6 +79,7 @@ class CoreConfig:
     ik_attraction: float = 0.0          # > 0: weight of a joint-space pull towards an exact IK solution
     fine_distance: float = 0.0          # m; > 0: σ shrinks linearly below this position error ...
     fine_min_scale: float = 0.2         # ... down to this fraction of σ
+    fine_joint: float = 0.0             # rad; the same for goals without a position term (joint goals)
     velocity_weight: float = 0.0        # > 0: a velocity term added to specs that have none
     joint_limit_weight: float = 0.0     # > 0: a joint_limits term added to specs that have none ...
     joint_limit_margin: float = 0.02    # ... with this margin (rad)
@@ -175,6 +177,7 @@ class ArmController:
         self.converged = False
         self.iterations = 0
         self._last_pos_error = math.inf
+        self._last_joint_error = math.inf
 
     # -- one iteration -----------------------------------------------------------
     def _rollout_cost(self, q: torch.Tensor, u: torch.Tensor, u_prev: torch.Tensor) -> torch.Tensor:
@@ -254,8 +257,10 @@ class ArmController:
         u_prev = self.u_prev
         try:
             scale = 1.0
-            if self.cfg.fine_distance > 0 and self._last_pos_error < self.cfg.fine_distance:
-                scale = max(self.cfg.fine_min_scale, self._last_pos_error / self.cfg.fine_distance)
+            if self.cfg.fine_distance > 0 and math.isfinite(self._last_pos_error):
+                scale = min(1.0, max(self.cfg.fine_min_scale, self._last_pos_error / self.cfg.fine_distance))
+            elif self.cfg.fine_joint > 0 and math.isfinite(self._last_joint_error):
+                scale = min(1.0, max(self.cfg.fine_min_scale, self._last_joint_error / self.cfg.fine_joint))
             u, info = self.mppi.step(torch.tensor(q, dtype=torch.float32),
                                      lambda qq, uu: self._evaluate(qq, uu, u_prev), guide, scale)
         except NonFiniteCost as exc:
@@ -269,6 +274,7 @@ class ArmController:
         # progress: the current state's own cost (one configuration, no control terms)
         pe, re, je = self.cost.errors(pos, rot, q)
         self._last_pos_error = math.inf if math.isnan(pe) else pe
+        self._last_joint_error = math.inf if math.isnan(je) else je
         state_cost = self._state_cost(q)
         spec = self.cost.spec
         if state_cost < self.best_cost * (1 - self.cfg.progress_fraction) - 1e-9:

@@ -99,6 +99,7 @@ class ControllerConfig:
     antithetic: bool = True            # mirrored noise pairs
     fine_distance: float = 0.05        # m: sampling noise shrinks below this position error ...
     fine_min_scale: float = 0.2        # ... to this fraction
+    fine_joint: float = 0.2            # rad: the same for joint-space goals
     velocity_weight: float = 0.1       # velocity term added to specs without one (0 = off)
     joint_limit_weight: float = 10.0   # joint_limits term added to specs without one (0 = off) ...
     joint_limit_margin: float = 0.02   # ... with this margin, rad
@@ -126,6 +127,7 @@ class ControllerConfig:
         cfg.check(self.ik_attraction >= 0 and math.isfinite(self.ik_attraction), s, "ik_attraction",
                   self.ik_attraction, "a finite weight >= 0")
         cfg.check(self.fine_distance >= 0, s, "fine_distance", self.fine_distance, "metres >= 0 (0 = off)")
+        cfg.check(self.fine_joint >= 0, s, "fine_joint", self.fine_joint, "rad >= 0 (0 = off)")
         cfg.check(0 < self.fine_min_scale <= 1, s, "fine_min_scale", self.fine_min_scale, "0 < scale <= 1")
         cfg.check(self.velocity_weight >= 0 and math.isfinite(self.velocity_weight), s, "velocity_weight",
                   self.velocity_weight, "a finite weight >= 0")
@@ -165,7 +167,7 @@ def core_config(c: ControllerConfig):
                                       antithetic=c.antithetic),
                       velocity_scale=c.velocity_scale, limit_margin=c.limit_margin,
                       ik_seed_distance=c.ik_seed_distance, ik_guide=c.ik_guide, ik_attraction=c.ik_attraction,
-                      fine_distance=c.fine_distance,
+                      fine_distance=c.fine_distance, fine_joint=c.fine_joint,
                       fine_min_scale=c.fine_min_scale, velocity_weight=c.velocity_weight,
                       joint_limit_weight=c.joint_limit_weight, joint_limit_margin=c.joint_limit_margin,
                       compile=c.compile)
