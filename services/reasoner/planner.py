@@ -333,7 +333,9 @@ class _Builder:
         self.add(SubtaskSpec(
             f"move the gripper to {desc}", "move",
             f"ret_val = constraint_tracked('{cid}') and not is_gripper_closed()",
-            f"ret_val = compute_pos_diff(get_ee_pos(), get_constraint('{cid}'), {_v(0.8 * p.pos_tol_m)})",
+            f"d_grasp = np.linalg.norm(get_ee_pos() - get_constraint('{cid}'))\n"
+            f"stalled = elapsed() > 2.0 and holds_for('stall', ee_speed() < 0.004) > 0.5\n"
+            f"ret_val = d_grasp < {_v(0.8 * p.pos_tol_m)} or (stalled and d_grasp < {_v(0.9 * p.grasp_tol_m)})",
             cost=f"{setup}ret_val = {_v(p.reach_w)} * reach_cost(get_constraint('{cid}')) + {orient_cost}\n{extra}",
             timeout_s=p.move_timeout_s, constraints=[cid] + ([along] if along else [])))
         self.add(SubtaskSpec(

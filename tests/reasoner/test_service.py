@@ -251,3 +251,33 @@ def test_a_task_over_the_bus(fakes):
         svc.stop()
         other.close()
         svc_bus.close()
+
+
+def test_task_cli_follows_a_task(capsys):
+    from resem3d.reasoner.cli_task import main as task_main
+
+    port = free_port()
+    bus = Bus(BusConfig(connect=[], listen=[f"tcp/127.0.0.1:{port}"]))
+    pub = bus.publisher(keys.task_status("panda"), tasks_pb2.TaskStatus)
+
+    def handle(req):
+        def later():
+            time.sleep(0.3)
+            for state in (tasks_pb2.RUNNING, tasks_pb2.SUCCEEDED):
+                st = tasks_pb2.TaskStatus(task_id=req.task_id, state=state, stage="execution", success_check=True)
+                st.subtasks.add(index=0, description="open the gripper", state=state, attempts=1)
+                pub.put(st)
+                time.sleep(0.1)
+
+        threading.Thread(target=later, daemon=True).start()
+        return tasks_pb2.TaskStatus(task_id=req.task_id, state=tasks_pb2.PENDING)
+
+    bus.queryable(keys.REASONER_TASK, tasks_pb2.TaskRequest, tasks_pb2.TaskStatus, handle)
+    try:
+        code = task_main(["run", "Open the drawer.", "--env", "open_drawer", "--id", "c1", "--timeout", "10",
+                          "--connect", f"tcp/127.0.0.1:{port}"])
+        out = capsys.readouterr().out
+        assert code == 0 and "task c1 accepted" in out and "SUCCEEDED" in out
+    finally:
+        bus.close()
+    assert task_main(["run", "x", "--connect", f"tcp/127.0.0.1:{free_port()}", "--request-timeout", "0.5"]) == 2

@@ -1,0 +1,144 @@
+"""``resem3d task``: give the running reasoner a task and follow it.
+
+    resem3d task run "Put the pen into the pen holder."          # as the scene is
+    resem3d task run --env pen_into_holder --seed 3               # reset the simulator first
+    resem3d task cancel
+    resem3d task episode mug_to_plate --seed 0                   # all four services in this process
+
+``run`` prints each change of the task's state, stage and subtasks and exits 0
+when the task succeeded (and, with --env, the simulator agrees), 1 when it
+failed, 2 when no reasoner answered. The bus settings are the usual ones
+(``[bus]`` of $RESEM3D_CONFIG, RESEM3D_BUS_*), or --connect.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import threading
+import time
+
+from resem3d.proto import keys, tasks_pb2
+
+FINAL = (tasks_pb2.SUCCEEDED, tasks_pb2.FAILED, tasks_pb2.CANCELLED)
+
+
+def _bus(connect: list[str]):
+    from resem3d.bus import Bus, BusConfig, load_bus_config
+
+    if connect:
+        return Bus(BusConfig(mode="client", connect=connect, listen=[]))
+    return Bus(load_bus_config())
+
+
+def _line(m: tasks_pb2.TaskStatus) -> str:
+    running = [s for s in m.subtasks if s.state == tasks_pb2.RUNNING]
+    what = f" | {running[0].index}. {running[0].description} (try {running[0].attempts})" if running else ""
+    fail = f" | {tasks_pb2.FailureCause.Name(m.failure)}" if m.failure else ""
+    msg = f" | {m.message}" if m.message else ""
+    return f"[sim {m.header.sim_time:7.2f} s] {tasks_pb2.RunState.Name(m.state)} {m.stage}{what}{fail}{msg}"
+
+
+def _open(connect: list[str]):
+    try:
+        return _bus(connect)
+    except Exception as exc:  # zenoh raises its own error type when no endpoint answers
+        print(f"resem3d task: cannot join the bus ({', '.join(connect) or 'configured endpoints'}): {exc}",
+              file=sys.stderr)
+        return None
+
+
+def _run(args) -> int:
+    bus = _open(args.connect)
+    if bus is None:
+        return 2
+    try:
+        done = threading.Event()
+        last: dict = {}
+        task_id = args.id or f"cli-{int(time.time())}"
+        robot = args.robot
+
+        def on_status(m: tasks_pb2.TaskStatus) -> None:
+            if m.task_id != task_id:
+                return
+            key = (m.state, m.stage, tuple((s.state, s.attempts) for s in m.subtasks))
+            if last.get("key") != key:
+                print(_line(m), flush=True)
+            last["key"], last["msg"] = key, m
+            if m.state in FINAL:
+                done.set()
+
+        bus.subscribe(keys.task_status(robot), tasks_pb2.TaskStatus, on_status)
+        req = tasks_pb2.TaskRequest(task_id=task_id, instruction=args.instruction or "", env=args.env or "",
+                                    seed=args.seed)
+        try:
+            reply = bus.request(keys.REASONER_TASK, req, tasks_pb2.TaskStatus, timeout_s=args.request_timeout)
+        except (TimeoutError, RuntimeError) as exc:
+            print(f"resem3d task: {exc}", file=sys.stderr)
+            return 2
+        if reply.state == tasks_pb2.FAILED:
+            print(f"resem3d task: refused: {reply.message}", file=sys.stderr)
+            return 1
+        print(f"task {reply.task_id} accepted", flush=True)
+        if args.no_wait:
+            return 0
+        if not done.wait(args.timeout):
+            print(f"resem3d task: no final status within {args.timeout:g} s", file=sys.stderr)
+            return 1
+        m = last["msg"]
+        ok = m.state == tasks_pb2.SUCCEEDED and (m.success_check or not args.env)
+        return 0 if ok else 1
+    finally:
+        bus.close()
+
+
+def _cancel(args) -> int:
+    bus = _open(args.connect)
+    if bus is None:
+        return 2
+    try:
+        reply = bus.request(keys.REASONER_TASK, tasks_pb2.TaskRequest(options={"cancel": "true"}),
+                            tasks_pb2.TaskStatus, timeout_s=args.request_timeout)
+        print(_line(reply))
+        return 0
+    except (TimeoutError, RuntimeError) as exc:
+        print(f"resem3d task: {exc}", file=sys.stderr)
+        return 2
+    finally:
+        bus.close()
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="resem3d task", description=__doc__.split("\n\n")[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    run = sub.add_parser("run", help="start a task on the running reasoner and follow it")
+    run.add_argument("instruction", nargs="?", default="", help="empty with --env: the task's own instruction")
+    run.add_argument("--env", default="", help="simulator task to reset to first")
+    run.add_argument("--seed", type=int, default=0)
+    run.add_argument("--id", default="")
+    run.add_argument("--robot", default="panda")
+    run.add_argument("--timeout", type=float, default=600.0, help="seconds to wait for the end")
+    run.add_argument("--no-wait", action="store_true")
+    cancel = sub.add_parser("cancel", help="cancel the running task")
+    ep = sub.add_parser("episode", help="run one simulator task with all four services in this process")
+    ep.add_argument("task")
+    ep.add_argument("--seed", type=int, default=0)
+    ep.add_argument("--limit", type=float, default=180.0)
+    for p in (run, cancel):
+        p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+                       help="router endpoint (default: the bus configuration)")
+        p.add_argument("--request-timeout", type=float, default=10.0)
+    args = parser.parse_args(argv)
+    if args.command == "run":
+        if not args.instruction and not args.env:
+            parser.error("give an instruction or --env")
+        return _run(args)
+    if args.command == "cancel":
+        return _cancel(args)
+    from resem3d.reasoner.episode import main as episode_main
+
+    return episode_main([args.task, "--seed", str(args.seed), "--limit", str(args.limit), "--verbose"])
+
+
+if __name__ == "__main__":
+    sys.exit(main())
