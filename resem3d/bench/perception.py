@@ -8,7 +8,8 @@ Figures (benchmarks.md, `perception`):
   (`resem3d.perception.synthetic`); `frames_source` says which.
 - `tracker_hz` (5 constraints, one `update` per frame, p50) and `tracker_error_px_p50`
   on a rendered sequence with known motion (a mug sliding and weaving on the table,
-  a static beaker and box; truth = the projections of known surface points);
+  a static beaker and box; truth = the projections of known surface points; also
+  `tracker_error_px_p50_moving` over the three points on the moving mug only);
   `tracker_error_px_p50_textured` on a textured image under known sub-pixel shifts.
 - `grounding` (object → scale → success rate) and `grounding_success_rate`: the scale
   study (vase neck: positional; toaster lever and pestle head: geometric) at scales
@@ -19,6 +20,10 @@ Figures (benchmarks.md, `perception`):
   task yet, so the scale study runs on synthetic scenes (`grounding_source`); the
   simulator's own tasks give `grounding_sim` (mug handle, mug opening, flask opening).
   `grounding_part_level` is the same with no refinement (the part label's point).
+- `reground_success_rate`: a tracked beaker's rim point after the beaker jumps 5-10 cm
+  (seeded) while unseen, re-grounded from a fresh extraction: success = within 5 px of
+  the truth's projection (`reground_error_px_p50`; `reground_error_mm_p50` is the 3-D
+  error of lifting that pixel, large on a rim because it sits on a depth edge).
 - `positional_bias_mm`: the positional refinement (faithful and circle) on open
   cylinders seen from a camera 45° above the table, per mask (inside only, rim +
   inside, whole object): mean error (x, y, z) and mean norm in mm.
@@ -227,14 +232,16 @@ def bench_tracker(n: int, depth_k: float) -> dict:
     tr = LKTracker()
     grays = [cv2.cvtColor(r.rgb, cv2.COLOR_RGB2GRAY) for r in renders]
     tr.reset(grays[0], {str(k): uv for k, uv in enumerate(uv0)}, renders[0].depth, intr, T)
-    errs, errs3, times, tracked = [], [], [], 0
+    errs, errs3, times, tracked, errs_moving = [], [], [], 0, []
     for k in range(1, n):
         t0 = time.perf_counter()
         out = tr.update(grays[k], renders[k].depth, intr, T)
         times.append(time.perf_counter() - t0)
         uvt, _ = project(truths[k], intr, T)
-        for tp, u, p in zip(out, uvt, truths[k]):
+        for j, (tp, u, p) in enumerate(zip(out, uvt, truths[k])):
             errs.append(float(np.linalg.norm(tp.uv - u)))
+            if j < 3:                                  # the three points on the moving mug
+                errs_moving.append(errs[-1])
             errs3.append(float(np.linalg.norm(tp.position - p)))
             tracked += tp.state == TrackState.TRACKED
     # textured: a random texture under known sub-pixel shifts
@@ -256,11 +263,54 @@ def bench_tracker(n: int, depth_k: float) -> dict:
     return {"tracker_hz": 1.0 / float(np.median(times)), "tracker_update_ms_p50": float(np.median(times)) * 1e3,
             "tracker_update_ms_p99": common.percentile(np.array(times) * 1e3, 99),
             "tracker_error_px_p50": common.percentile(errs, 50), "tracker_error_px_p90": common.percentile(errs, 90),
+            "tracker_error_px_p50_moving": common.percentile(errs_moving, 50),
+            "tracker_error_px_p90_moving": common.percentile(errs_moving, 90),
             "tracker_error_3d_mm_p50": common.percentile(np.array(errs3) * 1e3, 50),
             "tracker_tracked_fraction": tracked / max(1, len(errs)),
             "tracker_error_px_p50_textured": common.percentile(errs_t, 50),
             "tracker_hz_textured": 1.0 / float(np.median(times_t)),
             "tracker_frames": n, "tracker_points": 5}
+
+
+# -- re-grounding ---------------------------------------------------------------------
+def bench_reground(trials: int, seg, depth_k: float) -> dict:
+    """A tracked object jumps 5-10 cm (seeded direction) while unseen; the point must be found again."""
+    from resem3d.perception.reground import make_reference, reground
+
+    intr, T = S.workcell_camera(640, 480)
+    ok, errs, errs_px = [], [], []
+    for trial in range(trials):
+        rng = np.random.default_rng([trial, 7])
+        dist, ang = rng.uniform(0.05, 0.10), rng.uniform(0, 2 * np.pi)
+        a = np.array([rng.uniform(-0.05, 0.05), rng.uniform(-0.03, 0.03)])
+        b = a + dist * np.array([np.cos(ang), np.sin(ang)])
+
+        def scene(m):
+            return S.Scene([S.beaker("beaker", m[0], m[1], radius=0.035, height=0.09, color=(70, 150, 220)),
+                            S.box("box", -0.2, -0.12), S.mug("mug", 0.2, 0.08)])
+
+        ra = scene(a).render(intr, T, depth_noise=depth_k, rng=np.random.default_rng(trial))
+        rb = scene(b).render(intr, T, depth_noise=depth_k, rng=np.random.default_rng(trial + 100))
+        rim = lambda m: np.array([m[0], m[1] - 0.035, 0.09])  # noqa: E731
+        uv_a = project(rim(a)[None], intr, T)[0][0]
+        ex_a = extract_parts(ra.rgb, seg.segment(ra.rgb, ra.depth, intr))
+        win = (slice(int(uv_a[1]) - 3, int(uv_a[1]) + 4), slice(int(uv_a[0]) - 3, int(uv_a[0]) + 4))
+        lab = max(ex_a.labels, key=lambda l: (l.mask[win].sum(), -l.area_px))
+        ref = make_reference(ra.rgb, lab.mask, uv_a)
+        ex_b = extract_parts(rb.rgb, seg.segment(rb.rgb, rb.depth, intr))
+        found = reground(ref, rb.rgb, [l.mask for l in ex_b.labels])
+        if found is None:
+            ok.append(False)
+            continue
+        from resem3d.perception.geometry import lift
+        p = lift([found.uv], rb.depth, intr, T)[0]
+        e = float(np.linalg.norm(p - rim(b))) if np.isfinite(p).all() else float("inf")
+        e_px = float(np.linalg.norm(found.uv - project(rim(b)[None], intr, T)[0][0]))
+        errs.append(e * 1e3)
+        errs_px.append(e_px)
+        ok.append(e_px <= 5.0)
+    return {"reground_success_rate": float(np.mean(ok)), "reground_error_px_p50": common.percentile(errs_px, 50),
+            "reground_error_mm_p50": common.percentile(errs, 50), "reground_trials": trials}
 
 
 # -- positional bias -------------------------------------------------------------------
@@ -381,6 +431,7 @@ def main(argv: list[str] | None = None) -> int:
     rate = {v: float(np.mean([x for k in grounding[v].values() for x in k.values()])) for v in variants}
 
     track = bench_tracker(n_track, depth_k)
+    regr = bench_reground(2 if args.quick else 6, seg, depth_k)
     cyl = [(0.0, 0.0, 0.04, 0.10), (0.10, 0.05, 0.03, 0.12), (-0.10, 0.08, 0.05, 0.08)]
     bias = {f"k={k:g}": positional_bias(cyl, k) for k in sorted({0.0, 0.004, depth_k})}
 
@@ -390,6 +441,7 @@ def main(argv: list[str] | None = None) -> int:
         "extraction_ms_p50": common.percentile(extraction_ms, 50),
         "extraction_frames": len(frames),
         **track,
+        **regr,
         "grounding": grounding["faithful"],
         "grounding_success_rate": rate["faithful"],
         "grounding_circle": grounding["circle"],
@@ -415,7 +467,9 @@ def main(argv: list[str] | None = None) -> int:
     rows += [(f"stage {k} ms p50", v) for k, v in figures["stages_ms"].items() if v is not None]
     rows += [("extraction ms p50", figures["extraction_ms_p50"]), ("tracker Hz (5 pts)", track["tracker_hz"]),
              ("tracker error px p50", track["tracker_error_px_p50"]),
-             ("tracker error px p50 (textured)", track["tracker_error_px_p50_textured"])]
+             ("tracker error px p50 (moving mug only)", track["tracker_error_px_p50_moving"]),
+             ("tracker error px p50 (textured)", track["tracker_error_px_p50_textured"]),
+             ("re-grounding success (5 px)", regr["reground_success_rate"])]
     for variant in variants:
         for kind, per in grounding[variant].items():
             rows.append((f"grounding {variant} {kind}", " ".join(f"{s}:{v:.2f}" for s, v in per.items())))
