@@ -71,6 +71,12 @@ def _run(args) -> int:
         bus.subscribe(keys.task_status(robot), tasks_pb2.TaskStatus, on_status)
         req = tasks_pb2.TaskRequest(task_id=task_id, instruction=args.instruction or "", env=args.env or "",
                                     seed=args.seed)
+        for pair in args.option:
+            key, sep, value = pair.partition("=")
+            if not sep:
+                print(f"resem3d task: --option {pair!r}: expected KEY=VALUE", file=sys.stderr)
+                return 2
+            req.options[key.strip()] = value.strip()
         try:
             reply = bus.request(keys.REASONER_TASK, req, tasks_pb2.TaskStatus, timeout_s=args.request_timeout)
         except (TimeoutError, RuntimeError) as exc:
@@ -119,6 +125,8 @@ def main(argv: list[str] | None = None) -> int:
     run.add_argument("--robot", default="panda")
     run.add_argument("--timeout", type=float, default=600.0, help="seconds to wait for the end")
     run.add_argument("--no-wait", action="store_true")
+    run.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
+                     help="TaskRequest option: setting, object_scale, refine, closed_loop")
     cancel = sub.add_parser("cancel", help="cancel the running task")
     ep = sub.add_parser("episode", help="run one simulator task with all four services in this process")
     ep.add_argument("task")

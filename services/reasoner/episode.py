@@ -28,7 +28,9 @@ def _free_port() -> int:
 
 
 def run_episode(task: str, seed: int = 0, *, limit_s: float = 180.0, reasoner_overrides: dict | None = None,
-                verbose: bool = False, printer=print) -> dict:
+                options: dict[str, str] | None = None, verbose: bool = False, printer=print) -> dict:
+    """Run one episode; return its final status as a dict (state, failure, success, message, ...).
+    `options` go into TaskRequest.options (setting, object_scale, refine, closed_loop)."""
     os.environ.setdefault("RESEM3D_RERUN", "0")
     from resem3d.bus import Bus, BusConfig
     from resem3d.controller.service import ControllerConfig, ControllerService
@@ -90,7 +92,8 @@ def run_episode(task: str, seed: int = 0, *, limit_s: float = 180.0, reasoner_ov
 
         client.subscribe(keys.task_status("panda"), tasks_pb2.TaskStatus, on_status)
         time.sleep(1.0)
-        client.request(keys.REASONER_TASK, tasks_pb2.TaskRequest(task_id=f"{task}-{seed}", env=task, seed=seed),
+        client.request(keys.REASONER_TASK, tasks_pb2.TaskRequest(task_id=f"{task}-{seed}", env=task, seed=seed,
+                                                                 options=dict(options or {})),
                        tasks_pb2.TaskStatus, timeout_s=10.0)
         done.wait(limit_s)
         m = last.get("msg")
@@ -122,6 +125,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--limit", type=float, default=180.0, help="wall seconds for the task")
     parser.add_argument("--verbose", action="store_true")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="a reasoner setting")
+    parser.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
+                        help="a TaskRequest option: setting, object_scale, refine, closed_loop")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
     if args.verbose:
@@ -130,7 +135,7 @@ def main(argv: list[str] | None = None) -> int:
 
     overrides = cfg.parse_overrides(args.set)
     result = run_episode(args.task, args.seed, limit_s=args.limit, reasoner_overrides=overrides,
-                         verbose=args.verbose)
+                         options=cfg.parse_overrides(args.option), verbose=args.verbose)
     print(json.dumps(result))
     return 0 if result.get("success") else 1
 

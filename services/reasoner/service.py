@@ -2,7 +2,7 @@
 
 | key (resem3d.proto.keys) | message | direction |
 |---|---|---|
-| REASONER_TASK | TaskRequest -> TaskStatus | queryable: start a task (answers at once; one task at a time) |
+| REASONER_TASK | TaskRequest -> TaskStatus | queryable: start a task (answers at once; one task at a time); options: setting, object_scale, refine, closed_loop, cancel |
 | task_status(<robot>) | TaskStatus | out: every change of the task's state, stage or subtasks |
 | joint_state(<robot>) | JointState | in: tool pose, gripper, sim time |
 | SIM_CLOCK | Header | in: sim time |
@@ -150,6 +150,29 @@ def _decode_mask(img: common_pb2.Image) -> np.ndarray | None:
 
     arr = cv2.imdecode(np.frombuffer(img.data, np.uint8), cv2.IMREAD_GRAYSCALE)
     return None if arr is None else arr > 127
+
+
+def task_options(options) -> dict[str, Any]:
+    """TaskRequest.options: ``setting`` (static / disturbance) and ``object_scale`` for the
+    simulator reset; ``refine`` and ``closed_loop`` (true / false) for the ablations."""
+    def flag(name: str) -> bool:
+        v = options.get(name, "true").strip().lower()
+        if v not in ("true", "false", "1", "0", "yes", "no"):
+            raise ValueError(f"{name} = {v!r}: expected true or false")
+        return v in ("true", "1", "yes")
+
+    setting = options.get("setting", "static")
+    if setting not in ("static", "disturbance"):
+        raise ValueError(f"setting = {setting!r}: expected static or disturbance")
+    try:
+        scale = float(options.get("object_scale", "1.0"))
+    except ValueError:
+        raise ValueError(f"object_scale = {options.get('object_scale')!r}: expected a number") from None
+    known = {"setting", "object_scale", "refine", "closed_loop", "cancel"}
+    unknown = sorted(set(options) - known)
+    if unknown:
+        raise ValueError(f"unknown option(s) {unknown}; known: {sorted(known)}")
+    return {"setting": setting, "object_scale": scale, "refine": flag("refine"), "closed_loop": flag("closed_loop")}
 
 
 # ---------------------------------------------------------------------------
@@ -529,9 +552,15 @@ class ReasonerService(Service):
                                             state=tasks_pb2.FAILED, failure=tasks_pb2.OTHER,
                                             message=f"busy with task {self._last.task_id!r}")
             task_id = req.task_id or f"task-{int(time.time())}"
+            try:
+                opts = task_options(req.options)
+            except ValueError as exc:
+                return tasks_pb2.TaskStatus(task_id=task_id, instruction=req.instruction, state=tasks_pb2.FAILED,
+                                            failure=tasks_pb2.OTHER, message=f"bad option: {exc}")
             pc = ProgramConfig(max_attempts_per_subtask=self.config.max_attempts_per_subtask,
                                max_regrounds=self.config.max_regrounds, control_period_s=self.config.control_period_s,
-                               gripper_timeout_s=self.config.gripper_timeout_s)
+                               gripper_timeout_s=self.config.gripper_timeout_s, refine=opts["refine"],
+                               closed_loop=opts["closed_loop"])
             holder: dict[str, TaskProgram] = {}
 
             evaluating = bool(req.env and self.config.evaluate)
@@ -562,8 +591,10 @@ class ReasonerService(Service):
         instruction = req.instruction
         try:
             if req.env:
-                reset = self.bus.request(keys.sim("reset"), sim_pb2.ResetRequest(task=req.env, seed=req.seed),
-                                         sim_pb2.ResetReply, timeout_s=self.config.request_timeout_s * 3)
+                opts = task_options(req.options)
+                reset = self.bus.request(keys.sim("reset"), sim_pb2.ResetRequest(
+                    task=req.env, seed=req.seed, setting=opts["setting"], object_scale=opts["object_scale"]),
+                    sim_pb2.ResetReply, timeout_s=self.config.request_timeout_s * 3)
                 if not reset.ok:
                     raise RuntimeError(f"simulator reset failed: {reset.error}")
                 instruction = instruction or reset.scene.instruction

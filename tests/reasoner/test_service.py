@@ -16,7 +16,7 @@ from resem3d.proto import sensors_pb2, sim_pb2, tasks_pb2
 from resem3d.reasoner.costs import CostSpec, axis_cost, orientation_cost, reach_cost
 from resem3d.reasoner.program import Status, SubtaskState
 from resem3d.reasoner.service import (ReasonerConfig, ReasonerService, SimGroundTruth, cost_spec_to_proto,
-                                      fit_affine, status_to_proto)
+                                      fit_affine, status_to_proto, task_options)
 from resem3d import config as cfg
 
 
@@ -281,3 +281,12 @@ def test_task_cli_follows_a_task(capsys):
     finally:
         bus.close()
     assert task_main(["run", "x", "--connect", f"tcp/127.0.0.1:{free_port()}", "--request-timeout", "0.5"]) == 2
+
+
+def test_task_options():
+    assert task_options({}) == {"setting": "static", "object_scale": 1.0, "refine": True, "closed_loop": True}
+    o = task_options({"setting": "disturbance", "object_scale": "1.5", "refine": "false", "closed_loop": "0"})
+    assert o == {"setting": "disturbance", "object_scale": 1.5, "refine": False, "closed_loop": False}
+    for bad in ({"setting": "windy"}, {"refine": "maybe"}, {"object_scale": "big"}, {"speed": "1"}):
+        with pytest.raises(ValueError):
+            task_options(bad)
