@@ -348,7 +348,14 @@ class ControllerService(Service):
             self._publish_status("stale", f"no joint state for {age:.3f} s (watchdog {c.watchdog_s} s)"
                                  if math.isfinite(age) else "no joint state received yet", None, sim_time)
         else:
-            result = self.ctl.step(q, clock)
+            try:
+                result = self.ctl.step(q, clock)
+            except Exception as exc:  # never leave the arm on its last command
+                log.exception("controller iteration failed")
+                self._publish_command(np.zeros(self.ctl.n), sim_time, tick)
+                self._publish_status("fault", f"controller iteration failed: {type(exc).__name__}: {exc}",
+                                     None, sim_time)
+                return 0.0 if c.trigger == "state" else 1.0 / c.rate_hz
             self._publish_command(result.command, sim_time, tick)
             state, message = result.state, result.message
             mismatch = self._check_base(q, ee_reported, t0)

@@ -156,6 +156,17 @@ def test_service_closed_loop_watchdog_estop_and_bad_messages(buses):
     assert _wait(lambda: status.last().state == controller_pb2.CONTROLLER_FAULT)
     assert "teleport" in status.last().message and status.last().spec_id == "reach-1"
 
+    # an iteration that raises: zero command and FAULT, the service keeps running
+    real_step = svc.ctl.step
+    svc.ctl.step = lambda *a: (_ for _ in ()).throw(RuntimeError("boom"))
+    state_pub.put(_state(q, 150))
+    assert _wait(lambda: svc.state_seq == 150)
+    cmds.clear()
+    svc.tick()
+    assert _wait(lambda: cmds.last() is not None) and not any(cmds.last().velocity)
+    assert _wait(lambda: status.last().state == controller_pb2.CONTROLLER_FAULT and "boom" in status.last().message)
+    svc.ctl.step = real_step
+
     # emergency stop: a zero command at once, and zero until released
     cmds.clear()
     estop_pub.put(control_pb2.EmergencyStop(engaged=True, reason="test"))
