@@ -131,6 +131,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--quick", action="store_true", help="6 targets instead of 30")
     parser.add_argument("--out", default=None, help="JSON path (default benchmarks/results/mppi.json)")
     parser.add_argument("--targets", type=int, default=None)
+    parser.add_argument("--robot", default="panda", choices=["panda", "ur5e"], help="the benchmark is the Panda's")
     parser.add_argument("--samples", type=int, default=512)
     parser.add_argument("--horizon", type=int, default=16)
     parser.add_argument("--max-steps", type=int, default=150, help="steps per trial (150 = 10 s at 15 Hz)")
@@ -151,10 +152,10 @@ def main(argv: list[str] | None = None) -> int:
     defaults = ControllerConfig()
     noise_var = args.noise_var if args.noise_var is not None else defaults.noise_var
     # the service's defaults, less the velocity regulariser, so that the cost is exactly the baseline's
-    svc_cfg = ControllerConfig(samples=args.samples, horizon=args.horizon, noise_var=noise_var,
+    svc_cfg = ControllerConfig(robot=args.robot, samples=args.samples, horizon=args.horizon, noise_var=noise_var,
                                compile=args.compile, seed=args.seed, velocity_weight=0.0, joint_limit_weight=0.0,
                                ik_attraction=0.0)
-    spec = get_robot("panda")
+    spec = get_robot(args.robot)
     ours = ArmController(spec, core_config(svc_cfg))
     dt = ours.cfg.mppi.dt
     base = Baseline(ours.arm, ours.fk, args.samples, args.horizon, dt, noise_var, ours.u_max,
@@ -162,7 +163,7 @@ def main(argv: list[str] | None = None) -> int:
     official = None
     if not args.no_official:
         official = ArmController(spec, core_config(ControllerConfig(
-            samples=args.samples, horizon=args.horizon, noise_var=10.0, seed=args.seed, velocity_weight=0.0,
+            robot=args.robot, samples=args.samples, horizon=args.horizon, noise_var=10.0, seed=args.seed, velocity_weight=0.0,
             joint_limit_weight=0.0, ik_attraction=0.0,
             antithetic=False, ik_guide=False, fine_distance=0.0, ik_seed_distance=1e9)))
     load_before = os.getloadavg()[0]
@@ -203,7 +204,7 @@ def main(argv: list[str] | None = None) -> int:
         t_off = [t for _, ts in res_off for t in ts]
         figures.update({"official_params_reach_success_rate": osr, "official_params_reach_steps_p50": osteps,
                         "official_params_step_ms_p50": common.percentile(t_off, 50)})
-    params = {"robot": "panda", "samples": args.samples, "horizon": args.horizon, "dt": dt,
+    params = {"robot": args.robot, "samples": args.samples, "horizon": args.horizon, "dt": dt,
               "noise_var": noise_var, "velocity_limit": [float(v) for v in ours.u_max],
               "targets": n_targets, "max_steps": args.max_steps, "success_radius_m": 0.01,
               "cost": "10*|p_tool - p*|", "gamma": ours.cfg.mppi.gamma, "baseline": "pytorch_mppi 0.9.1",
