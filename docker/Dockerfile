@@ -13,7 +13,7 @@ ENV PYTHONUNBUFFERED=1 \
 
 WORKDIR /app
 COPY scripts/ scripts/
-RUN if [ "$VULKAN" = "1" ]; then bash scripts/setup_vulkan.sh /opt/resem3d-vulkan; fi
+RUN if [ "$VULKAN" = "1" ]; then RESEM3D_VULKAN_DIR=/opt/resem3d-vulkan bash scripts/setup_vulkan.sh; fi
 ENV RESEM3D_VULKAN_DIR=/opt/resem3d-vulkan
 
 # CPU PyTorch from its own index, so that no CUDA build is pulled in.

@@ -43,6 +43,9 @@ def test_dockerfile_copies_only_what_exists_and_installs_the_extra():
         assert (ROOT / src).exists(), f"Dockerfile copies {src}, which does not exist"
     assert 'pip install ".[$EXTRA]"' in text and "ARG EXTRA" in text and "ARG VULKAN" in text
     assert "torch==2.13.0" in text  # never the CUDA build
+    # the Vulkan driver goes where resem3d.simulator.vulkan looks for it
+    assert "RESEM3D_VULKAN_DIR=/opt/resem3d-vulkan bash scripts/setup_vulkan.sh" in text
+    assert "ENV RESEM3D_VULKAN_DIR=/opt/resem3d-vulkan" in text
     ignore = (ROOT / "docker" / "Dockerfile.dockerignore").read_text()
     assert ".venv" in ignore and "runs" in ignore
 
