@@ -151,9 +151,9 @@ def beaker(name: str = "beaker", radius: float = 0.03, height: float = 0.09, col
     return ObjectSpec(name, [Link("body", geoms, density=2500.0)], {"body": color}, regions, material="glass")
 
 
-def wide_flask(name: str = "flask", color=GLASS) -> ObjectSpec:
+def wide_flask(name: str = "flask", color=GLASS, *, r0: float = 0.05, r1: float = 0.026, h_body: float = 0.09,
+               h_neck: float = 0.03, t: float = 0.003) -> ObjectSpec:
     """An Erlenmeyer flask with a wide neck (for pouring)."""
-    r0, r1, h_body, h_neck, t = 0.05, 0.026, 0.09, 0.03, 0.003
     geoms = [disc("body", r0, 0.0, 0.005), *cone_shell("body", r0, r1, 0.005, h_body, t, n=16),
              *ring("neck", r1, h_body, h_body + h_neck, t, n=14)]
     top = h_body + h_neck

@@ -126,6 +126,12 @@ class Expert:
         R = self._closest_yaw_equivalent(np.asarray(R, float))
         approach = R[:, 2] if approach is None else np.asarray(approach, float)
         self.open(0.2)
+        _, Rc = self.tcp()
+        if Rotation.from_matrix(R @ Rc.T).magnitude() > 0.8:
+            # a large turn: go to the pre-grasp in joint space (a Cartesian path may dip into the table)
+            q = self.solve_ik(point - pre * approach, R)
+            if q is not None:
+                self.move_joints(q)
         self.goto(point - pre * approach, R, symmetric=False, tol=0.01)
         self.goto(point, R, symmetric=False, speed=0.1)
         self.close()
