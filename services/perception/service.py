@@ -30,7 +30,7 @@ import numpy as np
 from resem3d import config as cfg
 from resem3d import frames
 from resem3d.perception.extraction import ExtractionParams, PartExtraction, extract_parts
-from resem3d.perception.geometry import Intrinsics, lift, project, valid_depth
+from resem3d.perception.geometry import Intrinsics, project, valid_depth
 from resem3d.perception.refinement import refine_geometric, refine_positional
 from resem3d.perception.reground import make_reference, reground
 from resem3d.perception.segmenters import SEGMENTERS, SegmenterUnavailable, make_segmenter, masks_from_labels

@@ -145,7 +145,6 @@ def test_ground_truth_segmenter_without_masks_is_a_clear_error():
         svc = PerceptionService(PerceptionConfig(segmenter="ground_truth"), bus)
         svc.start()
         r = S.demo_scene(0).render(*S.workcell_camera(160, 120))
-        from resem3d.perception.service import Frame, frame_from_view  # noqa: F401
         svc.frame = Frame(common_pb2.Header(seq=7), r.rgb, r.depth, r.intrinsics, r.T_world_cam, time.monotonic())
         with pytest.raises(Exception, match="no ground-truth"):
             svc.extract(perception_pb2.ExtractRequest())
