@@ -25,6 +25,12 @@
   depth consistent with the held one); a match re-acquires it (TRACKED again).
   OCCLUDED for more than `lost_after` frames makes it LOST (it must be grounded
   again); a LOST point keeps searching, so it can still come back.
+- Keyframe (`keyframe`, on): after the frame-to-frame step, each point is measured again
+  against the frame it was seeded on (LK from that frame, started at the frame-to-frame
+  estimate, forward-backward checked), and moved there when that is within
+  `keyframe_max_px`; so small per-frame errors do not add up. When fewer than
+  `keyframe_min_good` of the keyframe's features track for 3 frames, the current frame
+  becomes the keyframe.
 - 3-D: p = T_world_cam·z·K⁻¹[u, v, 1]ᵀ with the robust bilinear depth; where the new
   pixel has no depth, the point's previous depth is used (confidence 0.5).
 
@@ -92,6 +98,9 @@ class LKConfig:
     depth_scaled: bool = True       # scale each feature's motion by z_feature / z_point (perspective)
     min_eig: float = 1e-4          # LK's minEigThreshold: higher drops edge-only (aperture) features
     still_tol: float = 2.0          # mean |Δgray| under which a featureless patch counts as unchanged
+    keyframe: bool = True           # correct frame-to-frame drift against the frame the point was seeded on
+    keyframe_max_px: float = 5.0    # largest correction accepted
+    keyframe_min_good: float = 0.3  # share of keyframe features that must track; below: new keyframe
 
     def __post_init__(self) -> None:
         s = "perception.tracker"
@@ -114,6 +123,7 @@ class _Track:
     template: np.ndarray | None = None
     support: np.ndarray | None = None
     extra: dict = field(default_factory=dict)
+    kf: dict | None = None              # keyframe: gray, uv, feats, ratio (z_feature / z_point)
 
 
 def _gray(img: np.ndarray) -> np.ndarray:
@@ -177,6 +187,66 @@ class LKTracker:
                     pts.append(np.array(q, np.float32))
         return np.array(pts, np.float32).reshape(-1, 2)
 
+    def _set_keyframe(self, t: _Track, gray, depth) -> None:
+        tp = t.point
+        if not len(t.feats):
+            t.kf = None
+            return
+        ratio = np.ones(len(t.feats))
+        if self.config.depth_scaled and np.isfinite(tp.depth):
+            zf = sample_depth(depth, t.feats)
+            ratio = np.clip(np.where(np.isfinite(zf), zf / tp.depth, 1.0), 0.5, 2.0)
+        t.kf = {"gray": gray, "uv": tp.uv.copy(), "feats": t.feats.copy(), "ratio": ratio, "misses": 0}
+
+    def _keyframe_pass(self, tracks: list[_Track], gray, depth, intr, T) -> None:
+        """Re-measure each point against its keyframe (LK from the keyframe, started at the
+        frame-to-frame estimate), so that small per-frame errors do not accumulate."""
+        c = self.config
+        groups: dict[int, list[_Track]] = {}
+        for t in tracks:
+            if t.kf is not None and t.point.state == TrackState.TRACKED:
+                groups.setdefault(id(t.kf["gray"]), []).append(t)
+        # started within a few pixels: one pyramid level above the base is enough
+        lk = dict(winSize=(c.win, c.win), maxLevel=min(1, c.levels), minEigThreshold=c.min_eig,
+                  criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 20, 0.01))
+        for group in groups.values():
+            kgray = group[0].kf["gray"]
+            k0 = np.concatenate([t.kf["feats"] for t in group]).astype(np.float32)
+            init = np.concatenate([t.kf["feats"] + (t.point.uv - t.kf["uv"]) / t.kf["ratio"][:, None]
+                                   for t in group]).astype(np.float32)
+            p1, st1, _ = cv2.calcOpticalFlowPyrLK(kgray, gray, k0.reshape(-1, 1, 2), init.reshape(-1, 1, 2).copy(),
+                                                  flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk)
+            back, st2, _ = cv2.calcOpticalFlowPyrLK(gray, kgray, p1, k0.reshape(-1, 1, 2).copy(),
+                                                    flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk)
+            p1 = p1.reshape(-1, 2)
+            good = (st1.ravel() == 1) & (st2.ravel() == 1) & \
+                (np.linalg.norm(back.reshape(-1, 2) - k0, axis=1) < c.fb_max_px)
+            k = 0
+            for t in group:
+                n = len(t.kf["feats"])
+                g = good[k:k + n]
+                d = (p1[k:k + n] - t.kf["feats"]) * t.kf["ratio"][:, None]
+                k += n
+                if g.sum() < max(c.min_inliers, c.keyframe_min_good * n):
+                    t.kf["misses"] += 1
+                    if t.kf["misses"] >= 3:
+                        self._set_keyframe(t, gray, depth)
+                    continue
+                t.kf["misses"] = 0
+                med = np.median(d[g], axis=0)
+                inl = np.linalg.norm(d[g] - med, axis=1) <= c.inlier_px
+                if inl.sum() >= c.min_inliers:
+                    med = np.median(d[g][inl], axis=0)
+                uv = t.kf["uv"] + med
+                if np.linalg.norm(uv - t.point.uv) > c.keyframe_max_px:
+                    continue
+                tp = t.point
+                tp.uv = uv
+                z = sample_depth(depth, [uv])[0]
+                if np.isfinite(z):
+                    tp.depth = z
+                    tp.position = lift([uv], depth, intr, T)[0]
+
     def _template(self, gray, uv):
         r = self.config.template_radius
         h, w = gray.shape
@@ -199,6 +269,8 @@ class LKTracker:
             feats = self._seed(gray, uv, depth, sup)
             tp = TrackedPoint(pid, uv.copy(), pos, TrackState.TRACKED, 1.0 if np.isfinite(z) else 0.5, z, len(feats))
             self.tracks.append(_Track(tp, feats, len(feats), self._template(gray, uv), sup))
+            if self.config.keyframe:
+                self._set_keyframe(self.tracks[-1], gray, depth)
         self._prev_pyr = self._pyramid(gray)
         self._prev_gray = gray
         self._prev_depth = np.asarray(depth)
@@ -228,6 +300,8 @@ class LKTracker:
                 t.n_seed = len(t.feats)
                 tp.n_features = len(t.feats)
                 t.template = self._template(self._prev_gray, uv)
+                if self.config.keyframe:
+                    self._set_keyframe(t, self._prev_gray, depth)
                 return tp
         raise KeyError(f"no tracked point {pid!r}")
 
@@ -256,6 +330,8 @@ class LKTracker:
                 n = len(t.feats)
                 self._advance(t, p0[k:k + n], p1[k:k + n], good_all[k:k + n], gray, depth, intrinsics, T_world_cam)
                 k += n
+            if c.keyframe:
+                self._keyframe_pass(active, gray, depth, intrinsics, T_world_cam)
         for t in self.tracks:
             if t.point.state != TrackState.TRACKED:
                 self._search(t, gray, depth, intrinsics, T_world_cam)
@@ -373,6 +449,8 @@ class LKTracker:
             tp.confidence = float(best)
             t.feats = self._seed(gray, cand, depth, None)
             t.n_seed = len(t.feats)
+            if c.keyframe:
+                self._set_keyframe(t, gray, depth)
             return
         self._occlude(t)
 
