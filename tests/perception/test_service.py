@@ -214,3 +214,20 @@ def test_service_regrounds_a_lost_point():
         tp = svc.tracker.points()[0]
         assert tp.state.name == "TRACKED"
         assert np.linalg.norm(tp.position - [0.07, -0.085, 0.09]) < 0.015
+
+
+def test_ground_truth_segmentation_message_feeds_the_segmenter():
+    from resem3d import frames as fr
+    from resem3d.proto import sim_pb2
+
+    port = free_port()
+    with Bus(BusConfig(connect=[], listen=[f"tcp/127.0.0.1:{port}"])) as bus:
+        svc = PerceptionService(PerceptionConfig(segmenter="ground_truth"), bus)
+        svc.start()
+        r = S.demo_scene(0).render(*S.workcell_camera(320, 240))
+        ids = r.part_id.astype(np.uint32)
+        svc._on_ground_truth(sim_pb2.GroundTruth(segmentation=fr.to_image(ids, common_pb2.LABEL_U32)))
+        assert len(svc.segmenter.masks) == len(np.unique(ids)) - 1
+        svc.frame = Frame(common_pb2.Header(seq=1), r.rgb, r.depth, r.intrinsics, r.T_world_cam, time.monotonic())
+        rep = svc.extract(perception_pb2.ExtractRequest(include_masks=True))
+        assert rep.ok and rep.segmenter == "ground_truth" and rep.labels[0].mask.data[:4] == b"\x89PNG"
