@@ -19,17 +19,19 @@ with what the reference lacks:
   then retried, a gripper subtask goes back one step (after a failed close the
   gripper is opened first).
 
-A subtask of action ``move`` runs the closed loop of `MotionRunner`: every
-`control_period_s` of simulated time, precondition (false: hold, open the
-gripper as the reference does, FAIL), lost constraints (TRACKING), postcondition
+A subtask of action ``move`` runs the closed loop of `_Runner.motion`: every
+`control_period_s` of simulated time, lost constraints (TRACKING), precondition
+(false for `precondition_patience_s`: hold, open the gripper as the reference
+does, FAIL; one bad tracker frame must not drop the object), postcondition
 (true: hold, success), cost program -> `CostSpec` -> controller, timeout
 (CONTROLLER). Gripper subtasks: precondition, command, then the postcondition
 polled until the gripper timeout.
 
 Carried points: when the gripper closes, the constraints of the object nearest
-the tool are attached to it; while the tracker cannot see them (occluded, lost:
-the fingers hide them) they move rigidly with the tool, and their loss does not
-trigger re-grounding. Ablations (benchmarks.md): ``refine=False`` grounds
+the tool are attached to it; while the gripper does not report an empty grasp
+they are predicted by their rigid motion with the tool, and the tracker's
+estimate is used only while it is within a gate of that prediction (near the
+fingers it is often occluded or jumps); their loss does not trigger re-grounding. Ablations (benchmarks.md): ``refine=False`` grounds
 part-level points only (CoPa-like); ``closed_loop=False`` freezes constraints at
 extraction, moves carried points with the tool, never tracks and never grounds
 again (ReKep-like without re-perception).
