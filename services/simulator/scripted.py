@@ -126,13 +126,18 @@ class Expert:
         R = self._closest_yaw_equivalent(np.asarray(R, float))
         approach = R[:, 2] if approach is None else np.asarray(approach, float)
         self.open(0.2)
-        _, Rc = self.tcp()
+        p, Rc = self.tcp()
+        pre_point = point - pre * approach
         if Rotation.from_matrix(R @ Rc.T).magnitude() > 0.8:
-            # a large turn: go to the pre-grasp in joint space (a Cartesian path may dip into the table)
-            q = self.solve_ik(point - pre * approach, R)
+            # a large turn: turn high above the table first, then come down to the pre-grasp
+            high = np.array([pre_point[0], pre_point[1], max(0.32, pre_point[2])])
+            q = self.solve_ik(high, R)
             if q is not None:
                 self.move_joints(q)
-        self.goto(point - pre * approach, R, symmetric=False, tol=0.01)
+            else:
+                self.goto([p[0], p[1], max(p[2], high[2])], R, symmetric=False, tol=0.02, rtol=0.08)
+            self.goto(high, R, symmetric=False, tol=0.02, rtol=0.08)
+        self.goto(pre_point, R, symmetric=False, tol=0.01)
         self.goto(point, R, symmetric=False, speed=0.1)
         self.close()
         if self.sim.config.grasp == "assisted" and self.sim.attachment is None:
@@ -195,16 +200,32 @@ class Expert:
     def solve_ik(self, pos, R, seeds=None, iters: int = 200) -> np.ndarray | None:
         """Joint positions placing the TCP at (pos, R), within joint limits, or None."""
         robot = self.sim.robot
-        seeds = seeds if seeds is not None else [robot.q, self.home]
+        if seeds is None:
+            rng = np.random.default_rng(0)
+            lo_s, hi_s = np.maximum(robot.lower, -np.pi), np.minimum(robot.upper, np.pi)
+            seeds = [robot.q, self.home] + [self.home + rng.normal(0, 0.6, len(self.home)) for _ in range(2)] \
+                + [rng.uniform(lo_s, hi_s) for _ in range(6)]
         margin = 0.05
         lo, hi = robot.lower + margin, robot.upper - margin
+        best = None
+        for q in self._ik_candidates(pos, R, seeds, iters, lo, hi):
+            # prefer solutions far from the joint limits, then near home
+            room = np.minimum(q - robot.lower, robot.upper - q) / (robot.upper - robot.lower)
+            cost = -10.0 * float(np.min(room)) + 0.05 * float(np.sum((q - self.home) ** 2))
+            if best is None or cost < best[0]:
+                best = (cost, q)
+        return None if best is None else best[1]
+
+    def _ik_candidates(self, pos, R, seeds, iters, lo, hi):
+        robot = self.sim.robot
         for seed in seeds:
             q = np.clip(np.asarray(seed, float).copy(), lo, hi)
             for _ in range(iters):
                 p, Rc, J = robot.tcp_jacobian(q)
                 e = np.concatenate([pos - p, Rotation.from_matrix(R @ Rc.T).as_rotvec()])
                 if np.linalg.norm(e[:3]) < 1e-4 and np.linalg.norm(e[3:]) < 1e-3:
-                    return q
+                    yield q
+                    break
                 JJt = J @ J.T + 1e-4 * np.eye(6)
                 dq = J.T @ np.linalg.solve(JJt, e)
                 null = (np.eye(len(q)) - J.T @ np.linalg.solve(JJt, J)) @ (0.1 * (self.home - q))
@@ -213,7 +234,6 @@ class Expert:
                 if n > 0.3:
                     step *= 0.3 / n
                 q = np.clip(q + step, lo, hi)
-        return None
 
     def move_joints(self, q_goal, *, max_s: float = 8.0, tol: float = 0.01) -> None:
         """Joint-space move at up to half the velocity limits."""

@@ -19,7 +19,7 @@ import math
 import numpy as np
 
 from .. import props
-from ..scripted import horizontal
+from ..scripted import top_down
 from .base import Task, register
 
 TRAVEL = 0.20
@@ -57,9 +57,10 @@ class OpenDrawer(Task):
     def demo(self, x):
         c, R, _ = self.region("cabinet", "handle")
         out = -R[:, 0]                       # the drawer opens along the cabinet's -x
-        approach = math.atan2(-out[1], -out[0])
-        # from the front, the gripper horizontal, the fingers closing on the bar from above and below
-        x.grasp_at(c, horizontal(approach, close_vertical=True), pre=0.08)
+        # from above, on the vertical bar's upper part, the fingers closing across it
+        # (the hand's long side parallel to the cabinet's front, clear of its top)
+        yaw = math.atan2(R[0, 1], -R[1, 1])
+        x.grasp_at(c + [0, 0, 0.025 * self.sim.object_scale], top_down(yaw))
         travel = TRAVEL * self.sim.object_scale
         p, Rg = x.tcp()
         x.goto(p + out * travel * 0.9, Rg, symmetric=False, speed=0.08, tol=0.01, strict=False)
