@@ -4,8 +4,10 @@
 - At `reset`, each constraint point gets up to `max_features` corners
   (goodFeaturesToTrack) within `patch_radius` px, restricted to its support mask
   when one is given (the part's mask), else to pixels whose depth is within
-  `support_depth` m of the point's, plus the point itself and 8 neighbours (so a
-  point on a flat, uniform surface still has candidates).
+  `support_depth` m of the point's; the search radius doubles (up to 4x) while too few
+  are found; the point itself and 8 neighbours are added too (`grid_seeds`, on: a point
+  on a flat, uniform surface still has candidates; off, they are added only when few
+  corners are found — less bias along an edge, but on the bench sequence it jumped once).
 - Every frame, all features go forward (prev → cur) and backward in one call on
   the same pair of frames; a feature survives when LK found it both ways
   and the forward-backward error is below `fb_max_px`. The point moves by the
@@ -98,6 +100,7 @@ class LKConfig:
     depth_scaled: bool = True       # scale each feature's motion by z_feature / z_point (perspective)
     min_eig: float = 1e-4          # LK's minEigThreshold: higher drops edge-only (aperture) features
     still_tol: float = 2.0          # mean |Δgray| under which a featureless patch counts as unchanged
+    grid_seeds: bool = True         # always add the point and its 8 neighbours as features (else only when few corners)
     keyframe: bool = True           # correct frame-to-frame drift against the frame the point was seeded on
     keyframe_max_px: float = 5.0    # largest correction accepted
     keyframe_min_good: float = 0.3  # share of keyframe features that must track; below: new keyframe
@@ -180,11 +183,12 @@ class LKTracker:
             pts = [] if corners is None else list(corners.reshape(-1, 2) + np.array([x0, y0], np.float32))
             if len(pts) >= c.min_inliers + 3:
                 break
-        for du in (-4, 0, 4):
-            for dv in (-4, 0, 4):
-                q = (u + du, v + dv)
-                if 0 <= q[0] < w and 0 <= q[1] < h:
-                    pts.append(np.array(q, np.float32))
+        if len(pts) < c.min_inliers + 3 or c.grid_seeds:   # few corners: the point and 8 neighbours
+            for du in (-4, 0, 4):
+                for dv in (-4, 0, 4):
+                    q = (u + du, v + dv)
+                    if 0 <= q[0] < w and 0 <= q[1] < h:
+                        pts.append(np.array(q, np.float32))
         return np.array(pts, np.float32).reshape(-1, 2)
 
     def _set_keyframe(self, t: _Track, gray, depth) -> None:
