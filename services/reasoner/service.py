@@ -404,7 +404,8 @@ class BusPerception:
 class SimGroundTruth:
     """The oracle's ground truth from sim("ground_truth"): part masks from the
     segmentation image, region masks from the region boxes projected into the
-    camera and intersected with the object's pixels."""
+    camera and intersected with the pixels of the region's part (the object's
+    when the segmentation has no such part)."""
 
     def __init__(self, bus, config: ReasonerConfig) -> None:
         self.bus = bus
@@ -453,7 +454,12 @@ class SimGroundTruth:
                 hit = regs[ends[0]] if ends else None
             if hit is None:
                 return None
-            return self._project(gt, hit, seg.shape) & obj_mask
+            # the region's own part's pixels when the segmentation has them (the handle, not the body behind it)
+            part_ids = [l.id for l in gt.scene.labels if l.object == name and hit.part and l.part == hit.part]
+            base = np.isin(seg, part_ids) if part_ids else obj_mask
+            if not base.any():
+                base = obj_mask
+            return self._project(gt, hit, seg.shape) & base
         if part:
             ids = [l.id for l in gt.scene.labels if l.object == name and canonical(l.part) == canonical(part)]
             if ids:

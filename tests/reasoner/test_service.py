@@ -109,6 +109,7 @@ def test_sim_ground_truth_masks():
     assert np.array_equal(gt.mask("f", "toaster", "lever"), seg == 2)
     assert np.array_equal(gt.mask("f", "toaster"), seg > 0)
     top = gt.mask("f", "toaster", "lever", "top")
+    assert not (top & (seg != 2)).any()          # only the lever's pixels
     ys, xs = np.nonzero(top)
     u, v = project(lever)
     assert top.sum() > 4 and abs(xs.mean() - u) < 1.5 and abs(ys.mean() - v) < 1.5
