@@ -172,3 +172,6 @@ class ControllerClient(Protocol):
 
     def home(self, timeout_s: float) -> bool:
         """Move to the home configuration; True when reached."""
+
+    # Optional: ``stalled() -> bool``, the controller reports that the current goal's cost has
+    # stopped decreasing (the program then ends the subtask as a CONTROLLER failure at once).

@@ -48,6 +48,8 @@ import time
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
+import numpy as np
+
 from resem3d.reasoner import sandbox
 from resem3d.reasoner.costs import CostSpec
 from resem3d.reasoner.grounding import Grounder, GroundingError
@@ -382,6 +384,8 @@ class _Runner:
         world = p.world
         start, wall_start = world.time(), time.monotonic()
         false_since: float | None = None
+        last_target: np.ndarray | None = None
+        moved_at = start
         try:
             while True:
                 if p._cancel.is_set():
@@ -407,6 +411,16 @@ class _Runner:
                     return self._done(Outcome(False, "error", f"cost program returned {type(spec).__name__}, "
                                                               "not a cost (reach_cost, ...)"))
                 p.controller.track(spec)
+                target = spec.position_target()
+                now = world.time()
+                if target is not None and (last_target is None or np.linalg.norm(target - last_target) > 0.002):
+                    moved_at = now          # a moving goal (a circle, a tracked object) is not a stall
+                last_target = target
+                stalled = getattr(p.controller, "stalled", None)
+                if callable(stalled) and now - moved_at > 2.0 and stalled():
+                    p.controller.hold()
+                    return self._done(Outcome(False, "timeout", "the controller reports no progress towards "
+                                                                "the goal"))
                 if (world.time() - start > step.timeout_s
                         or time.monotonic() - wall_start > cfg.wall_timeout_factor * step.timeout_s):
                     p.controller.hold()

@@ -68,6 +68,7 @@ class ReasonerConfig:
     max_regrounds: int = 3
     gripper_timeout_s: float = 3.0
     empty_grasp_opening_m: float = 0.003
+    no_progress_s: float = 6.0               # the controller says NO_PROGRESS after this long: the subtask ends
     base_position: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
     table_height: float = float("nan")       # NaN: unknown (the lowest grounded point is used)
     home_joints: list[float] = field(default_factory=lambda: [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
@@ -94,8 +95,8 @@ def _vec(v) -> np.ndarray:
     return np.array([v.x, v.y, v.z], dtype=float)
 
 
-def cost_spec_to_proto(spec: CostSpec, spec_id: str) -> controller_pb2.CostSpec:
-    msg = controller_pb2.CostSpec(id=spec_id, timeout_s=600.0, no_progress_s=600.0)
+def cost_spec_to_proto(spec: CostSpec, spec_id: str, no_progress_s: float = 600.0) -> controller_pb2.CostSpec:
+    msg = controller_pb2.CostSpec(id=spec_id, timeout_s=600.0, no_progress_s=no_progress_s)
     msg.header.wall_time_ns = time.time_ns()
     for t in spec.terms:
         term = msg.terms.add(weight=t.weight)
@@ -295,7 +296,14 @@ class BusController:
         if not self._spec_id:
             self._n += 1
             self._spec_id = f"reasoner-{self._n}"
-        self.cost_pub.put(cost_spec_to_proto(spec, self._spec_id))
+        self.cost_pub.put(cost_spec_to_proto(spec, self._spec_id, self.config.no_progress_s))
+
+    def stalled(self) -> bool:
+        """The controller reports NO_PROGRESS (or TIMEOUT) for the goal being tracked."""
+        with self._cv:
+            s = self._status
+            return bool(self._spec_id and s is not None and s.spec_id == self._spec_id and s.state in (
+                controller_pb2.CONTROLLER_NO_PROGRESS, controller_pb2.CONTROLLER_TIMEOUT))
 
     def hold(self) -> None:
         self._spec_id = ""

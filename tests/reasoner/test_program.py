@@ -238,3 +238,13 @@ def test_a_lying_tool_is_grasped_across_and_turned_end_down(fakes):
     p = env.scene.points
     assert horiz(p["pen/end"], p["pen_holder/opening"]) < 0.012 and p["pen/end"][2] < p["pen_holder/opening"][2]
     assert p["pen/body"][2] - p["pen/end"][2] > 0.06       # standing end down
+
+
+def test_a_stalled_controller_ends_the_subtask_early(fakes):
+    env = fakes.make("press_toaster_lever")
+    env.scene.moving = False
+    env.controller.stalled = lambda: env.scene.t > 1.0
+    cfg = ProgramConfig(max_attempts_per_subtask=1, max_regrounds=0)
+    prog, status, events = run(env, config=cfg)
+    assert status.state == "FAILED" and "CONTROLLER" in status.message
+    assert "no progress" in status.message and env.scene.t < 5.0
