@@ -178,6 +178,7 @@ class PerceptionService(Service):
         self._regrounding = False
         self._last_reground = -1e9
         self.pub = None
+        self.rr_errors = 0
         self.rr = self._init_rerun()
         self.bus.subscribe(keys.rgbd(c.robot, c.camera), sensors_pb2.RgbdFrame, self._on_frame,
                            blobs=frames.RGBD_BLOBS)
@@ -222,13 +223,16 @@ class PerceptionService(Service):
             self.log.warning("rerun disabled: %s", exc)
             return None
 
-    def _rr(self, path: str, make) -> None:
+    def _rr(self, path: str, make, sim_time: float | None = None) -> None:
         if self.rr is None:
             return
         try:
             import rerun as rr
+            if sim_time is not None:
+                rr.set_time("sim_time", duration=float(sim_time), recording=self.rr)
             rr.log(path, make(rr), recording=self.rr)
         except Exception as exc:
+            self.rr_errors += 1
             self.log.debug("rerun log %s failed: %s", path, exc)
 
     # -- inputs -----------------------------------------------------------------------
@@ -293,7 +297,16 @@ class PerceptionService(Service):
                 pl.mask.CopyFrom(png_image(lab.mask.astype(np.uint8) * 255))
         for k, v in result.stages_ms.items():
             reply.stages_ms[k] = v
-        self._rr("perception/extract/prompt", lambda rr: rr.Image(result.prompt))
+        st = frame.header.sim_time
+        self._rr("perception/extract/prompt", lambda rr: rr.Image(result.prompt), st)
+
+        def label_image(rr):
+            img = np.zeros(frame.depth.shape, np.uint16)
+            for lab in sorted(result.labels, key=lambda l: -l.area_px):   # small parts drawn last, on top
+                img[lab.mask] = lab.number + 1
+            return rr.SegmentationImage(img)
+
+        self._rr("perception/extract/labels", label_image, st)
         self.log.info("extraction %d: %d masks -> %d labels (%.0f ms)", ex.id, result.n_masks, len(result.labels),
                       sum(result.stages_ms.values()))
         return reply
@@ -339,7 +352,7 @@ class PerceptionService(Service):
                 reply.points.add(id=f"{lab.number}.{number}", kind=constraints_pb2.REGION, source_label=lab.number,
                                  position=vec3(cell.position), confidence=1.0, track_state=constraints_pb2.STATIC,
                                  pixel_u=cell.u, pixel_v=cell.v, camera=self.config.camera)
-            self._rr("perception/refine/grid", lambda rr: rr.Image(g.prompt))
+            self._rr("perception/refine/grid", lambda rr: rr.Image(g.prompt), f.header.sim_time)
         elif req.mode == perception_pb2.POSITIONAL:
             method = req.method or self.config.positional_method
             if method not in ("faithful", "circle"):
@@ -352,7 +365,8 @@ class PerceptionService(Service):
             reply.points.add(id=f"{lab.number}.p", kind=constraints_pb2.REGION, source_label=lab.number,
                              position=vec3(res.point), confidence=1.0, track_state=constraints_pb2.STATIC,
                              pixel_u=float(uv[0, 0]), pixel_v=float(uv[0, 1]), camera=self.config.camera)
-            self._rr("perception/refine/positional", lambda rr: rr.Points3D([res.point], radii=0.005))
+            self._rr("perception/refine/positional", lambda rr: rr.Points3D([res.point], radii=0.005),
+                     f.header.sim_time)
         else:
             raise PerceptionError("refine mode must be GEOMETRIC or POSITIONAL")
         return reply
@@ -514,5 +528,8 @@ class PerceptionService(Service):
         if lost and frame is not None:
             self._maybe_reground(frame, lost)
         self._rr("perception/track/points", lambda rr: rr.Points2D(
-            [[p.pixel_u, p.pixel_v] for p in msg.points], labels=[p.id for p in msg.points]))
+            [[p.pixel_u, p.pixel_v] for p in msg.points], labels=[p.id for p in msg.points]), msg.header.sim_time)
+        self._rr("perception/track/points3d", lambda rr: rr.Points3D(
+            [[p.position.x, p.position.y, p.position.z] for p in msg.points], labels=[p.id for p in msg.points],
+            radii=0.004), msg.header.sim_time)
         return self._next_delay(period)

@@ -182,6 +182,11 @@ def test_rerun_logging_on_does_not_break_requests(tmp_path, monkeypatch):
         assert rep.ok and len(rep.labels) > 0
         ref = svc.refine(perception_pb2.RefineRequest(label=rep.labels[0].number, mode=perception_pb2.GEOMETRIC))
         assert ref.ok
+        assert svc.track(perception_pb2.TrackRequest(task_id="t", extraction_id=rep.extraction_id, points=[
+            constraints_pb2.ConstraintPoint(id="a", pixel_u=rep.labels[0].u, pixel_v=rep.labels[0].v)])).ok
+        svc.frame = Frame(common_pb2.Header(seq=2), r.rgb, r.depth, r.intrinsics, r.T_world_cam, time.monotonic())
+        svc.tick()
+        assert svc.rr_errors == 0
         svc.rr.flush()
     assert (tmp_path / "test-perception" / "perception.rrd").stat().st_size > 0
 
