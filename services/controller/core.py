@@ -30,7 +30,8 @@ by more than 1 cm. With `ik_attraction` w > 0 and an exact IK solution q_ik
 vanishes where the goal's own cost does, so it does not move the optimum, but
 it keeps MPPI out of joint-space basins where a pose goal stalls (measured on
 20 random full-pose targets: 20/20 converged with w = 5, 18/20 with w = 2,
-15/20 without, same targets). It is not used with a collision term (IK knows no obstacles).
+15/20 without, same targets). It is not used with a collision term (IK knows
+no obstacles; plane terms are fine).
 IK stays inside the limit margins. The cost MPPI minimises is the spec's, plus (when
 `velocity_weight` > 0 and the spec has no velocity term) w·‖u‖²: without it a
 position-only goal leaves the Panda's 4-D null space free and the arm keeps
@@ -38,6 +39,11 @@ drifting in it while the tool holds still; and (when `joint_limit_weight` > 0
 and the spec has no joint_limits term) a joint-limit penalty, so that rollouts,
 which integrate without clamping, do not count on passing through a limit that
 the safety clamp will enforce.
+
+Floor (`floor_z` set): a plane term keeping the arm's spheres above the table
+(opt-in). Measured limit: with the coarse sphere model, position goals within
+about 6 cm of the plane can stall a few centimetres short (the wrist spheres
+near the plane make most samples costly); 12 cm above it they are reached.
 
 Fine approach (`fine_distance` > 0, not in the official code): below that
 position error the sampling σ shrinks linearly with the error, to at least
@@ -83,6 +89,9 @@ class CoreConfig:
     velocity_weight: float = 0.0        # > 0: a velocity term added to specs that have none
     joint_limit_weight: float = 0.0     # > 0: a joint_limits term added to specs that have none ...
     joint_limit_margin: float = 0.02    # ... with this margin (rad)
+    floor_z: float | None = None        # world z of a surface the arm stays above (a plane term) ...
+    floor_weight: float = 20.0          # ... with this weight ...
+    floor_margin: float = 0.01          # ... and margin (m), added to specs without a plane term
     progress_fraction: float = 0.01
     compile: bool = False               # torch.compile the batched FK (the first iteration compiles, ~20 s)
 
@@ -145,10 +154,14 @@ class ArmController:
         if self.cfg.joint_limit_weight > 0 and "joint_limits" not in kinds:
             extra.append(CostTerm(kind="joint_limits", weight=self.cfg.joint_limit_weight,
                                   margin=self.cfg.joint_limit_margin))
+        if self.cfg.floor_z is not None and self.cfg.floor_weight > 0 and "plane" not in kinds:
+            extra.append(CostTerm(kind="plane", weight=self.cfg.floor_weight, target=(0.0, 0.0, self.cfg.floor_z),
+                                  world_axis=(0.0, 0.0, 1.0), margin=self.cfg.floor_margin))
         if extra:
             spec = replace(spec, terms=spec.terms + tuple(extra))
         cost = CostFunction(spec, lower=self.spec.lower, upper=self.spec.upper, base=self.base,
-                            constraints=self.constraints, sphere_radii=self.fk.sphere_radii)
+                            constraints=self.constraints, sphere_radii=self.fk.sphere_radii,
+                            sphere_joint=self.fk.sphere_joint)
         same = self.cost is not None and bool(spec.id) and spec.id == self.cost.spec.id
         self.cost = cost
         if not same:
@@ -232,7 +245,7 @@ class ArmController:
     def _set_attraction(self, err: float, rot_err: float) -> None:
         exact = err < 2e-3 and rot_err < 2e-2
         # IK knows no obstacles: with a collision term the pull could hold the arm against one
-        use = self.cfg.ik_attraction > 0 and exact and not self.cost.needs_spheres
+        use = self.cfg.ik_attraction > 0 and exact and not self.cost.has_point_obstacles
         self._attract = torch.tensor(self.q_goal, dtype=torch.float32) if use else None
 
     def step(self, q, now_s: float) -> StepResult:

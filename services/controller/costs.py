@@ -14,6 +14,7 @@ parameters that kind needs. Kinds (per rollout step, summed with their weights):
 | velocity | Σ_j u_j² | |
 | smoothness | Σ_j (u_t,j − u_t−1,j)² (u_−1 = last command) | |
 | collision | Σ_s relu(r_s + m − d(c_s)) (m), d = distance to the obstacle points | `points` (M, 3), `margin` m |
+| plane | Σ_s relu(r_s + m − (c_s − p)·n) (m): keep the arm on the normal's side of a plane (a table); spheres on the first joint are left out (they only turn about the base) | `target` p (a point on it), `world_axis` n, `margin` m |
 
 Targets and points are in the world frame; `compile_cost` maps them into the
 robot's base frame with the controller's base pose. The official cost (reach +
@@ -39,7 +40,7 @@ import numpy as np
 import torch
 
 KINDS = ("position", "orientation", "axis_alignment", "axis", "joint_position", "joint_limits", "velocity",
-         "smoothness", "collision")
+         "smoothness", "collision", "plane")
 ALIASES = {"quaternion": "orientation"}   # the reasoner's name for the quaternion term
 MAX_POINTS = 200_000
 
@@ -129,6 +130,11 @@ def validate_spec(spec: CostSpec) -> CostSpec:
             if not t.target:
                 raise CostSpecError(f"term {i} (joint_position): needs a target (one value per arm joint)")
             _finite_vec(i, t.kind, "target", t.target, len(t.target))
+        elif t.kind == "plane":
+            _finite_vec(i, t.kind, "target", t.target, 3)
+            _finite_vec(i, t.kind, "world_axis", t.world_axis, 3)
+            if np.linalg.norm(t.world_axis) < 1e-6:
+                raise CostSpecError(f"term {i} (plane): world_axis (the plane's normal) must be non-zero")
         elif t.kind == "collision":
             pts = t.points
             if pts is None:
@@ -336,6 +342,7 @@ class CostFunction:
 
     def __init__(self, spec: CostSpec, *, lower, upper, base: BaseFrame | None = None,
                  constraints: Mapping[str, np.ndarray] | None = None, sphere_radii: torch.Tensor | None = None,
+                 sphere_joint: torch.Tensor | None = None,
                  voxel: float = 0.02, dtype=torch.float32) -> None:
         self.spec = validate_spec(spec)
         self.base = base or BaseFrame()
@@ -343,6 +350,8 @@ class CostFunction:
         self.lower = torch.tensor(np.array(lower, dtype=float), dtype=dtype)
         self.upper = torch.tensor(np.array(upper, dtype=float), dtype=dtype)
         self.sphere_radii = sphere_radii
+        self.sphere_joint = sphere_joint
+        self.has_point_obstacles = any(t.kind == "collision" and t.weight > 0 for t in spec.terms)
         self.voxel = voxel
         self.terms: list[_Compiled] = []
         self.needs_spheres = False
@@ -374,6 +383,18 @@ class CostFunction:
             return {"q": tt(t.target)}
         if t.kind == "joint_limits":
             return {"margin": float(t.margin)}
+        if t.kind == "plane":
+            if self.sphere_radii is None or self.sphere_radii.numel() == 0:
+                raise CostSpecError("plane term: this robot has no collision sphere model")
+            self.needs_spheres = True
+            n = self.base.vector_to_base(t.world_axis)
+            n = n / np.linalg.norm(n)
+            radii = self.sphere_radii.clone()
+            if self.sphere_joint is not None:
+                # spheres on the first joint only turn about the base's axis: they cannot be moved off a plane
+                radii[self.sphere_joint == 0] = -1e9
+            return {"normal": tt(n), "offset": float(n @ self.base.point_to_base(t.target)),
+                    "margin": float(t.margin), "radii": radii}
         if t.kind == "collision":
             if self.sphere_radii is None or self.sphere_radii.numel() == 0:
                 raise CostSpecError("collision term: this robot has no collision sphere model")
@@ -428,6 +449,9 @@ class CostFunction:
             elif c.kind == "collision":
                 dist = d["grid"](fk.spheres)                               # (K*H, S)
                 cost = torch.relu(self.sphere_radii + d["margin"] - dist).sum(-1).view(K, H)
+            elif c.kind == "plane":
+                dist = fk.spheres @ d["normal"] - d["offset"]              # signed, (K*H, S)
+                cost = torch.relu(d["radii"] + d["margin"] - dist).sum(-1).view(K, H)
             else:  # validated above
                 raise AssertionError(c.kind)
             total = total + c.weight * cost

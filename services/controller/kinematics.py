@@ -143,13 +143,20 @@ class TorchFK:
         radii = np.array(radii)
         order = np.argsort(idx, kind="stable")    # grouped by joint, as forward() emits them
         per_joint = [torch.tensor(offs[idx == j].T.copy(), dtype=self.dtype) for j in range(self.nj)]
-        return per_joint, torch.tensor(radii[order], dtype=self.dtype)
+        return per_joint, torch.tensor(radii[order], dtype=self.dtype), torch.tensor(idx[order])
 
     @property
     def sphere_radii(self) -> torch.Tensor:
         if self._spheres is None:
             return torch.zeros(0, dtype=self.dtype)
         return self._spheres[1]
+
+    @property
+    def sphere_joint(self) -> torch.Tensor:
+        """Index (0-based) of the arm joint each sphere hangs on."""
+        if self._spheres is None:
+            return torch.zeros(0, dtype=torch.long)
+        return self._spheres[2]
 
     # -- forward kinematics ----------------------------------------------------
     def forward(self, q: torch.Tensor, spheres: bool = False) -> FKResult:

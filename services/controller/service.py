@@ -103,6 +103,8 @@ class ControllerConfig:
     velocity_weight: float = 0.1       # velocity term added to specs without one (0 = off)
     joint_limit_weight: float = 10.0   # joint_limits term added to specs without one (0 = off) ...
     joint_limit_margin: float = 0.02   # ... with this margin, rad
+    floor_z: float | None = None       # world z of the table the arm must stay above (None = no floor term) ...
+    floor_weight: float = 20.0         # ... its weight (targets within ~6 cm of the plane may stall, see core)
     watchdog_s: float = 0.1
     deadline_s: float = 0.2
     base_check_m: float = 0.01         # tolerated |base·FK(q) - reported ee_pose| (0 = no check)
@@ -133,6 +135,10 @@ class ControllerConfig:
                   self.velocity_weight, "a finite weight >= 0")
         cfg.check(self.joint_limit_weight >= 0 and math.isfinite(self.joint_limit_weight), s,
                   "joint_limit_weight", self.joint_limit_weight, "a finite weight >= 0")
+        cfg.check(self.floor_z is None or math.isfinite(self.floor_z), s, "floor_z", self.floor_z,
+                  "a finite height (m) or none")
+        cfg.check(self.floor_weight >= 0 and math.isfinite(self.floor_weight), s, "floor_weight",
+                  self.floor_weight, "a finite weight >= 0")
         cfg.check(self.joint_limit_margin >= 0, s, "joint_limit_margin", self.joint_limit_margin, "rad >= 0")
         cfg.check(self.watchdog_s > 0, s, "watchdog_s", self.watchdog_s, "seconds > 0")
         cfg.check(self.deadline_s > 0, s, "deadline_s", self.deadline_s, "seconds > 0")
@@ -170,6 +176,7 @@ def core_config(c: ControllerConfig):
                       fine_distance=c.fine_distance, fine_joint=c.fine_joint,
                       fine_min_scale=c.fine_min_scale, velocity_weight=c.velocity_weight,
                       joint_limit_weight=c.joint_limit_weight, joint_limit_margin=c.joint_limit_margin,
+                      floor_z=c.floor_z, floor_weight=c.floor_weight,
                       compile=c.compile)
 
 

@@ -122,3 +122,47 @@ def test_full_pose_reaching_with_service_defaults():
         done.append((r.state, r.position_error, r.orientation_error))
     assert all(s == "converged" for s, _, _ in done), done
     assert all(pe < 0.01 and re < 0.05 for _, pe, re in done)
+
+
+def test_floor_plane_keeps_the_arm_above_the_table():
+    """A target under the table: without the plane the hand goes through it, with it the arm stays above;
+    a target 12 cm above the table is still reached with the plane on."""
+
+    def run(floor_z, target, steps):
+        ctl = ArmController(get_robot("panda"), core_config(ControllerConfig(samples=128, floor_z=floor_z)))
+        radii = ctl.fk.sphere_radii.numpy()
+        movable = ctl.fk.sphere_joint.numpy() > 0
+        ctl.set_spec(default_reach_spec(target), 0.0)
+        q = ctl.spec.home_q.copy()
+        lowest = np.inf
+        for k in range(steps):
+            r = ctl.step(q, k / 15)
+            q = q + r.command / 15
+            sph = ctl.fk.forward(torch.tensor(q, dtype=torch.float32).view(1, -1), spheres=True).spheres[0].numpy()
+            lowest = min(lowest, (sph[movable, 2] - radii[movable]).min())
+            if r.state == "converged":
+                break
+        return r, lowest
+
+    below = np.array([0.5, 0.2, -0.05])
+    _, lowest_free = run(None, below, 60)
+    _, lowest_floor = run(0.0, below, 60)
+    assert lowest_free < -0.02 and lowest_floor > -0.005, (lowest_free, lowest_floor)
+    r, lowest = run(0.0, np.array([0.5, 0.2, 0.12]), 200)
+    assert r.state == "converged" and lowest > 0.0, (r, lowest)
+
+
+def test_plane_term_validation_and_value(tmp_path):
+    from resem3d.controller.costs import CostSpecError, validate_spec
+
+    with pytest.raises(CostSpecError, match="normal"):
+        validate_spec(CostSpec(terms=(CostTerm(kind="plane", weight=1.0, target=(0, 0, 0), world_axis=(0, 0, 0)),)))
+    ctl = ArmController(get_robot("panda"), CoreConfig(mppi=MPPIConfig(samples=8, horizon=4)))
+    q = ctl.spec.home_q
+    p, _ = ctl.arm.tool_pose(q)
+    spec = CostSpec(terms=(CostTerm(kind="plane", weight=1.0, target=(0, 0, p[2] + 0.2), world_axis=(0, 0, 1)),))
+    ctl.set_spec(spec, 0.0)
+    assert ctl._state_cost(q) > 0.2         # the hand is 0.2 m below a plane it must stay above
+    spec = CostSpec(terms=(CostTerm(kind="plane", weight=1.0, target=(0, 0, -0.5), world_axis=(0, 0, 1)),))
+    ctl.set_spec(spec, 0.0)
+    assert ctl._state_cost(q) == 0.0
