@@ -6,7 +6,9 @@ Figures (benchmarks.md, `perception`):
   frames (`services/simulator`, tasks mug_to_plate and flask_onto_stirrer, depth noise
   on) when SAPIEN renders here, else on the synthetic ray-cast scenes
   (`resem3d.perception.synthetic`); `frames_source` says which.
-- `tracker_hz` (5 constraints, one `update` per frame, p50) and `tracker_error_px_p50`
+- `tracker_hz` (5 constraints, one `update` per frame: p50 over frames of the fastest of
+  3 passes over the sequence, so other users' load on a shared machine counts less;
+  `tracker_hz_single_pass` is the first pass alone; `load_average_1min` is recorded) and `tracker_error_px_p50`
   on a rendered sequence with known motion (a mug sliding and weaving on the table,
   a static beaker and box; truth = the projections of known surface points; also
   `tracker_error_px_p50_moving` over the three points on the moving mug only);
@@ -244,6 +246,19 @@ def bench_tracker(n: int, depth_k: float) -> dict:
                 errs_moving.append(errs[-1])
             errs3.append(float(np.linalg.norm(tp.position - p)))
             tracked += tp.state == TrackState.TRACKED
+    # timing: the same sequence twice more with fresh trackers (deterministic: same outputs);
+    # each frame's time is the minimum over the passes, which keeps other users' load out
+    passes = [times]
+    for _ in range(2):
+        again = LKTracker()
+        again.reset(grays[0], {str(k): uv for k, uv in enumerate(uv0)}, renders[0].depth, intr, T)
+        ts = []
+        for k in range(1, n):
+            t0 = time.perf_counter()
+            again.update(grays[k], renders[k].depth, intr, T)
+            ts.append(time.perf_counter() - t0)
+        passes.append(ts)
+    times_min = np.min(np.array(passes), axis=0)
     # textured: a random texture under known sub-pixel shifts
     rng = np.random.default_rng(0)
     tex = cv2.GaussianBlur(rng.integers(0, 255, (680, 840)).astype(np.uint8), (0, 0), 2.0)
@@ -260,8 +275,10 @@ def bench_tracker(n: int, depth_k: float) -> dict:
         out = tt.update(seq[k], flat, intr)
         times_t.append(time.perf_counter() - t0)
         errs_t += [float(np.linalg.norm(tp.uv - (np.array(p) + shifts[k] - shifts[0]))) for tp, p in zip(out, pts.values())]
-    return {"tracker_hz": 1.0 / float(np.median(times)), "tracker_update_ms_p50": float(np.median(times)) * 1e3,
-            "tracker_update_ms_p99": common.percentile(np.array(times) * 1e3, 99),
+    return {"tracker_hz": 1.0 / float(np.median(times_min)), "tracker_update_ms_p50": float(np.median(times_min)) * 1e3,
+            "tracker_update_ms_p99": common.percentile(times_min * 1e3, 99),
+            "tracker_hz_single_pass": 1.0 / float(np.median(times)),
+            "load_average_1min": os.getloadavg()[0],
             "tracker_error_px_p50": common.percentile(errs, 50), "tracker_error_px_p90": common.percentile(errs, 90),
             "tracker_error_px_p50_moving": common.percentile(errs_moving, 50),
             "tracker_error_px_p90_moving": common.percentile(errs_moving, 90),
