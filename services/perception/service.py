@@ -429,8 +429,14 @@ class PerceptionService(Service):
             self.task_id = req.task_id
             self._tracked_seq = frame.header.seq
             self._track_frame_received = frame.received
-            self.pub = self.bus.publisher(keys.constraints(self.config.robot, req.task_id),
-                                          constraints_pb2.ConstraintSet, drop_when_congested=True)
+            key = keys.constraints(self.config.robot, req.task_id)
+            if self.pub is None or self.pub.key != key:
+                if self.pub is not None:
+                    try:
+                        self.pub.close()
+                    except Exception:   # already gone with the session
+                        pass
+                self.pub = self.bus.publisher(key, constraints_pb2.ConstraintSet, drop_when_congested=True)
         self.log.info("tracking %d points for task %s", len(points), req.task_id)
         return perception_pb2.TrackReply(ok=True, tracking=len(points))
 
