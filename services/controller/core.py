@@ -19,8 +19,9 @@ no_progress and timeout are reported, not enforced: the controller keeps
 following the spec until the reasoner sends another (or an empty one).
 
 When a position target is farther than `ik_seed_distance` from the tool, the
-nominal sequence is seeded towards a damped least-squares IK solution (with
-random restarts when IK stalls at the joint limits): a joint-space straight
+nominal sequence is seeded towards a damped least-squares IK solution of the
+goal's position, orientation and axis terms (with random restarts when IK
+stalls at the joint limits): a joint-space straight
 line at up to `ik_seed_speed` of the velocity limit. The same line, from the
 current state, is offered to MPPI as one extra sample at every iteration
 (`ik_guide`), so that the optimiser can leave a local minimum of the task-space
@@ -222,6 +223,7 @@ class ArmController:
             if np.linalg.norm(target - pos) <= self.cfg.ik_seed_distance:
                 return
             q_goal, err, rot_err = solve_ik_restarts(self.arm, q, target, self.cost.orientation_target(),
+                                                     axes=self.cost.axis_targets(),
                                                      restarts=self.cfg.ik_restarts, **self._ik_bounds())
             self.q_goal, self.q_goal_target = q_goal, target.copy()
             self._set_attraction(err, rot_err)
@@ -229,7 +231,8 @@ class ArmController:
             log.debug("seeded MPPI towards IK solution (residual %.3f m, %.3f rad)", err, rot_err)
         elif self.q_goal is not None and np.linalg.norm(target - self.q_goal_target) > 0.01:
             self.q_goal, err, rot_err = solve_ik_restarts(self.arm, self.q_goal, target,
-                                                          self.cost.orientation_target(), restarts=0,
+                                                          self.cost.orientation_target(),
+                                                          axes=self.cost.axis_targets(), restarts=0,
                                                           **self._ik_bounds())
             self.q_goal_target = target.copy()
             self._set_attraction(err, rot_err)

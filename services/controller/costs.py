@@ -480,6 +480,11 @@ class CostFunction:
                 return c.data["target"].double().numpy()
         return None
 
+    def axis_targets(self) -> list[tuple[np.ndarray, np.ndarray, float]]:
+        """(tool axis, base-frame direction, angle rad) of every axis term, for IK."""
+        return [(c.data["axis"].double().numpy(), c.data["world"].double().numpy(), c.data["angle"])
+                for c in self.terms if c.kind in ("axis_alignment", "axis")]
+
     def orientation_target(self) -> np.ndarray | None:
         for c in self.terms:
             if c.kind == "orientation":

@@ -166,3 +166,27 @@ def test_plane_term_validation_and_value(tmp_path):
     spec = CostSpec(terms=(CostTerm(kind="plane", weight=1.0, target=(0, 0, -0.5), world_axis=(0, 0, 1)),))
     ctl.set_spec(spec, 0.0)
     assert ctl._state_cost(q) == 0.0
+
+
+def test_position_and_axis_goal_like_the_reasoner_sends():
+    """Reach with the tool's z axis pointing down (the reference's world-vector cost, degrees, weight 0.09)."""
+    from resem3d.controller.costs import spec_from_dicts
+
+    ctl = ArmController(get_robot("panda"), core_config(ControllerConfig(samples=128)))
+    p_home, _ = ctl.arm.tool_pose(ctl.spec.home_q)
+    for offset in ([0.15, 0.2, -0.2], [-0.1, -0.25, -0.15]):
+        target = p_home + np.array(offset)
+        ctl.set_spec(spec_from_dicts([
+            {"kind": "position", "weight": 10, "target": list(target)},
+            {"kind": "axis", "weight": 0.09, "target": [0, 0, -1], "ee_vector": [0, 0, 1], "degree": 0}]), 0.0)
+        q = ctl.spec.home_q.copy()
+        q[0] += 0.8                                   # start turned away, tool tilted
+        q[5] -= 0.5
+        for k in range(200):
+            r = ctl.step(q, k / 15)
+            q = q + r.command / 15
+            if r.state == "converged":
+                break
+        assert r.state == "converged", r
+        _, R = ctl.arm.tool_pose(q)
+        assert R[2, 2] < -0.998                       # within 0.05 rad of straight down
