@@ -105,7 +105,17 @@ class Camera:
         self.cam.entity.set_pose(self.pose)
 
     def capture(self, sim_time: float) -> Frame:
+        self.start(sim_time)
+        return self.finish()
+
+    def start(self, sim_time: float) -> None:
+        """Submit the render of the scene as last updated (returns before it is done)."""
         self.cam.take_picture()
+        self._started_at = sim_time
+
+    def finish(self) -> Frame:
+        """Wait for the render started last and read it back."""
+        sim_time = self._started_at
         color = self.cam.get_picture("Color")
         ps = self.cam.get_picture("PositionSegmentation")
         rgb = (np.clip(color[..., :3], 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)

@@ -346,12 +346,27 @@ class SimEngine:
 
     # -- observation ---------------------------------------------------------
     def capture(self, camera: str, *, noise: bool | None = None) -> Frame:
-        if camera not in self.cameras:
-            raise KeyError(f"no camera {camera!r}; configured: {sorted(self.cameras)}")
+        """Render `camera` now: RGB, depth (metres, 0 = none), entity ids."""
+        self.start_capture([camera])
+        return self.finish_capture(camera, noise=noise)
+
+    def start_capture(self, cameras: list[str]) -> None:
+        """Copy the scene's state to the renderer and submit the cameras' renders.
+
+        finish_capture() may then run on another thread while the physics steps
+        on (the service does so); start_capture must not be called again before
+        every started camera has been finished."""
+        for camera in cameras:
+            if camera not in self.cameras:
+                raise KeyError(f"no camera {camera!r}; configured: {sorted(self.cameras)}")
         for o in self.objects.values():
             o.sync_visuals()
         self.scene.update_render()
-        frame = self.cameras[camera].capture(self.sim_time)
+        for camera in cameras:
+            self.cameras[camera].start(self.sim_time)
+
+    def finish_capture(self, camera: str, *, noise: bool | None = None) -> Frame:
+        frame = self.cameras[camera].finish()
         if self.noise.enabled if noise is None else noise:
             glass = None
             if self.noise.glass_holes:

@@ -77,7 +77,8 @@ class SimulatorConfig(EngineConfig):
         cfg.check(self.mode in ("realtime", "lockstep"), s, "mode", self.mode, "'realtime' or 'lockstep'")
         cfg.check(0.001 <= self.lockstep_timeout_s <= 60.0, s, "lockstep_timeout_s", self.lockstep_timeout_s,
                   "0.001..60 seconds")
-        cfg.check(0.0 < self.camera_hz <= self.control_hz, s, "camera_hz", self.camera_hz, "0 < camera_hz <= control_hz")
+        cfg.check(0.0 < self.camera_hz <= 60.0, s, "camera_hz", self.camera_hz, "0 < camera_hz <= 60 "
+                  "(in lockstep mode frames come every round(control_hz / camera_hz) ticks, at least 1)")
         cfg.check(self.command_timeout_s > 0.0, s, "command_timeout_s", self.command_timeout_s, "> 0 seconds")
 
 
@@ -101,6 +102,10 @@ class SimulatorService(Service):
         self.stats = {"commands_in": 0, "commands_clamped": 0, "commands_expired": 0, "commands_rejected": 0,
                       "lockstep_timeouts": 0, "frames_out": 0, "estop_engaged": 0}
         self.camera_every = max(1, int(round(c.control_hz / c.camera_hz)))
+        self.stats["frames_late"] = 0
+        self.render_lock = threading.Lock()
+        self.frames_stop = threading.Event()
+        self.frame_thread = None
         self.wall_start = time.monotonic()
         self.sim_start = 0.0
         self.next_wall = time.monotonic()
@@ -123,6 +128,9 @@ class SimulatorService(Service):
             self.bus.queryable(keys.sim(verb), req_t, rep_t, self._guarded(verb, handler, rep_t),
                                on_error=self._error_reply(rep_t))
         self._publish_state()
+        if c.mode == "realtime" and self.pub_rgbd:
+            self.frame_thread = threading.Thread(target=self._frame_worker, name="sim-frames", daemon=True)
+            self.frame_thread.start()
         self.log.info("simulating %s seed %d (%s, %s mode, %s)", c.task, c.seed, c.setting, c.mode, c.robot)
 
     @staticmethod
@@ -243,7 +251,7 @@ class SimulatorService(Service):
         e.step(v)
         self.tick_count += 1
         self._publish_state()
-        if self.pub_rgbd and e.tick % self.camera_every == 0:
+        if self.pub_rgbd and self.config.mode == "lockstep" and e.tick % self.camera_every == 0:
             self._publish_frames()
 
     def _publish_state(self) -> None:
@@ -252,21 +260,64 @@ class SimulatorService(Service):
         self.pub_clock.put(messages.header(e.sim_time, self.tick_count))
 
     def _publish_frames(self) -> None:
-        for cam, pub in self.pub_rgbd.items():
-            frame = self.engine.capture(cam)
-            msg, blobs = messages.rgbd(frame, self.frame_seq)
-            pub.put(msg, blobs)
-            if cam in self.pub_gt:
-                self.pub_gt[cam].put(self._gt_message(cam, frame))
-        self.frame_seq += 1
+        """Lockstep: render and publish now (the tick waits, so frames fall on fixed ticks)."""
+        with self.render_lock:
+            cams = list(self.pub_rgbd)
+            self.engine.start_capture(cams)
+            gt = {cam: self._gt_message(cam, None, with_image=False) for cam in self.pub_gt}
+            self._send_frames(self.engine, cams, self.frame_seq, gt)
+            self.frame_seq += 1
+
+    def _send_frames(self, engine, cams, seq, gt) -> None:
+        for cam in cams:
+            frame = engine.finish_capture(cam)
+            msg, blobs = messages.rgbd(frame, seq)
+            self.pub_rgbd[cam].put(msg, blobs)
+            if cam in gt:
+                g = gt[cam]
+                g.camera = cam
+                g.segmentation.CopyFrom(messages.label_image(frame.ids))
+                g.intrinsics.CopyFrom(messages.intrinsics_msg(frame.intrinsics))
+                g.camera_pose.CopyFrom(frames.matrix_pose(messages.camera_matrix(frame)))
+                self.pub_gt[cam].put(g)
         self.stats["frames_out"] += 1
+
+    def _frame_worker(self) -> None:
+        """Real time: render at camera_hz of wall time on this thread, so that the physics
+        goes on while the software renderer works. The scene's state is copied to the
+        renderer under the engine lock (a consistent snapshot); the render and the read-back
+        run outside it. A frame that comes late delays the next (counted: frames_late)."""
+        period = 1.0 / self.config.camera_hz
+        next_t = time.monotonic()
+        while not self.frames_stop.is_set():
+            now = time.monotonic()
+            if now < next_t:
+                self.frames_stop.wait(next_t - now)
+                continue
+            next_t += period
+            if next_t < time.monotonic():
+                self.stats["frames_late"] += 1
+                next_t = time.monotonic() + period
+            try:
+                with self.render_lock:
+                    with self.lock:
+                        engine = self.engine
+                        cams = list(self.pub_rgbd)
+                        engine.start_capture(cams)
+                        gt = {cam: self._gt_message(cam, None, with_image=False) for cam in self.pub_gt}
+                        seq = self.frame_seq
+                        self.frame_seq += 1
+                    self._send_frames(engine, cams, seq, gt)
+            except Exception:  # noqa: BLE001 - a failed frame must not stop the worker
+                self.log.exception("publishing a frame failed")
+                self.frames_stop.wait(0.5)
 
     # -- queryables --------------------------------------------------------------
     def _scene(self) -> sim_pb2.SceneDescription:
         return messages.scene(self.engine.describe(), self.robot_name, list(self.engine.cameras), self.tick_count)
 
     def _reset(self, req: sim_pb2.ResetRequest) -> sim_pb2.ResetReply:
-        with self.cond:
+        with self.render_lock, self.cond:
             task = req.task or self.config.task
             self.engine.reset(task, int(req.seed), setting=req.setting or "static",
                               object_scale=req.object_scale or 1.0, options=dict(req.options))
@@ -291,12 +342,12 @@ class SimulatorService(Service):
             return sim_pb2.DisturbReply(ok=True, object=d["object"], displacement=common_pb2.Vec3(x=dx, y=dy, z=dz),
                                         pose=messages.pose_msg(pose.p, pose.q))
 
-    def _gt_message(self, camera: str, frame=None) -> sim_pb2.GroundTruth:
+    def _gt_message(self, camera: str, frame=None, *, with_image: bool = True) -> sim_pb2.GroundTruth:
         e = self.engine
         held = e.grasped
         msg = sim_pb2.GroundTruth(header=messages.header(e.sim_time, self.tick_count), scene=self._scene(),
                                   held=held is not None, held_object=held or "")
-        if camera:
+        if camera and with_image:
             if frame is None:
                 frame = e.capture(camera, noise=False)
             msg.camera = camera
@@ -306,7 +357,7 @@ class SimulatorService(Service):
         return msg
 
     def _ground_truth(self, req: sim_pb2.GroundTruthRequest) -> sim_pb2.GroundTruth:
-        with self.lock:
+        with self.render_lock, self.lock:
             if req.camera and req.camera not in self.engine.cameras:
                 raise KeyError(f"no camera {req.camera!r}; configured: {sorted(self.engine.cameras)}")
             return self._gt_message(req.camera if req.segmentation else "")
@@ -322,5 +373,8 @@ class SimulatorService(Service):
         return out
 
     def stop(self) -> None:
+        self.frames_stop.set()
+        if self.frame_thread is not None and self.frame_thread.is_alive():
+            self.frame_thread.join(1.0)
         with self.lock:
             self.engine.close_scene()

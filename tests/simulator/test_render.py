@@ -58,3 +58,52 @@ def test_cli_writes_three_pngs(tmp_path, capsys):
     for name in ("f.png", "f_depth.png", "f_seg.png"):
         assert (tmp_path / name).stat().st_size > 100
     assert "flask/neck" in capsys.readouterr().out
+
+
+def test_realtime_service_publishes_rgbd_and_ground_truth():
+    import socket
+    import threading
+    import time
+
+    from resem3d.bus import Bus, BusConfig
+    from resem3d.frames import RGBD_BLOBS, RgbdView
+    from resem3d.proto import keys, sensors_pb2, sim_pb2
+    from resem3d.simulator.service import SimulatorConfig, SimulatorService
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    sim_bus = Bus(BusConfig(connect=[], listen=[f"tcp/127.0.0.1:{port}"]))
+    client = Bus(BusConfig(connect=[f"tcp/127.0.0.1:{port}"], listen=[]))
+    svc = SimulatorService(SimulatorConfig(width=160, height=120, camera_hz=10, robot_visuals="none",
+                                           task="flask_onto_stirrer"), sim_bus)
+    views = []
+    client.subscribe(keys.rgbd("panda", "front"), sensors_pb2.RgbdFrame,
+                     lambda m, b=None: views.append(RgbdView.from_message(m, b)), blobs=RGBD_BLOBS)
+    svc.start()
+    stop = threading.Event()
+
+    def loop():
+        while not stop.is_set():
+            time.sleep(svc.tick() or 0.0)
+
+    thread = threading.Thread(target=loop, daemon=True)
+    thread.start()
+    try:
+        deadline = time.time() + 30
+        while len(views) < 3 and time.time() < deadline:
+            time.sleep(0.1)
+        assert len(views) >= 3
+        v = views[-1]
+        assert v.color.shape == (120, 160, 3) and np.nanmax(v.depth_m) < 3.0
+        gt = client.request(keys.sim("ground_truth"), sim_pb2.GroundTruthRequest(camera="front", segmentation=True),
+                            sim_pb2.GroundTruth)
+        ids = np.frombuffer(gt.segmentation.data, "<u4").reshape(120, 160)
+        names = {(lab.object, lab.part) for lab in gt.scene.labels if lab.id in set(np.unique(ids).tolist())}
+        assert ("flask", "neck") in names and ("stirrer", "top_plate") in names
+    finally:
+        stop.set()
+        thread.join(2)
+        svc.stop()
+        client.close()
+        sim_bus.close()
