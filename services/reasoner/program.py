@@ -14,8 +14,8 @@ with what the reference lacks:
   cause RETRY_BUDGET and names the last failure's cause;
 * self-correction: when a postcondition fails (a gripper command did not
   grasp), a subtask times out, errs, or the tracker reports one of its
-  constraints LOST, the constraints the subtask depends on are grounded again
-  on a new frame (at most `max_regrounds` times per task); a motion subtask is
+  constraints LOST, every constraint of the objects involved (the lost ones',
+  else the subtask's) is grounded again on a new frame (at most `max_regrounds` times per task); a motion subtask is
   then retried, a gripper subtask goes back one step (after a failed close the
   gripper is opened first).
 
@@ -301,6 +301,10 @@ class TaskProgram:
         ids = outcome.lost or step.constraints
         if not ids or self.regrounds >= self.config.max_regrounds or not self.config.closed_loop:
             return
+        # an object that moved moved all its points: ground every constraint of the objects involved
+        assert self.plan is not None
+        objects = {c.object for c in self.plan.constraints if c.id in ids}
+        ids = [c.id for c in self.plan.constraints if c.object in objects]
         self.regrounds += 1
         sub = self.status.subtasks[step.index]
         sub.stage = "regrounding"

@@ -131,6 +131,8 @@ def test_a_lost_constraint_is_re_grounded(fakes):
     assert env.perception.extractions == 2
     lost = [e for e in events if e.kind == "subtask" and e.cause == "TRACKING"]
     assert lost and "mug/handle" in lost[0].message
+    regrounded = [e for e in events if e.kind == "constraints" and e.stage == "regrounding"]
+    assert sorted(g.id for g in regrounded[0].constraints) == ["mug/body", "mug/handle"]   # the whole mug
 
 
 def test_retry_budget_exhaustion_names_the_cause(fakes):
