@@ -148,6 +148,7 @@ def main(argv: list[str] | None = None) -> int:
     from resem3d.robots import get_robot
 
     torch.set_num_threads(args.threads)
+    torch.manual_seed(args.seed)            # pytorch_mppi samples with torch.randn
     n_targets = args.targets or (6 if args.quick else 30)
     defaults = ControllerConfig()
     noise_var = args.noise_var if args.noise_var is not None else defaults.noise_var
