@@ -40,6 +40,10 @@ class BusConfig:
     connects to the local router that `resem3d up` starts (gossip then lets the
     peers connect to each other directly, with shared memory). Multicast
     scouting is off so that nothing leaves the machine unless configured.
+
+    A peer needs a listener for others to reach it: the router does not
+    forward between peers (it expects them to connect to each other), so a
+    peer with ``listen=[]`` only talks to the endpoints it connects to itself.
     """
 
     mode: Literal["peer", "client", "router"] = "peer"
