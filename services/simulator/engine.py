@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import logging
 import math
+import zlib
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -134,7 +135,7 @@ class SimEngine:
         self.object_scale = float(object_scale)
         self.rng = np.random.default_rng([self.seed, 1])       # layout
         self.noise_rng = np.random.default_rng([self.seed, 2])  # depth noise
-        self.disturb_rng = np.random.default_rng([self.seed, 3])
+        self.disturb_rng = np.random.default_rng([self.seed, 3, zlib.crc32(task.encode())])
 
         if self.config.render:
             self.scene = sapien.Scene()

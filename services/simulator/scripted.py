@@ -162,7 +162,8 @@ class Expert:
             return R
         return Rotation.from_rotvec(axis / s * angle).as_matrix() @ R
 
-    def move_object(self, name: str, R_obj, point_local, point_world, *, free_yaw: bool = False, **kw) -> bool:
+    def move_object(self, name: str, R_obj, point_local, point_world, *, free_yaw: bool = False,
+                    joint_space: bool = False, **kw) -> bool:
         """Move the TCP so that the held object's `point_local` reaches `point_world`
         with the object's rotation `R_obj` (uses the grasp as it is now).
 
@@ -176,7 +177,14 @@ class Expert:
         R_obj = np.asarray(R_obj, float)
         p_target = np.asarray(point_world, float) - R_obj @ np.asarray(point_local, float)
         if not free_yaw:
-            return self.goto(p_target + R_obj @ rel_p, R_obj @ rel_R, symmetric=False, **kw)
+            pos, rot = p_target + R_obj @ rel_p, R_obj @ rel_R
+            if joint_space:
+                # IK from the current posture (continuity), then a joint-space move: no
+                # Cartesian path through a wrist singularity
+                q = self.solve_ik(pos, rot, seeds=[self.sim.robot.q])
+                if q is not None:
+                    self.move_joints(q, max_s=kw.get("max_s", 8.0))
+            return self.goto(pos, rot, symmetric=False, **kw)
         # the object is symmetric about the vertical: among turns about it, take the
         # TCP pose whose IK solution stays nearest the home posture, go there in joint space
         pivot = np.asarray(point_world, float)

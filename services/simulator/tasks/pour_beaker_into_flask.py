@@ -113,6 +113,6 @@ class PourBeakerIntoFlask(Task):
         for deg, lift in steps:
             Rt = Rotation.from_rotvec(u * math.radians(deg)).as_matrix() @ R0
             x.move_object("beaker", Rt, lip_local, oc + [0, 0, lift] - d * 0.015, speed=0.06, tol=0.005,
-                          rtol=0.05, max_s=3.0, strict=False)
+                          rtol=0.05, max_s=3.0, strict=False, joint_space=deg > 0)
             x.hold(0.3 if deg >= 90 else 0.1)
         x.hold(1.5)
