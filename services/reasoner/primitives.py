@@ -25,7 +25,7 @@ Queries (positions in metres, world frame; quaternions w, x, y, z):
 | point_in_ee_frame(p) | p in the current tool frame (the reference's get_constr_to_ee) |
 | get_constraint(cid) | tracked position of constraint "object/name" (grounded position when not tracked) |
 | get_constraint_init(cid) | its position when it was grounded |
-| constraint_tracked(cid) | the tracker has not lost it |
+| constraint_tracked(cid) | the tracker has not lost it (a point within occlusion_radius_m of the tool, or carried, counts as tracked: the gripper hides it) |
 | is_gripper_closed() | the last gripper command was close |
 | is_object_grasped(pos, th=0.02) | gripper closed and the tool within th of pos (reference: distance only) |
 | compute_pos_diff(p1, p2, th) | ‖p1 − p2‖ < th (numbers: |p1 − p2| < th) |
@@ -129,13 +129,15 @@ class Primitives:
 
     def __init__(self, world: WorldView, store: ConstraintStore, *,
                  grasp_distance_m: float = GRASP_DISTANCE_M, closed_loop: bool = True,
-                 attach_distance_m: float = 0.05, fusion_gate_m: float = 0.03) -> None:
+                 attach_distance_m: float = 0.05, fusion_gate_m: float = 0.03,
+                 occlusion_radius_m: float = 0.06) -> None:
         self.world = world
         self.store = store
         self.grasp_distance_m = grasp_distance_m
         self.closed_loop = closed_loop
         self.attach_distance_m = attach_distance_m
         self.fusion_gate_m = fusion_gate_m
+        self.occlusion_radius_m = occlusion_radius_m
         self.attached: dict[str, np.ndarray] = {}    # cid -> point in the tool frame at the grasp
         self.released: dict[str, np.ndarray] = {}    # cid -> where a carried point was let go (open loop)
         self.state = _SubtaskState()
@@ -269,6 +271,10 @@ class Primitives:
         if not self.closed_loop:
             return True
         obs = self.world.constraint(cid)
+        if obs is not None and obs.state == "lost":
+            # hidden by the arriving gripper, or carried: not lost for the program
+            near = float(np.linalg.norm(np.asarray(obs.position) - self.world.ee_pose().position))
+            return cid in self.attached or near <= self.occlusion_radius_m
         return obs is None or obs.state != "lost"
 
     # -- gripper --------------------------------------------------------------

@@ -72,6 +72,8 @@ class ProgramConfig:
     grounding_attempts: int = 2
     control_period_s: float = 0.1
     wall_timeout_factor: float = 5.0     # a subtask also stops after factor x its timeout of wall time
+    occlusion_radius_m: float = 0.06     # a point this close to the tool is hidden by the gripper, not lost:
+                                         # its last position is used instead of re-grounding
     open_on_precondition_failure: bool = True
     precondition_patience_s: float = 0.3  # a precondition fails once false this long (sim time): one bad
                                           # tracker frame must not drop the object
@@ -159,7 +161,8 @@ class TaskProgram:
         self.config = config or ProgramConfig()
         self.grounder = Grounder(perception, vision or modules.backend)
         self.store = ConstraintStore()
-        self.prims = Primitives(world, self.store, closed_loop=self.config.closed_loop)
+        self.prims = Primitives(world, self.store, closed_loop=self.config.closed_loop,
+                                occlusion_radius_m=self.config.occlusion_radius_m)
         self.on_event = on_event or (lambda e: None)
         self.task_id = task_id
         self.plan: TaskPlan | None = None
@@ -366,8 +369,11 @@ class _Runner:
         world = self.p.world
         if not self.p.config.closed_loop:
             return False
+        ee = world.ee_pose().position
+        radius = self.p.config.occlusion_radius_m
         lost = [c for c in self.step.constraints if (o := world.constraint(c)) is not None and o.state == "lost"
-                and c not in self.p.prims.attached]
+                and c not in self.p.prims.attached
+                and float(np.linalg.norm(np.asarray(o.position) - ee)) > radius]
         if not lost:
             return False
         self.p.controller.hold()

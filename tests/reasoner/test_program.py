@@ -250,3 +250,22 @@ def test_a_stalled_controller_ends_the_subtask_early(fakes):
     prog, status, events = run(env, config=cfg)
     assert status.state == "FAILED" and "CONTROLLER" in status.message
     assert "no progress" in status.message and env.scene.t < 5.0
+
+
+def test_a_point_hidden_by_the_arriving_gripper_is_not_re_grounded(fakes):
+    env = fakes.make("mug_to_plate")
+    handle = env.scene.points["mug/handle"]
+    orig = env.scene.constraint
+
+    def constraint(cid):
+        obs = orig(cid)
+        near = np.linalg.norm(env.scene.ee - handle) < 0.05 and not env.scene.closed
+        if obs is not None and cid == "mug/handle" and near:
+            return type(obs)(cid, obs.position, "lost")
+        return obs
+
+    env.scene.constraint = constraint
+    prog, status, events = run(env)
+    assert status.state == "SUCCEEDED"
+    assert env.perception.extractions == 1
+    assert not [e for e in events if e.cause == "TRACKING"]
