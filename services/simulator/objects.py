@@ -58,32 +58,36 @@ def quat_to_matrix(q) -> np.ndarray:
 
 @dataclass
 class Geom:
-    kind: str                      # box | cylinder | sphere | capsule
-    size: tuple[float, ...]
+    kind: str                      # box | cylinder | sphere | capsule | mesh (visual) | convex (collision)
+    size: tuple[float, ...]        # mesh/convex: the scale (sx, sy, sz) of `file`
     part: str
     pos: Vec = (0.0, 0.0, 0.0)
     quat: Quat = IDENTITY
     collide: bool = True
     visual: bool = True
+    file: str = ""                 # mesh/convex: an OBJ file in the link frame
+    bounds: tuple = ()             # mesh/convex: (centre, half extents) of the file's vertices
 
     def scaled(self, s: float) -> "Geom":
+        bounds = (tuple(v * s for v in self.bounds[0]), tuple(v * s for v in self.bounds[1])) if self.bounds else ()
         return Geom(self.kind, tuple(v * s for v in self.size), self.part,
-                    tuple(v * s for v in self.pos), self.quat, self.collide, self.visual)
+                    tuple(v * s for v in self.pos), self.quat, self.collide, self.visual, self.file, bounds)
 
 
 @dataclass
 class Region:
-    """An oriented box in the frame of `link` (centre, half extents)."""
+    """An oriented box in the frame of `link` (centre, half extents, orientation)."""
 
     name: str
     link: str
     center: Vec
     half_extents: Vec
     part: str = ""
+    quat: Quat = IDENTITY
 
     def scaled(self, s: float) -> "Region":
         return Region(self.name, self.link, tuple(v * s for v in self.center),
-                      tuple(v * s for v in self.half_extents), self.part)
+                      tuple(v * s for v in self.half_extents), self.part, self.quat)
 
 
 @dataclass
@@ -150,6 +154,10 @@ class ObjectSpec:
 
 def geom_bounds(g: Geom) -> tuple[np.ndarray, np.ndarray]:
     """Centre and conservative half extents of a geom in its link frame."""
+    if g.kind in ("mesh", "convex"):
+        c, e = g.bounds
+        return np.asarray(g.pos, float) + quat_to_matrix(g.quat) @ np.asarray(c), \
+            np.abs(quat_to_matrix(g.quat)) @ np.asarray(e)
     if g.kind == "box":
         local = np.asarray(g.size)
     elif g.kind in ("cylinder", "capsule"):
@@ -237,6 +245,10 @@ def add_collision(builder, g: Geom, material, density: float = 1000.0) -> None:
         builder.add_capsule_collision(pose, radius=g.size[0], half_length=g.size[1], material=material, density=density)
     elif g.kind == "sphere":
         builder.add_sphere_collision(pose, radius=g.size[0], material=material, density=density)
+    elif g.kind == "convex":
+        builder.add_convex_collision_from_file(g.file, pose, scale=list(g.size), material=material, density=density)
+    elif g.kind == "mesh":
+        return
     else:
         raise ValueError(f"unknown geom kind {g.kind!r}")
 
@@ -280,6 +292,8 @@ def render_shape(g: Geom, color):
         shape = sapien.render.RenderShapeCapsule(g.size[0], g.size[1], mat)
     elif g.kind == "sphere":
         shape = sapien.render.RenderShapeSphere(g.size[0], mat)
+    elif g.kind == "mesh":
+        shape = sapien.render.RenderShapeTriangleMesh(g.file, list(g.size), mat)
     else:
         raise ValueError(f"unknown geom kind {g.kind!r}")
     shape.local_pose = _geom_pose(g)
@@ -333,7 +347,7 @@ class BuiltObject:
             if r.name == name:
                 pose = self.links[r.link].entity.pose
                 rot = quat_to_matrix(pose.q)
-                return pose.p + rot @ np.asarray(r.center), rot, np.asarray(r.half_extents)
+                return pose.p + rot @ np.asarray(r.center), rot @ quat_to_matrix(r.quat), np.asarray(r.half_extents)
         raise KeyError(f"{self.name} has no region {name!r}; it has {[r.name for r in self.spec.regions]}")
 
 
