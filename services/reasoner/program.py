@@ -55,7 +55,7 @@ from resem3d.reasoner.costs import CostSpec
 from resem3d.reasoner.grounding import Grounder, GroundingError
 from resem3d.reasoner.interfaces import ControllerClient, GroundedConstraint, PerceptionClient, WorldView
 from resem3d.reasoner.mllm.base import MLLM
-from resem3d.reasoner.modules import ModuleError, SubtaskPlan, TaskModules, TaskPlan
+from resem3d.reasoner.modules import ModuleError, SubtaskPlan, TaskModules, TaskPlan, constraint_refs
 from resem3d.reasoner.primitives import ConstraintStore, Primitives
 
 log = logging.getLogger("resem3d.reasoner.program")
@@ -355,6 +355,10 @@ class _Runner:
         self.step = step
         self.progs = progs
         self.result = result
+        # the constraints whose loss stops the subtask: those its conditions read (a point only the
+        # cost reads, e.g. the one that sets the finger direction, keeps its last position)
+        self.hard = [c for c in step.constraints
+                     if c in constraint_refs(step.precondition) or c in constraint_refs(step.postcondition)]
 
     def _done(self, outcome: Outcome) -> bool:
         self.result["outcome"] = outcome
@@ -371,7 +375,7 @@ class _Runner:
             return False
         ee = world.ee_pose().position
         radius = self.p.config.occlusion_radius_m
-        lost = [c for c in self.step.constraints if (o := world.constraint(c)) is not None and o.state == "lost"
+        lost = [c for c in self.hard if (o := world.constraint(c)) is not None and o.state == "lost"
                 and c not in self.p.prims.attached
                 and float(np.linalg.norm(np.asarray(o.position) - ee)) > radius]
         if not lost:
