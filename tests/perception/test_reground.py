@@ -24,7 +24,8 @@ def test_point_is_regrounded_after_its_object_jumps():
     uv_a = project(rim(a), intr, T)[0][0]
     seg = make_segmenter("embedded")
     ex_a = extract_parts(ra.rgb, seg.segment(ra.rgb, ra.depth, intr), depth=ra.depth, intrinsics=intr, T_world_cam=T)
-    lab = max(ex_a.labels, key=lambda l: (l.mask & ra.object_mask("beaker")).sum() / l.mask.sum() * (l.area_px > 500))
+    win = (slice(int(uv_a[1]) - 3, int(uv_a[1]) + 4), slice(int(uv_a[0]) - 3, int(uv_a[0]) + 4))
+    lab = max(ex_a.labels, key=lambda l: (l.mask[win].sum(), -l.area_px))   # as the service picks it
     ref = make_reference(ra.rgb, lab.mask, uv_a)
 
     tr = LKTracker(LKConfig(lost_after=2))
