@@ -120,8 +120,12 @@ class ResetReply(_message.Message):
     def __init__(self, ok: _Optional[bool] = ..., error: _Optional[str] = ..., scene: _Optional[_Union[SceneDescription, _Mapping]] = ...) -> None: ...
 
 class EvaluateRequest(_message.Message):
-    __slots__ = ()
-    def __init__(self) -> None: ...
+    __slots__ = ("has_point", "point")
+    HAS_POINT_FIELD_NUMBER: _ClassVar[int]
+    POINT_FIELD_NUMBER: _ClassVar[int]
+    has_point: bool
+    point: _common_pb2.Vec3
+    def __init__(self, has_point: _Optional[bool] = ..., point: _Optional[_Union[_common_pb2.Vec3, _Mapping]] = ...) -> None: ...
 
 class EvaluateReply(_message.Message):
     __slots__ = ("ok", "error", "success", "task", "sim_time", "metrics", "notes")

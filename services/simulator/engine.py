@@ -396,8 +396,11 @@ class SimEngine:
                 "gripper_opening": self.robot.gripper_opening, "gripper_closed": self.robot.gripper_closed,
                 "ee_position": np.asarray(pose.p, float), "ee_quat": np.asarray(pose.q, float)}
 
-    def evaluate(self) -> tuple[bool, dict]:
-        """(success, details) from simulator state only."""
+    def evaluate(self, point=None) -> tuple[bool, dict]:
+        """(success, details) from simulator state only; `point` (world, metres) is the
+        pipeline's answer for the grounding scenes (ignored by the manipulation tasks)."""
+        if point is not None:
+            self.task.pointed = np.asarray(point, float)
         ok, details = self.task.evaluate()
         return bool(ok), details
 

@@ -328,9 +328,10 @@ class SimulatorService(Service):
             self.log.info("reset to %s seed %d (%s)", task, req.seed, req.setting or "static")
             return sim_pb2.ResetReply(ok=True, scene=self._scene())
 
-    def _evaluate(self, _req: sim_pb2.EvaluateRequest) -> sim_pb2.EvaluateReply:
+    def _evaluate(self, req: sim_pb2.EvaluateRequest) -> sim_pb2.EvaluateReply:
         with self.lock:
-            ok, details = self.engine.evaluate()
+            point = [req.point.x, req.point.y, req.point.z] if req.has_point else None
+            ok, details = self.engine.evaluate(point)
             return messages.evaluation(self.engine.task.name, ok, details, self.engine.sim_time)
 
     def _disturb(self, req: sim_pb2.DisturbRequest) -> sim_pb2.DisturbReply:

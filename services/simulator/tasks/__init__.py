@@ -8,7 +8,7 @@ from .base import TASKS, SceneInfo, Task, make_task, register
 
 MODULES = ["mug_to_plate", "open_drawer", "pen_into_holder", "press_toaster_lever",
            "pour_beaker_into_flask", "tube_into_rack", "stir_beaker", "grind_in_mortar",
-           "flask_onto_stirrer", "dropper_over_tube"]
+           "flask_onto_stirrer", "dropper_over_tube", "grounding"]
 
 __all__ = ["TASKS", "SceneInfo", "Task", "make_task", "register", "load_all", "task_names"]
 
