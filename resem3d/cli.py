@@ -21,6 +21,7 @@ DELEGATED = {
     "sim": "resem3d.simulator.cli",
     "task": "resem3d.reasoner.cli_task",
     "policy": "resem3d.reasoner.cli",
+    "demo": "resem3d.demo",
 }
 BENCHMARKS = ("transport", "mppi", "perception", "tasks", "recon", "train")
 
@@ -81,7 +82,6 @@ def main(argv: list[str] | None = None) -> int:
     mode = p_comp.add_mutually_exclusive_group()
     mode.add_argument("--check", action="store_true")
     mode.add_argument("--write", action="store_true")
-    sub.add_parser("demo", help="the main job, offline")
     sub.add_parser("run", help="run one service in the foreground")
     sub.add_parser("bench", help="run a benchmark")
     for name in DELEGATED:
@@ -105,10 +105,6 @@ def main(argv: list[str] | None = None) -> int:
         from resem3d.compose import main as compose_main
 
         return compose_main(check=args.check, write=args.write)
-    if args.command == "demo":
-        from resem3d.demo import main as demo_main
-
-        return demo_main([])
     parser.error(f"unknown command {args.command}")
     return 2
 

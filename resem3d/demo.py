@@ -1,62 +1,187 @@
 """`resem3d demo` (`make demo`): the main job, offline.
 
-Starts the whole stack locally, checks that RGB-D frames and joint states flow
-from the simulator through the bus, and stops it. (The task program's demo
-replaces this once the reasoner service is enabled.)
+Starts the whole stack locally (router, simulator, perception, controller,
+reasoner; settings from configs/demo.toml), runs one household and one
+chemistry-lab task through the reasoner with the offline backends (template
+planner, oracle vision from the simulator's ground truth), prints what
+happened (subtasks, constraints, times, the simulator's success check), leaves
+a rerun recording under runs/<recording id>/, and exits 0 only when every task
+succeeded by the simulator's own check.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import socket
 import sys
 import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
 
 from resem3d import launcher
 from resem3d.services import SERVICES
 
-FIRST_FRAME_TIMEOUT_S = 60.0
+DEMO_CONFIG = Path(__file__).resolve().parent.parent / "configs" / "demo.toml"
+DEFAULT_TASKS = ("mug_to_plate", "flask_onto_stirrer")   # one household, one chemistry lab
+FIRST_FRAME_TIMEOUT_S = 90.0
+FINAL_STATES = ("SUCCEEDED", "FAILED", "CANCELLED")
 
 
-def _free_endpoint() -> str:
+def free_endpoint() -> str:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return f"tcp/127.0.0.1:{s.getsockname()[1]}"
 
 
+@dataclass
+class Episode:
+    task: str
+    seed: int
+    state: str = "TIMEOUT"
+    success_check: bool = False
+    failure: str = ""
+    message: str = ""
+    sim_time: float = 0.0
+    wall_s: float = 0.0
+    subtasks: list[tuple[str, str, int]] = field(default_factory=list)   # description, state, attempts
+    constraints: dict[str, str] = field(default_factory=dict)           # id -> kind
+
+    @property
+    def ok(self) -> bool:
+        return self.state == "SUCCEEDED" and self.success_check
+
+
+def run_task(bus, task: str, seed: int, *, robot: str, timeout_s: float, printer=print) -> Episode:
+    """Send one TaskRequest to the reasoner and follow it to its end."""
+    from resem3d.proto import constraints_pb2, keys, tasks_pb2
+
+    episode = Episode(task, seed)
+    task_id = f"demo-{task}-{seed}-{int(time.time())}"
+    done = threading.Event()
+    lock = threading.Lock()
+    last_line = [""]
+
+    def on_status(m: tasks_pb2.TaskStatus) -> None:
+        if m.task_id != task_id:
+            return
+        with lock:
+            episode.state = tasks_pb2.RunState.Name(m.state)
+            episode.success_check = m.success_check
+            episode.failure = tasks_pb2.FailureCause.Name(m.failure) if m.failure else ""
+            episode.message = m.message
+            episode.sim_time = m.header.sim_time
+            episode.subtasks = [(s.description, tasks_pb2.RunState.Name(s.state), s.attempts) for s in m.subtasks]
+            running = [s for s in m.subtasks if s.state == tasks_pb2.RUNNING]
+            line = f"  [{task} sim {m.header.sim_time:6.1f} s] {episode.state} {m.stage}" + (
+                f": {running[0].index + 1}. {running[0].description}" if running else "")
+        if line != last_line[0]:
+            last_line[0] = line
+            printer(line)
+        if episode.state in FINAL_STATES:
+            done.set()
+
+    def on_constraints(m: constraints_pb2.ConstraintSet) -> None:
+        with lock:
+            for p in m.points:
+                episode.constraints[p.id] = constraints_pb2.ConstraintKind.Name(p.kind).lower()
+
+    subs = [bus.subscribe(keys.task_status(robot), tasks_pb2.TaskStatus, on_status),
+            bus.subscribe(keys.constraints(robot, task_id), constraints_pb2.ConstraintSet, on_constraints)]
+    start = time.monotonic()
+    try:
+        request = tasks_pb2.TaskRequest(task_id=task_id, env=task, seed=seed)
+        deadline = time.monotonic() + 60.0
+        while True:  # the reasoner finishes its previous task's bookkeeping after the final status
+            reply = bus.request(keys.REASONER_TASK, request, tasks_pb2.TaskStatus, timeout_s=30.0)
+            if not (reply.state == tasks_pb2.FAILED and "busy" in reply.message and time.monotonic() < deadline):
+                break
+            time.sleep(0.5)
+        if reply.state == tasks_pb2.FAILED:
+            episode.state, episode.message = "FAILED", f"refused: {reply.message}"
+            return episode
+        if not done.wait(timeout_s):
+            episode.state, episode.message = "TIMEOUT", f"no final status within {timeout_s:.0f} s"
+    except (TimeoutError, RuntimeError) as exc:
+        episode.state, episode.message = "FAILED", str(exc)
+    finally:
+        episode.wall_s = time.monotonic() - start
+        for sub in subs:
+            sub.undeclare()
+    return episode
+
+
+def print_report(episodes: list[Episode], run_dir: Path, out=sys.stdout) -> None:
+    print("\n" + f"{'task':<22}{'result':<11}{'sim check':<11}{'subtasks':<10}{'tries':<7}"
+          f"{'constraints':<13}{'sim s':>7}{'wall s':>8}", file=out)
+    for e in episodes:
+        tries = sum(a for _, _, a in e.subtasks)
+        print(f"{e.task:<22}{e.state:<11}{('pass' if e.success_check else 'fail'):<11}{len(e.subtasks):<10}"
+              f"{tries:<7}{len(e.constraints):<13}{e.sim_time:>7.1f}{e.wall_s:>8.1f}", file=out)
+    for e in episodes:
+        print(f"\n{e.task} (seed {e.seed}): {e.state}" + (f", {e.failure}" if e.failure else "")
+              + (f": {e.message}" if e.message else ""), file=out)
+        for i, (desc, state, attempts) in enumerate(e.subtasks, 1):
+            print(f"  {i}. {desc:<58} {state:<10} tries {attempts}", file=out)
+        if e.constraints:
+            print("  constraints: " + ", ".join(f"{cid} ({kind})" for cid, kind in sorted(e.constraints.items())),
+                  file=out)
+    print(f"\nrerun recording: {run_dir}/*.rrd (open with `.venv/bin/rerun {run_dir}/*.rrd`)", file=out)
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="resem3d demo", description=__doc__)
-    parser.add_argument("--seconds", type=float, default=5.0, help="how long to watch the bus")
+    parser = argparse.ArgumentParser(prog="resem3d demo", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--tasks", default=",".join(DEFAULT_TASKS), help="comma-separated simulator tasks")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--timeout", type=float, default=600.0, help="wall seconds per task")
+    parser.add_argument("--viewer", action="store_true", help="serve the rerun web viewer on 127.0.0.1:9090")
     args = parser.parse_args(argv)
-    if not any(s.name == "simulator" for s in SERVICES):
-        print("resem3d demo: the simulator service is not enabled in this checkout", file=sys.stderr)
+    tasks = [t.strip() for t in args.tasks.split(",") if t.strip()]
+    missing = {"simulator", "perception", "controller", "reasoner"} - {s.name for s in SERVICES}
+    if missing:
+        print(f"resem3d demo: services not enabled in this checkout: {', '.join(sorted(missing))}", file=sys.stderr)
         return 1
     from resem3d.bus import Bus, BusConfig
     from resem3d.tools import monitor_counts
 
-    endpoint = _free_endpoint()
-    stack = launcher.Stack(list(SERVICES), router_endpoint=endpoint)
+    os.environ.setdefault("RESEM3D_CONFIG", str(DEMO_CONFIG))
+    endpoint = free_endpoint()
+    stack = launcher.Stack(list(SERVICES), viewer=args.viewer, router_endpoint=endpoint)
     stack.start()
+    episodes: list[Episode] = []
     try:
-        missing = stack.wait_ready()
-        if missing:
+        missing_now = stack.wait_ready()
+        if missing_now:
             dead = stack.first_exited()
-            print(f"resem3d demo: {', '.join(missing)} did not start", file=sys.stderr)
+            print(f"resem3d demo: {', '.join(missing_now)} did not start", file=sys.stderr)
             if dead:
                 print(f"--- {dead.log_path} ---\n{dead.tail()}", file=sys.stderr)
             return 1
-        print(f"stack up: {', '.join(['router', *(s.name for s in SERVICES)])}; logs in {stack.run_dir / 'logs'}")
+        print(f"stack up: {', '.join(['router', *(s.name for s in SERVICES)])}; logs in {stack.run_dir / 'logs'}",
+              flush=True)
+        if args.viewer:
+            print(f"rerun viewer: http://127.0.0.1:{launcher.VIEWER_WEB_PORT}", flush=True)
         with Bus(BusConfig(connect=[endpoint])) as bus:
             # The simulator's first rendered frame compiles its shaders (5-10 s here).
-            first = monitor_counts(bus, FIRST_FRAME_TIMEOUT_S, until_first_frame=True)
-            if first["rgbd"] == 0:
+            if monitor_counts(bus, FIRST_FRAME_TIMEOUT_S, until_first_frame=True)["rgbd"] == 0:
                 print(f"resem3d demo: no RGB-D frame within {FIRST_FRAME_TIMEOUT_S:.0f} s", file=sys.stderr)
-            counts = monitor_counts(bus, args.seconds)
-        print(f"in {args.seconds:.1f} s: {counts['rgbd']} RGB-D frames ({counts['rgbd'] / args.seconds:.1f} Hz), "
-              f"{counts['joint_state']} joint states ({counts['joint_state'] / args.seconds:.1f} Hz), "
-              f"{counts['decode_errors']} undecodable payloads")
-        ok = counts["rgbd"] > 0 and counts["joint_state"] > 0 and counts["decode_errors"] == 0
-        print("frames flow: " + ("yes" if ok else "NO"))
-        return 0 if ok else 1
+                return 1
+            for task in tasks:
+                print(f"task {task} (seed {args.seed}):", flush=True)
+                episodes.append(run_task(bus, task, args.seed, robot="panda", timeout_s=args.timeout))
+                dead = stack.first_exited()
+                if dead is not None:
+                    print(f"resem3d demo: {dead.name} exited\n{dead.tail()}", file=sys.stderr)
+                    break
     finally:
         stack.stop()
+    print_report(episodes, stack.run_dir)
+    ok = len(episodes) == len(tasks) and all(e.ok for e in episodes)
+    print("\ndemo " + ("succeeded: every task passed the simulator's check" if ok else "FAILED"))
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
