@@ -130,13 +130,13 @@ def cabinet(name: str = "cabinet", travel: float = 0.20) -> ObjectSpec:
               Geom("box", (ddx, 0.005, 0.04), "drawer", (0.0, -ddy, -0.005)),
               Geom("box", (ddx, 0.005, 0.04), "drawer", (0.0, ddy, -0.005)),
               Geom("box", (0.005, ddy, 0.04), "drawer", (ddx, 0.0, -0.005)),
-              Geom("box", (0.006, 0.006, 0.04), "handle", (-ddx - 0.045, 0.0, 0.0)),      # vertical bar
-              Geom("box", (0.012, 0.005, 0.005), "handle", (-ddx - 0.029, 0.0, -0.035)),
-              Geom("box", (0.012, 0.005, 0.005), "handle", (-ddx - 0.029, 0.0, 0.035))]
+              Geom("box", (0.006, 0.006, 0.04), "handle", (-ddx - 0.062, 0.0, 0.0)),      # vertical bar
+              Geom("box", (0.02, 0.005, 0.005), "handle", (-ddx - 0.038, 0.0, -0.035)),
+              Geom("box", (0.02, 0.005, 0.005), "handle", (-ddx - 0.038, 0.0, 0.035))]
     links = [Link("body", carcass, density=500.0),
              Link("drawer", drawer, parent="body", joint="prismatic", joint_pos=(0.0, 0.0, 0.225),
                   joint_axis=(-1.0, 0.0, 0.0), limits=(0.0, travel), damping=5.0, friction=0.2, density=400.0)]
-    regions = [Region("handle", "drawer", (-ddx - 0.045, 0.0, 0.0), (0.008, 0.008, 0.04), "handle"),
+    regions = [Region("handle", "drawer", (-ddx - 0.062, 0.0, 0.0), (0.008, 0.008, 0.04), "handle"),
                Region("drawer_front", "drawer", (-ddx - 0.01, 0.0, 0.0), (0.01, ddy, 0.055), "drawer")]
     colors = {"body": (0.85, 0.82, 0.74, 1.0), "drawer": (0.85, 0.82, 0.74, 1.0), "handle": STEEL}
     return ObjectSpec(name, links, colors, regions, kind="static", material="wood")
