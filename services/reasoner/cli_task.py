@@ -5,7 +5,8 @@
     resem3d task cancel
     resem3d task episode mug_to_plate --seed 0                   # all four services in this process
 
-``run`` prints each change of the task's state, stage and subtasks and exits 0
+``run`` starts the whole stack locally when no reasoner is on the bus (and stops
+it at the end), prints each change of the task's state, stage and subtasks and exits 0
 when the task succeeded (and, with --env, the simulator agrees), 1 when it
 failed, 2 when no reasoner answered. The bus settings are the usual ones
 (``[bus]`` of $RESEM3D_CONFIG, RESEM3D_BUS_*), or --connect.
@@ -48,10 +49,45 @@ def _open(connect: list[str]):
         return None
 
 
+def _start_stack_if_needed(bus, args):
+    """Without a live reasoner on the bus, start the whole stack locally (offline
+    settings of configs/demo.toml unless $RESEM3D_CONFIG says otherwise).
+    Returns (bus to use, Stack to stop at the end, or None)."""
+    import os
+
+    from resem3d import launcher
+    from resem3d.bus import Bus, BusConfig
+    from resem3d.demo import DEMO_CONFIG, free_endpoint
+    from resem3d.services import SERVICES
+
+    if keys.health("reasoner") in bus.alive(keys.health("reasoner"), timeout_s=1.0):
+        return bus, None
+    bus.close()
+    print("no reasoner on the bus: starting the stack locally", flush=True)
+    os.environ.setdefault("RESEM3D_CONFIG", str(DEMO_CONFIG))
+    endpoint = free_endpoint()
+    stack = launcher.Stack(list(SERVICES), router_endpoint=endpoint)
+    stack.start()
+    missing = stack.wait_ready()
+    if missing:
+        dead = stack.first_exited()
+        stack.stop()
+        raise RuntimeError(f"{', '.join(missing)} did not start" + (f":\n{dead.tail()}" if dead else ""))
+    print(f"stack up; logs in {stack.run_dir / 'logs'}", flush=True)
+    return Bus(BusConfig(connect=[endpoint])), stack
+
+
 def _run(args) -> int:
     bus = _open(args.connect)
     if bus is None:
         return 2
+    stack = None
+    if not args.no_start:
+        try:
+            bus, stack = _start_stack_if_needed(bus, args)
+        except RuntimeError as exc:
+            print(f"resem3d task: {exc}", file=sys.stderr)
+            return 2
     try:
         done = threading.Event()
         last: dict = {}
@@ -96,6 +132,8 @@ def _run(args) -> int:
         return 0 if ok else 1
     finally:
         bus.close()
+        if stack is not None:
+            stack.stop()
 
 
 def _cancel(args) -> int:
@@ -125,6 +163,8 @@ def main(argv: list[str] | None = None) -> int:
     run.add_argument("--robot", default="panda")
     run.add_argument("--timeout", type=float, default=600.0, help="seconds to wait for the end")
     run.add_argument("--no-wait", action="store_true")
+    run.add_argument("--no-start", action="store_true",
+                     help="fail instead of starting the stack when no reasoner is running")
     run.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
                      help="TaskRequest option: setting, object_scale, refine, closed_loop")
     cancel = sub.add_parser("cancel", help="cancel the running task")
