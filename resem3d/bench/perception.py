@@ -61,18 +61,18 @@ def box_distance(p, centre, R, half) -> float:
 
 
 # -- frames ---------------------------------------------------------------------------
-def sim_frames(seeds, quick):
+def sim_frames(seeds, quick, camera="front"):
     """(name, rgb, depth, intr, T, regions {name: (centre, R, half)}, gt ids→part) from the simulator."""
     from resem3d.simulator.engine import EngineConfig, SimEngine
 
-    eng = SimEngine(EngineConfig(robot_visuals="none", depth_noise=True))
+    eng = SimEngine(EngineConfig(robot_visuals="none", depth_noise=True, cameras=[camera]))
     out = []
     targets = {"mug_to_plate": [("mug", "handle", "geometric"), ("mug", "opening", "positional")],
                "flask_onto_stirrer": [("flask", "opening", "positional"), ("flask", "neck", "positional")]}
     for task, tlist in targets.items():
         for seed in seeds:
             eng.reset(task, seed=seed)
-            f = eng.capture("front")
+            f = eng.capture(camera)
             k = f.intrinsics
             intr = Intrinsics(k["fx"], k["fy"], k["cx"], k["cy"], k["width"], k["height"])
             T = np.eye(4)
@@ -89,22 +89,40 @@ def sim_frames(seeds, quick):
     return out
 
 
-# The scale study's targets in the simulator: (task, object, candidate region names, refinement).
-SIM_SCALE = {"vase": (None, "vase", ("neck", "vase_neck", "opening"), "positional"),
-             "toaster": ("press_toaster_lever", "toaster", ("lever_top", "lever"), "geometric"),
-             "pestle": ("grind_in_mortar", "pestle", ("head", "pestle_head"), "geometric")}
+# The scale study's targets in the simulator: (candidate tasks, object, candidate region names,
+# refinement). The simulator's scale-study scenes (ground_*) come first; the neck, lever and
+# head are sub-regions of a part, so they are refined geometrically.
+SIM_SCALE = {"vase": (("ground_vase_neck",), "vase", ("vase_neck", "neck"), "geometric"),
+             "toaster": (("ground_toaster_lever", "press_toaster_lever"), "toaster", ("lever_top", "lever"),
+                         "geometric"),
+             "pestle": (("ground_pestle_head", "grind_in_mortar"), "pestle", ("pestle_head", "head"), "geometric")}
 
 
-def sim_scale_study(seeds, scales, seg, params, stages):
+def visible_px(depth, intr, T, region) -> int:
+    """Pixels whose lifted point lies within the target region + 1 cm (is the target in view?)."""
+    from resem3d.perception.geometry import backproject
+
+    centre, R, half, _mode = region
+    P = backproject(depth, intr, T).reshape(-1, 3)
+    ok = np.isfinite(P).all(1)
+    q = (P[ok] - centre) @ R
+    return int((np.linalg.norm(np.maximum(np.abs(q) - half, 0.0), axis=1) <= 0.01).sum())
+
+
+def sim_scale_study(seeds, scales, seg, params, stages, camera="front"):
     """{kind: {scale: {variant: [ok...]}}} for the scale-study objects the simulator has a task for."""
     from resem3d.simulator.engine import EngineConfig, SimEngine
     from resem3d.simulator.tasks import task_names
 
     names = set(task_names())
-    todo = {k: v for k, v in SIM_SCALE.items() if v[0] in names}
+    todo = {}
+    for kind, (tasks, obj, regions, mode) in SIM_SCALE.items():
+        task = next((t for t in tasks if t in names), None)
+        if task is not None:
+            todo[kind] = (task, obj, regions, mode)
     if not todo:
         return {}
-    eng = SimEngine(EngineConfig(robot_visuals="none", depth_noise=True))
+    eng = SimEngine(EngineConfig(robot_visuals="none", depth_noise=True, cameras=[camera]))
     out: dict = {}
     for kind, (task, obj, regions, mode) in todo.items():
         for scale in scales:
@@ -119,7 +137,7 @@ def sim_scale_study(seeds, scales, seg, params, stages):
                         continue
                 if region is None:
                     break
-                f = eng.capture("front")
+                f = eng.capture(camera)
                 k = f.intrinsics
                 intr = Intrinsics(k["fx"], k["fy"], k["cx"], k["cy"], k["width"], k["height"])
                 T = np.eye(4)
@@ -128,6 +146,8 @@ def sim_scale_study(seeds, scales, seg, params, stages):
                 g = ground(f.rgb, depth, intr, T, region, seg, params, stages)
                 for v in ("faithful", "circle", "part"):
                     out.setdefault(kind, {}).setdefault(str(scale), {}).setdefault(v, []).append(g[v])
+                out[kind][str(scale)].setdefault("visible", []).append(visible_px(depth, intr, T, region) >= 20)
+        out.setdefault(kind, {})["task"] = task
     return out
 
 
@@ -357,6 +377,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--source", choices=["auto", "sim", "synthetic"], default="auto",
                         help="frames for the stage timings: the simulator's, or synthetic")
     parser.add_argument("--seeds", type=int, default=None, help="seeds per case (default 1 quick, 3 full)")
+    parser.add_argument("--camera", default="front", help="the simulator's workcell camera (front, side)")
     parser.add_argument("--depth-noise", type=float, default=0.01,
                         help="k of the synthetic scenes' depth noise sigma = k z^2 (the simulator's default: 0.01)")
     args = parser.parse_args(argv)
@@ -372,7 +393,7 @@ def main(argv: list[str] | None = None) -> int:
     frames, source, sim_error = [], "synthetic", ""
     if args.source in ("auto", "sim"):
         try:
-            frames = sim_frames(seeds, args.quick)
+            frames = sim_frames(seeds, args.quick, args.camera)
             source = "simulator"
         except Exception as exc:  # no SAPIEN / no Vulkan here
             sim_error = f"{type(exc).__name__}: {exc}"
@@ -436,15 +457,17 @@ def main(argv: list[str] | None = None) -> int:
     sim_scale: dict = {}
     if source == "simulator":
         try:
-            sim_scale = sim_scale_study(seeds, scales, seg, params, stages)
+            sim_scale = sim_scale_study(seeds, scales, seg, params, stages, args.camera)
         except Exception as exc:
             sim_error = f"scale study: {type(exc).__name__}: {exc}"
     grounding_source = {kind: "synthetic" for kind in grounding["faithful"]}
+    target_visible: dict = {}
     for kind, per in sim_scale.items():          # simulator frames replace synthetic ones where there is a task
-        grounding_source[kind] = "simulator"
+        grounding_source[kind] = f"simulator ({per.pop('task', '?')})"
         for scale, res in per.items():
             for v in variants:
                 grounding[v][kind][scale] = float(np.mean(res[v]))
+            target_visible.setdefault(kind, {})[scale] = float(np.mean(res["visible"]))
     rate = {v: float(np.mean([x for k in grounding[v].values() for x in k.values()])) for v in variants}
 
     track = bench_tracker(n_track, depth_k)
@@ -466,6 +489,7 @@ def main(argv: list[str] | None = None) -> int:
         "grounding_part_level": grounding["part"],
         "grounding_success_rate_part_level": rate["part"],
         "grounding_source": grounding_source,
+        "grounding_target_visible": target_visible,
         "grounding_distance_mm_p50": {k: common.percentile(v, 50) for k, v in dists.items()},
         "grounding_sim": {v: {k: float(np.mean(x)) for k, x in sim_ground[v].items()} for v in variants},
         "positional_bias_mm": bias,
@@ -475,7 +499,7 @@ def main(argv: list[str] | None = None) -> int:
     }
     if sim_error:
         figures["simulator_unavailable"] = sim_error
-    result = common.result("perception", {"quick": args.quick, "seeds": n_seeds, "width": 640, "height": 480,
+    result = common.result("perception", {"quick": args.quick, "camera": args.camera, "seeds": n_seeds, "width": 640, "height": 480,
                                           "segmenter": "embedded", "tracker": "lk", "source": args.source,
                                           "depth_noise_k": depth_k,
                                           "depth_noise": "sigma = k z^2 plus holes at depth edges"}, figures)
