@@ -18,6 +18,7 @@ A "blob path" names a bytes field through singular message fields, e.g.
 
 from __future__ import annotations
 
+import functools
 from typing import Mapping
 
 from google.protobuf.descriptor import FieldDescriptor
@@ -51,7 +52,8 @@ def _read_varint(buf: memoryview, pos: int, end: int) -> tuple[int, int]:
         shift += 7
 
 
-def _field_path(descriptor, path: str) -> list[FieldDescriptor]:
+@functools.lru_cache(maxsize=256)
+def _field_path(descriptor, path: str) -> tuple[FieldDescriptor, ...]:
     fields = []
     for name in path.split("."):
         if descriptor is None or name not in descriptor.fields_by_name:
@@ -64,7 +66,7 @@ def _field_path(descriptor, path: str) -> list[FieldDescriptor]:
     for field in fields[:-1]:
         if field.type != FieldDescriptor.TYPE_MESSAGE or field.is_repeated:
             raise KeyError(f"{path!r} passes through a field that is not a singular message")
-    return fields
+    return tuple(fields)
 
 
 def encode(msg: Message, blobs: Mapping[str, object]) -> bytes:
@@ -84,39 +86,43 @@ def encode(msg: Message, blobs: Mapping[str, object]) -> bytes:
     return b"".join(parts)
 
 
-def _split(buf: memoryview, start: int, end: int, descriptor, wanted: dict, prefix: str,
-           rest: list, blobs: dict) -> None:
-    """Copy the fields of buf[start:end] that no blob path needs into `rest`; collect blobs."""
+def _split(buf: memoryview, start: int, end: int, descriptor, wanted: frozenset, through: frozenset,
+           prefix: str, rest: list, blobs: dict) -> None:
+    """Copy the fields of buf[start:end] that no blob path needs into `rest`; collect blobs.
+
+    `wanted` holds the blob paths, `through` the paths of the messages that enclose them."""
     pos = start
+    fields = descriptor.fields_by_number if descriptor is not None else {}
     while pos < end:
         field_start = pos
         key, pos = _read_varint(buf, pos, end)
-        number, wire = key >> 3, key & 7
-        if wire == 0:
-            _, pos = _read_varint(buf, pos, end)
-        elif wire == 1:
-            pos += 8
-        elif wire == 5:
-            pos += 4
-        elif wire == _LEN:
+        wire_type = key & 7
+        if wire_type == _LEN:
             length, pos = _read_varint(buf, pos, end)
             body = pos
             pos += length
             if pos > end:
                 raise DecodeError("truncated length-delimited field")
-            field = descriptor.fields_by_number.get(number) if descriptor is not None else None
-            path = prefix + field.name if field is not None else None
-            if path is not None and path in wanted:
-                blobs[path] = buf[body:pos]
-                continue
-            if path is not None and any(w.startswith(path + ".") for w in wanted):
-                inner: list = []
-                _split(buf, body, pos, field.message_type, wanted, path + ".", inner, blobs)
-                rest.append(_varint(key) + _varint(sum(len(p) for p in inner)))
-                rest.extend(inner)
-                continue
+            field = fields.get(key >> 3)
+            if field is not None:
+                path = prefix + field.name
+                if path in wanted:
+                    blobs[path] = buf[body:pos]
+                    continue
+                if path in through:
+                    inner: list = []
+                    _split(buf, body, pos, field.message_type, wanted, through, path + ".", inner, blobs)
+                    rest.append(_varint(key) + _varint(sum(len(p) for p in inner)))
+                    rest.extend(inner)
+                    continue
+        elif wire_type == 0:
+            _, pos = _read_varint(buf, pos, end)
+        elif wire_type == 1:
+            pos += 8
+        elif wire_type == 5:
+            pos += 4
         else:
-            raise DecodeError(f"unsupported wire type {wire}")
+            raise DecodeError(f"unsupported wire type {wire_type}")
         if pos > end:
             raise DecodeError("truncated field")
         rest.append(buf[field_start:pos])
@@ -129,7 +135,8 @@ def decode(msg_type: type[Message], payload, paths: tuple[str, ...]) -> tuple[Me
     buf = memoryview(payload).cast("B")
     rest: list = []
     blobs: dict[str, memoryview] = {}
-    _split(buf, 0, len(buf), msg_type.DESCRIPTOR, dict.fromkeys(paths), "", rest, blobs)
+    through = frozenset(p.rsplit(".", i)[0] for p in paths for i in range(1, p.count(".") + 1))
+    _split(buf, 0, len(buf), msg_type.DESCRIPTOR, frozenset(paths), through, "", rest, blobs)
     msg = msg_type()
     msg.ParseFromString(b"".join(rest))
     for path in paths:
