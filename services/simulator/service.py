@@ -295,9 +295,9 @@ class SimulatorService(Service):
                 self.frames_stop.wait(next_t - now)
                 continue
             next_t += period
-            if next_t < time.monotonic():
+            if next_t < time.monotonic() - period:     # more than a period behind: drop it, resync
                 self.stats["frames_late"] += 1
-                next_t = time.monotonic() + period
+                next_t = time.monotonic()
             try:
                 with self.render_lock:
                     with self.lock:
