@@ -29,7 +29,7 @@ from resem3d import config as cfg
 
 from . import vulkan
 from .camera import Camera, CameraSpec, DepthNoise, Frame, apply_depth_noise
-from .objects import BuiltObject, ObjectSpec, build_object, quat_to_matrix
+from .objects import BuiltObject, build_object, quat_to_matrix
 
 log = logging.getLogger("resem3d.simulator.engine")
 

@@ -23,7 +23,7 @@ import math
 import numpy as np
 
 from .. import props
-from ..scripted import top_down
+from ..scripted import horizontal, top_down
 from .base import Task, register, sample_layout
 
 N_PARTICLES = 30
@@ -101,9 +101,16 @@ class PourBeakerIntoFlask(Task):
         oc, _, _ = self.region("flask", "opening")
         d = np.array([oc[0] - b[0], oc[1] - b[1], 0.0])
         d /= np.linalg.norm(d)
-        u = np.cross([0.0, 0.0, 1.0], d)          # tilt axis: the beaker's top turns towards the flask
-        # from above, the fingers closing along the tilt axis (the pour is then a turn about them)
-        x.grasp_at(b + [0, 0, 0.055 * s], top_down(math.atan2(u[0], -u[1])), pre=0.10)
+        if self.sim.robot.desc.name == "ur5e":
+            # from the side, the pour a turn about the approach axis (the UR's last wrist joint)
+            a = np.array([b[0], b[1], 0.0]) / math.hypot(b[0], b[1])
+            u = a if float(np.dot(np.cross(a, [0.0, 0.0, 1.0]), d)) > 0 else -a
+            d = np.cross(u, [0.0, 0.0, 1.0])
+            x.grasp_at(b + [0, 0, 0.05 * s], horizontal(math.atan2(a[1], a[0])), pre=0.06)
+        else:
+            u = np.cross([0.0, 0.0, 1.0], d)      # tilt axis: the beaker's top turns towards the flask
+            # from above, the fingers closing along the tilt axis (the pour is then a turn about them)
+            x.grasp_at(b + [0, 0, 0.055 * s], top_down(math.atan2(u[0], -u[1])), pre=0.10)
         x.up(0.15)
         _, R0 = x.object_pose("beaker")
         lip_local = R0.T @ (d * BEAKER_R * s) + [0, 0, BEAKER_H * s]
