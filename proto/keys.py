@@ -10,9 +10,11 @@
 | resem3d/<robot>/estop | EmergencyStop | anyone -> controller, simulator |
 | resem3d/<robot>/constraints/<task> | ConstraintSet | perception -> controller, reasoner |
 | resem3d/<robot>/task/status | TaskStatus | reasoner -> anyone |
+| resem3d/<robot>/controller/cost | CostSpec (controller.proto) | reasoner -> controller |
+| resem3d/<robot>/controller/status | ControllerStatus (controller.proto) | controller -> reasoner |
 | resem3d/sim/clock | Header | simulator -> anyone |
 | resem3d/sim/<verb> | queryable: reset, evaluate, disturb, ground_truth | reasoner, benchmarks -> simulator |
-| resem3d/perception/<verb> | queryable: extract, refine | reasoner -> perception |
+| resem3d/perception/<verb> | queryable: extract, refine, track | reasoner -> perception |
 | resem3d/reasoner/task | queryable: TaskRequest -> TaskStatus | CLI -> reasoner |
 | resem3d/health/<service> | liveliness token | every service |
 | resem3d/jobs/<service>/<id> | job progress | reconstruction, trainer |
