@@ -245,6 +245,13 @@ class Bus:
                 query.reply_err(text.encode())
 
         def on_query(query: zenoh.Query) -> None:
+            # `with`: the query is final when the block ends, even if a logged
+            # traceback still holds a reference to it (the caller would
+            # otherwise wait for its timeout).
+            with query:
+                answer(query)
+
+        def answer(query: zenoh.Query) -> None:
             self._count("requests_in")
             payload = query.payload.to_bytes() if query.payload is not None else b""
             enc = str(query.encoding) if query.encoding is not None and payload else None

@@ -87,8 +87,10 @@ def test_queryable_answers_and_survives_bad_requests(endpoint):
         server.queryable("t/q", common_pb2.Header, health_pb2.Ack, handler,
                          on_error=lambda text: health_pb2.Ack(ok=False, error=text))
         assert wait_for(lambda: _answers(client, "t/q"))
+        start = time.monotonic()
         failed = client.request("t/q", common_pb2.Header(frame_id="fail"), health_pb2.Ack)
         assert not failed.ok and "frame_id 'fail' is not allowed" in failed.error
+        assert time.monotonic() - start < 2.0  # answered at once, not at the request's timeout
         bad = client.request("t/q", sensors_pb2.JointState(robot="x"), health_pb2.Ack)
         assert not bad.ok and "bad request" in bad.error and "resem3d.Header" in bad.error
         assert client.request("t/q", common_pb2.Header(), health_pb2.Ack).ok
