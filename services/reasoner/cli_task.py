@@ -5,8 +5,8 @@
     resem3d task cancel
     resem3d task episode mug_to_plate --seed 0                   # all four services in this process
 
-``run`` starts the whole stack locally when no reasoner is on the bus (and stops
-it at the end), prints each change of the task's state, stage and subtasks and exits 0
+``run`` starts the whole stack locally when no reasoner is on the configured bus
+(not with --connect or --no-start; it stops the stack at the end), prints each change of the task's state, stage and subtasks and exits 0
 when the task succeeded (and, with --env, the simulator agrees), 1 when it
 failed, 2 when no reasoner answered. The bus settings are the usual ones
 (``[bus]`` of $RESEM3D_CONFIG, RESEM3D_BUS_*), or --connect.
@@ -82,7 +82,7 @@ def _run(args) -> int:
     if bus is None:
         return 2
     stack = None
-    if not args.no_start:
+    if not args.no_start and not args.connect:  # an explicit --connect names the bus to use as it is
         try:
             bus, stack = _start_stack_if_needed(bus, args)
         except RuntimeError as exc:
