@@ -17,6 +17,7 @@ Randomizations, Success Conditions.
 
 from __future__ import annotations
 
+import abc
 import math
 from dataclasses import dataclass, field
 from typing import ClassVar
@@ -44,7 +45,7 @@ def make_task(name: str, sim, options: dict) -> "Task":
     return TASKS[name](sim, options)
 
 
-class Task:
+class Task(abc.ABC):
     name: ClassVar[str]
     scene: ClassVar[str]              # household | chemistry
     instruction: ClassVar[str]
@@ -56,11 +57,13 @@ class Task:
         self.options = dict(options)
 
     # hooks ---------------------------------------------------------------
+    @abc.abstractmethod
     def build(self) -> list[ObjectSpec]:
-        raise NotImplementedError
+        """The task's objects, in their rest frames."""
 
+    @abc.abstractmethod
     def randomize(self, rng: np.random.Generator) -> None:
-        raise NotImplementedError
+        """The initial layout, from the seeded generator."""
 
     def after_settle(self) -> None:
         """Called once the layout has settled (start of the episode)."""
@@ -68,8 +71,9 @@ class Task:
     def on_step(self) -> None:
         """Called after every control period."""
 
+    @abc.abstractmethod
     def evaluate(self) -> tuple[bool, dict]:
-        raise NotImplementedError
+        """(success, details), from simulator state only."""
 
     disturb_region: ClassVar[str] = "body"
 
@@ -80,8 +84,9 @@ class Task:
         except KeyError:
             return self.position(self.target)
 
+    @abc.abstractmethod
     def demo(self, expert) -> None:
-        raise NotImplementedError
+        """A scripted solution from ground truth."""
 
     def scalable(self, obj: str) -> bool:
         return obj not in self.fixtures
