@@ -76,6 +76,15 @@ class BusConfig:
         return conf
 
 
+def free_loopback_endpoint() -> str:
+    """A loopback TCP endpoint on a port that is free now (private stacks, tests, benchmarks)."""
+    import socket
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return f"tcp/127.0.0.1:{sock.getsockname()[1]}"
+
+
 def load_bus_config(**overrides) -> BusConfig:
     return cfg.load(BusConfig, "bus", overrides=overrides)
 

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import socket
 import sys
 import threading
 import time
@@ -27,12 +26,6 @@ DEMO_CONFIG = Path(__file__).resolve().parent.parent / "configs" / "demo.toml"
 DEFAULT_TASKS = ("mug_to_plate", "flask_onto_stirrer")   # one household, one chemistry lab
 FIRST_FRAME_TIMEOUT_S = 90.0
 FINAL_STATES = ("SUCCEEDED", "FAILED", "CANCELLED")
-
-
-def free_endpoint() -> str:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
 
 
 @dataclass
@@ -143,11 +136,11 @@ def main(argv: list[str] | None = None) -> int:
     if missing:
         print(f"resem3d demo: services not enabled in this checkout: {', '.join(sorted(missing))}", file=sys.stderr)
         return 1
-    from resem3d.bus import Bus, BusConfig
+    from resem3d.bus import Bus, BusConfig, free_loopback_endpoint
     from resem3d.tools import monitor_counts
 
     os.environ.setdefault("RESEM3D_CONFIG", str(DEMO_CONFIG))
-    endpoint = free_endpoint()
+    endpoint = free_loopback_endpoint()
     stack = launcher.Stack(list(SERVICES), viewer=args.viewer, router_endpoint=endpoint)
     stack.start()
     episodes: list[Episode] = []

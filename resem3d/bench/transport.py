@@ -12,7 +12,6 @@ invocation, in alternating blocks so that machine load affects both alike:
 from __future__ import annotations
 
 import argparse
-import socket
 import struct
 import subprocess
 import sys
@@ -24,17 +23,11 @@ import zenoh
 
 from resem3d import frames
 from resem3d.bench import common
-from resem3d.bus import Bus, BusConfig
+from resem3d.bus import Bus, BusConfig, free_loopback_endpoint
 from resem3d.proto import keys, sensors_pb2
 
 KEY_TYPED = keys.rgbd("bench", "transport")
 KEY_RAW = "resem3d/bench/transport/raw"
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def make_images(width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
@@ -84,8 +77,7 @@ def publish(mode: str, endpoint: str, rate_hz: float, count: int, width: int, he
 
 def run_block(mode: str, rate_hz: float, seconds: float, width: int, height: int) -> dict:
     """Start a publisher process for one block and collect what arrives."""
-    port = free_port()
-    endpoint = f"tcp/127.0.0.1:{port}"
+    endpoint = free_loopback_endpoint()
     count = int(round(rate_hz * seconds))
     latencies: list[float] = []
     arrivals: list[float] = []

@@ -56,8 +56,8 @@ def _start_stack_if_needed(bus, args):
     import os
 
     from resem3d import launcher
-    from resem3d.bus import Bus, BusConfig
-    from resem3d.demo import DEMO_CONFIG, free_endpoint
+    from resem3d.bus import Bus, BusConfig, free_loopback_endpoint
+    from resem3d.demo import DEMO_CONFIG
     from resem3d.services import SERVICES
 
     if keys.health("reasoner") in bus.alive(keys.health("reasoner"), timeout_s=1.0):
@@ -65,7 +65,7 @@ def _start_stack_if_needed(bus, args):
     bus.close()
     print("no reasoner on the bus: starting the stack locally", flush=True)
     os.environ.setdefault("RESEM3D_CONFIG", str(DEMO_CONFIG))
-    endpoint = free_endpoint()
+    endpoint = free_loopback_endpoint()
     stack = launcher.Stack(list(SERVICES), router_endpoint=endpoint)
     stack.start()
     missing = stack.wait_ready()

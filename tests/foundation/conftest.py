@@ -1,12 +1,9 @@
-import socket
-
 import pytest
+
+from resem3d.bus import free_loopback_endpoint
 
 
 @pytest.fixture
 def endpoint():
     """A free loopback endpoint, so tests never meet a running stack or each other."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    return f"tcp/127.0.0.1:{port}"
+    return free_loopback_endpoint()
