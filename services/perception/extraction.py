@@ -14,6 +14,12 @@ Choices where the spec leaves one (all are parameters of `ExtractionParams`):
 - `cluster_solo_ratio` (None = off, the official behaviour): masks larger than this share
   of the image (a table top) are kept as their own cluster, so that a part whose centroid
   falls within eps of the background's centroid is not merged into the background.
+- `cluster_require_overlap` (on by default; off = the official behaviour): two masks join a
+  cluster only when their centroids are within eps *and* they share a pixel. The official
+  clustering also merges disjoint masks whose centroids coincide: a small part and the
+  ring of surface around it (a toaster's lever and the face it sits on), whose union's
+  label then lies off the part. Duplicate masks of one part (what the clustering is for)
+  overlap, so they still merge.
 - `snap_labels` (off by default, as in the official code) moves a label whose
   plain mean lies outside its mask to the nearest mask pixel (Euclidean distance
   transform); `ExtractedLabel.snap_px` records how far it moved.
@@ -47,6 +53,7 @@ class ExtractionParams:
     reference_width: int = 640
     min_samples: int = 1
     cluster_solo_ratio: float | None = None   # masks larger than this share of the image skip clustering
+    cluster_require_overlap: bool = True      # merge only masks that overlap (False = the official DBSCAN)
     snap_labels: bool = False
     first_label: int = 0
     inner_offset: int = 12
@@ -125,26 +132,43 @@ def cluster_eps_px(width: int, eps: float = 20.0, reference_width: int = 640) ->
     return eps * width / reference_width
 
 
+def _overlap_clusters(cent: np.ndarray, masks: np.ndarray, eps_px: float) -> np.ndarray:
+    """Connected components of "centroid distance ≤ eps and at least one shared pixel",
+    numbered in order of their first mask (as DBSCAN with min_samples = 1 numbers them)."""
+    from scipy.sparse.csgraph import connected_components
+
+    d = np.linalg.norm(cent[:, None, :] - cent[None, :, :], axis=2)
+    adj = (d <= eps_px) & (overlap_counts(masks) > 0)
+    _n, comp = connected_components(sparse.csr_matrix(adj), directed=False)
+    order: dict[int, int] = {}
+    return np.array([order.setdefault(int(c), len(order)) for c in comp])
+
+
 def cluster_masks(masks: np.ndarray, eps_px: float = 20.0, min_samples: int = 1,
-                  solo_ratio: float | None = None):
+                  solo_ratio: float | None = None, require_overlap: bool = False):
     """DBSCAN on integer-truncated centroids; returns (merged masks K x H x W, members per cluster).
 
     With min_samples = 1 every mask is a core point, so clusters are the connected
     components of the graph "centroid distance ≤ eps" (scikit-learn's neighbourhood
-    includes the boundary).
+    includes the boundary). With `require_overlap` (min_samples must be 1) an edge also
+    needs the two masks to share a pixel.
     """
     masks = np.asarray(masks, dtype=bool)
     if len(masks) == 0:
         return masks.copy(), []
     cent = mask_centroids(masks).astype(np.float64)
-    labels = DBSCAN(eps=eps_px, min_samples=min_samples).fit(cent).labels_
+    if require_overlap and min_samples != 1:
+        raise ValueError("require_overlap needs min_samples = 1")
+    fit = (lambda c, m: _overlap_clusters(c, m, eps_px)) if require_overlap else \
+        (lambda c, m: DBSCAN(eps=eps_px, min_samples=min_samples).fit(c).labels_)
+    labels = fit(cent, masks)
     if solo_ratio is not None:
         big = masks.reshape(len(masks), -1).sum(1) > solo_ratio * masks[0].size
         if big.any():
             small = ~big
             labels = np.full(len(masks), -2)
             if small.any():
-                labels[small] = DBSCAN(eps=eps_px, min_samples=min_samples).fit(cent[small]).labels_
+                labels[small] = fit(cent[small], masks[small])
             nxt = max(int(labels.max()), -1) + 1
             for i in np.nonzero(big)[0]:
                 labels[i] = nxt
@@ -262,7 +286,7 @@ def extract_parts(rgb: np.ndarray, masks: np.ndarray, params: ExtractionParams |
         raise ValueError(f"no mask survived the filters ({len(masks)} masks, {len(keep_a)} after the area filter)")
     t0 = time.perf_counter()
     merged, members = cluster_masks(filtered, cluster_eps_px(w, p.cluster_eps, p.reference_width), p.min_samples,
-                                    p.cluster_solo_ratio)
+                                    p.cluster_solo_ratio, p.cluster_require_overlap and p.min_samples == 1)
     labels = []
     for k, (m, mem) in enumerate(zip(merged, members)):
         (cx, cy), snap = label_position(m, p.snap_labels)

@@ -62,6 +62,8 @@ class EmbeddedConfig:
     shape_parts: bool = True      # split regions into a core and thin protrusions (necks, handles, levers)
     shape_ratio: float = 0.8      # opening radius as a share of the region's largest inscribed radius
     shading_regions: bool = False # also propose Felzenszwalb regions of the plain RGB image (shading splits faces)
+    brightness_parts: bool = True # also split each colour region into its dark and bright parts when they differ
+    brightness_ratio: float = 0.5 # ... by this much (dark mean < ratio x bright mean): black parts on grey/white
     shading_downscale: int = 2
     median: int = 5               # median filter on depth before the edges (0/1 = off; 3 or 5) ...
     median_min_k: float = 0.006   # ... applied only when the noise k is above this (it erodes thin rims)
@@ -80,6 +82,7 @@ class EmbeddedConfig:
         cfg.check(self.normal_step >= 1, s, "normal_step", self.normal_step, "an integer >= 1")
         cfg.check(self.smooth >= 0, s, "smooth", self.smooth, "an integer >= 0")
         cfg.check(self.min_part_px >= 1, s, "min_part_px", self.min_part_px, "an integer >= 1")
+        cfg.check(0 < self.brightness_ratio < 1, s, "brightness_ratio", self.brightness_ratio, "a fraction in (0, 1)")
 
 
 def normals_from_depth(depth: np.ndarray, intr: Intrinsics, step: int = 3, smooth: int = 5) -> np.ndarray:
@@ -184,13 +187,37 @@ def refine_boundaries(labels: np.ndarray, img: np.ndarray, iters: int = 4) -> np
     return labels
 
 
+def brightness_parts(region: np.ndarray, grey: np.ndarray, ratio: float = 0.5, min_px: int = 60) -> list[np.ndarray]:
+    """The parts of a colour region much darker (or brighter) than the region's median.
+
+    The chroma colour space (brightness-normalised) makes neutral colours alike, so a black
+    lever or knob on a grey or white body falls into the body's region. Pixels under
+    `ratio` times the region's median brightness (or over median / `ratio`) are taken
+    apart; shading between the faces of one colour stays well within that band (a lit and
+    a shaded face differ by 20-30 %, black plastic on grey by 4-5x). Returns each
+    connected part of at least `min_px` pixels, or nothing.
+    """
+    v = grey[region]
+    if v.size < 2 * min_px:
+        return []
+    ref = float(np.median(v))
+    out = []
+    for sel in (region & (grey < ratio * ref), region & (grey > ref / ratio)):
+        if sel.sum() < min_px:
+            continue
+        n, comp, stats, _ = cv2.connectedComponentsWithStats(sel.astype(np.uint8), connectivity=8)
+        out.extend(comp == i for i in range(1, n) if stats[i, cv2.CC_STAT_AREA] >= min_px)
+    return out
+
+
 def shape_parts(region: np.ndarray, ratio: float = 0.5, min_px: int = 60) -> list[np.ndarray]:
     """Split a 2-D region into its core and its thin protrusions by a morphological opening.
 
     The opening radius is `ratio` times the region's largest inscribed radius (distance
     transform), so what is much thinner than the region's body (a flask's neck, a mug's
     handle, a toaster's lever, a pestle's handle) falls off the core. Returns the core and
-    each protrusion of at least `min_px` pixels, or nothing when the region has none.
+    each protrusion of at least `min_px` pixels, or nothing when the region has none; a core
+    in several pieces gives each piece of at least `min_px` pixels instead.
     """
     ys, xs = np.nonzero(region)
     y0, y1, x0, x1 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
@@ -207,8 +234,12 @@ def shape_parts(region: np.ndarray, ratio: float = 0.5, min_px: int = 60) -> lis
     parts = [comp == i for i in range(1, n) if stats[i, cv2.CC_STAT_AREA] >= min_px]
     if not parts:
         return []
+    # a core in several pieces (a pestle's head and its handle's end, the thin stem between
+    # them opened away) gives each piece: a two-piece mask's label lies between them, off both
+    nc, ccomp, cstats, _ = cv2.connectedComponentsWithStats((core > 0).astype(np.uint8), connectivity=8)
+    cores = [ccomp == i for i in range(1, nc) if cstats[i, cv2.CC_STAT_AREA] >= min_px] if nc > 2 else [core > 0]
     out = []
-    for p in [core > 0, *parts]:
+    for p in [*cores, *parts]:
         full = np.zeros_like(region)
         full[y0:y1, x0:x1] = p[pad:-pad, pad:-pad] & region[y0:y1, x0:x1]
         out.append(full)
@@ -272,9 +303,12 @@ class EmbeddedSegmenter:
             for lab in np.unique(shade):
                 masks.append(shade == lab)
         max_area = 0.2 * h * w
+        grey = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY) if c.brightness_parts else None
         for lab in np.unique(labels):
             region = labels == lab
             masks.append(region)
+            if grey is not None and 4 * c.min_part_px <= region.sum() <= max_area:
+                masks.extend(brightness_parts(region, grey, c.brightness_ratio, c.min_part_px))
             if c.shape_parts and 4 * c.min_part_px <= region.sum() <= max_area:
                 masks.extend(shape_parts(region, c.shape_ratio, c.min_part_px))
             if geo is None:

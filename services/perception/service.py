@@ -58,6 +58,7 @@ class PerceptionConfig:
     contained_num: int = 2
     cluster_eps: float = 20.0
     cluster_solo_ratio: float = 0.0    # 0 = off (the official behaviour)
+    cluster_require_overlap: bool = True   # merge only overlapping masks (False = the official DBSCAN)
     snap_labels: bool = False
     positional_method: str = "faithful"
     keep_extractions: int = 8
@@ -159,7 +160,8 @@ class PerceptionService(Service):
             raise cfg.ConfigError(f"[perception] segmenter = {c.segmenter!r}: {exc}") from None
         self.tracker = make_tracker(c.tracker, c.tracker_options)
         self.params = ExtractionParams(contained_num=c.contained_num, cluster_eps=c.cluster_eps,
-                                       cluster_solo_ratio=c.cluster_solo_ratio or None, snap_labels=c.snap_labels)
+                                       cluster_solo_ratio=c.cluster_solo_ratio or None, snap_labels=c.snap_labels,
+                                       cluster_require_overlap=c.cluster_require_overlap)
         self._frame_lock = threading.Lock()
         self._track_lock = threading.Lock()
         self._extract_lock = threading.Lock()

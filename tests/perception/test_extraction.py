@@ -133,3 +133,18 @@ def test_extract_parts_end_to_end():
         extract_parts(rgb, np.array([huge]))
     ex3 = extract_parts(rgb, np.array([obj, part1, part2]), ExtractionParams(contained_num=3))
     assert ex3.n_contained == 3
+
+
+def test_overlap_clustering_keeps_a_part_apart_from_the_ring_around_it():
+    h, w = 100, 100
+    lever = rect(h, w, 45, 55, 40, 60)
+    ring = rect(h, w, 35, 65, 25, 75) & ~rect(h, w, 44, 56, 39, 61)   # same centroid, disjoint
+    dup = rect(h, w, 45, 56, 40, 61)                                  # a duplicate of the lever
+    masks = np.array([lever, ring, dup])
+    _, official = cluster_masks(masks, 20.0)
+    assert official == [[0, 1, 2]]                    # the official DBSCAN merges all three
+    _, members = cluster_masks(masks, 20.0, require_overlap=True)
+    assert members == [[0, 2], [1]]                   # duplicates still merge; the ring stays apart
+    far = rect(h, w, 0, 10, 90, 100) | rect(h, w, 45, 55, 40, 41)     # overlaps the lever, centroid far
+    _, members = cluster_masks(np.array([lever, far]), 20.0, require_overlap=True)
+    assert members == [[0], [1]]

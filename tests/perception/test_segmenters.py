@@ -70,3 +70,16 @@ def test_unknown_segmenter_and_options():
         make_segmenter("embedded", {"nope": 1})
     with pytest.raises(cfg.ConfigError, match="scale"):
         make_segmenter("embedded", {"scale": -1})
+
+
+def test_brightness_parts_split_a_black_knob_off_a_grey_body_not_shading():
+    from resem3d.perception.segmenters import brightness_parts
+
+    h, w = 80, 80
+    grey = np.full((h, w), 190, np.uint8)
+    grey[:, 40:] = 150                                 # a shaded face of the same body
+    grey[30:40, 10:25] = 45                            # a black knob
+    body = np.ones((h, w), bool)
+    parts = brightness_parts(body, grey, 0.5, 60)
+    assert len(parts) == 1 and (parts[0] == (grey == 45)).all()
+    assert brightness_parts(body, np.where(grey == 45, 190, grey).astype(np.uint8), 0.5, 60) == []

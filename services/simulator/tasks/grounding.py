@@ -8,7 +8,10 @@ Task Description:
 
 Randomizations:
     Object position x in [0.45, 0.55], y in [-0.10, 0.10]; yaw uniform in
-    [-pi, pi] (the toaster's in [-30, 30] deg, lever towards the robot).
+    [-pi, pi]; the toaster's in [-30, 30] deg, so its lever face (the
+    asset's +x face) turns towards the workcell's ``front`` camera, as a
+    person setting up the experiment would stand it (the cameras are fixed
+    for the scene, never aimed per task; the layout is the task's choice).
 
 Success Conditions:
     The point given to evaluate (EvaluateRequest.point, or
@@ -78,7 +81,8 @@ class GroundToasterLever(GroundingScene):
     target = "toaster"
     asset = "toaster"
     region_name = "lever_top"
-    yaw_range = (math.radians(150), math.radians(210))
+    # lever face (+x) towards the front camera (it sits at +x across the table)
+    yaw_range = (math.radians(-30), math.radians(30))
 
 
 @register
