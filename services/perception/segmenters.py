@@ -62,8 +62,8 @@ class EmbeddedConfig:
     shape_parts: bool = True      # split regions into a core and thin protrusions (necks, handles, levers)
     shape_ratio: float = 0.8      # opening radius as a share of the region's largest inscribed radius
     shading_regions: bool = False # also propose Felzenszwalb regions of the plain RGB image (shading splits faces)
-    brightness_parts: bool = True # also split each colour region into its dark and bright parts when they differ
-    brightness_ratio: float = 0.5 # ... by this much (dark mean < ratio x bright mean): black parts on grey/white
+    brightness_parts: bool = True # also propose the parts of a colour region much darker/brighter than its median
+    brightness_ratio: float = 0.5 # ... under ratio x median (or over median / ratio): black parts on grey/white
     shading_downscale: int = 2
     median: int = 5               # median filter on depth before the edges (0/1 = off; 3 or 5) ...
     median_min_k: float = 0.006   # ... applied only when the noise k is above this (it erodes thin rims)
