@@ -434,15 +434,17 @@ class SimGroundTruth:
 
     @staticmethod
     def _match(name: str, candidates: Sequence[str]) -> str | None:
+        """The simulator object for a reasoner name: the exact (canonical) name, else the
+        candidate sharing the longest part of it (``pen_holder`` is the ``holder``, not the
+        ``pen``; ``glass_rod`` the ``rod``)."""
         want = canonical(name)
         canon = {c: canonical(c) for c in candidates}
         for c, k in canon.items():
             if k == want:
                 return c
-        for c, k in canon.items():
-            if k.startswith(want) or want.startswith(k) or want in k or k in want:
-                return c
-        return None
+        fuzzy = [(min(len(k), len(want)), c) for c, k in canon.items()
+                 if k.startswith(want) or want.startswith(k) or want in k or k in want]
+        return max(fuzzy)[1] if fuzzy else None
 
     def mask(self, frame_id: str, object: str, part: str = "", region: str = "") -> np.ndarray | None:
         gt, seg = self._gt()

@@ -291,3 +291,12 @@ def test_task_options():
     for bad in ({"setting": "windy"}, {"refine": "maybe"}, {"object_scale": "big"}, {"speed": "1"}):
         with pytest.raises(ValueError):
             task_options(bad)
+
+
+def test_ground_truth_names_resolve_to_the_most_specific_simulator_object():
+    # "pen_holder" shares "pen" with the pen and "holder" with the holder: it is the holder
+    assert SimGroundTruth._match("pen_holder", ["pen", "holder"]) == "holder"
+    assert SimGroundTruth._match("pen", ["pen", "holder"]) == "pen"
+    assert SimGroundTruth._match("glass_rod", ["rod", "beaker"]) == "rod"
+    assert SimGroundTruth._match("test_tube", ["tube", "rack"]) == "tube"
+    assert SimGroundTruth._match("mortar", ["pestle"]) is None
