@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from resem3d.proto import common_pb2, sensors_pb2
+from resem3d.rotations import matrix_to_quat, quat_to_matrix
 
 RGBD_BLOBS = ("color.data", "depth.data")
 
@@ -84,32 +85,16 @@ def intrinsics_matrix(k: sensors_pb2.CameraIntrinsics) -> np.ndarray:
 
 def pose_matrix(pose: common_pb2.Pose) -> np.ndarray:
     """4x4 homogeneous matrix of a Pose (quaternion normalised)."""
-    q = np.array([pose.orientation.w, pose.orientation.x, pose.orientation.y, pose.orientation.z])
-    norm = np.linalg.norm(q)
-    if not np.isfinite(norm) or norm < 1e-9:
-        raise ValueError("pose orientation is not a valid quaternion")
-    w, x, y, z = q / norm
-    rot = np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])
+    q = pose.orientation
     mat = np.eye(4)
-    mat[:3, :3] = rot
+    mat[:3, :3] = quat_to_matrix((q.w, q.x, q.y, q.z))
     mat[:3, 3] = [pose.position.x, pose.position.y, pose.position.z]
     return mat
 
 
 def matrix_pose(mat: np.ndarray) -> common_pb2.Pose:
     """Pose of a 4x4 homogeneous matrix."""
-    r = mat[:3, :3]
-    w = np.sqrt(max(0.0, 1.0 + r[0, 0] + r[1, 1] + r[2, 2])) / 2
-    x = np.sqrt(max(0.0, 1.0 + r[0, 0] - r[1, 1] - r[2, 2])) / 2
-    y = np.sqrt(max(0.0, 1.0 - r[0, 0] + r[1, 1] - r[2, 2])) / 2
-    z = np.sqrt(max(0.0, 1.0 - r[0, 0] - r[1, 1] + r[2, 2])) / 2
-    x = np.copysign(x, r[2, 1] - r[1, 2])
-    y = np.copysign(y, r[0, 2] - r[2, 0])
-    z = np.copysign(z, r[1, 0] - r[0, 1])
+    w, x, y, z = matrix_to_quat(mat[:3, :3])
     return common_pb2.Pose(position=common_pb2.Vec3(x=mat[0, 3], y=mat[1, 3], z=mat[2, 3]),
                            orientation=common_pb2.Quaternion(w=w, x=x, y=y, z=z))
 

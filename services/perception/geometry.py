@@ -14,6 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from resem3d import rotations
+
 
 @dataclass(frozen=True)
 class Intrinsics:
@@ -41,40 +43,11 @@ class Intrinsics:
 
 
 def quat_to_matrix(w: float, x: float, y: float, z: float) -> np.ndarray:
-    q = np.array([w, x, y, z], dtype=float)
-    n = np.linalg.norm(q)
-    if n < 1e-12:
-        raise ValueError("quaternion has zero norm")
-    w, x, y, z = q / n
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
-
+    return rotations.quat_to_matrix((w, x, y, z))
 
 def matrix_to_quat(R: np.ndarray) -> tuple[float, float, float, float]:
     """Rotation matrix -> unit quaternion (w, x, y, z), w >= 0."""
-    R = np.asarray(R, dtype=float)
-    t = np.trace(R)
-    if t > 0:
-        s = np.sqrt(t + 1.0) * 2
-        w, x, y, z = 0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s
-    elif R[0, 0] > R[1, 1] and R[0, 0] > R[2, 2]:
-        s = np.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2]) * 2
-        w, x, y, z = (R[2, 1] - R[1, 2]) / s, 0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s
-    elif R[1, 1] > R[2, 2]:
-        s = np.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2]) * 2
-        w, x, y, z = (R[0, 2] - R[2, 0]) / s, (R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s
-    else:
-        s = np.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1]) * 2
-        w, x, y, z = (R[1, 0] - R[0, 1]) / s, (R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s
-    q = np.array([w, x, y, z])
-    q /= np.linalg.norm(q)
-    if q[0] < 0:
-        q = -q
-    return tuple(float(v) for v in q)
-
+    return tuple(float(v) for v in rotations.matrix_to_quat(R))
 
 def pose_matrix(position, quat_wxyz) -> np.ndarray:
     T = np.eye(4)

@@ -6,6 +6,8 @@ import math
 
 import numpy as np
 
+from resem3d.rotations import quat_to_matrix  # noqa: F401 (re-exported)
+
 
 def quat_normalize(q) -> np.ndarray:
     q = np.asarray(q, dtype=float).reshape(4)
@@ -29,15 +31,6 @@ def quat_mul(a, b) -> np.ndarray:
 def quat_conj(q) -> np.ndarray:
     q = np.asarray(q, dtype=float)
     return np.array([q[0], -q[1], -q[2], -q[3]])
-
-
-def quat_to_matrix(q) -> np.ndarray:
-    w, x, y, z = quat_normalize(q)
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])
 
 
 def quat_rotate(q, v) -> np.ndarray:

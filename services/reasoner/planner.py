@@ -370,14 +370,20 @@ class _Builder:
                  f"    ret_val = ret_val + {_v(p.axis_w)} * axis_cost(u, {DOWN})",
             timeout_s=p.move_timeout_s, constraints=[grip, end]))
 
+    def _keep_orientation(self, point: str, keep_down: bool) -> str:
+        """Cost lines that keep a carried tool's `point` below the gripper, or the grasp orientation."""
+        p = self.p
+        if keep_down:
+            return (f"u = point_in_ee_frame(get_constraint('{point}'))\n"
+                    f"if np.linalg.norm(u) > 0.02:\n"
+                    f"    ret_val = ret_val + {_v(p.axis_w)} * axis_cost(u, {DOWN})\n")
+        return f"ret_val = ret_val + {_v(p.quat_w)} * orientation_cost(grasp_ee_quat())\n"
+
     def carry(self, what: str, grip: str, point: str, target: str, dz: float, tol: float, zband: tuple[float, float],
               keep_down: bool, timeout: float | None = None) -> None:
         """Move the carried `point` to `target` + dz (compensating the point's offset from the tool)."""
         p = self.p
-        keep = (f"u = point_in_ee_frame(get_constraint('{point}'))\n"
-                f"if np.linalg.norm(u) > 0.02:\n"
-                f"    ret_val = ret_val + {_v(p.axis_w)} * axis_cost(u, {DOWN})\n") if keep_down else (
-                f"ret_val = ret_val + {_v(p.quat_w)} * orientation_cost(grasp_ee_quat())\n")
+        keep = self._keep_orientation(point, keep_down)
         self.add(SubtaskSpec(
             what, "move", f"ret_val = {self._held(grip)}",
             f"q = get_constraint('{point}')\nt = get_constraint('{target}')\n"
@@ -389,10 +395,7 @@ class _Builder:
 
     def lower_into(self, what: str, grip: str, point: str, target: str, depth: float, keep_down: bool) -> None:
         p = self.p
-        keep = (f"u = point_in_ee_frame(get_constraint('{point}'))\n"
-                f"if np.linalg.norm(u) > 0.02:\n"
-                f"    ret_val = ret_val + {_v(p.axis_w)} * axis_cost(u, {DOWN})\n") if keep_down else (
-                f"ret_val = ret_val + {_v(p.quat_w)} * orientation_cost(grasp_ee_quat())\n")
+        keep = self._keep_orientation(point, keep_down)
         self.add(SubtaskSpec(
             what, "move", f"ret_val = {self._held(grip)}",
             f"q = get_constraint('{point}')\nt = get_constraint('{target}')\n"
