@@ -15,6 +15,15 @@ input — a frame of the wrong size or a malformed one, no masks, no valid depth
 an unknown label — is answered with ok = false and an error that says what was
 wrong; the service keeps running. Intermediates (prompt, grid, tracked points)
 are logged to rerun unless RESEM3D_RERUN=0.
+
+Tracked positions keep their offset from the surface: when tracking starts, each
+point's given 3-D position minus the surface point lifted at its pixel is kept,
+and every report is the re-lifted surface point plus that offset. A point on a
+surface has a near-zero offset; a point in free space (the centre of an opening,
+whose pixel sees the inner wall or the floor) stays at its height instead of
+falling onto what its pixel sees (measured: the pen holder's opening reported
+2.7 cm low and 2.5 cm off before). Exact for translations of the object, which is
+what a disturbance does.
 """
 
 from __future__ import annotations
@@ -173,6 +182,8 @@ class PerceptionService(Service):
         self._next_id = 1
         self.task_id = ""
         self.track_meta: dict[str, constraints_pb2.ConstraintPoint] = {}
+        # given position - surface point lifted at its pixel when tracking began (see constraint_set)
+        self.track_offsets: dict[str, np.ndarray] = {}
         self._tracked_seq = None
         self._pub_seq = 0
         self.refs: dict = {}
@@ -425,8 +436,15 @@ class PerceptionService(Service):
         refs = {pid: make_reference(frame.rgb, m, points[pid]) for pid, m in support.items() if m.any()}
         gray = cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2GRAY)
         with self._track_lock:
-            self.tracker.reset(gray, points, frame.depth, frame.intrinsics, frame.T_world_cam, support or None)
+            started = self.tracker.reset(gray, points, frame.depth, frame.intrinsics, frame.T_world_cam,
+                                         support or None)
             self.track_meta = meta
+            self.track_offsets = {}
+            for tp in started:
+                p = meta[tp.id]
+                given = np.array([p.position.x, p.position.y, p.position.z]) if p.HasField("position") else None
+                if given is not None and np.isfinite(tp.position).all() and np.isfinite(given).all():
+                    self.track_offsets[tp.id] = given - tp.position
             self.refs = refs
             self.task_id = req.task_id
             self._tracked_seq = frame.header.seq
@@ -491,7 +509,7 @@ class PerceptionService(Service):
             cp.pixel_u, cp.pixel_v = float(tp.uv[0]), float(tp.uv[1])
             cp.camera = self.config.camera
             if np.isfinite(tp.position).all():
-                cp.position.CopyFrom(vec3(tp.position))
+                cp.position.CopyFrom(vec3(tp.position + self.track_offsets.get(tp.id, 0.0)))
         return out
 
     def _next_delay(self, period: float) -> float:

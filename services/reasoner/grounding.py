@@ -109,6 +109,8 @@ class Grounder:
         point = np.asarray(point, dtype=float).reshape(3)
         if not np.all(np.isfinite(point)):
             raise _Fail("REFINEMENT" if kind == "region" else "EXTRACTION", f"non-finite point {point}")
+        log.info("%s grounded (%s, label %d) at %s", q.id, q.mode if kind == "region" else "part", n,
+                 np.round(point, 4).tolist())
         return GroundedConstraint(id=q.id, object=q.object, part=q.part, region=q.region, kind=kind, label=n,
                                   frame_id=labels.frame_id, position=point, pixel=pixel, grid_labels=tuple(cells))
 

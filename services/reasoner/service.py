@@ -74,6 +74,12 @@ class ReasonerConfig:
     home_joints: list[float] = field(default_factory=lambda: [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
     evaluate: bool = True                    # ask the simulator for its verdict after an env task
     settle_s: float = 1.5                    # sim seconds to let objects come to rest before the verdict
+    # Positional refinement asked of perception. "circle" by default: the official ("faithful") rim height
+    # is the KDE mode of the mask's edge heights, which for tall containers lands on the body silhouette
+    # (measured on the simulator's front camera: pen holder rim 0.100 m found at 0.007-0.012 m, test tube
+    # rim 0.140 m at 0.044-0.075 m, seeds 0-2; the circle fit found both within 4 mm). "faithful" is the
+    # reference behaviour, kept selectable.
+    positional_method: Literal["faithful", "circle"] = "circle"
 
     def __post_init__(self) -> None:
         cfg.check(self.planner in ("template", "openai"), "reasoner", "planner", self.planner, "template or openai")
@@ -81,6 +87,8 @@ class ReasonerConfig:
         cfg.check(self.replay_mode in ("record", "replay", "auto"), "reasoner", "replay_mode", self.replay_mode,
                   "record, replay or auto")
         cfg.check(len(self.base_position) == 3, "reasoner", "base_position", self.base_position, "3 numbers")
+        cfg.check(self.positional_method in ("faithful", "circle"), "reasoner", "positional_method",
+                  self.positional_method, "faithful or circle")
         cfg.check(self.request_timeout_s > 0, "reasoner", "request_timeout_s", self.request_timeout_s, "seconds > 0")
         cfg.check(self.control_period_s > 0, "reasoner", "control_period_s", self.control_period_s, "seconds > 0")
         cfg.check((self.planner != "openai" and self.vision != "openai") or bool(self.openai_base_url) or
@@ -378,8 +386,10 @@ class BusPerception:
                           image_size=(reply.prompt.width, reply.prompt.height))
 
     def _refine(self, frame_id: str, label: int, mode, cells: Sequence[int] = ()) -> perception_pb2.RefineReply:
+        method = self.config.positional_method if mode == perception_pb2.POSITIONAL else ""
         return self._req("refine", perception_pb2.RefineRequest(extraction_id=int(frame_id), label=label, mode=mode,
-                                                                grid_labels=list(cells)), perception_pb2.RefineReply)
+                                                                grid_labels=list(cells), method=method),
+                         perception_pb2.RefineReply)
 
     def geometric_grid(self, frame_id: str, label: int) -> GridLabels:
         reply = self._refine(frame_id, label, perception_pb2.GEOMETRIC)

@@ -114,8 +114,9 @@ def test_extract_refine_track_and_bad_input(running):
     tr = client.request(keys.perception("track"), perception_pb2.TrackRequest(
         task_id="t1", extraction_id=rep.extraction_id,
         points=[constraints_pb2.ConstraintPoint(id=f"l{l.number}", source_label=l.number, pixel_u=l.u, pixel_v=l.v)
-                for l in objects[:5]]), perception_pb2.TrackReply)
-    assert tr.ok and tr.tracking == 5, tr.error
+                for l in objects[:5]] + [constraints_pb2.ConstraintPoint(id="opening", position=p)]),
+        perception_pb2.TrackReply)
+    assert tr.ok and tr.tracking == 6, tr.error
     publish(pub, r0, 1)
     time.sleep(1.0)
     n0 = len(sets)
@@ -123,6 +124,9 @@ def test_extract_refine_track_and_bad_input(running):
     assert len(sets) - n0 >= 5
     assert all(pt.track_state == constraints_pb2.TRACKED for pt in sets[-1].points), \
         [(pt.id, pt.track_state, pt.pixel_u, pt.pixel_v) for pt in sets[-1].points]
+    # the opening's centre is in free space (its pixel sees the beaker's floor): it keeps its height
+    opening = next(pt.position for pt in sets[-1].points if pt.id == "opening")
+    assert np.linalg.norm([opening.x - p.x, opening.y - p.y, opening.z - p.z]) < 0.005, (opening, p)
 
     # bad input: wrong size, all-NaN depth; the service keeps answering
     small = S.demo_scene(0).render(*S.workcell_camera(320, 240))
