@@ -82,18 +82,20 @@ class ExtractReply(_message.Message):
     def __init__(self, ok: _Optional[bool] = ..., error: _Optional[str] = ..., header: _Optional[_Union[_common_pb2.Header, _Mapping]] = ..., extraction_id: _Optional[int] = ..., prompt: _Optional[_Union[_common_pb2.Image, _Mapping]] = ..., labels: _Optional[_Iterable[_Union[PartLabel, _Mapping]]] = ..., masks_in: _Optional[int] = ..., masks_area: _Optional[int] = ..., masks_kept: _Optional[int] = ..., stages_ms: _Optional[_Mapping[str, float]] = ..., segmenter: _Optional[str] = ...) -> None: ...
 
 class RefineRequest(_message.Message):
-    __slots__ = ("extraction_id", "label", "mode", "grid_labels", "method")
+    __slots__ = ("extraction_id", "label", "mode", "grid_labels", "method", "more_labels")
     EXTRACTION_ID_FIELD_NUMBER: _ClassVar[int]
     LABEL_FIELD_NUMBER: _ClassVar[int]
     MODE_FIELD_NUMBER: _ClassVar[int]
     GRID_LABELS_FIELD_NUMBER: _ClassVar[int]
     METHOD_FIELD_NUMBER: _ClassVar[int]
+    MORE_LABELS_FIELD_NUMBER: _ClassVar[int]
     extraction_id: int
     label: int
     mode: RefineMode
     grid_labels: _containers.RepeatedScalarFieldContainer[int]
     method: str
-    def __init__(self, extraction_id: _Optional[int] = ..., label: _Optional[int] = ..., mode: _Optional[_Union[RefineMode, str]] = ..., grid_labels: _Optional[_Iterable[int]] = ..., method: _Optional[str] = ...) -> None: ...
+    more_labels: _containers.RepeatedScalarFieldContainer[int]
+    def __init__(self, extraction_id: _Optional[int] = ..., label: _Optional[int] = ..., mode: _Optional[_Union[RefineMode, str]] = ..., grid_labels: _Optional[_Iterable[int]] = ..., method: _Optional[str] = ..., more_labels: _Optional[_Iterable[int]] = ...) -> None: ...
 
 class GridLabel(_message.Message):
     __slots__ = ("number", "row", "col", "canvas_x", "canvas_y", "u", "v", "position", "has_position")

@@ -370,7 +370,13 @@ class PerceptionService(Service):
             method = req.method or self.config.positional_method
             if method not in ("faithful", "circle"):
                 raise PerceptionError(f"positional method {method!r}: expected 'faithful' or 'circle'")
-            res = refine_positional(lab.mask, f.depth, f.intrinsics, f.T_world_cam, method=method)
+            mask = lab.mask.copy()
+            for n in req.more_labels:
+                try:
+                    mask |= ex.result.by_number(n).mask
+                except KeyError as exc:
+                    raise PerceptionError(str(exc.args[0])) from None
+            res = refine_positional(mask, f.depth, f.intrinsics, f.T_world_cam, method=method)
             reply.stages_ms["refine_positional"] = (time.perf_counter() - t0) * 1e3
             if res.point is None:
                 raise PerceptionError(f"label {lab.number}: no opening found (too few edge points with depth)")

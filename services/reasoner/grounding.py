@@ -74,7 +74,7 @@ class Grounder:
                       images=[labels.image] if labels.image is not None else [],
                       inputs={"frame_id": labels.frame_id, "instruction": instruction,
                               "queries": [{"id": q.id, "object": q.object, "part": q.part, "region": q.region,
-                                           "text": q.description} for q in queries],
+                                           "mode": q.mode, "text": q.description} for q in queries],
                               "labels": {str(n): [float(l.pixel[0]), float(l.pixel[1])]
                                          for n, l in sorted(labels.labels.items())}},
                       attachments=attachments)
@@ -102,7 +102,7 @@ class Grounder:
             point, cells = self._geometric(instruction, q, labels.frame_id, n)
             kind = "region"
         elif q.mode == "positional":
-            point = self.perception.positional_point(labels.frame_id, n)
+            point = self.perception.positional_point(labels.frame_id, n, numbers[1:])
             if point is None:
                 raise _Fail("REFINEMENT", f"positional refinement of label {n} found no opening")
             kind = "region"

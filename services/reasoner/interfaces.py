@@ -152,8 +152,9 @@ class PerceptionClient(Protocol):
     def grid_point(self, frame_id: str, label: int, cells: Sequence[int]) -> np.ndarray | None:
         """3-D point of the chosen grid cells (inverse map, lift, mean); None if unknown."""
 
-    def positional_point(self, frame_id: str, label: int) -> np.ndarray | None:
-        """Positional refinement of `label`: the centre of its opening at rim height."""
+    def positional_point(self, frame_id: str, label: int, more: Sequence[int] = ()) -> np.ndarray | None:
+        """Positional refinement of `label` (its mask united with those of `more`, other labels of
+        the same object): the centre of its opening at rim height."""
 
     def track(self, constraints: Sequence[GroundedConstraint]) -> None:
         """Replace the set of constraint points the tracker follows."""

@@ -104,6 +104,15 @@ def test_extract_refine_track_and_bad_input(running):
     bad = client.request(keys.perception("refine"), perception_pb2.RefineRequest(label=999, mode=1),
                          perception_pb2.RefineReply)
     assert not bad.ok and "no label 999" in bad.error
+    # an opening refined over the label united with others; an unknown one is named
+    both = client.request(keys.perception("refine"), perception_pb2.RefineRequest(
+        extraction_id=rep.extraction_id, label=lab.number, mode=perception_pb2.POSITIONAL, method="circle",
+        more_labels=[lab.number]), perception_pb2.RefineReply)
+    assert both.ok and np.allclose([both.points[0].position.x, both.points[0].position.y], [p.x, p.y])
+    bad = client.request(keys.perception("refine"), perception_pb2.RefineRequest(
+        extraction_id=rep.extraction_id, label=lab.number, mode=perception_pb2.POSITIONAL, more_labels=[998]),
+        perception_pb2.RefineReply)
+    assert not bad.ok and "no label 998" in bad.error
 
     # tracking: a ConstraintSet stream (points on objects: the table and the background are
     # uniform, nothing there can be tracked); its rate is measured by `resem3d bench perception`,

@@ -190,7 +190,7 @@ class FakePerception:
     def grid_point(self, frame_id, label, cells):
         return self.scene.points[self._cid(label)].copy()
 
-    def positional_point(self, frame_id, label):
+    def positional_point(self, frame_id, label, more=()):
         return self.scene.points[self._cid(label)].copy()
 
     def track(self, constraints):

@@ -287,3 +287,22 @@ def test_oracle_prefers_a_label_drawn_on_the_part_over_a_big_covering_mask():
     req.attachments = {"label_mask/1": table}          # only the big one, and it is drawn off the mug
     req.inputs["labels"] = {"1": [70, 50]}
     assert OracleBackend(gt).ask(req) == {"mug/body": []}
+
+
+def test_oracle_gives_every_piece_of_a_split_object_for_an_opening():
+    h, w = 60, 80
+    tube = np.zeros((h, w), bool)
+    tube[10:50, 35:45] = True
+    body, rim = tube.copy(), tube.copy()
+    body[10:20] = False                       # the segmenter split the tube: its body ...
+    rim[20:] = False                          # ... and its rim
+    table = ~tube                             # drawn off the tube
+    gt = MaskGroundTruth({("test_tube", "", ""): tube})
+    q = {"id": "test_tube/opening", "object": "test_tube", "part": "", "region": "opening"}
+    req = Request(kind="extract", prompt="", schema=schemas.extraction(["test_tube/opening"]),
+                  inputs={"frame_id": "f", "queries": [dict(q, mode="positional")],
+                          "labels": {"1": [40, 35], "2": [40, 15], "3": [10, 10]}},
+                  attachments={"label_mask/1": body, "label_mask/2": rim, "label_mask/3": table})
+    assert OracleBackend(gt).ask(req) == {"test_tube/opening": [1, 2]}
+    req.inputs["queries"] = [dict(q, mode="geometric")]          # a part point: the best piece only
+    assert OracleBackend(gt).ask(req) == {"test_tube/opening": [1]}

@@ -15,7 +15,9 @@ Ground truth is a `GroundTruth` source of boolean image masks for
   highest IoU, if that IoU is at least `min_iou` (a mask that covers the part
   but is drawn just off it). Otherwise ``[]``: the program reports a
   segmentation failure (no candidate mask covers the part). Without label
-  masks: the label drawn on the part nearest its centroid.
+  masks: the label drawn on the part nearest its centroid. For an opening
+  (a positional query) the other labels drawn on the part that lie mostly on
+  it follow the best one, so the rim is found on the whole object.
 * refinement: the refined point is the centroid of the chosen cell's part
   pixels, so the cells whose centroid (mapped back through the request's
   affine map) lies on the ground-truth region come first; among them, and
@@ -86,10 +88,11 @@ class OracleBackend:
     name = "oracle"
 
     def __init__(self, ground_truth: GroundTruth, planner: MLLM | None = None, *,
-                 position_slack_px: int = 3, min_iou: float = 0.2) -> None:
+                 position_slack_px: int = 3, min_iou: float = 0.2, more_inside: float = 0.6) -> None:
         self.gt = ground_truth
         self.position_slack_px = position_slack_px
         self.min_iou = min_iou
+        self.more_inside = more_inside
         if planner is None:
             from resem3d.reasoner.planner import TemplateBackend
 
@@ -117,6 +120,28 @@ class OracleBackend:
         for q in inputs.get("queries", []):
             gt = _lookup(self.gt, frame, q["object"], q.get("part", ""), "")
             out[q["id"]] = [] if gt is None else self._best_label(gt, labels, masks)
+            if gt is not None and out[q["id"]] and q.get("mode") == "positional" and masks:
+                out[q["id"]] += self._more_labels(gt, labels, masks, out[q["id"]][0])
+        return out
+
+    def _more_labels(self, gt: np.ndarray, labels: dict[int, Any], masks: dict[int, np.ndarray],
+                     best: int) -> list[int]:
+        """For an opening (positional): the other labels drawn on the part whose masks lie mostly
+        (>= `more_inside`) on it, so the rim is refined on the whole object when the segmenter
+        split it (a test tube's glass body and its rim; measured: the best-IoU piece alone put the
+        tube's opening 7 cm low)."""
+        near = _dilate(gt, self.position_slack_px)
+        h, w = gt.shape
+        out = []
+        for n, m in sorted(masks.items()):
+            m = np.asarray(m, dtype=bool)
+            if n == best or n not in labels or not m.any():
+                continue
+            u, v = (int(x) for x in labels[n])
+            if not (0 <= u < w and 0 <= v < h and near[v, u]):
+                continue
+            if np.count_nonzero(m & near) >= self.more_inside * np.count_nonzero(m):
+                out.append(n)
         return out
 
     def _best_label(self, gt: np.ndarray, labels: dict[int, Any], masks: dict[int, np.ndarray]) -> list[int]:
