@@ -192,6 +192,8 @@ class TemplateParams:
     lift_m: float = 0.15
     pos_tol_m: float = 0.01
     grasp_tol_m: float = 0.02
+    low_part_m: float = 0.04          # a top-grasped part lower than this over the table lies on it
+    min_grasp_height_m: float = 0.012 # the tool centre's lowest grasp height over the table
     axis_tol_deg: float = 12.0
     reach_w: float = 10.0
     axis_w: float = 0.05
@@ -202,9 +204,12 @@ class TemplateParams:
     pull_m: float = 0.20
     press_m: float = 0.065
     stir_radius_m: float = 0.012
-    stir_deg: float = 760.0
-    grind_radius_m: float = 0.015
-    grind_deg: float = 1150.0
+    stir_deg: float = 1000.0          # > the 720 deg the check asks: the tip lags the commanded circle
+    grind_radius_m: float = 0.012     # the head (1.6 cm) sits ~1.5 cm off the grounded point: clear of the wall
+    grind_rad_s: float = 1.5          # slower than stirring: the head rubs the bowl
+    stir_depth_m: float = 0.03
+    grind_depth_m: float = 0.02
+    grind_deg: float = 1400.0         # ~3.9 turns: each half turn is a half stroke of the check's 3
     circle_rad_s: float = 2.5
     hover_m: float = 0.03
     hover_s: float = 1.2
@@ -315,32 +320,49 @@ class _Builder:
         self.add(SubtaskSpec("close the gripper", "close_gripper", "ret_val = True",
                              "ret_val = is_gripper_closed()", timeout_s=self.p.gripper_timeout_s))
 
+    def _grasp_point(self, cid: str, style: str) -> str:
+        """Code that sets `g`, where the tool centre goes to grasp `cid`.
+
+        Top grasps of a low part (within `low_part_m` of the table: a tool lying on it) go down
+        to the middle of the part's height, no lower than `min_grasp_height_m` over the table:
+        the grounded point is on the part's top surface, and fingers closing on a lying
+        cylinder's upper half squeeze it out (measured: the pestle slipped out on every lift).
+        Other grasps use the point as it is."""
+        p = self.p
+        code = f"g = get_constraint('{cid}')\n"
+        if style != "top":
+            return code
+        return code + (f"h = g[2] - table_height()\n"
+                       f"if h < {_v(p.low_part_m)}:\n"
+                       f"    g = g - np.array([0.0, 0.0, max(0.0, min(0.5 * h, h - {_v(p.min_grasp_height_m)}))])\n")
+
     def pick(self, obj: str, grasp: PartRef, style: str, lift: float | None = None, along: str | None = None) -> str:
         p = self.p
         cid = self.ref(obj, grasp)
         desc = grasp.describe(obj)
         setup, orient_cost, extra, orient_ok = self._orient(style, cid, along)
+        gp = self._grasp_point(cid, style)
         off = f"{_v(p.approach_m)} * d" if style.startswith("side") else f"np.array([0.0, 0.0, {_v(p.approach_m)}])"
         self.open_gripper()
         self.add(SubtaskSpec(
             f"move the gripper to the approach pose of {desc}", "move",
             f"ret_val = constraint_tracked('{cid}')",
-            f"{setup}target = get_constraint('{cid}') + {off}\n"
+            f"{setup}{gp}target = g + {off}\n"
             f"ret_val = compute_pos_diff(get_ee_pos(), target, {_v(1.5 * p.pos_tol_m)}) and {orient_ok}",
-            cost=f"{setup}target = get_constraint('{cid}') + {off}\n"
+            cost=f"{setup}{gp}target = g + {off}\n"
                  f"ret_val = {_v(p.reach_w)} * reach_cost(target) + {orient_cost}\n{extra}",
             timeout_s=p.move_timeout_s, constraints=[cid] + ([along] if along else [])))
         self.add(SubtaskSpec(
             f"move the gripper to {desc}", "move",
             f"ret_val = constraint_tracked('{cid}') and not is_gripper_closed()",
-            f"d_grasp = np.linalg.norm(get_ee_pos() - get_constraint('{cid}'))\n"
+            f"{gp}d_grasp = np.linalg.norm(get_ee_pos() - g)\n"
             f"stalled = elapsed() > 2.0 and holds_for('stall', ee_speed() < 0.004) > 0.5\n"
             f"ret_val = d_grasp < {_v(0.8 * p.pos_tol_m)} or (stalled and d_grasp < {_v(0.9 * p.grasp_tol_m)})",
-            cost=f"{setup}ret_val = {_v(p.reach_w)} * reach_cost(get_constraint('{cid}')) + {orient_cost}\n{extra}",
+            cost=f"{setup}{gp}ret_val = {_v(p.reach_w)} * reach_cost(g) + {orient_cost}\n{extra}",
             timeout_s=p.move_timeout_s, constraints=[cid] + ([along] if along else [])))
         self.add(SubtaskSpec(
             f"close the gripper to grasp {desc}", "close_gripper",
-            f"ret_val = compute_pos_diff(get_ee_pos(), get_constraint('{cid}'), {_v(p.grasp_tol_m)})",
+            f"{gp}ret_val = compute_pos_diff(get_ee_pos(), g, {_v(p.grasp_tol_m)})",
             f"ret_val = is_object_grasped(get_constraint('{cid}'), {_v(1.5 * p.grasp_tol_m)})",
             timeout_s=p.gripper_timeout_s, constraints=[cid]))
         up = p.lift_m if lift is None else lift
@@ -419,13 +441,14 @@ class _Builder:
             timeout_s=p.move_timeout_s))
 
     def circle(self, what: str, grip: str, point: str, center: str, depth: float, radius: float,
-               degrees: float) -> None:
+               degrees: float, rad_s: float | None = None) -> None:
         p = self.p
+        rad_s = p.circle_rad_s if rad_s is None else rad_s
         self.add(SubtaskSpec(
             what, "move", f"ret_val = {self._held(grip)}",
             f"c = get_constraint('{center}')\nq = get_constraint('{point}')\n"
             f"ret_val = q[2] < c[2] and swept_angle('{point}', c) >= {_v(degrees)}",
-            cost=f"c = get_constraint('{center}')\na = elapsed() * {_v(p.circle_rad_s)}\n"
+            cost=f"c = get_constraint('{center}')\na = elapsed() * {_v(rad_s)}\n"
                  f"goal = c + np.array([{_v(radius)} * np.cos(a), {_v(radius)} * np.sin(a), -{_v(depth)}])\n"
                  f"ee_goal = goal + (get_ee_pos() - get_constraint('{point}'))\n"
                  f"ret_val = {_v(p.reach_w)} * reach_cost(ee_goal)\n"
@@ -590,7 +613,10 @@ def build(instruction: str, params: TemplateParams | None = None) -> TaskTemplat
         b.point_down(intent.obj, grip, end)
         b.carry(f"move the end of the {name} above {dname}", grip, end, center, 0.06, p.pos_tol_m, (0.03, 0.11),
                 keep_down=True)
-        depth = 0.03 if kind == "stir" else 0.04
+        # how far the tool's end goes below the opening: a pestle's head point (its lying top
+        # surface, now its side) is ~1.6 cm over its bottom; 2 cm below a mortar's rim keeps the head
+        # off the floor, where pressing down jammed it against the wall (measured, seed 0)
+        depth = p.stir_depth_m if kind == "stir" else p.grind_depth_m
         b.lower_into(f"lower the end of the {name} into the {intent.dst.replace('_', ' ')}", grip, end, center,
                      depth, keep_down=True)
         if kind == "stir":
@@ -598,9 +624,8 @@ def build(instruction: str, params: TemplateParams | None = None) -> TaskTemplat
                      p.stir_radius_m, p.stir_deg)
         else:
             b.circle(f"grind in the {intent.dst.replace('_', ' ')} with the {name}", grip, end, center, depth,
-                     p.grind_radius_m, p.grind_deg)
-        b.carry(f"lift the {name} out of the {intent.dst.replace('_', ' ')}", grip, end, center, 0.08,
-                3 * p.pos_tol_m, (0.04, 0.2), keep_down=True)
+                     p.grind_radius_m, p.grind_deg, p.grind_rad_s)
+        # the tool stays in the container at the end: stirring or grinding leaves it there
     elif kind == "hold":
         dinfo = OBJECTS[intent.dst]
         grip = b.pick(intent.obj, grasp, _grasp_style(intent.obj), along=along_of(intent.obj, grasp))

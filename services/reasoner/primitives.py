@@ -25,7 +25,7 @@ Queries (positions in metres, world frame; quaternions w, x, y, z):
 | point_in_ee_frame(p) | p in the current tool frame (the reference's get_constr_to_ee) |
 | get_constraint(cid) | tracked position of constraint "object/name" (grounded position when not tracked) |
 | get_constraint_init(cid) | its position when it was grounded |
-| constraint_tracked(cid) | the tracker has not lost it (a point within occlusion_radius_m of the tool, or carried, counts as tracked: the gripper hides it) |
+| constraint_tracked(cid) | the tracker has not lost it (a point within occlusion_radius_m of the tool or of a carried point, or carried, counts as tracked: the gripper or the tool hides it) |
 | is_gripper_closed() | the last gripper command was close |
 | is_object_grasped(pos, th=0.02) | gripper closed and the tool within th of pos (reference: distance only) |
 | compute_pos_diff(p1, p2, th) | ‖p1 − p2‖ < th (numbers: |p1 − p2| < th) |
@@ -140,6 +140,7 @@ class Primitives:
         self.occlusion_radius_m = occlusion_radius_m
         self.attached: dict[str, np.ndarray] = {}    # cid -> point in the tool frame at the grasp
         self.released: dict[str, np.ndarray] = {}    # cid -> where a carried point was let go (open loop)
+        self.trusted: dict[str, np.ndarray] = {}     # cid -> last position not hidden by the tool
         self.state = _SubtaskState()
         self.actions: dict[str, Callable[[], bool]] = {}
         self.history: list[tuple[float, np.ndarray]] = []
@@ -185,13 +186,21 @@ class Primitives:
         pose = self.world.ee_pose()
         r = geometry.quat_to_matrix(pose.quat)
         for cid, local in self.attached.items():
-            self.released[cid] = pose.position + r @ local
+            self.released[cid] = self.trusted[cid] = pose.position + r @ local
         self.attached = {}
 
     def forget(self, cid: str) -> None:
         """A constraint was grounded again: drop what was propagated for it."""
         self.released.pop(cid, None)
         self.attached.pop(cid, None)
+        self.trusted.pop(cid, None)
+
+    def hidden_by_tool(self, position: Any) -> bool:
+        """`position` is within `occlusion_radius_m` of the tool or of a carried point (a pestle
+        grinding over a mortar's centre hides it from the camera)."""
+        p = _v3(position, "position")
+        near = [self.world.ee_pose().position] + [self._carried(c) for c in self.attached]
+        return any(float(np.linalg.norm(p - q)) <= self.occlusion_radius_m for q in near)
 
     def _carried(self, cid: str) -> np.ndarray:
         pose = self.world.ee_pose()
@@ -245,7 +254,10 @@ class Primitives:
         tool when the gripper closed, and the gripper does not report an empty grasp) is
         predicted by its rigid motion with the tool; the tracker's estimate is used only
         while it is tracked and within `fusion_gate_m` of that prediction (near the fingers
-        the tracker is often occluded or jumps to the gripper).
+        the tracker is often occluded or jumps to the gripper). Any other point reported
+        within `occlusion_radius_m` of the tool or of a carried point keeps its last position
+        from before (the tracker's features jump onto the tool passing over it: a mortar's
+        centre followed the grinding pestle by 3 cm, measured).
         Open loop: the grounded position, moved rigidly with the tool while carried."""
         grounded = self.store.get(cid)
         if not self.closed_loop:
@@ -261,7 +273,10 @@ class Primitives:
             return predicted
         if obs is None:
             return np.asarray(grounded.position, dtype=float).copy()
-        return np.asarray(obs.position, dtype=float).copy()
+        if cid in self.trusted and self.hidden_by_tool(obs.position):
+            return self.trusted[cid].copy()
+        self.trusted[cid] = np.asarray(obs.position, dtype=float).copy()
+        return self.trusted[cid].copy()
 
     def get_constraint_init(self, cid: str) -> np.ndarray:
         return np.asarray(self.store.get(cid).position, dtype=float).copy()
@@ -272,9 +287,8 @@ class Primitives:
             return True
         obs = self.world.constraint(cid)
         if obs is not None and obs.state == "lost":
-            # hidden by the arriving gripper, or carried: not lost for the program
-            near = float(np.linalg.norm(np.asarray(obs.position) - self.world.ee_pose().position))
-            return cid in self.attached or near <= self.occlusion_radius_m
+            # hidden by the arriving gripper or the carried tool, or carried: not lost for the program
+            return cid in self.attached or self.hidden_by_tool(obs.position)
         return obs is None or obs.state != "lost"
 
     # -- gripper --------------------------------------------------------------

@@ -373,11 +373,8 @@ class _Runner:
         world = self.p.world
         if not self.p.config.closed_loop:
             return False
-        ee = world.ee_pose().position
-        radius = self.p.config.occlusion_radius_m
         lost = [c for c in self.hard if (o := world.constraint(c)) is not None and o.state == "lost"
-                and c not in self.p.prims.attached
-                and float(np.linalg.norm(np.asarray(o.position) - ee)) > radius]
+                and c not in self.p.prims.attached and not self.p.prims.hidden_by_tool(o.position)]
         if not lost:
             return False
         self.p.controller.hold()

@@ -239,7 +239,7 @@ SCENES = {
                     {"glass_rod/body": (0.4, 0.25, 0.1), "glass_rod/end": (0.4, 0.25, 0.02),
                      "beaker/opening": (0.35, -0.1, 0.1)}),
     "grind_in_mortar": ("Grind in the mortar with the pestle.",
-                        {"pestle/body": (0.45, 0.2, 0.08), "pestle/head": (0.45, 0.2, 0.03),
+                        {"pestle/handle": (0.45, 0.22, 0.08), "pestle/body": (0.45, 0.2, 0.08), "pestle/head": (0.45, 0.2, 0.03),
                          "mortar/bowl": (0.35, -0.15, 0.06)}),
     "flask_onto_stirrer": ("Pick up the Erlenmeyer flask and place it on the magnetic stirrer.",
                            {"erlenmeyer_flask/neck": (0.45, 0.1, 0.15), "erlenmeyer_flask/body": (0.45, 0.1, 0.06),

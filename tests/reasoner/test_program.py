@@ -242,6 +242,15 @@ def test_a_lying_tool_is_grasped_across_and_turned_end_down(fakes):
     assert p["pen/body"][2] - p["pen/end"][2] > 0.06       # standing end down
 
 
+def test_a_low_part_is_grasped_at_half_its_height(fakes):
+    env = fakes.make("pen_lying")
+    env.scene.points["pen/body"] = np.array([0.4, 0.2, 0.03])      # top surface 3 cm over the table
+    env.scene.points["pen/end"] = np.array([0.4, 0.27, 0.03])
+    prog, status, events = run(env)
+    assert status.state == "SUCCEEDED"
+    assert abs(prog.prims.grasp_pose[0][2] - 0.015) < 0.009, prog.prims.grasp_pose   # not at the top, 0.03
+
+
 def test_a_stalled_controller_ends_the_subtask_early(fakes):
     env = fakes.make("press_toaster_lever")
     env.scene.moving = False
