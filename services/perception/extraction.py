@@ -39,7 +39,7 @@ import numpy as np
 from scipy import sparse
 from sklearn.cluster import DBSCAN   # imported here, not on the first request (about 1 s)
 
-from resem3d.perception.geometry import Intrinsics, lift
+from resem3d.perception.geometry import Intrinsics, backproject, lift, plane_normal
 
 
 @dataclass(kw_only=True)
@@ -242,6 +242,7 @@ class ExtractedLabel:
     inside_mask: bool                # whether the plain mean lies on the mask
     snap_px: float = 0.0
     position: np.ndarray | None = None   # world point (NaN when no depth), when lifted
+    normal: np.ndarray | None = None     # unit normal of the plane fitted to the mask's 3-D points (geometry.plane_normal)
 
 
 @dataclass
@@ -302,7 +303,10 @@ def extract_parts(rgb: np.ndarray, masks: np.ndarray, params: ExtractionParams |
     if depth is not None and intrinsics is not None:
         t0 = time.perf_counter()
         pts = lift(np.array([(l.u, l.v) for l in labels], dtype=float), depth, intrinsics, T_world_cam)
+        cloud = backproject(depth, intrinsics, T_world_cam)
+        eye = np.zeros(3) if T_world_cam is None else np.asarray(T_world_cam, dtype=float)[:3, 3]
         for l, pt in zip(labels, pts):
             l.position = pt
+            l.normal = plane_normal(cloud[l.mask], eye)
         stages["lift"] = (time.perf_counter() - t0) * 1e3
     return PartExtraction(labels, prompt, len(masks), len(keep_a), len(filtered), stages, filtered)

@@ -170,6 +170,27 @@ def lift(uv, depth: np.ndarray, intr: Intrinsics, T_world_cam: np.ndarray | None
     return p
 
 
+def plane_normal(points: np.ndarray, towards: np.ndarray | None = None, *, max_points: int = 4000,
+                 min_points: int = 20) -> np.ndarray | None:
+    """Unit normal of the least-squares plane through `points` (N x 3; the eigenvector of
+    the smallest eigenvalue of their scatter), turned towards `towards` (the camera). None
+    with fewer than `min_points` finite points. On a curved part it is the normal of the
+    plane that fits it best; callers use it where the part is flat (a drawer's front)."""
+    pts = np.asarray(points, dtype=float).reshape(-1, 3)
+    pts = pts[np.isfinite(pts).all(1)]
+    if len(pts) < min_points:
+        return None
+    if len(pts) > max_points:    # evenly spaced subsample: deterministic
+        pts = pts[np.linspace(0, len(pts) - 1, max_points).astype(int)]
+    centre = pts.mean(axis=0)
+    q = pts - centre
+    _, vecs = np.linalg.eigh(q.T @ q)
+    n = vecs[:, 0]
+    if towards is not None and float(n @ (np.asarray(towards, dtype=float) - centre)) < 0:
+        n = -n
+    return n / np.linalg.norm(n)
+
+
 def project(points_world: np.ndarray, intr: Intrinsics, T_world_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """World points N x 3 -> (pixels N x 2, z-depth N)."""
     T_cw = np.linalg.inv(T_world_cam)

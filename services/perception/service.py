@@ -306,6 +306,9 @@ class PerceptionService(Service):
                                   inside_mask=lab.inside_mask, snap_px=lab.snap_px)
             if has:
                 pl.position.CopyFrom(vec3(lab.position))
+            if lab.normal is not None:
+                pl.normal.CopyFrom(vec3(lab.normal))
+                pl.has_normal = True
             if req.include_masks:
                 pl.mask.CopyFrom(png_image(lab.mask.astype(np.uint8) * 255))
         for k, v in result.stages_ms.items():

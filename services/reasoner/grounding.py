@@ -111,8 +111,10 @@ class Grounder:
             raise _Fail("REFINEMENT" if kind == "region" else "EXTRACTION", f"non-finite point {point}")
         log.info("%s grounded (%s, label %d) at %s", q.id, q.mode if kind == "region" else "part", n,
                  np.round(point, 4).tolist())
+        normal = labels.labels[n].normal
         return GroundedConstraint(id=q.id, object=q.object, part=q.part, region=q.region, kind=kind, label=n,
-                                  frame_id=labels.frame_id, position=point, pixel=pixel, grid_labels=tuple(cells))
+                                  frame_id=labels.frame_id, position=point, pixel=pixel, grid_labels=tuple(cells),
+                                  normal=None if normal is None else np.asarray(normal, dtype=float))
 
     def _geometric(self, instruction: str, q: ConstraintQuery, frame_id: str, n: int):
         grid = self.perception.geometric_grid(frame_id, n)

@@ -54,6 +54,7 @@ class PartLabel:
     pixel: tuple[float, float]            # (u, v) label position in the image
     point: np.ndarray | None = None       # its 3-D point (world), None without depth
     area: int = 0                         # merged-mask pixel count
+    normal: np.ndarray | None = None      # unit normal of the plane fitted to its 3-D points, towards the camera
 
 
 @dataclass
@@ -112,6 +113,7 @@ class GroundedConstraint:
     position: np.ndarray
     pixel: tuple[float, float] | None = None
     grid_labels: tuple[int, ...] = ()
+    normal: np.ndarray | None = None        # of its part label's surface (PartLabel.normal), when known
 
 
 @runtime_checkable

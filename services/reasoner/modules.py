@@ -31,7 +31,8 @@ from resem3d.reasoner.vocabulary import PartRef, canonical, constraint_id
 MODULES = ("task_planner", "constraint_extraction", "constraint_refinement", "preconditions_building",
            "cost_function_building", "subtask_execution", "postconditions_building")
 PROMPT_VERSION = "v1"
-CONSTRAINT_FUNCTIONS = ("get_constraint", "get_constraint_init", "constraint_tracked", "swept_angle")
+CONSTRAINT_FUNCTIONS = ("get_constraint", "get_constraint_init", "get_constraint_normal", "constraint_tracked",
+                        "swept_angle")
 ACTION_OF = {"execute_motion": "move", "open_gripper": "open_gripper", "close_gripper": "close_gripper",
              "go_home": "home"}
 

@@ -25,8 +25,8 @@ down, carry a point above a target, lower, release, retreat, pull, press,
 circle (stir, grind) and hover. Programs use only the primitive API and pass
 the sandbox. The numbers (`TemplateParams`) are defaults to tune against the
 simulator. Assumptions (said here because the spec leaves them open): the
-tool frame's z axis is the approach direction; a drawer opens towards the
-robot; a place is finished when the carried object's anchor is at its
+tool frame's z axis is the approach direction; a drawer opens along its
+front's (horizontal) normal; a place is finished when the carried object's anchor is at its
 nominal height above the target or the arm stalls on contact.
 """
 
@@ -286,7 +286,8 @@ class _Builder:
         self.subtasks.append(s)
 
     # orientation pieces ---------------------------------------------------------
-    def _orient(self, style: str, cid: str, along: str | None = None) -> tuple[str, str, str, str]:
+    def _orient(self, style: str, cid: str, along: str | None = None,
+                across: str | None = None) -> tuple[str, str, str, str]:
         """(setup code, cost term, extra cost lines, check) for the grasp orientation.
 
         top: tool z down; with `along` (a second point of the object: the mug's body for its
@@ -301,11 +302,12 @@ class _Builder:
             fingers = "axis_cost('y', [0.0, 0.0, 1.0], 90)" if style == "side" else "axis_cost('x', [0.0, 0.0, 1.0], 90)"
             return (setup, f"{_v(p.axis_w)} * axis_cost('z', -d) + {_v(p.axis_w)} * {fingers}", "",
                     f"compute_vector_diff(get_ee_axis('z'), -d, {_v(p.axis_tol_deg)})")
-        if along is None:
+        if along is None and across is None:
             return ("", f"{_v(p.axis_w)} * axis_cost('z', {DOWN})", "",
                     f"compute_vector_diff(get_ee_axis('z'), {DOWN}, {_v(p.axis_tol_deg)})")
-        setup = (f"a = get_constraint('{cid}') - get_constraint('{along}')\n"
-                 "a = np.array([a[0], a[1], 0.0])\n")
+        # `across`: code setting `a`, the horizontal line to close the fingers across
+        setup = across if across is not None else (f"a = get_constraint('{cid}') - get_constraint('{along}')\n"
+                                                   "a = np.array([a[0], a[1], 0.0])\n")
         extra = f"if np.linalg.norm(a) > 0.01:\n    ret_val = ret_val + {_v(p.axis_w)} * axis_cost('y', a, 90)\n"
         check = (f"compute_vector_diff(get_ee_axis('z'), {DOWN}, {_v(p.axis_tol_deg)}) and "
                  f"(np.linalg.norm(a) <= 0.01 or compute_vector_diff(get_ee_axis('y'), a, {_v(1.5 * p.axis_tol_deg)}, 90))")
@@ -336,11 +338,15 @@ class _Builder:
                        f"if h < {_v(p.low_part_m)}:\n"
                        f"    g = g - np.array([0.0, 0.0, max(0.0, min(0.5 * h, h - {_v(p.min_grasp_height_m)}))])\n")
 
-    def pick(self, obj: str, grasp: PartRef, style: str, lift: float | None = None, along: str | None = None) -> str:
+    def pick(self, obj: str, grasp: PartRef, style: str, lift: float | None = None, along: str | None = None,
+             across: str | None = None, also: tuple[str, ...] = ()) -> str:
+        """Open, approach, descend, close, lift; `along`/`across` fix the finger direction of a top
+        grasp (see _orient); `also`: further constraints the approach reads."""
         p = self.p
         cid = self.ref(obj, grasp)
         desc = grasp.describe(obj)
-        setup, orient_cost, extra, orient_ok = self._orient(style, cid, along)
+        setup, orient_cost, extra, orient_ok = self._orient(style, cid, along, across)
+        extra_ids = ([along] if along else []) + list(also)
         gp = self._grasp_point(cid, style)
         off = f"{_v(p.approach_m)} * d" if style.startswith("side") else f"np.array([0.0, 0.0, {_v(p.approach_m)}])"
         self.open_gripper()
@@ -351,7 +357,7 @@ class _Builder:
             f"ret_val = compute_pos_diff(get_ee_pos(), target, {_v(1.5 * p.pos_tol_m)}) and {orient_ok}",
             cost=f"{setup}{gp}target = g + {off}\n"
                  f"ret_val = {_v(p.reach_w)} * reach_cost(target) + {orient_cost}\n{extra}",
-            timeout_s=p.move_timeout_s, constraints=[cid] + ([along] if along else [])))
+            timeout_s=p.move_timeout_s, constraints=[cid] + extra_ids))
         self.add(SubtaskSpec(
             f"move the gripper to {desc}", "move",
             f"ret_val = constraint_tracked('{cid}') and not is_gripper_closed()",
@@ -359,7 +365,7 @@ class _Builder:
             f"stalled = elapsed() > 2.0 and holds_for('stall', ee_speed() < 0.004) > 0.5\n"
             f"ret_val = d_grasp < {_v(0.8 * p.pos_tol_m)} or (stalled and d_grasp < {_v(0.9 * p.grasp_tol_m)})",
             cost=f"{setup}{gp}ret_val = {_v(p.reach_w)} * reach_cost(g) + {orient_cost}\n{extra}",
-            timeout_s=p.move_timeout_s, constraints=[cid] + ([along] if along else [])))
+            timeout_s=p.move_timeout_s, constraints=[cid] + extra_ids))
         self.add(SubtaskSpec(
             f"close the gripper to grasp {desc}", "close_gripper",
             f"{gp}ret_val = compute_pos_diff(get_ee_pos(), g, {_v(p.grasp_tol_m)})",
@@ -459,7 +465,7 @@ class _Builder:
 
 
 def _grasp_style(obj: str) -> str:
-    return {"beaker": "side", "drawer": "side_vertical"}.get(obj, "top")
+    return {"beaker": "side"}.get(obj, "top")
 
 
 def build(instruction: str, params: TemplateParams | None = None) -> TaskTemplate:
@@ -529,29 +535,36 @@ def build(instruction: str, params: TemplateParams | None = None) -> TaskTemplat
                          keep_down=bool(info.tool_end))
             b.release_and_retreat(intent.obj)
     elif kind == "open":
+        # The drawer opens along its front's normal (a plane fitted to the front's depth points,
+        # horizontal part; measured within 2 deg on the simulator's cabinet, seeds 0-4), wherever
+        # the cabinet faces. The handle is grasped from above, the fingers closing parallel to the
+        # front (the hand's long side along it, clear of the cabinet's top), and pulled along it.
         handle = intent.grasp or info.grasp
-        cid = b.pick("drawer", handle, _grasp_style("drawer"), lift=0.0)
+        front = b.ref("drawer", PartRef("front"))
+        setup = (f"d = get_constraint_normal('{front}')\n"
+                 "d = np.array([d[0], d[1], 0.0])\nd = d / np.linalg.norm(d)\n")
+        cid = b.pick("drawer", handle, "top", lift=0.0, across=setup + "a = d\n", also=(front,))
         b.subtasks.pop()          # no lift: pull instead
         for c in b.constraints.values():
             c.subtasks = [i for i in c.subtasks if i < len(b.subtasks)]
-        setup = (f"d = robot_base() - get_constraint_init('{cid}')\n"
-                 "d = np.array([d[0], d[1], 0.0])\nd = d / np.linalg.norm(d)\n")
         b.add(SubtaskSpec(
             "pull the drawer open", "move", f"ret_val = {b._held(cid)}",
             f"{setup}pulled = np.dot(get_constraint('{cid}') - get_constraint_init('{cid}'), d)\n"
             f"stalled = elapsed() > 2.0 and holds_for('stall', ee_speed() < 0.004) > 0.5\n"
-            f"ret_val = pulled > {_v(0.9 * p.pull_m)} or (stalled and pulled > {_v(0.3 * p.pull_m)})",
+            f"ret_val = pulled > {_v(0.8 * p.pull_m)} or (stalled and pulled > {_v(0.7 * p.pull_m)})",
             cost=f"{setup}goal = get_constraint_init('{cid}') + {_v(p.pull_m)} * d\n"
                  f"ee_goal = goal + (get_ee_pos() - get_constraint('{cid}'))\n"
                  f"ret_val = {_v(p.reach_w)} * reach_cost(ee_goal) + {_v(p.quat_w)} * orientation_cost(grasp_ee_quat())",
-            timeout_s=p.move_timeout_s, constraints=[cid]))
+            timeout_s=p.move_timeout_s, constraints=[cid, front]))
         b.open_gripper(" to release the handle")
+        # up, off the top of the bar (the far end of the pull is near the arm's reach: not outwards)
         b.add(SubtaskSpec(
-            "move the gripper back from the drawer", "move", "ret_val = True",
-            f"{setup}ret_val = compute_pos_diff(get_ee_pos(), start_ee_pos() + 0.08 * d, {_v(2 * p.pos_tol_m)})",
-            cost=f"{setup}ret_val = {_v(p.reach_w)} * reach_cost(start_ee_pos() + 0.08 * d) + "
+            "move the gripper up off the handle", "move", "ret_val = True",
+            f"ret_val = compute_pos_diff(get_ee_pos(), start_ee_pos() + np.array([0.0, 0.0, {_v(p.approach_m)}]), "
+            f"{_v(2 * p.pos_tol_m)})",
+            cost=f"ret_val = {_v(p.reach_w)} * reach_cost(start_ee_pos() + np.array([0.0, 0.0, {_v(p.approach_m)}])) + "
                  f"{_v(p.quat_w)} * orientation_cost(start_ee_quat())",
-            timeout_s=p.move_timeout_s, constraints=[cid]))
+            timeout_s=p.move_timeout_s))
     elif kind == "press":
         lever = intent.target_part or info.parts["lever"]
         cid = b.ref("toaster", lever)

@@ -25,6 +25,7 @@ Queries (positions in metres, world frame; quaternions w, x, y, z):
 | point_in_ee_frame(p) | p in the current tool frame (the reference's get_constr_to_ee) |
 | get_constraint(cid) | tracked position of constraint "object/name" (grounded position when not tracked) |
 | get_constraint_init(cid) | its position when it was grounded |
+| get_constraint_normal(cid) | unit normal of its part's surface when grounded (plane fit, towards the camera) |
 | constraint_tracked(cid) | the tracker has not lost it (a point within occlusion_radius_m of the tool or of a carried point, or carried, counts as tracked: the gripper or the tool hides it) |
 | is_gripper_closed() | the last gripper command was close |
 | is_object_grasped(pos, th=0.02) | gripper closed and the tool within th of pos (reference: distance only) |
@@ -64,7 +65,7 @@ QUERY_NAMES = (
     "constraint_tracked", "is_gripper_closed", "is_object_grasped", "compute_pos_diff",
     "compute_orientation_diff", "compute_vector_diff", "horizontal_distance", "vector_angle",
     "quat_angle", "quat_from_euler", "rotate_quat", "robot_base", "elapsed", "swept_angle", "holds_for",
-    "ee_speed", "grasp_ee_pos", "grasp_ee_quat", "table_height",
+    "ee_speed", "grasp_ee_pos", "grasp_ee_quat", "table_height", "get_constraint_normal",
 )
 COST_NAMES = ("reach_cost", "orientation_cost", "axis_cost")
 ACTION_NAMES = ("execute_motion", "open_gripper", "close_gripper", "go_home")
@@ -280,6 +281,12 @@ class Primitives:
 
     def get_constraint_init(self, cid: str) -> np.ndarray:
         return np.asarray(self.store.get(cid).position, dtype=float).copy()
+
+    def get_constraint_normal(self, cid: str) -> np.ndarray:
+        c = self.store.get(cid)
+        if c.normal is None:
+            raise RuntimeError(f"get_constraint_normal({cid!r}): its part has no surface normal (no depth)")
+        return np.asarray(c.normal, dtype=float).copy()
 
     def constraint_tracked(self, cid: str) -> bool:
         self.store.get(cid)

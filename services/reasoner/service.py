@@ -377,7 +377,8 @@ class BusPerception:
         labels, masks = {}, {}
         for lab in reply.labels:
             labels[lab.number] = PartLabel(lab.number, (lab.u, lab.v),
-                                           _vec(lab.position) if lab.has_position else None, lab.area_px)
+                                           _vec(lab.position) if lab.has_position else None, lab.area_px,
+                                           _vec(lab.normal) if lab.has_normal else None)
             m = _decode_mask(lab.mask) if self.include_masks else None
             if m is not None:
                 masks[lab.number] = m

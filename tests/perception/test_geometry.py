@@ -61,3 +61,16 @@ def test_backproject_matches_lift_and_pose_roundtrip():
     # look_at is an OpenCV camera: z towards the target, y pointing down in the world
     assert np.allclose(T[:3, 2], -np.array([0.3, -0.5, 0.6]) / np.linalg.norm([0.3, -0.5, 0.6]))
     assert T[2, 1] < 0
+
+
+def test_plane_normal_hand_computed():
+    from resem3d.perception.geometry import plane_normal
+
+    xs, ys = np.meshgrid(np.linspace(-0.1, 0.1, 11), np.linspace(-0.1, 0.1, 11))
+    pts = np.stack([xs.ravel(), ys.ravel(), 0.5 * xs.ravel()], 1)         # the plane z = x / 2
+    pts[::7, 2] += 0.001                                                  # a little noise
+    pts[3] = np.nan                                                       # a hole is skipped
+    n = plane_normal(pts, towards=(0.0, 0.0, 10.0))
+    assert np.allclose(n, [-1 / np.sqrt(5), 0.0, 2 / np.sqrt(5)], atol=0.01)
+    assert np.allclose(plane_normal(pts, towards=(0.0, 0.0, -10.0)), -n)  # turned towards the viewer
+    assert plane_normal(pts[:10]) is None                                 # too few points

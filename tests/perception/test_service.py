@@ -90,6 +90,7 @@ def test_extract_refine_track_and_bad_input(running):
                                            & inner).sum())
     lab = rep.labels[list(rep.labels).index(best)]
     assert lab.has_position
+    assert lab.has_normal and abs(np.linalg.norm([lab.normal.x, lab.normal.y, lab.normal.z]) - 1.0) < 1e-6
     ref = client.request(keys.perception("refine"), perception_pb2.RefineRequest(
         extraction_id=rep.extraction_id, label=lab.number, mode=perception_pb2.POSITIONAL, method="circle"),
         perception_pb2.RefineReply)

@@ -27,6 +27,7 @@ PART_OFFSET = np.array([0.015, -0.01, 0.0])   # part-level points are off by thi
 class FakeScene:
     def __init__(self, points, *, ee=(0.3, 0.0, 0.4), speed=0.5, base=(0.0, 0.0, 0.0), seed=0):
         self.points = {k: np.asarray(v, float) for k, v in points.items()}
+        self.normals = {"drawer/front": np.array([-1.0, 0.0, 0.0])}   # the fake cabinet faces the robot
         self.t = 0.0
         self.ee = np.asarray(ee, float)
         self.quat = TOP_DOWN.copy()
@@ -176,7 +177,8 @@ class FakePerception:
     def extract_labels(self):
         self.extractions += 1
         self.scene.lost.clear()            # re-grounding finds the object again
-        labels = {n: PartLabel(n, (10.0 * n, 5.0 * n), self.scene.points[cid] + PART_OFFSET)
+        labels = {n: PartLabel(n, (10.0 * n, 5.0 * n), self.scene.points[cid] + PART_OFFSET,
+                               normal=self.scene.normals.get(cid))
                   for cid, n in self.label_of.items()}
         return PartLabels(f"frame{self.extractions}", labels, image=np.zeros((8, 8, 3), np.uint8))
 
@@ -223,7 +225,7 @@ class FakeVision:
 SCENES = {
     "mug_to_plate": ("Pick up the mug by its handle and put it on the plate.",
                      {"mug/handle": (0.45, 0.1, 0.06), "mug/body": (0.40, 0.1, 0.05), "plate/body": (0.3, -0.2, 0.01)}),
-    "open_drawer": ("Open the drawer.", {"drawer/handle": (0.6, 0.0, 0.2)}),
+    "open_drawer": ("Open the drawer.", {"drawer/handle": (0.6, 0.0, 0.2), "drawer/front": (0.66, 0.0, 0.2)}),
     "pen_into_holder": ("Put the pen into the pen holder.",
                         {"pen/body": (0.4, 0.2, 0.08), "pen/end": (0.4, 0.2, 0.02),
                          "pen_holder/opening": (0.3, -0.1, 0.1)}),

@@ -1,12 +1,15 @@
 """open_drawer: "Open the drawer."
 
 Task Description:
-    A cabinet stands on the table with its drawer facing the robot. The robot
-    must grasp the drawer's handle (the geometric cue) and pull the drawer out.
+    A cabinet stands on the table to the robot's left, its drawer facing the
+    workcell camera (diagonally away from the robot, towards +x and -y, so that
+    the fixed front camera sees the handle; facing the robot it saw only the
+    cabinet's back and top). The robot must grasp the drawer's handle (the
+    geometric cue) and pull the drawer out.
 
 Randomizations:
-    Cabinet centre x in [0.76, 0.80], y in [-0.12, 0.12], yaw (about its
-    facing the robot) uniform in [-20, 20] deg; the drawer starts closed.
+    Cabinet centre x in [0.42, 0.48], y in [0.30, 0.36], the drawer facing
+    yaw uniform in [-55, -35] deg (0 = +x); the drawer starts closed.
 
 Success Conditions:
     The drawer's joint is at least 70% of its travel.
@@ -37,8 +40,9 @@ class OpenDrawer(Task):
         return [props.cabinet(travel=TRAVEL)]
 
     def randomize(self, rng):
-        yaw = math.radians(float(rng.uniform(-20, 20)))
-        self.place("cabinet", float(rng.uniform(0.76, 0.80)), float(rng.uniform(-0.12, 0.12)), yaw=yaw)
+        facing = math.radians(float(rng.uniform(-55, -35)))
+        # the cabinet's front is its local -x: turn it so that -x points along `facing`
+        self.place("cabinet", float(rng.uniform(0.42, 0.48)), float(rng.uniform(0.30, 0.36)), yaw=facing + math.pi)
 
     def fraction(self) -> float:
         (pos, lo, hi), = [v for v in self._joints().values()]
