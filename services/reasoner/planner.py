@@ -213,7 +213,14 @@ class TemplateParams:
     circle_rad_s: float = 2.5
     hover_m: float = 0.03
     hover_s: float = 1.2
-    tilt_deg: float = 120.0
+    tilt_deg: float = 130.0           # the container's axis from vertical at the end of a pour
+    tilt_deg_s: float = 10.0          # how fast the pour tilts (from 20 deg)
+    tilt_w: float = 1.0
+    pour_reach_w: float = 50.0        # the lip's place weighs more than elsewhere: at 10, the arm tilted
+                                      # the beaker 15 cm short of the flask (measured, seed 0)
+    pour_lip_m: float = 0.11          # the lip's height over the target's opening while upright
+    descent_step_m: float = 0.03      # a top grasp's descent follows a goal this far below the tool
+    rim_grasp_m: float = 0.035        # a container held from above: this far under its rim
     pour_s: float = 3.0
     move_timeout_s: float = 20.0
     circle_timeout_s: float = 40.0
@@ -273,6 +280,7 @@ class _Builder:
         self.p = p
         self.subtasks: list[SubtaskSpec] = []
         self.constraints: dict[str, ConstraintSpec] = {}
+        self.below: dict[str, float] = {}    # grip constraint -> how far under it the tool holds it
 
     def ref(self, obj: str, ref: PartRef) -> str:
         cid = constraint_id(obj, ref)
@@ -322,7 +330,7 @@ class _Builder:
         self.add(SubtaskSpec("close the gripper", "close_gripper", "ret_val = True",
                              "ret_val = is_gripper_closed()", timeout_s=self.p.gripper_timeout_s))
 
-    def _grasp_point(self, cid: str, style: str) -> str:
+    def _grasp_point(self, cid: str, style: str, below: float = 0.0) -> str:
         """Code that sets `g`, where the tool centre goes to grasp `cid`.
 
         Top grasps of a low part (within `low_part_m` of the table: a tool lying on it) go down
@@ -332,6 +340,8 @@ class _Builder:
         Other grasps use the point as it is."""
         p = self.p
         code = f"g = get_constraint('{cid}')\n"
+        if below:
+            return code + f"g = g - np.array([0.0, 0.0, {_v(below)}])\n"
         if style != "top":
             return code
         return code + (f"h = g[2] - table_height()\n"
@@ -339,15 +349,23 @@ class _Builder:
                        f"    g = g - np.array([0.0, 0.0, max(0.0, min(0.5 * h, h - {_v(p.min_grasp_height_m)}))])\n")
 
     def pick(self, obj: str, grasp: PartRef, style: str, lift: float | None = None, along: str | None = None,
-             across: str | None = None, also: tuple[str, ...] = ()) -> str:
+             across: str | None = None, also: tuple[str, ...] = (), below: float = 0.0) -> str:
         """Open, approach, descend, close, lift; `along`/`across` fix the finger direction of a top
-        grasp (see _orient); `also`: further constraints the approach reads."""
+        grasp (see _orient); `also`: further constraints the approach reads; `below`: grasp that far
+        under the point (a container held from above around its rim)."""
         p = self.p
         cid = self.ref(obj, grasp)
         desc = grasp.describe(obj)
         setup, orient_cost, extra, orient_ok = self._orient(style, cid, along, across)
         extra_ids = ([along] if along else []) + list(also)
-        gp = self._grasp_point(cid, style)
+        gp = self._grasp_point(cid, style, below)
+        if below:
+            self.below[cid] = below
+        # a top grasp comes straight down: the goal is a point a little below the tool on the vertical
+        # line through the grasp point (aimed at the point itself, the sampled path bent 2 cm sideways
+        # at a beaker's rim and a finger tipped it, measured)
+        carrot = ("" if style != "top" else
+                  f"g = np.array([g[0], g[1], max(g[2], get_ee_pos()[2] - {_v(p.descent_step_m)})])\n")
         off = f"{_v(p.approach_m)} * d" if style.startswith("side") else f"np.array([0.0, 0.0, {_v(p.approach_m)}])"
         self.open_gripper()
         self.add(SubtaskSpec(
@@ -364,17 +382,17 @@ class _Builder:
             f"{gp}d_grasp = np.linalg.norm(get_ee_pos() - g)\n"
             f"stalled = elapsed() > 2.0 and holds_for('stall', ee_speed() < 0.004) > 0.5\n"
             f"ret_val = d_grasp < {_v(0.8 * p.pos_tol_m)} or (stalled and d_grasp < {_v(0.9 * p.grasp_tol_m)})",
-            cost=f"{setup}{gp}ret_val = {_v(p.reach_w)} * reach_cost(g) + {orient_cost}\n{extra}",
+            cost=f"{setup}{gp}{carrot}ret_val = {_v(p.reach_w)} * reach_cost(g) + {orient_cost}\n{extra}",
             timeout_s=p.move_timeout_s, constraints=[cid] + extra_ids))
         self.add(SubtaskSpec(
             f"close the gripper to grasp {desc}", "close_gripper",
             f"{gp}ret_val = compute_pos_diff(get_ee_pos(), g, {_v(p.grasp_tol_m)})",
-            f"ret_val = is_object_grasped(get_constraint('{cid}'), {_v(1.5 * p.grasp_tol_m)})",
+            f"{gp}ret_val = is_object_grasped(g, {_v(1.5 * p.grasp_tol_m)})",
             timeout_s=p.gripper_timeout_s, constraints=[cid]))
         up = p.lift_m if lift is None else lift
         self.add(SubtaskSpec(
             f"lift the {obj.replace('_', ' ')}", "move",
-            f"ret_val = is_object_grasped(get_constraint('{cid}'), {_v(2.5 * p.grasp_tol_m)})",
+            f"ret_val = {self._held(cid)}",
             f"target = start_ee_pos() + np.array([0.0, 0.0, {_v(up)}])\n"
             f"ret_val = compute_pos_diff(get_ee_pos(), target, {_v(2 * p.pos_tol_m)})",
             cost=f"target = start_ee_pos() + np.array([0.0, 0.0, {_v(up)}])\n"
@@ -383,7 +401,8 @@ class _Builder:
         return cid
 
     def _held(self, grip: str) -> str:
-        return f"is_object_grasped(get_constraint('{grip}'), {_v(2.5 * self.p.grasp_tol_m)})"
+        # the grip point may be held some way off the tool (a rim grasped under it)
+        return f"is_object_grasped(get_constraint('{grip}'), {_v(2.5 * self.p.grasp_tol_m + self.below.get(grip, 0.0))})"
 
     def point_down(self, obj: str, grip: str, end: str) -> None:
         p = self.p
@@ -465,7 +484,7 @@ class _Builder:
 
 
 def _grasp_style(obj: str) -> str:
-    return {"beaker": "side"}.get(obj, "top")
+    return "top"
 
 
 def build(instruction: str, params: TemplateParams | None = None) -> TaskTemplate:
@@ -594,27 +613,53 @@ def build(instruction: str, params: TemplateParams | None = None) -> TaskTemplat
                  f"ret_val = {_v(p.reach_w)} * reach_cost(target) + {orient_cost}",
             timeout_s=p.move_timeout_s, constraints=[cid]))
     elif kind == "pour":
+        # Held from above around its rim (the rim's centre is the container's axis), the fingers
+        # closing along the tilt axis; carried so that its lip (the rim point towards the target) is
+        # over the target's opening; tilted towards the target while the lip comes down to it, as a
+        # person pours (the scripted expert's schedule: the lip 11 cm over the opening upright, 1.2 cm
+        # at 90 deg and beyond). The container's radius is the horizontal distance from its rim's
+        # centre to its visible side (the body label's point).
         dinfo = OBJECTS[intent.dst]
-        grip = b.pick(intent.obj, grasp, _grasp_style(intent.obj))
-        mouth = b.ref(intent.obj, info.opening or PartRef())
-        target = b.ref(intent.dst, intent.target_part or dinfo.opening or PartRef())
-        dname = (intent.target_part or dinfo.opening or PartRef()).describe(intent.dst)
-        b.carry(f"move the {name} above {dname}", grip, mouth, target, 0.08, 1.5 * p.pos_tol_m, (0.04, 0.14),
-                keep_down=False)
+        mouth_ref = info.opening or PartRef()
+        target_ref = intent.target_part or dinfo.opening or PartRef()
+        mouth = b.ref(intent.obj, mouth_ref)
+        side = b.ref(intent.obj, PartRef())
+        target = b.ref(intent.dst, target_ref)
+        towards = (f"d = get_constraint_init('{target}') - get_constraint_init('{mouth}')\n"
+                   "d = np.array([d[0], d[1], 0.0])\nd = d / np.linalg.norm(d)\n")
+        radius = (f"r = horizontal_distance(get_constraint_init('{mouth}'), get_constraint_init('{side}'))\n"
+                  "r = min(max(r, 0.01), 0.08)\n")
+        grip = b.pick(intent.obj, mouth_ref, "top", across=towards + "a = d\n", also=(target,),
+                      below=p.rim_grasp_m)
+        dname = target_ref.describe(intent.dst)
+        z = "np.array([0.0, 0.0, 1.0])"
+        b.add(SubtaskSpec(
+            f"move the {name} above {dname}", "move", f"ret_val = {b._held(grip)}",
+            f"{towards}{radius}lip = get_constraint('{mouth}') + r * d\nt = get_constraint('{target}')\n"
+            f"ret_val = horizontal_distance(lip, t) < {_v(1.5 * p.pos_tol_m)} and 0.08 < lip[2] - t[2] < 0.14",
+            cost=f"{towards}{radius}goal = get_constraint('{target}') + {_v(p.pour_lip_m)} * {z} - (r + 0.01) * d\n"
+                 f"ee_goal = goal + (get_ee_pos() - get_constraint('{mouth}'))\n"
+                 f"ret_val = {_v(p.reach_w)} * reach_cost(ee_goal) + {_v(p.quat_w)} * orientation_cost(grasp_ee_quat())",
+            timeout_s=p.move_timeout_s, constraints=[grip, side, target]))
         up = "up = vector_in_ee_frame([0.0, 0.0, 1.0], grasp_ee_quat())\n"
         b.add(SubtaskSpec(
             f"tilt the {name} to pour into the {intent.dst.replace('_', ' ')}", "move",
             f"ret_val = {b._held(grip)}",
             f"{up}cur = vector_angle(ee_vector_in_world(up), [0.0, 0.0, 1.0])\n"
-            f"ret_val = holds_for('tilted', cur > {_v(p.tilt_deg - 15)}) > {_v(p.pour_s)}",
-            cost=f"{up}goal = get_constraint('{target}') + np.array([0.0, 0.0, 0.06])\n"
-                 f"ee_goal = goal + (get_ee_pos() - get_constraint('{mouth}'))\n"
-                 f"ret_val = {_v(p.reach_w)} * reach_cost(ee_goal) + {_v(p.axis_w)} * axis_cost(up, [0.0, 0.0, 1.0], {_v(p.tilt_deg)})",
-            timeout_s=p.move_timeout_s + p.pour_s, constraints=[grip, mouth, target]))
+            f"ret_val = holds_for('tilted', cur > {_v(p.tilt_deg - 10)}) > {_v(p.pour_s)}",
+            cost=f"{towards}{radius}{up}"
+                 f"th = np.radians(min({_v(p.tilt_deg)}, 20.0 + {_v(p.tilt_deg_s)} * elapsed()))\n"
+                 f"axis = np.cos(th) * {z} + np.sin(th) * d\n"
+                 f"lipdir = np.cos(th) * d - np.sin(th) * {z}\n"
+                 f"h = max(0.012, {_v(p.pour_lip_m)} - 0.105 * th / np.radians(90.0))\n"
+                 f"lip_goal = get_constraint('{target}') - 0.01 * d + h * {z}\n"
+                 f"ee_goal = lip_goal - r * lipdir + (get_ee_pos() - get_constraint('{mouth}'))\n"
+                 f"ret_val = {_v(p.pour_reach_w)} * reach_cost(ee_goal) + {_v(p.tilt_w)} * axis_cost(up, axis)",
+            timeout_s=p.move_timeout_s + p.pour_s, constraints=[grip, side, target]))
         b.add(SubtaskSpec(
             f"turn the {name} upright again", "move", f"ret_val = {b._held(grip)}",
             f"ret_val = compute_orientation_diff(get_ee_quat(), grasp_ee_quat(), 0.15)",
-            cost=f"ret_val = {_v(p.reach_w)} * reach_cost(start_ee_pos() + np.array([0.0, 0.0, 0.03])) + "
+            cost=f"ret_val = {_v(p.reach_w)} * reach_cost(start_ee_pos() + np.array([0.0, 0.0, 0.05])) + "
                  f"{_v(p.quat_w)} * orientation_cost(grasp_ee_quat())",
             timeout_s=p.move_timeout_s, constraints=[grip]))
     elif kind in ("stir", "grind"):

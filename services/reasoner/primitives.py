@@ -130,7 +130,7 @@ class Primitives:
 
     def __init__(self, world: WorldView, store: ConstraintStore, *,
                  grasp_distance_m: float = GRASP_DISTANCE_M, closed_loop: bool = True,
-                 attach_distance_m: float = 0.05, fusion_gate_m: float = 0.03,
+                 attach_distance_m: float = 0.05, fusion_gate_m: float = 0.015,
                  occlusion_radius_m: float = 0.06) -> None:
         self.world = world
         self.store = store
