@@ -340,3 +340,64 @@ def refine_positional(mask: np.ndarray, depth: np.ndarray, intrinsics: Intrinsic
         point = c[0] * e1 + c[1] * e2 + h * upv
         return PositionalRefinement(point, method, float(zt), None, pts[idx], pts)
     raise ValueError(f"method {method!r}: expected 'faithful' or 'circle'")
+
+
+def refine_hole(mask: np.ndarray, depth: np.ndarray, intrinsics: Intrinsics, T_world_cam=None, *,
+                top_rank: int = 10, top_band: float = 0.01, below: float = 0.015, min_px: int = 12,
+                up=(0.0, 0.0, 1.0)) -> PositionalRefinement:
+    """The centre of a hole through a part's flat top (a rack's hole), an extension of positional
+    refinement (the paper's targets are rims): the rim finds a container's centre, but a plate
+    with several holes has no rim per hole (the circle over the whole rack was 7-10 mm off its
+    middle hole, measured on the simulator's rack, seeds 0-3).
+
+    1. Top height h: the median of the lifted mask points within 2 `top_band` under the
+       `top_rank`-th highest (the circle variant's top, robust to depth noise above the plate);
+       points within `top_band` of h are the top.
+    2. The top's outline in the image (its pixels, closed and filled); pixels inside it whose
+       depth sees more than `below` under h look through a hole.
+    3. Holes are the connected groups of such pixels (at least `min_px`); each pixel's camera
+       ray meets the plane z = h, and the hole's centre is the mean of those points (the hole's
+       opening, up to the part its wall hides). The hole nearest the top's centroid is returned.
+    """
+    mask = np.asarray(mask, dtype=bool)
+    if mask.shape != np.shape(depth):
+        raise ValueError(f"mask shape {mask.shape} differs from depth shape {np.shape(depth)}")
+    from resem3d.perception.geometry import backproject
+
+    T = np.eye(4) if T_world_cam is None else np.asarray(T_world_cam, dtype=float)
+    upv = np.asarray(up, float) / np.linalg.norm(up)
+    P = backproject(np.asarray(depth, dtype=np.float32), intrinsics, T)
+    z = P @ upv
+    zm = np.where(mask & np.isfinite(z), z, np.nan)
+    vals = np.sort(zm[np.isfinite(zm)])[::-1]
+    if len(vals) < top_rank:
+        return PositionalRefinement(None, "hole")
+    h0 = float(vals[top_rank - 1])
+    h = float(np.median(vals[vals >= h0 - 2 * top_band]))     # the plate, not noise above it
+    top = mask & (np.abs(np.nan_to_num(z, nan=-1e9) - h) <= top_band)
+    if top.sum() < min_px:
+        return PositionalRefinement(None, "hole", h)
+    outline = cv2.morphologyEx(top.astype(np.uint8), cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8))
+    contours, _ = cv2.findContours(outline, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    filled = np.zeros_like(outline)
+    cv2.drawContours(filled, contours, -1, 1, thickness=cv2.FILLED)
+    deep = (filled > 0) & ~top & (np.nan_to_num(z, nan=np.inf) < h - below)
+    n, comp = cv2.connectedComponents(deep.astype(np.uint8))
+    ys, xs = np.nonzero(top)
+    centre_uv = np.array([xs.mean(), ys.mean()])
+    K = np.array([[intrinsics.fx, 0, intrinsics.cx], [0, intrinsics.fy, intrinsics.cy], [0, 0, 1.0]])
+    R, t = T[:3, :3], T[:3, 3]
+    best, best_d = None, np.inf
+    for k in range(1, n):
+        vs, us = np.nonzero(comp == k)
+        if len(us) < min_px:
+            continue
+        rays = (R @ np.linalg.solve(K, np.stack([us, vs, np.ones_like(us)]).astype(float))).T
+        denom = rays @ upv
+        ok = np.abs(denom) > 1e-9
+        s = (h - t @ upv) / denom[ok]
+        pts = t + rays[ok] * s[:, None]
+        d = float(np.hypot(us.mean() - centre_uv[0], vs.mean() - centre_uv[1]))
+        if d < best_d:
+            best, best_d = pts.mean(axis=0), d
+    return PositionalRefinement(best, "hole", h)

@@ -40,7 +40,7 @@ from resem3d import config as cfg
 from resem3d import frames
 from resem3d.perception.extraction import ExtractionParams, PartExtraction, extract_parts
 from resem3d.perception.geometry import Intrinsics, project, valid_depth
-from resem3d.perception.refinement import refine_geometric, refine_positional
+from resem3d.perception.refinement import refine_geometric, refine_hole, refine_positional
 from resem3d.perception.reground import make_reference, reground
 from resem3d.perception.segmenters import SEGMENTERS, SegmenterUnavailable, make_segmenter, masks_from_labels
 from resem3d.perception.tracker import TRACKERS, TrackState, make_tracker
@@ -371,15 +371,16 @@ class PerceptionService(Service):
             self._rr("perception/refine/grid", lambda rr: rr.Image(g.prompt), f.header.sim_time)
         elif req.mode == perception_pb2.POSITIONAL:
             method = req.method or self.config.positional_method
-            if method not in ("faithful", "circle"):
-                raise PerceptionError(f"positional method {method!r}: expected 'faithful' or 'circle'")
+            if method not in ("faithful", "circle", "hole"):
+                raise PerceptionError(f"positional method {method!r}: expected 'faithful', 'circle' or 'hole'")
             mask = lab.mask.copy()
             for n in req.more_labels:
                 try:
                     mask |= ex.result.by_number(n).mask
                 except KeyError as exc:
                     raise PerceptionError(str(exc.args[0])) from None
-            res = refine_positional(mask, f.depth, f.intrinsics, f.T_world_cam, method=method)
+            res = (refine_hole(mask, f.depth, f.intrinsics, f.T_world_cam) if method == "hole" else
+                   refine_positional(mask, f.depth, f.intrinsics, f.T_world_cam, method=method))
             reply.stages_ms["refine_positional"] = (time.perf_counter() - t0) * 1e3
             if res.point is None:
                 raise PerceptionError(f"label {lab.number}: no opening found (too few edge points with depth)")

@@ -102,7 +102,10 @@ class Grounder:
             point, cells = self._geometric(instruction, q, labels.frame_id, n)
             kind = "region"
         elif q.mode == "positional":
-            point = self.perception.positional_point(labels.frame_id, n, numbers[1:])
+            # a hole through a plate (a rack's) has no rim of its own: perception's hole method
+            point = (self.perception.positional_point(labels.frame_id, n, numbers[1:], method="hole")
+                     if "hole" in (q.part, q.region) else
+                     self.perception.positional_point(labels.frame_id, n, numbers[1:]))
             if point is None:
                 raise _Fail("REFINEMENT", f"positional refinement of label {n} found no opening")
             kind = "region"

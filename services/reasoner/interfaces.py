@@ -154,9 +154,11 @@ class PerceptionClient(Protocol):
     def grid_point(self, frame_id: str, label: int, cells: Sequence[int]) -> np.ndarray | None:
         """3-D point of the chosen grid cells (inverse map, lift, mean); None if unknown."""
 
-    def positional_point(self, frame_id: str, label: int, more: Sequence[int] = ()) -> np.ndarray | None:
+    def positional_point(self, frame_id: str, label: int, more: Sequence[int] = (),
+                         method: str = "") -> np.ndarray | None:
         """Positional refinement of `label` (its mask united with those of `more`, other labels of
-        the same object): the centre of its opening at rim height."""
+        the same object): the centre of its opening at rim height; `method` overrides the
+        configured one ("hole": a hole through a flat top)."""
 
     def track(self, constraints: Sequence[GroundedConstraint]) -> None:
         """Replace the set of constraint points the tracker follows."""

@@ -426,31 +426,50 @@ class _Builder:
                     f"    ret_val = ret_val + {_v(p.axis_w)} * axis_cost(u, {DOWN})\n")
         return f"ret_val = ret_val + {_v(p.quat_w)} * orientation_cost(grasp_ee_quat())\n"
 
+    @staticmethod
+    def _carried_point(point: str, axis: bool) -> str:
+        """Code setting `q`, the carried `point`; with `axis`, moved onto a lying tool's axis.
+
+        A point grounded on a tool lying on the table is on its top surface, half the tool's
+        height above its axis; carried upright, that offset is sideways and puts a test tube's
+        bottom 8 mm off a hole that leaves it 4 mm (measured, seed 0). The offset is the world's
+        down at the grasp, carried with the tool, times half the point's height over the table
+        (only for points under 2 cm: a lying tool)."""
+        code = f"q = get_constraint('{point}')\n"
+        if not axis:
+            return code
+        return code + (f"r = 0.5 * (get_constraint_init('{point}')[2] - table_height())\n"
+                       "if 0.0 < r < 0.02:\n"
+                       "    q = q + r * ee_vector_in_world(vector_in_ee_frame([0.0, 0.0, -1.0], grasp_ee_quat()))\n")
+
     def carry(self, what: str, grip: str, point: str, target: str, dz: float, tol: float, zband: tuple[float, float],
-              keep_down: bool, timeout: float | None = None) -> None:
+              keep_down: bool, timeout: float | None = None, axis: bool = False) -> None:
         """Move the carried `point` to `target` + dz (compensating the point's offset from the tool)."""
         p = self.p
         keep = self._keep_orientation(point, keep_down)
+        qc = self._carried_point(point, axis)
         self.add(SubtaskSpec(
             what, "move", f"ret_val = {self._held(grip)}",
-            f"q = get_constraint('{point}')\nt = get_constraint('{target}')\n"
+            f"{qc}t = get_constraint('{target}')\n"
             f"ret_val = horizontal_distance(q, t) < {_v(tol)} and {_v(zband[0])} < q[2] - t[2] < {_v(zband[1])}",
-            cost=f"goal = get_constraint('{target}') + np.array([0.0, 0.0, {_v(dz)}])\n"
-                 f"ee_goal = goal + (get_ee_pos() - get_constraint('{point}'))\n"
+            cost=f"{qc}goal = get_constraint('{target}') + np.array([0.0, 0.0, {_v(dz)}])\n"
+                 f"ee_goal = goal + (get_ee_pos() - q)\n"
                  f"ret_val = {_v(p.reach_w)} * reach_cost(ee_goal)\n" + keep,
             timeout_s=timeout or p.move_timeout_s, constraints=[grip, point, target]))
 
-    def lower_into(self, what: str, grip: str, point: str, target: str, depth: float, keep_down: bool) -> None:
+    def lower_into(self, what: str, grip: str, point: str, target: str, depth: float, keep_down: bool,
+                   axis: bool = False) -> None:
         p = self.p
         keep = self._keep_orientation(point, keep_down)
+        qc = self._carried_point(point, axis)
         self.add(SubtaskSpec(
             what, "move", f"ret_val = {self._held(grip)}",
-            f"q = get_constraint('{point}')\nt = get_constraint('{target}')\n"
+            f"{qc}t = get_constraint('{target}')\n"
             f"deep = q[2] < t[2] - {_v(0.6 * depth)}\n"
             f"stalled = elapsed() > 2.0 and holds_for('stall', ee_speed() < 0.004) > 0.5\n"
             f"ret_val = horizontal_distance(q, t) < {_v(1.5 * p.pos_tol_m)} and (deep or stalled)",
-            cost=f"goal = get_constraint('{target}') - np.array([0.0, 0.0, {_v(depth)}])\n"
-                 f"ee_goal = goal + (get_ee_pos() - get_constraint('{point}'))\n"
+            cost=f"{qc}goal = get_constraint('{target}') - np.array([0.0, 0.0, {_v(depth)}])\n"
+                 f"ee_goal = goal + (get_ee_pos() - q)\n"
                  f"ret_val = {_v(p.reach_w)} * reach_cost(ee_goal)\n" + keep,
             timeout_s=p.move_timeout_s, constraints=[grip, point, target]))
 
@@ -549,9 +568,9 @@ def build(instruction: str, params: TemplateParams | None = None) -> TaskTemplat
                 b.point_down(intent.obj, grip, end)
             dname = tref.describe(intent.dst)
             b.carry(f"move the {name} above {dname}", grip, end, target, p.insert_above_m, p.pos_tol_m,
-                    (0.5 * p.insert_above_m, 1.8 * p.insert_above_m), keep_down=bool(info.tool_end))
+                    (0.5 * p.insert_above_m, 1.8 * p.insert_above_m), keep_down=bool(info.tool_end), axis=True)
             b.lower_into(f"lower the {name} into {dname}", grip, end, target, p.insert_depth_m,
-                         keep_down=bool(info.tool_end))
+                         keep_down=bool(info.tool_end), axis=True)
             b.release_and_retreat(intent.obj)
     elif kind == "open":
         # The drawer opens along its front's normal (a plane fitted to the front's depth points,

@@ -387,8 +387,8 @@ class BusPerception:
                           image_size=(reply.prompt.width, reply.prompt.height))
 
     def _refine(self, frame_id: str, label: int, mode, cells: Sequence[int] = (),
-                more: Sequence[int] = ()) -> perception_pb2.RefineReply:
-        method = self.config.positional_method if mode == perception_pb2.POSITIONAL else ""
+                more: Sequence[int] = (), method: str = "") -> perception_pb2.RefineReply:
+        method = (method or self.config.positional_method) if mode == perception_pb2.POSITIONAL else ""
         return self._req("refine", perception_pb2.RefineRequest(extraction_id=int(frame_id), label=label, mode=mode,
                                                                 grid_labels=list(cells), method=method,
                                                                 more_labels=list(more)),
@@ -406,8 +406,9 @@ class BusPerception:
         pts = [_vec(p.position) for p in reply.points]
         return np.mean(pts, axis=0) if pts else None
 
-    def positional_point(self, frame_id: str, label: int, more: Sequence[int] = ()) -> np.ndarray | None:
-        reply = self._refine(frame_id, label, perception_pb2.POSITIONAL, more=more)
+    def positional_point(self, frame_id: str, label: int, more: Sequence[int] = (),
+                         method: str = "") -> np.ndarray | None:
+        reply = self._refine(frame_id, label, perception_pb2.POSITIONAL, more=more, method=method)
         return _vec(reply.points[0].position) if reply.points else None
 
     def track(self, constraints: Sequence[GroundedConstraint]) -> None:

@@ -86,8 +86,11 @@ OBJECTS: dict[str, ObjectInfo] = {
     "magnetic_stirrer": ObjectInfo(("magnetic stirrer", "stirrer", "stir plate", "stirring plate",
                                     "magnetic stir plate", "hot plate", "hotplate", "magnetic mixer"),
                                    "chemical", support=PartRef("top_plate", "", "none")),
+    # inserted bottom first: its closed end is the working end that goes down into a rack's hole
     "test_tube": ObjectInfo(("test tube", "tube", "vial", "testtube"), "chemical", grasp=PartRef(),
-                            opening=PartRef("", "opening", "positional"), upright=False),
+                            opening=PartRef("", "opening", "positional"), upright=False,
+                            tool_end=PartRef("", "bottom", "geometric"),
+                            parts={"bottom": PartRef("", "bottom", "geometric")}),
     "rack": ObjectInfo(("rack", "test tube rack", "tube rack", "tube holder", "test tube holder",
                         "test tube stand", "tube stand"), "chemical",
                        opening=PartRef("hole", "", "positional")),

@@ -192,7 +192,7 @@ class FakePerception:
     def grid_point(self, frame_id, label, cells):
         return self.scene.points[self._cid(label)].copy()
 
-    def positional_point(self, frame_id, label, more=()):
+    def positional_point(self, frame_id, label, more=(), method=""):
         return self.scene.points[self._cid(label)].copy()
 
     def track(self, constraints):
@@ -236,7 +236,7 @@ SCENES = {
                                {"beaker/body": (0.45, 0.15, 0.06), "beaker/opening": (0.45, 0.15, 0.11),
                                 "flask/opening": (0.35, -0.15, 0.15)}),
     "tube_into_rack": ("Put the test tube into the rack.",
-                       {"test_tube/body": (0.4, 0.1, 0.05), "rack/hole": (0.3, -0.2, 0.08)}),
+                       {"test_tube/body": (0.4, 0.1, 0.05), "test_tube/bottom": (0.4, 0.15, 0.05), "rack/hole": (0.3, -0.2, 0.08)}),
     "stir_beaker": ("Stir the solution in the beaker with the glass rod.",
                     {"glass_rod/body": (0.4, 0.25, 0.1), "glass_rod/end": (0.4, 0.25, 0.02),
                      "beaker/opening": (0.35, -0.1, 0.1)}),

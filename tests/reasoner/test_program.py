@@ -66,8 +66,8 @@ def test_benchmark_tasks_succeed_on_the_fake(fakes, task):
                  for _, _, p in trace if horiz(p["beaker/opening"], p["flask/opening"]) < 0.08]
         assert max(tilts) > 100
     elif task == "tube_into_rack":
-        assert horiz(pts["test_tube/body"], pts["rack/hole"]) < 0.012
-        assert pts["test_tube/body"][2] < pts["rack/hole"][2]
+        assert horiz(pts["test_tube/bottom"], pts["rack/hole"]) < 0.012      # bottom first, upright
+        assert pts["test_tube/bottom"][2] < pts["rack/hole"][2] < pts["test_tube/body"][2]
     elif task == "stir_beaker":
         assert sweep(trace, "glass_rod/end", "beaker/opening", start["beaker/opening"][2]) >= 720
     elif task == "grind_in_mortar":

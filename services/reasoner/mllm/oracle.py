@@ -16,8 +16,8 @@ Ground truth is a `GroundTruth` source of boolean image masks for
   but is drawn just off it). Otherwise ``[]``: the program reports a
   segmentation failure (no candidate mask covers the part). Without label
   masks: the label drawn on the part nearest its centroid. For an opening
-  (a positional query) the other labels drawn on the part that lie mostly on
-  it follow the best one, so the rim is found on the whole object.
+  (a positional query) the other labels that lie mostly on the part follow
+  the best one, so the rim is found on the whole object.
 * refinement: the refined point is the centroid of the chosen cell's part
   pixels, so the cells whose centroid (mapped back through the request's
   affine map) lies on the ground-truth region come first; among them, and
@@ -126,8 +126,8 @@ class OracleBackend:
 
     def _more_labels(self, gt: np.ndarray, labels: dict[int, Any], masks: dict[int, np.ndarray],
                      best: int) -> list[int]:
-        """For an opening (positional): the other labels drawn on the part whose masks lie mostly
-        (>= `more_inside`) on it, so the rim is refined on the whole object when the segmenter
+        """For an opening (positional): the other labels whose masks lie mostly (>= `more_inside`)
+        on the part, so the rim is refined on the whole object when the segmenter
         split it (a test tube's glass body and its rim; measured: the best-IoU piece alone put the
         tube's opening 7 cm low)."""
         near = _dilate(gt, self.position_slack_px)
@@ -137,9 +137,7 @@ class OracleBackend:
             m = np.asarray(m, dtype=bool)
             if n == best or n not in labels or not m.any():
                 continue
-            u, v = (int(x) for x in labels[n])
-            if not (0 <= u < w and 0 <= v < h and near[v, u]):
-                continue
+            # where its number is drawn does not matter here: a plate's number can fall in a hole
             if np.count_nonzero(m & near) >= self.more_inside * np.count_nonzero(m):
                 out.append(n)
         return out
