@@ -121,3 +121,43 @@ def test_positional_bad_inputs():
         refine_positional(m, np.ones((10, 10)), intr, T)
     with pytest.raises(ValueError):
         refine_positional(m, np.ones((48, 64)), intr, T, method="nope")
+
+
+def _plate_with_holes(eye, hole_centres, half=0.012, plate_z=0.07, base_z=0.01):
+    """Depth of a 6 x 14 cm plate at plate_z over a table at base_z, with square holes, seen by a
+    camera at `eye` looking at the plate (ray casting, exact); the mask is the plate's outline."""
+    from resem3d.perception.geometry import Intrinsics, look_at
+
+    intr = Intrinsics(500.0, 500.0, 160.0, 120.0, 320, 240)
+    T = look_at(eye, (0.0, 0.0, plate_z))
+    v, u = np.mgrid[:240, :320].astype(float)
+    rays = np.stack([(u - intr.cx) / intr.fx, (v - intr.cy) / intr.fy, np.ones_like(u)], -1) @ T[:3, :3].T
+    o = T[:3, 3]
+    depth = np.full(u.shape, np.nan)
+    s = (plate_z - o[2]) / rays[..., 2]
+    p = o + rays * s[..., None]
+    on_plate = (np.abs(p[..., 0]) <= 0.03) & (np.abs(p[..., 1]) <= 0.07)
+    in_hole = np.zeros_like(on_plate)
+    for cx, cy in hole_centres:
+        in_hole |= (np.abs(p[..., 0] - cx) <= half) & (np.abs(p[..., 1] - cy) <= half)
+    plate = on_plate & ~in_hole
+    depth[plate] = s[plate]                              # camera z = ray scale (rays have unit camera z)
+    s_base = (base_z - o[2]) / rays[..., 2]
+    pb = o + rays * s_base[..., None]
+    table = ~plate & (np.abs(pb[..., 0]) <= 0.3) & (np.abs(pb[..., 1]) <= 0.3)
+    depth[table] = s_base[table]
+    return depth.astype(np.float32), intr, T, on_plate
+
+
+def test_hole_refinement_finds_the_middle_hole():
+    from resem3d.perception.refinement import refine_hole
+
+    holes = [(0.0, -0.04), (0.0, 0.0), (0.0, 0.04)]
+    depth, intr, T, mask = _plate_with_holes((0.35, 0.05, 0.45), holes)
+    res = refine_hole(mask, depth, intr, T)
+    assert res.point is not None
+    assert np.hypot(res.point[0], res.point[1]) < 0.003, res.point          # the middle one, within 3 mm
+    assert abs(res.point[2] - 0.07) < 0.002
+    # a plate without holes has none
+    depth, intr, T, mask = _plate_with_holes((0.35, 0.05, 0.45), [])
+    assert refine_hole(mask, depth, intr, T).point is None
