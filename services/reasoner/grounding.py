@@ -51,7 +51,10 @@ class Grounder:
         """Ground every query on the latest frame; raise GroundingError listing the failures."""
         if not queries:
             return []
-        labels = self.perception.extract_labels()
+        try:
+            labels = self.perception.extract_labels()
+        except RuntimeError as exc:       # perception answered ok = false (no frame, no depth, ...)
+            raise GroundingError([GroundingFailure(q.id, "SEGMENTATION", str(exc)) for q in queries]) from None
         self.frames += 1
         answer = self._extract(instruction, queries, labels)
         out: list[GroundedConstraint] = []
@@ -61,6 +64,8 @@ class Grounder:
                 out.append(self._one(instruction, q, labels, answer.get(q.id, [])))
             except _Fail as f:
                 failures.append(GroundingFailure(q.id, f.cause, f.message))
+            except RuntimeError as exc:   # a refinement perception refused: this constraint failed
+                failures.append(GroundingFailure(q.id, "REFINEMENT", str(exc)))
         if failures:
             raise GroundingError(failures)
         return out

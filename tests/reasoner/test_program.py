@@ -278,3 +278,20 @@ def test_a_point_hidden_by_the_arriving_gripper_is_not_re_grounded(fakes):
     assert status.state == "SUCCEEDED"
     assert env.perception.extractions == 1
     assert not [e for e in events if e.cause == "TRACKING"]
+
+
+def test_a_refinement_perception_refuses_is_a_grounding_failure_that_is_retried(fakes):
+    env = fakes.make("pen_into_holder")
+    real, calls = env.perception.positional_point, []
+
+    def flaky(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 1:
+            raise RuntimeError("perception refine: label 3: no opening found (too few edge points with depth)")
+        return real(*args, **kwargs)
+
+    env.perception.positional_point = flaky
+    prog, status, events = run(env)
+    assert status.state == "SUCCEEDED"
+    failures = [e for e in events if e.kind == "failure" and e.stage == "grounding"]
+    assert failures and failures[0].cause == "REFINEMENT" and "no opening found" in failures[0].message
