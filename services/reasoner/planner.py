@@ -204,7 +204,7 @@ class TemplateParams:
     pull_m: float = 0.20
     press_m: float = 0.065
     stir_radius_m: float = 0.012
-    stir_deg: float = 1000.0          # > the 720 deg the check asks: the tip lags the commanded circle
+    stir_deg: float = 1300.0          # > the 720 deg the check asks: the tip lags the circle (1000 gave 717, seed 2)
     grind_radius_m: float = 0.012     # the head (1.6 cm) sits ~1.5 cm off the grounded point: clear of the wall
     grind_rad_s: float = 1.5          # slower than stirring: the head rubs the bowl
     stir_depth_m: float = 0.03
