@@ -115,6 +115,14 @@ class CostSpec:
         return sum(p[0] * p[1] for p in pos) / w
 
 
+    def goal_signature(self) -> np.ndarray:
+        """The goal's numbers (position, orientation and axis targets, in term order): a goal that
+        moves or turns changes it, so a lagging controller is not taken for a stalled one."""
+        parts = [np.asarray(t.target, dtype=float) for t in self.terms if t.weight > 0
+                 and t.kind in ("position", "quaternion", "axis")]
+        return np.concatenate(parts) if parts else np.zeros(0)
+
+
 def reach_cost(target: Any) -> CostSpec:
     return CostSpec((CostTerm("position", 1.0, _vec(target, 3, "reach_cost target")),))
 

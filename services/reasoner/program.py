@@ -304,10 +304,16 @@ class TaskProgram:
         ids = outcome.lost or step.constraints
         if not ids or self.regrounds >= self.config.max_regrounds or not self.config.closed_loop:
             return
-        # an object that moved moved all its points: ground every constraint of the objects involved
+        # an object that moved moved all its points: ground every constraint of the objects involved,
+        # except the one in the hand (its carried points are better than a view the gripper hides)
         assert self.plan is not None
         objects = {c.object for c in self.plan.constraints if c.id in ids}
+        if self.world.grasped():
+            held = {c.object for c in self.plan.constraints if c.id in self.prims.attached}
+            objects -= held
         ids = [c.id for c in self.plan.constraints if c.object in objects]
+        if not ids:
+            return
         self.regrounds += 1
         sub = self.status.subtasks[step.index]
         sub.stage = "regrounding"
@@ -422,11 +428,12 @@ class _Runner:
                     return self._done(Outcome(False, "error", f"cost program returned {type(spec).__name__}, "
                                                               "not a cost (reach_cost, ...)"))
                 p.controller.track(spec)
-                target = spec.position_target()
+                target = spec.goal_signature()
                 now = world.time()
-                if target is not None and (last_target is None or np.linalg.norm(target - last_target) > 0.002):
-                    moved_at = now          # a moving goal (a circle, a tracked object) is not a stall
-                last_target = target
+                if target.size and (last_target is None or last_target.shape != target.shape
+                                    or np.linalg.norm(target - last_target) > 0.002):
+                    moved_at = now          # a moving or turning goal (a circle, a pour) is not a stall
+                    last_target = target
                 stalled = getattr(p.controller, "stalled", None)
                 if callable(stalled) and now - moved_at > 2.0 and stalled():
                     p.controller.hold()

@@ -295,3 +295,24 @@ def test_a_refinement_perception_refuses_is_a_grounding_failure_that_is_retried(
     assert status.state == "SUCCEEDED"
     failures = [e for e in events if e.kind == "failure" and e.stage == "grounding"]
     assert failures and failures[0].cause == "REFINEMENT" and "no opening found" in failures[0].message
+
+
+def test_a_failure_while_carrying_re_grounds_the_target_not_the_object_in_the_hand(fakes):
+    env = fakes.make("pen_into_holder")
+    real_step, stuck = env.scene._step, []
+
+    def step(dt):            # the arm is stuck for a while once the pen is in the hand and lifted
+        carrying = env.scene.attached == "pen" and env.scene.points["pen/body"][2] > 0.2
+        if carrying and not stuck:
+            stuck.append(env.scene.t)
+        if stuck and env.scene.t - stuck[0] < 4.0:
+            return
+        real_step(dt)
+
+    env.scene._step = step
+    prog, status, events = run(env, params=TemplateParams(move_timeout_s=3.0))
+    assert stuck and status.state == "SUCCEEDED", status.message
+    later = [e for e in events if e.kind == "constraints"][1:]
+    assert later, "the failure re-grounded nothing"
+    assert all(not c.id.startswith("pen/") for e in later for c in e.constraints), \
+        [[c.id for c in e.constraints] for e in later]
