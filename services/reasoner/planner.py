@@ -200,7 +200,7 @@ class TemplateParams:
     quat_w: float = 2.0
     place_clearance_m: float = 0.015
     insert_above_m: float = 0.06
-    insert_depth_m: float = 0.03
+    insert_depth_m: float = 0.02        # then let go: 3 cm pushed a test tube through its grip in the hole (seed 1)
     pull_m: float = 0.20
     press_m: float = 0.065
     stir_radius_m: float = 0.012

@@ -57,7 +57,7 @@ def test_benchmark_tasks_succeed_on_the_fake(fakes, task):
         assert start["drawer/handle"][0] - pts["drawer/handle"][0] > 0.17
     elif task == "pen_into_holder":
         assert horiz(pts["pen/end"], pts["pen_holder/opening"]) < 0.012
-        assert pts["pen/end"][2] < pts["pen_holder/opening"][2] - 0.015
+        assert pts["pen/end"][2] < pts["pen_holder/opening"][2] - 0.01        # in, then let go
     elif task == "press_toaster_lever":
         assert min(ee[2] for _, ee, _ in trace) < start["toaster/lever_top"][2] - 0.045
     elif task == "pour_beaker_into_flask":
