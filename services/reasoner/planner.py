@@ -214,7 +214,9 @@ class TemplateParams:
     hover_m: float = 0.03
     hover_s: float = 1.2
     tilt_deg: float = 130.0           # the container's axis from vertical at the end of a pour
-    tilt_deg_s: float = 10.0          # how fast the pour tilts (from 20 deg)
+    tilt_step_deg: float = 12.0       # the pour's tilt goal leads the tilt by this much ...
+    pour_track_m: float = 0.025       # ... while the lip is this close to where that tilt wants it,
+    tilt_creep_deg: float = 3.0       # and by this much otherwise (a lip held off by 1.2 cm stalled the pour)
     tilt_w: float = 1.0
     pour_reach_w: float = 50.0        # the lip's place weighs more than elsewhere: at 10, the arm tilted
                                       # the beaker 15 cm short of the flask (measured, seed 0)
@@ -666,8 +668,16 @@ def build(instruction: str, params: TemplateParams | None = None) -> TaskTemplat
             f"ret_val = {b._held(grip)}",
             f"{up}cur = vector_angle(ee_vector_in_world(up), [0.0, 0.0, 1.0])\n"
             f"ret_val = holds_for('tilted', cur > {_v(p.tilt_deg - 10)}) > {_v(p.pour_s)}",
+            # the tilt goes on only while the lip is where the current tilt wants it (a lagging
+            # arm spilled a time-driven pour beside the flask: 0-10 of 30 particles in, measured)
             cost=f"{towards}{radius}{up}"
-                 f"th = np.radians(min({_v(p.tilt_deg)}, 20.0 + {_v(p.tilt_deg_s)} * elapsed()))\n"
+                 f"now = np.radians(max(20.0, vector_angle(ee_vector_in_world(up), {z})))\n"
+                 f"lip = get_constraint('{mouth}') + r * (np.cos(now) * d - np.sin(now) * {z})\n"
+                 f"h = max(0.012, {_v(p.pour_lip_m)} - 0.105 * now / np.radians(90.0))\n"
+                 f"on_track = np.linalg.norm(lip - (get_constraint('{target}') - 0.01 * d + h * {z})) < "
+                 f"{_v(p.pour_track_m)}\n"
+                 f"th = min(np.radians({_v(p.tilt_deg)}), now + np.radians({_v(p.tilt_step_deg)} if on_track else "
+                 f"{_v(p.tilt_creep_deg)}))\n"
                  f"axis = np.cos(th) * {z} + np.sin(th) * d\n"
                  f"lipdir = np.cos(th) * d - np.sin(th) * {z}\n"
                  f"h = max(0.012, {_v(p.pour_lip_m)} - 0.105 * th / np.radians(90.0))\n"
