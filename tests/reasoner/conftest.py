@@ -27,7 +27,8 @@ PART_OFFSET = np.array([0.015, -0.01, 0.0])   # part-level points are off by thi
 class FakeScene:
     def __init__(self, points, *, ee=(0.3, 0.0, 0.4), speed=0.5, base=(0.0, 0.0, 0.0), seed=0):
         self.points = {k: np.asarray(v, float) for k, v in points.items()}
-        self.normals = {"drawer/front": np.array([-1.0, 0.0, 0.0])}   # the fake cabinet faces the robot
+        # the fake cabinet and toaster face the robot
+        self.normals = {"drawer/front": np.array([-1.0, 0.0, 0.0]), "toaster/body": np.array([-1.0, 0.0, 0.0])}
         self.t = 0.0
         self.ee = np.asarray(ee, float)
         self.quat = TOP_DOWN.copy()
@@ -231,7 +232,8 @@ SCENES = {
                          "pen_holder/opening": (0.3, -0.1, 0.1)}),
     "pen_lying": ("Put the pen into the pen holder.",
                   {"pen/body": (0.4, 0.2, 0.01), "pen/end": (0.4, 0.27, 0.01), "pen_holder/opening": (0.3, -0.1, 0.1)}),
-    "press_toaster_lever": ("Push the toaster lever down.", {"toaster/lever_top": (0.5, -0.2, 0.15)}),
+    "press_toaster_lever": ("Push the toaster lever down.", {"toaster/lever_top": (0.5, -0.2, 0.15),
+                                                              "toaster/body": (0.6, -0.2, 0.1)}),
     "pour_beaker_into_flask": ("Pour the liquid from the beaker into the flask.",
                                {"beaker/body": (0.45, 0.15, 0.06), "beaker/opening": (0.45, 0.15, 0.11),
                                 "flask/opening": (0.35, -0.15, 0.15)}),

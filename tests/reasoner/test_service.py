@@ -172,6 +172,7 @@ class FakeStack:
         r.prompt.CopyFrom(png(np.zeros((H, W), bool)))
         body = r.labels.add(number=1, u=45, v=35, has_position=True, area_px=1500)
         body.position.x, body.position.y, body.position.z = 0.4, 0.0, 0.1
+        body.normal.x, body.has_normal = -1.0, True           # its front faces the robot
         body.mask.CopyFrom(png(self.seg == 1))
         lever = r.labels.add(number=2, u=project(self.lever)[0], v=project(self.lever)[1] + 3, has_position=True)
         lever.position.x, lever.position.y, lever.position.z = self.lever + [0.0, 0.0, -0.02]
@@ -193,7 +194,7 @@ class FakeStack:
     def track(self, req):
         if not req.stop:
             self.task_id = req.task_id
-            assert [p.id for p in req.points] == ["toaster/lever_top"]
+            assert sorted(p.id for p in req.points) == ["toaster/body", "toaster/lever_top"]
             self.cset_pub = self.bus.publisher(keys.constraints("panda", req.task_id), constraints_pb2.ConstraintSet)
         return perception_pb2.TrackReply(ok=True, tracking=len(req.points))
 
