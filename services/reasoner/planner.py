@@ -505,10 +505,6 @@ class _Builder:
             timeout_s=p.circle_timeout_s, constraints=[grip, point, center]))
 
 
-def _grasp_style(obj: str) -> str:
-    return "top"
-
-
 def build(instruction: str, params: TemplateParams | None = None) -> TaskTemplate:
     """The whole plan for `instruction` (raises PlanningError)."""
     p = params or TemplateParams()
@@ -522,14 +518,12 @@ def build(instruction: str, params: TemplateParams | None = None) -> TaskTemplat
     def along_of(obj: str, ref: PartRef) -> str | None:
         """A second point of the object that fixes the finger direction of a top grasp."""
         oinfo = OBJECTS[obj]
-        if _grasp_style(obj) != "top":
-            return None
         if ref != PartRef():
             return b.ref(obj, PartRef())
         return b.ref(obj, oinfo.tool_end) if oinfo.tool_end else None
 
     if kind in ("pick", "place", "insert"):
-        grip = b.pick(intent.obj, grasp, _grasp_style(intent.obj), along=along_of(intent.obj, grasp))
+        grip = b.pick(intent.obj, grasp, "top", along=along_of(intent.obj, grasp))
         if kind == "pick":
             pass
         elif kind == "place":
@@ -701,7 +695,7 @@ def build(instruction: str, params: TemplateParams | None = None) -> TaskTemplat
             timeout_s=p.move_timeout_s, constraints=[grip]))
     elif kind in ("stir", "grind"):
         dinfo = OBJECTS[intent.dst]
-        grip = b.pick(intent.obj, grasp, _grasp_style(intent.obj), lift=0.20, along=along_of(intent.obj, grasp))
+        grip = b.pick(intent.obj, grasp, "top", lift=0.20, along=along_of(intent.obj, grasp))
         end = b.ref(intent.obj, info.tool_end or PartRef())
         center = b.ref(intent.dst, dinfo.opening or PartRef())
         dname = (dinfo.opening or PartRef()).describe(intent.dst)
@@ -723,7 +717,7 @@ def build(instruction: str, params: TemplateParams | None = None) -> TaskTemplat
         # the tool stays in the container at the end: stirring or grinding leaves it there
     elif kind == "hold":
         dinfo = OBJECTS[intent.dst]
-        grip = b.pick(intent.obj, grasp, _grasp_style(intent.obj), along=along_of(intent.obj, grasp))
+        grip = b.pick(intent.obj, grasp, "top", along=along_of(intent.obj, grasp))
         end = b.ref(intent.obj, info.tool_end or PartRef())
         tref = intent.target_part or dinfo.opening or PartRef()
         target = b.ref(intent.dst, tref)
