@@ -40,7 +40,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from resem3d.perception.geometry import Intrinsics, lift
+from resem3d.perception.geometry import Intrinsics, backproject, lift
 
 BACKGROUND = (68, 1, 84)
 FOREGROUND = (253, 231, 36)
@@ -362,8 +362,6 @@ def refine_hole(mask: np.ndarray, depth: np.ndarray, intrinsics: Intrinsics, T_w
     mask = np.asarray(mask, dtype=bool)
     if mask.shape != np.shape(depth):
         raise ValueError(f"mask shape {mask.shape} differs from depth shape {np.shape(depth)}")
-    from resem3d.perception.geometry import backproject
-
     T = np.eye(4) if T_world_cam is None else np.asarray(T_world_cam, dtype=float)
     upv = np.asarray(up, float) / np.linalg.norm(up)
     P = backproject(np.asarray(depth, dtype=np.float32), intrinsics, T)

@@ -383,7 +383,9 @@ class PerceptionService(Service):
                    refine_positional(mask, f.depth, f.intrinsics, f.T_world_cam, method=method))
             reply.stages_ms["refine_positional"] = (time.perf_counter() - t0) * 1e3
             if res.point is None:
-                raise PerceptionError(f"label {lab.number}: no opening found (too few edge points with depth)")
+                why = ("no hole through its top" if method == "hole" else
+                       "no opening found (too few edge points with depth)")
+                raise PerceptionError(f"label {lab.number}: {why}")
             uv, _ = project(res.point[None], f.intrinsics, f.T_world_cam)
             reply.points.add(id=f"{lab.number}.p", kind=constraints_pb2.REGION, source_label=lab.number,
                              position=vec3(res.point), confidence=1.0, track_state=constraints_pb2.STATIC,

@@ -108,9 +108,8 @@ class Grounder:
             kind = "region"
         elif q.mode == "positional":
             # a hole through a plate (a rack's) has no rim of its own: perception's hole method
-            point = (self.perception.positional_point(labels.frame_id, n, numbers[1:], method="hole")
-                     if "hole" in (q.part, q.region) else
-                     self.perception.positional_point(labels.frame_id, n, numbers[1:]))
+            method = "hole" if "hole" in (q.part, q.region) else ""
+            point = self.perception.positional_point(labels.frame_id, n, numbers[1:], method=method)
             if point is None:
                 raise _Fail("REFINEMENT", f"positional refinement of label {n} found no opening")
             kind = "region"

@@ -297,22 +297,14 @@ class _Builder:
         self.subtasks.append(s)
 
     # orientation pieces ---------------------------------------------------------
-    def _orient(self, style: str, cid: str, along: str | None = None,
+    def _orient(self, cid: str, along: str | None = None,
                 across: str | None = None) -> tuple[str, str, str, str]:
-        """(setup code, cost term, extra cost lines, check) for the grasp orientation.
-
-        top: tool z down; with `along` (a second point of the object: the mug's body for its
-        handle, a tool's end for its body) the fingers close across the horizontal line through
-        the two points (tool y perpendicular to it), as for a handle or a lying pen.
-        side: tool z horizontal towards the object from the robot's side, fingers closing
-        horizontally; side_vertical: fingers closing vertically (a horizontal bar handle)."""
+        """(setup code, cost term, extra cost lines, check) for a grasp from above: tool z down;
+        with `along` (a second point of the object: the mug's body for its handle, a tool's end
+        for its body) the fingers close across the horizontal line through the two points (tool y
+        perpendicular to it), as for a handle or a lying pen; `across` instead gives that line as
+        code setting `a` (a drawer's front normal)."""
         p = self.p
-        if style in ("side", "side_vertical"):
-            setup = (f"d = robot_base() - get_constraint_init('{cid}')\n"
-                     "d = np.array([d[0], d[1], 0.0])\nd = d / np.linalg.norm(d)\n")
-            fingers = "axis_cost('y', [0.0, 0.0, 1.0], 90)" if style == "side" else "axis_cost('x', [0.0, 0.0, 1.0], 90)"
-            return (setup, f"{_v(p.axis_w)} * axis_cost('z', -d) + {_v(p.axis_w)} * {fingers}", "",
-                    f"compute_vector_diff(get_ee_axis('z'), -d, {_v(p.axis_tol_deg)})")
         if along is None and across is None:
             return ("", f"{_v(p.axis_w)} * axis_cost('z', {DOWN})", "",
                     f"compute_vector_diff(get_ee_axis('z'), {DOWN}, {_v(p.axis_tol_deg)})")
@@ -333,43 +325,40 @@ class _Builder:
         self.add(SubtaskSpec("close the gripper", "close_gripper", "ret_val = True",
                              "ret_val = is_gripper_closed()", timeout_s=self.p.gripper_timeout_s))
 
-    def _grasp_point(self, cid: str, style: str, below: float = 0.0) -> str:
-        """Code that sets `g`, where the tool centre goes to grasp `cid`.
+    def _grasp_point(self, cid: str, below: float = 0.0) -> str:
+        """Code that sets `g`, where the tool centre goes to grasp `cid` from above.
 
-        Top grasps of a low part (within `low_part_m` of the table: a tool lying on it) go down
-        to the middle of the part's height, no lower than `min_grasp_height_m` over the table:
-        the grounded point is on the part's top surface, and fingers closing on a lying
-        cylinder's upper half squeeze it out (measured: the pestle slipped out on every lift).
-        Other grasps use the point as it is."""
+        `below` > 0: that far under the point. Otherwise a low part (within `low_part_m` of the
+        table: a tool lying on it) is grasped at the middle of its height, no lower than
+        `min_grasp_height_m` over the table: the grounded point is on the part's top surface, and
+        fingers closing on a lying cylinder's upper half squeeze it out (measured: the pestle
+        slipped out on every lift). Higher parts are grasped at the point."""
         p = self.p
         code = f"g = get_constraint('{cid}')\n"
         if below:
             return code + f"g = g - np.array([0.0, 0.0, {_v(below)}])\n"
-        if style != "top":
-            return code
         return code + (f"h = g[2] - table_height()\n"
                        f"if h < {_v(p.low_part_m)}:\n"
                        f"    g = g - np.array([0.0, 0.0, max(0.0, min(0.5 * h, h - {_v(p.min_grasp_height_m)}))])\n")
 
-    def pick(self, obj: str, grasp: PartRef, style: str, lift: float | None = None, along: str | None = None,
+    def pick(self, obj: str, grasp: PartRef, lift: float | None = None, along: str | None = None,
              across: str | None = None, also: tuple[str, ...] = (), below: float = 0.0) -> str:
-        """Open, approach, descend, close, lift; `along`/`across` fix the finger direction of a top
-        grasp (see _orient); `also`: further constraints the approach reads; `below`: grasp that far
+        """Open, approach, descend, close, lift, from above; `along`/`across` fix the finger
+        direction (see _orient); `also`: further constraints the approach reads; `below`: grasp that far
         under the point (a container held from above around its rim)."""
         p = self.p
         cid = self.ref(obj, grasp)
         desc = grasp.describe(obj)
-        setup, orient_cost, extra, orient_ok = self._orient(style, cid, along, across)
+        setup, orient_cost, extra, orient_ok = self._orient(cid, along, across)
         extra_ids = ([along] if along else []) + list(also)
-        gp = self._grasp_point(cid, style, below)
+        gp = self._grasp_point(cid, below)
         if below:
             self.below[cid] = below
-        # a top grasp comes straight down: the goal is a point a little below the tool on the vertical
+        # the descent comes straight down: the goal is a point a little below the tool on the vertical
         # line through the grasp point (aimed at the point itself, the sampled path bent 2 cm sideways
         # at a beaker's rim and a finger tipped it, measured)
-        carrot = ("" if style != "top" else
-                  f"g = np.array([g[0], g[1], max(g[2], get_ee_pos()[2] - {_v(p.descent_step_m)})])\n")
-        off = f"{_v(p.approach_m)} * d" if style.startswith("side") else f"np.array([0.0, 0.0, {_v(p.approach_m)}])"
+        carrot = f"g = np.array([g[0], g[1], max(g[2], get_ee_pos()[2] - {_v(p.descent_step_m)})])\n"
+        off = f"np.array([0.0, 0.0, {_v(p.approach_m)}])"
         self.open_gripper()
         self.add(SubtaskSpec(
             f"move the gripper to the approach pose of {desc}", "move",
@@ -523,7 +512,7 @@ def build(instruction: str, params: TemplateParams | None = None) -> TaskTemplat
         return b.ref(obj, oinfo.tool_end) if oinfo.tool_end else None
 
     if kind in ("pick", "place", "insert"):
-        grip = b.pick(intent.obj, grasp, "top", along=along_of(intent.obj, grasp))
+        grip = b.pick(intent.obj, grasp, along=along_of(intent.obj, grasp))
         if kind == "pick":
             pass
         elif kind == "place":
@@ -578,7 +567,7 @@ def build(instruction: str, params: TemplateParams | None = None) -> TaskTemplat
         front = b.ref("drawer", PartRef("front"))
         setup = (f"d = get_constraint_normal('{front}')\n"
                  "d = np.array([d[0], d[1], 0.0])\nd = d / np.linalg.norm(d)\n")
-        cid = b.pick("drawer", handle, "top", lift=0.0, across=setup + "a = d\n", also=(front,))
+        cid = b.pick("drawer", handle, lift=0.0, across=setup + "a = d\n", also=(front,))
         b.subtasks.pop()          # no lift: pull instead
         for c in b.constraints.values():
             c.subtasks = [i for i in c.subtasks if i < len(b.subtasks)]
@@ -611,7 +600,7 @@ def build(instruction: str, params: TemplateParams | None = None) -> TaskTemplat
         desc = lever.describe("toaster")
         face = (f"n = get_constraint_normal('{body}')\n"
                 "n = np.array([n[0], n[1], 0.0])\nn = n / np.linalg.norm(n)\n")
-        setup, orient_cost, extra, orient_ok = b._orient("top", cid, across=face + "a = n\n")
+        setup, orient_cost, extra, orient_ok = b._orient(cid, across=face + "a = n\n")
         b.close_gripper_empty()
         b.add(SubtaskSpec(
             f"move the gripper above {desc}", "move", f"ret_val = constraint_tracked('{cid}')",
@@ -652,7 +641,7 @@ def build(instruction: str, params: TemplateParams | None = None) -> TaskTemplat
                    "d = np.array([d[0], d[1], 0.0])\nd = d / np.linalg.norm(d)\n")
         radius = (f"r = horizontal_distance(get_constraint_init('{mouth}'), get_constraint_init('{side}'))\n"
                   "r = min(max(r, 0.01), 0.08)\n")
-        grip = b.pick(intent.obj, mouth_ref, "top", across=towards + "a = d\n", also=(target,),
+        grip = b.pick(intent.obj, mouth_ref, across=towards + "a = d\n", also=(target,),
                       below=p.rim_grasp_m)
         dname = target_ref.describe(intent.dst)
         z = "np.array([0.0, 0.0, 1.0])"
@@ -695,7 +684,7 @@ def build(instruction: str, params: TemplateParams | None = None) -> TaskTemplat
             timeout_s=p.move_timeout_s, constraints=[grip]))
     elif kind in ("stir", "grind"):
         dinfo = OBJECTS[intent.dst]
-        grip = b.pick(intent.obj, grasp, "top", lift=0.20, along=along_of(intent.obj, grasp))
+        grip = b.pick(intent.obj, grasp, lift=0.20, along=along_of(intent.obj, grasp))
         end = b.ref(intent.obj, info.tool_end or PartRef())
         center = b.ref(intent.dst, dinfo.opening or PartRef())
         dname = (dinfo.opening or PartRef()).describe(intent.dst)
@@ -717,7 +706,7 @@ def build(instruction: str, params: TemplateParams | None = None) -> TaskTemplat
         # the tool stays in the container at the end: stirring or grinding leaves it there
     elif kind == "hold":
         dinfo = OBJECTS[intent.dst]
-        grip = b.pick(intent.obj, grasp, "top", along=along_of(intent.obj, grasp))
+        grip = b.pick(intent.obj, grasp, along=along_of(intent.obj, grasp))
         end = b.ref(intent.obj, info.tool_end or PartRef())
         tref = intent.target_part or dinfo.opening or PartRef()
         target = b.ref(intent.dst, tref)

@@ -131,7 +131,6 @@ class OracleBackend:
         split it (a test tube's glass body and its rim; measured: the best-IoU piece alone put the
         tube's opening 7 cm low)."""
         near = _dilate(gt, self.position_slack_px)
-        h, w = gt.shape
         out = []
         for n, m in sorted(masks.items()):
             m = np.asarray(m, dtype=bool)
