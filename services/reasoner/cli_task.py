@@ -74,7 +74,14 @@ def _start_stack_if_needed(bus, args):
         stack.stop()
         raise RuntimeError(f"{', '.join(missing)} did not start" + (f":\n{dead.tail()}" if dead else ""))
     print(f"stack up; logs in {stack.run_dir / 'logs'}", flush=True)
-    return Bus(BusConfig(connect=[endpoint])), stack
+    client = Bus(BusConfig(connect=[endpoint]))
+    # a request sent before the router has told this new session about the reasoner's queryable
+    # gets no reply (seen once from a fresh clone): wait until the reasoner is seen from here
+    if not any(keys.health("reasoner") in client.alive(keys.health("reasoner"), timeout_s=0.5) for _ in range(10)):
+        client.close()
+        stack.stop()
+        raise RuntimeError("the reasoner started but is not reachable on the local router")
+    return client, stack
 
 
 def _run(args) -> int:
