@@ -195,6 +195,11 @@ class Bus:
         self._declared.append(pub._pub)
         return pub
 
+    def put(self, key: str, msg: Message) -> None:
+        """Publish one message on `key` without declaring a publisher (low-rate keys such as a job's)."""
+        self.session.put(key, msg.SerializeToString(), encoding=encoding_of(type(msg)))
+        self._count("messages_out")
+
     def subscribe(self, key: str, msg_type: type[M], callback: Callable, *, blobs: tuple[str, ...] = ()):
         """Call `callback(msg)` for each message on `key` (a key expression).
 

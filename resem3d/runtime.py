@@ -77,6 +77,8 @@ def _parser(name: str) -> argparse.ArgumentParser:
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="override a setting of this service (repeatable)")
     parser.add_argument("--log-level", default=os.environ.get("RESEM3D_LOG_LEVEL", "info"))
+    parser.add_argument("--host", help="HTTP address of a job service (same as --set host=H)")
+    parser.add_argument("--port", help="HTTP port of a job service (same as --set port=P)")
     return parser
 
 
@@ -93,7 +95,10 @@ def run(service_cls: type[Service], argv: list[str] | None = None) -> int:
     logs.setup(service_cls.name, args.log_level)
     log = logging.getLogger(f"resem3d.{service_cls.name}")
     try:
-        service_config, bus_config = load_configs(service_cls, args.config, args.set)
+        sets = list(args.set)
+        sets += [f"host={args.host}"] if args.host is not None else []
+        sets += [f"port={args.port}"] if args.port is not None else []
+        service_config, bus_config = load_configs(service_cls, args.config, sets)
         bus_config = service_cls.bus_config(service_config, bus_config)
     except cfg.ConfigError as exc:
         print(f"{service_cls.name}: bad configuration: {exc}", file=sys.stderr)

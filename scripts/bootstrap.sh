@@ -20,6 +20,8 @@ fi
 if [ -f scripts/setup_vulkan.sh ]; then
   bash scripts/setup_vulkan.sh
 fi
+# PostgreSQL's binaries, for the job store's tests against a real server.
+bash scripts/setup_postgres.sh
 
 # 2. The virtual environment. The stamp holds a hash of what the install depends on.
 stamp_src=$(cat pyproject.toml scripts/bootstrap.sh | sha256sum | cut -c1-16)

@@ -45,9 +45,9 @@ import numpy as np
 from resem3d.bench import common
 from resem3d.perception import synthetic as S
 from resem3d.perception.extraction import ExtractionParams, extract_parts
-from resem3d.perception.geometry import Intrinsics, project
+from resem3d.vision.geometry import Intrinsics, project
 from resem3d.perception.refinement import refine_geometric, refine_positional
-from resem3d.perception.segmenters import make_segmenter
+from resem3d.vision.segmenters import make_segmenter
 from resem3d.perception.tracker import LKTracker, TrackState
 
 STAGES = ("segment", "filter", "cluster", "prompt", "lift", "refine_geometric", "refine_positional")
@@ -100,7 +100,7 @@ SIM_SCALE = {"vase": (("ground_vase_neck",), "vase", ("vase_neck", "neck"), "geo
 
 def visible_px(depth, intr, T, region) -> int:
     """Pixels whose lifted point lies within the target region + 1 cm (is the target in view?)."""
-    from resem3d.perception.geometry import backproject
+    from resem3d.vision.geometry import backproject
 
     centre, R, half, _mode = region
     P = backproject(depth, intr, T).reshape(-1, 3)
@@ -339,7 +339,7 @@ def bench_reground(trials: int, seg, depth_k: float) -> dict:
         if found is None:
             ok.append(False)
             continue
-        from resem3d.perception.geometry import lift
+        from resem3d.vision.geometry import lift
         p = lift([found.uv], rb.depth, intr, T)[0]
         e = float(np.linalg.norm(p - rim(b))) if np.isfinite(p).all() else float("inf")
         e_px = float(np.linalg.norm(found.uv - project(rim(b)[None], intr, T)[0][0]))

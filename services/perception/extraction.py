@@ -39,7 +39,7 @@ import numpy as np
 from scipy import sparse
 from sklearn.cluster import DBSCAN   # imported here, not on the first request (about 1 s)
 
-from resem3d.perception.geometry import Intrinsics, backproject, lift, plane_normal
+from resem3d.vision.geometry import Intrinsics, backproject, lift, plane_normal
 
 
 @dataclass(kw_only=True)

@@ -40,7 +40,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from resem3d.perception.geometry import Intrinsics, backproject, lift
+from resem3d.vision.geometry import Intrinsics, backproject, lift
 
 BACKGROUND = (68, 1, 84)
 FOREGROUND = (253, 231, 36)

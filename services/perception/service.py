@@ -39,10 +39,10 @@ import numpy as np
 from resem3d import config as cfg
 from resem3d import frames
 from resem3d.perception.extraction import ExtractionParams, PartExtraction, extract_parts
-from resem3d.perception.geometry import Intrinsics, project, valid_depth
+from resem3d.vision.geometry import Intrinsics, project, valid_depth
 from resem3d.perception.refinement import refine_geometric, refine_hole, refine_positional
 from resem3d.perception.reground import make_reference, reground
-from resem3d.perception.segmenters import SEGMENTERS, SegmenterUnavailable, make_segmenter, masks_from_labels
+from resem3d.vision.segmenters import SEGMENTERS, SegmenterUnavailable, make_segmenter, masks_from_labels
 from resem3d.perception.tracker import TRACKERS, TrackState, make_tracker
 from resem3d.proto import common_pb2, constraints_pb2, keys, perception_pb2, sensors_pb2
 from resem3d.runtime import Service

@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from resem3d.perception.geometry import Intrinsics, look_at
+from resem3d.vision.geometry import Intrinsics, look_at
 
 EPS = 1e-6
 

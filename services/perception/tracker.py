@@ -49,7 +49,7 @@ import cv2
 import numpy as np
 
 from resem3d import config as cfg
-from resem3d.perception.geometry import Intrinsics, lift, sample_depth
+from resem3d.vision.geometry import Intrinsics, lift, sample_depth
 
 
 class TrackState(enum.IntEnum):

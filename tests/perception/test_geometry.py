@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from resem3d.perception.geometry import (Intrinsics, backproject, lift, look_at, matrix_to_quat, pose_matrix,
+from resem3d.vision.geometry import (Intrinsics, backproject, lift, look_at, matrix_to_quat, pose_matrix,
                                          project, quat_to_matrix, sample_depth)
 
 K = Intrinsics(500.0, 400.0, 320.0, 240.0, 640, 480)
@@ -64,7 +64,7 @@ def test_backproject_matches_lift_and_pose_roundtrip():
 
 
 def test_plane_normal_hand_computed():
-    from resem3d.perception.geometry import plane_normal
+    from resem3d.vision.geometry import plane_normal
 
     xs, ys = np.meshgrid(np.linspace(-0.1, 0.1, 11), np.linspace(-0.1, 0.1, 11))
     pts = np.stack([xs.ravel(), ys.ravel(), 0.5 * xs.ravel()], 1)         # the plane z = x / 2

@@ -126,7 +126,7 @@ def test_positional_bad_inputs():
 def _plate_with_holes(eye, hole_centres, half=0.012, plate_z=0.07, base_z=0.01):
     """Depth of a 6 x 14 cm plate at plate_z over a table at base_z, with square holes, seen by a
     camera at `eye` looking at the plate (ray casting, exact); the mask is the plate's outline."""
-    from resem3d.perception.geometry import Intrinsics, look_at
+    from resem3d.vision.geometry import Intrinsics, look_at
 
     intr = Intrinsics(500.0, 500.0, 160.0, 120.0, 320, 240)
     T = look_at(eye, (0.0, 0.0, plate_z))

@@ -5,9 +5,9 @@ import numpy as np
 
 from resem3d.perception import synthetic as S
 from resem3d.perception.extraction import extract_parts
-from resem3d.perception.geometry import project
+from resem3d.vision.geometry import project
 from resem3d.perception.reground import make_reference, reground
-from resem3d.perception.segmenters import make_segmenter
+from resem3d.vision.segmenters import make_segmenter
 from resem3d.perception.tracker import LKConfig, LKTracker, TrackState
 
 

@@ -5,7 +5,7 @@ import pytest
 
 from resem3d import config as cfg
 from resem3d.perception import synthetic as S
-from resem3d.perception.segmenters import (SegmenterUnavailable, geometric_edges, make_segmenter,
+from resem3d.vision.segmenters import (SegmenterUnavailable, geometric_edges, make_segmenter,
                                            masks_from_labels)
 
 
@@ -73,7 +73,7 @@ def test_unknown_segmenter_and_options():
 
 
 def test_brightness_parts_split_a_black_knob_off_a_grey_body_not_shading():
-    from resem3d.perception.segmenters import brightness_parts
+    from resem3d.vision.segmenters import brightness_parts
 
     h, w = 80, 80
     grey = np.full((h, w), 190, np.uint8)

@@ -11,7 +11,7 @@ from resem3d import config as cfg
 from resem3d import frames
 from resem3d.bus import Bus, BusConfig
 from resem3d.perception import synthetic as S
-from resem3d.perception.geometry import project
+from resem3d.vision.geometry import project
 from resem3d.perception.service import Frame, PerceptionConfig, PerceptionService
 from resem3d.proto import common_pb2, constraints_pb2, keys, perception_pb2, sensors_pb2
 

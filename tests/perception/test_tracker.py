@@ -8,7 +8,7 @@ import pytest
 
 from resem3d import config as cfg
 from resem3d.perception import synthetic as S
-from resem3d.perception.geometry import Intrinsics, project
+from resem3d.vision.geometry import Intrinsics, project
 from resem3d.perception.tracker import LKConfig, LKTracker, TrackState, make_tracker
 
 

@@ -26,7 +26,7 @@ import cv2
 import numpy as np
 
 from resem3d import config as cfg
-from resem3d.perception.geometry import Intrinsics, backproject, valid_depth
+from resem3d.vision.geometry import Intrinsics, backproject, valid_depth
 
 
 class Segmenter(Protocol):
