@@ -3,7 +3,9 @@
     resem3d sim --task mug_to_plate --seed 0 --save frame.png
 
 writes ``frame.png`` (RGB), ``frame_depth.png`` (16-bit, millimetres, 0 = no
-depth) and ``frame_seg.png`` (each object part in its own colour) and prints
+depth), ``frame_intrinsics.json`` (fx, fy, cx, cy, width, height and the
+camera-to-world ``camera_pose``, OpenCV axes; what `resem3d recon submit`
+reads beside the image) and ``frame_seg.png`` (each object part in its own colour) and prints
 the segmentation legend and the task's success check. ``--demo`` runs the
 scripted expert first (ground-truth IK, not the pipeline).
 """
@@ -11,6 +13,7 @@ scripted expert first (ground-truth IK, not the pipeline).
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
@@ -75,6 +78,12 @@ def main(argv: list[str] | None = None) -> int:
     stem = out.with_suffix("")
     cv2.imwrite(str(out), cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2BGR))
     cv2.imwrite(f"{stem}_depth.png", np.clip(np.round(frame.depth * 1000), 0, 65535).astype(np.uint16))
+    pose = np.eye(4)
+    pose[:3, :3], pose[:3, 3] = frame.rotation, frame.position
+    Path(f"{stem}_intrinsics.json").write_text(json.dumps(
+        {**{k: float(v) for k, v in frame.intrinsics.items() if k in ("fx", "fy", "cx", "cy")},
+         "width": int(frame.intrinsics["width"]), "height": int(frame.intrinsics["height"]),
+         "camera_pose": pose.tolist()}, indent=2) + "\n")
     labels = sim.label_parts()
     ids = sorted(labels)
     lut = {i: k + 1 for k, i in enumerate(ids)}
@@ -82,7 +91,7 @@ def main(argv: list[str] | None = None) -> int:
     colours = palette(len(ids) + 1)
     cv2.imwrite(f"{stem}_seg.png", cv2.cvtColor(colours[dense], cv2.COLOR_RGB2BGR))
     print(f"{info.task} seed {info.seed}: {info.instruction}")
-    print(f"wrote {out}, {stem}_depth.png, {stem}_seg.png ({args.width}x{args.height}, camera {args.camera})")
+    print(f"wrote {out}, {stem}_depth.png, {stem}_intrinsics.json, {stem}_seg.png ({args.width}x{args.height}, camera {args.camera})")
     present = set(np.unique(frame.ids).tolist())
     for i in ids:
         obj, part = labels[i]

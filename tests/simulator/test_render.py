@@ -51,13 +51,19 @@ def test_depth_noise_model():
     assert (edge == 0).mean() > 0.4 and (noisy[:, 10] == 0).mean() == 0
 
 
-def test_cli_writes_three_pngs(tmp_path, capsys):
+def test_cli_writes_three_pngs_and_the_intrinsics(tmp_path, capsys):
+    import json
+
     out = tmp_path / "f.png"
     assert cli.main(["--task", "flask_onto_stirrer", "--seed", "1", "--width", "160", "--height", "120",
                      "--save", str(out)]) == 0
     for name in ("f.png", "f_depth.png", "f_seg.png"):
         assert (tmp_path / name).stat().st_size > 100
     assert "flask/neck" in capsys.readouterr().out
+    k = json.loads((tmp_path / "f_intrinsics.json").read_text())
+    assert (k["width"], k["height"], k["cx"], k["cy"]) == (160, 120, 80.0, 60.0) and k["fx"] == k["fy"] > 0
+    pose = np.asarray(k["camera_pose"])
+    assert pose.shape == (4, 4) and np.allclose(pose[:3, :3] @ pose[:3, :3].T, np.eye(3), atol=1e-6)
 
 
 def test_realtime_service_publishes_rgbd_and_ground_truth():
