@@ -7,6 +7,8 @@
     resem3d compose [--check | --write]                  docker/compose.yaml from the service list
     resem3d bench NAME [--quick] [--out PATH]            a benchmark (JSON)
     resem3d demo                                         the main job (offline)
+    resem3d recon submit RGB [--wait] | status | list     reconstruction jobs (HTTP, port 8101)
+    resem3d train submit | predict | status | list        training jobs (HTTP, port 8102)
     resem3d sim | task | policy ...                      service tools (see their --help)
 """
 
@@ -22,6 +24,8 @@ DELEGATED = {
     "task": "resem3d.reasoner.cli_task",
     "policy": "resem3d.reasoner.cli",
     "demo": "resem3d.demo",
+    "recon": "resem3d.reconstruction.cli",
+    "train": "resem3d.trainer.cli",
 }
 BENCHMARKS = ("transport", "mppi", "perception", "tasks", "recon", "train")
 

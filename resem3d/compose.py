@@ -41,7 +41,9 @@ def _service(spec: ServiceSpec) -> dict:
     }
     if spec.http_port:
         entry["ports"] = [f"{spec.http_port}:{spec.http_port}"]
-        env[f"RESEM3D_{spec.name.upper()}_HTTP_HOST"] = "0.0.0.0"
+        env[f"RESEM3D_{spec.name.upper()}_HOST"] = "0.0.0.0"
+        env[f"RESEM3D_{spec.name.upper()}_DATA_DIR"] = f"/app/data/{spec.name}"
+        entry["volumes"].append("../data:/app/data")
     return entry
 
 

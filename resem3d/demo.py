@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from resem3d import launcher
-from resem3d.services import SERVICES
+from resem3d.services import LOOP_SERVICES as SERVICES
 
 DEMO_CONFIG = Path(__file__).resolve().parent.parent / "configs" / "demo.toml"
 DEFAULT_TASKS = ("mug_to_plate", "flask_onto_stirrer")   # one household, one chemistry lab

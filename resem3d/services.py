@@ -53,6 +53,9 @@ CATALOGUE: list[ServiceSpec] = [
 # The services this checkout ships, in start order: both launchers run exactly these.
 ENABLED: tuple[str, ...] = ("simulator", "perception", "controller", "reasoner")
 SERVICES: list[ServiceSpec] = [s for s in CATALOGUE if s.name in ENABLED]
+# What a manipulation task needs (`resem3d demo`, `resem3d task run` start only these).
+LOOP: tuple[str, ...] = ("simulator", "perception", "controller", "reasoner")
+LOOP_SERVICES: list[ServiceSpec] = [s for s in SERVICES if s.name in LOOP]
 
 
 def by_name(name: str) -> ServiceSpec:

@@ -110,7 +110,6 @@ class JobService(Service, metaclass=abc.ABCMeta):
                 options=RunnerOptions(concurrency=conf.concurrency, lease_s=conf.lease_s,
                                       max_attempts=conf.max_attempts),
                 on_update=self.publish)
-            self.runner.start()
         self.server = None
         if conf.http:
             self.app = create_app(service=self.name, store=self.store, data_dir=conf.data_dir,
@@ -120,15 +119,24 @@ class JobService(Service, metaclass=abc.ABCMeta):
             self.extra_routes(self.app)
             self.server = uvicorn.Server(uvicorn.Config(self.app, host=conf.host, port=conf.port,
                                                         log_level="warning", access_log=False))
-            self._http_thread = threading.Thread(target=self.server.run, name=f"{self.name}-http", daemon=True)
+            self._http_thread = threading.Thread(target=self._serve, name=f"{self.name}-http", daemon=True)
             self._http_thread.start()
             deadline = time.monotonic() + 10
             while not self.server.started and self._http_thread.is_alive() and time.monotonic() < deadline:
                 time.sleep(0.05)
             if not self.server.started:
+                self.store.close()
                 raise cfg.ConfigError(f"[{self.name}] cannot serve HTTP on {conf.host}:{conf.port} "
                                       "(is the port taken?)")
             log.info("serving http://%s:%d (docs at /docs)", conf.host, conf.port)
+        if self.runner is not None:
+            self.runner.start()
+
+    def _serve(self) -> None:
+        try:
+            self.server.run()
+        except SystemExit:  # uvicorn exits when it cannot bind; start() reports it
+            pass
 
     def publish(self, job: Job) -> None:
         metrics: dict[str, float] = {}

@@ -58,7 +58,7 @@ def _start_stack_if_needed(bus, args):
     from resem3d import launcher
     from resem3d.bus import Bus, BusConfig, free_loopback_endpoint
     from resem3d.demo import DEMO_CONFIG
-    from resem3d.services import SERVICES
+    from resem3d.services import LOOP_SERVICES as SERVICES
 
     if keys.health("reasoner") in bus.alive(keys.health("reasoner"), timeout_s=1.0):
         return bus, None
