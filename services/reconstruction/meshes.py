@@ -1,0 +1,237 @@
+"""Per-object meshes: amodal completion of the visible points, and the plug-in backends.
+
+Mesh backends (`MESH_BACKENDS`, chosen by name):
+- `embedded` (default): the visible points (scene frame, z up) are completed amodally by
+  extruding them straight down to the support surface under them (the top of the object
+  they stand on, or the floor z = 0) and closing the union with a convex hull (trimesh).
+  Points outside the 0.5-99.5 % range on any axis (flying pixels at mask edges) are
+  dropped first; a hull thinner than `min_thickness` is thickened downwards.
+- `image_to_3d`: an image-to-3-D model (the paper uses SAM 3D) as a TorchScript file
+  (`model_path`), called as `model(rgb_crop [1,3,H,W] float 0..1, mask [1,1,H,W] float)`
+  and returning (vertices [V,3], faces [F,3]) in a normalised object frame, which is then
+  scaled and placed onto the object's visible points. Raises `BackendUnavailable` when
+  torch or the model file is missing (no such weights exist on this machine).
+
+Depth backends (`DEPTH_BACKENDS`), for RGB-only input:
+- `sensor` (default): the depth given with the input; RGB-only input raises `BackendUnavailable`.
+- `monocular_depth`: an ONNX monocular depth model (`model_path`, e.g. a Depth Anything
+  metric export) run with onnxruntime on the RGB image, resized to `input_size`, ImageNet
+  normalisation; its output is metric depth times `scale` (or inverse depth when
+  `inverse`). Raises `BackendUnavailable` when onnxruntime or the file is missing.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+from resem3d import config as cfg
+
+
+class BackendUnavailable(RuntimeError):
+    """A chosen backend cannot run here; the message says what is missing."""
+
+
+# -- embedded amodal completion -----------------------------------------------------------
+def trim_outliers(points: np.ndarray, q: float = 0.5) -> np.ndarray:
+    pts = np.asarray(points, float)
+    if len(pts) < 50:
+        return pts
+    lo, hi = np.percentile(pts, [q, 100 - q], axis=0)
+    keep = ((pts >= lo) & (pts <= hi)).all(1)
+    return pts[keep]
+
+
+def amodal_hull(points: np.ndarray, support_z: float = 0.0, *, max_points: int = 3000,
+                min_thickness: float = 0.005, trim: float = 0.5, seed: int = 0) -> trimesh.Trimesh:
+    """Convex hull of the visible points and their vertical projections onto z = support_z.
+
+    Points below the support are clipped to it. Raises ValueError for fewer than 4
+    points or a hull with no extent in x or y.
+    """
+    pts = trim_outliers(points, trim)
+    pts = pts[np.isfinite(pts).all(1)]
+    if len(pts) < 4:
+        raise ValueError(f"amodal_hull needs at least 4 points, got {len(pts)}")
+    if len(pts) > max_points:
+        pts = pts[np.random.default_rng(seed).choice(len(pts), max_points, replace=False)]
+    pts = pts.copy()
+    pts[:, 2] = np.maximum(pts[:, 2], support_z)
+    top = pts[:, 2].max()
+    base_z = min(support_z, top - min_thickness)
+    base = pts.copy()
+    base[:, 2] = base_z
+    allp = np.vstack([pts, base])
+    ext = allp.max(0) - allp.min(0)
+    if ext[0] < 1e-4 or ext[1] < 1e-4:
+        raise ValueError(f"points span {ext[:2]} m horizontally: no hull")
+    hull = trimesh.convex.convex_hull(allp)
+    if not hull.is_volume:
+        hull = trimesh.Trimesh(hull.vertices, hull.faces).convex_hull
+    return hull
+
+
+@dataclass(kw_only=True)
+class EmbeddedMeshConfig:
+    max_points: int = 3000
+    min_thickness: float = 0.005
+    trim: float = 0.5
+
+    def __post_init__(self) -> None:
+        s = "reconstruction.mesh.embedded"
+        cfg.check(self.max_points >= 10, s, "max_points", self.max_points, "an integer >= 10")
+        cfg.check(0 < self.min_thickness < 0.5, s, "min_thickness", self.min_thickness, "metres in (0, 0.5)")
+        cfg.check(0 <= self.trim < 10, s, "trim", self.trim, "a percentile in [0, 10)")
+
+
+class EmbeddedMeshBackend:
+    name = "embedded"
+
+    def __init__(self, config: EmbeddedMeshConfig | None = None) -> None:
+        self.config = config or EmbeddedMeshConfig()
+
+    def mesh(self, points: np.ndarray, support_z: float, *, rgb=None, mask=None) -> trimesh.Trimesh:
+        c = self.config
+        return amodal_hull(points, support_z, max_points=c.max_points, min_thickness=c.min_thickness, trim=c.trim)
+
+
+# -- image-to-3-D (TorchScript) -----------------------------------------------------------
+@dataclass(kw_only=True)
+class ImageTo3DConfig:
+    model_path: str = ""          # a local TorchScript file; never downloaded
+    device: str = "cpu"
+    crop_size: int = 256
+
+    def __post_init__(self) -> None:
+        cfg.check(self.crop_size >= 16, "reconstruction.mesh.image_to_3d", "crop_size", self.crop_size, "an integer >= 16")
+
+
+class ImageTo3DBackend:
+    name = "image_to_3d"
+
+    def __init__(self, config: ImageTo3DConfig | None = None) -> None:
+        self.config = config or ImageTo3DConfig()
+        c = self.config
+        if not c.model_path:
+            raise BackendUnavailable("mesh backend 'image_to_3d' needs an image-to-3-D model (e.g. SAM 3D exported "
+                                     "to TorchScript): set mesh_options.model_path to a local file; none is configured")
+        if not Path(c.model_path).is_file():
+            raise BackendUnavailable(f"mesh backend 'image_to_3d': model file {c.model_path} does not exist")
+        try:
+            import torch
+        except ImportError:
+            raise BackendUnavailable("mesh backend 'image_to_3d' needs torch, which is not installed") from None
+        self._torch = torch
+        self.model = torch.jit.load(c.model_path, map_location=c.device).eval()
+
+    def mesh(self, points: np.ndarray, support_z: float, *, rgb=None, mask=None) -> trimesh.Trimesh:
+        import cv2
+
+        torch = self._torch
+        if rgb is None or mask is None:
+            raise ValueError("image_to_3d needs the RGB image and the object's mask")
+        ys, xs = np.nonzero(mask)
+        y0, y1, x0, x1 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
+        s = self.config.crop_size
+        crop = cv2.resize(np.asarray(rgb)[y0:y1, x0:x1], (s, s)).astype(np.float32) / 255.0
+        m = cv2.resize(np.asarray(mask)[y0:y1, x0:x1].astype(np.float32), (s, s))
+        with torch.no_grad():
+            verts, faces = self.model(torch.from_numpy(crop).permute(2, 0, 1)[None].to(self.config.device),
+                                      torch.from_numpy(m)[None, None].to(self.config.device))
+        v = verts.detach().cpu().numpy().reshape(-1, 3).astype(float)
+        f = faces.detach().cpu().numpy().reshape(-1, 3).astype(int)
+        # place: scale the normalised mesh's horizontal extent to the visible points', rest it on the support
+        pts = trim_outliers(points)
+        ext_v = np.ptp(v[:, :2], axis=0).max()
+        ext_p = np.ptp(pts[:, :2], axis=0).max()
+        v = v * (ext_p / max(ext_v, 1e-9))
+        v[:, :2] += pts[:, :2].mean(0) - v[:, :2].mean(0)
+        v[:, 2] += support_z - v[:, 2].min()
+        return trimesh.Trimesh(v, f, process=True)
+
+
+# -- monocular depth (ONNX) ---------------------------------------------------------------
+@dataclass(kw_only=True)
+class SensorDepthConfig:
+    pass
+
+
+class SensorDepthBackend:
+    name = "sensor"
+
+    def __init__(self, config=None) -> None:
+        pass
+
+    def depth(self, rgb: np.ndarray, intrinsics=None, given: np.ndarray | None = None) -> np.ndarray:
+        if given is None:
+            raise BackendUnavailable("RGB-only input: depth backend 'sensor' needs the depth image; choose "
+                                     "depth_backend='monocular_depth' with a model file for RGB-only input")
+        return np.asarray(given, dtype=np.float32)
+
+
+@dataclass(kw_only=True)
+class MonocularDepthConfig:
+    model_path: str = ""          # a local ONNX file; never downloaded
+    input_size: int = 518
+    scale: float = 1.0            # metres per output unit (metric models: 1)
+    inverse: bool = False         # the output is inverse depth (disparity-like)
+
+    def __post_init__(self) -> None:
+        s = "reconstruction.depth.monocular_depth"
+        cfg.check(self.input_size >= 16, s, "input_size", self.input_size, "an integer >= 16")
+        cfg.check(self.scale > 0, s, "scale", self.scale, "a number > 0")
+
+
+class MonocularDepthBackend:
+    name = "monocular_depth"
+
+    def __init__(self, config: MonocularDepthConfig | None = None) -> None:
+        self.config = config or MonocularDepthConfig()
+        c = self.config
+        if not c.model_path:
+            raise BackendUnavailable("depth backend 'monocular_depth' needs a monocular depth model (ONNX): set "
+                                     "depth_options.model_path to a local file; none is configured")
+        if not Path(c.model_path).is_file():
+            raise BackendUnavailable(f"depth backend 'monocular_depth': model file {c.model_path} does not exist")
+        try:
+            import onnxruntime
+        except ImportError:
+            raise BackendUnavailable("depth backend 'monocular_depth' needs onnxruntime, which is not installed") from None
+        self.session = onnxruntime.InferenceSession(c.model_path, providers=["CPUExecutionProvider"])
+
+    def depth(self, rgb: np.ndarray, intrinsics=None, given: np.ndarray | None = None) -> np.ndarray:
+        import cv2
+
+        c = self.config
+        h, w = np.shape(rgb)[:2]
+        x = cv2.resize(np.asarray(rgb), (c.input_size, c.input_size)).astype(np.float32) / 255.0
+        x = (x - np.array([0.485, 0.456, 0.406], np.float32)) / np.array([0.229, 0.224, 0.225], np.float32)
+        inp = self.session.get_inputs()[0].name
+        out = np.asarray(self.session.run(None, {inp: x.transpose(2, 0, 1)[None]})[0], np.float32).squeeze()
+        out = cv2.resize(out, (w, h), interpolation=cv2.INTER_LINEAR)
+        if c.inverse:
+            out = np.where(out > 1e-6, 1.0 / np.maximum(out, 1e-6), 0.0)
+        return (out * c.scale).astype(np.float32)
+
+
+MESH_BACKENDS = {"embedded": (EmbeddedMeshBackend, EmbeddedMeshConfig), "image_to_3d": (ImageTo3DBackend, ImageTo3DConfig)}
+DEPTH_BACKENDS = {"sensor": (SensorDepthBackend, SensorDepthConfig),
+                  "monocular_depth": (MonocularDepthBackend, MonocularDepthConfig)}
+
+
+def _make(registry: dict, kind: str, name: str, options: dict | None):
+    if name not in registry:
+        raise cfg.ConfigError(f"[reconstruction] {kind} = {name!r} is not valid: expected one of {sorted(registry)}")
+    cls, conf = registry[name]
+    return cls(cfg.build(conf, f"reconstruction.{kind}.{name}", dict(options or {})))
+
+
+def make_mesh_backend(name: str = "embedded", options: dict | None = None):
+    return _make(MESH_BACKENDS, "mesh_backend", name, options)
+
+
+def make_depth_backend(name: str = "sensor", options: dict | None = None):
+    return _make(DEPTH_BACKENDS, "depth_backend", name, options)

@@ -1,0 +1,223 @@
+"""Settling candidates in SAPIEN's CPU PhysX (a physics-only scene: no renderer, no Vulkan).
+
+Settings (reference §2.0/§2.1, z up): dt = 1/60 s, gravity (0, 0, -9.81), linear and
+angular damping 0.3, friction 1.0 (static = dynamic), restitution 0, TGS solver with 6
+position / 1 velocity iterations, contact offset 0.01 m. One convex collision shape per
+object by default: its convex hull, which is also the energy's penetration proxy; CoACD
+parts may be passed instead (`BodySpec.parts`). Density 500 kg/m³ (the mass does not
+change where a rigid body rests). Choices of ours: Isaac Gym's 2 substeps are not
+repeated (`substeps` = 1 by default: one PhysX step of dt per step); object shapes get a
+rest offset of 1 mm, so resting objects keep a 2 mm skin between them (the ground
+plane's rest offset is -1 mm, so objects rest exactly on z = ground_z) and a settled stack is not counted as interpenetrating by the exact hull test.
+
+Batching (`BatchScene`): the candidates of one evaluation are copies of the same bodies
+in ONE PhysX scene, each copy shifted on a horizontal grid (`spacing`, at least 5 m and
+twice the scene's extent plus 2 m) with its own static supports; one shared ground plane
+at z = ground_z serves them all. The scene is built once and reused: each evaluation
+sets the dynamic bodies' poses, zeroes their velocities and wakes them. Measured here
+(2-core machine, 64 candidates x 10 boxes, 60 steps): see `bench_batching` and the README.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from resem3d import rotations
+
+
+@dataclass(frozen=True, kw_only=True)
+class PhysicsParams:
+    timestep: float = 1.0 / 60.0
+    substeps: int = 1
+    vel_steps: int = 15              # read the linear velocity after these steps ...
+    total_steps: int = 60            # ... and the settled pose after these
+    linear_damping: float = 0.3
+    angular_damping: float = 0.3
+    friction: float = 1.0
+    restitution: float = 0.0
+    density: float = 500.0
+    rest_offset: float = 0.001
+    contact_offset: float = 0.01
+    position_iterations: int = 6
+    velocity_iterations: int = 1
+
+
+@dataclass
+class BodySpec:
+    """One rigid body: its convex hull in its own frame (its origin = its AABB centre)."""
+
+    name: str
+    hull: np.ndarray                 # V x 3, local frame
+    dynamic: bool = True
+    parts: list[np.ndarray] | None = None   # convex parts (CoACD); None: the hull alone
+
+    def shapes(self) -> list[np.ndarray]:
+        return self.parts if self.parts else [self.hull]
+
+
+def _sapien():
+    import sapien
+
+    return sapien
+
+
+def make_scene(params: PhysicsParams):
+    """A physics-only SAPIEN scene on CPU PhysX with the given step settings."""
+    sapien = _sapien()
+    sapien.physx.set_scene_config(gravity=np.array([0, 0, -9.81], np.float32), enable_tgs=True)
+    sapien.physx.set_body_config(solver_position_iterations=params.position_iterations,
+                                 solver_velocity_iterations=params.velocity_iterations)
+    sapien.physx.set_shape_config(contact_offset=params.contact_offset, rest_offset=0.0)
+    px = sapien.physx.PhysxCpuSystem()
+    px.set_timestep(params.timestep / params.substeps)
+    return sapien.Scene([px]), px
+
+
+def add_ground(scene, z: float, params: PhysicsParams):
+    sapien = _sapien()
+    mat = sapien.physx.PhysxMaterial(params.friction, params.friction, params.restitution)
+    e = sapien.Entity()
+    e.name = "ground"
+    comp = sapien.physx.PhysxRigidStaticComponent()
+    plane = sapien.physx.PhysxCollisionShapePlane(mat)
+    plane.set_local_pose(sapien.Pose(p=[0, 0, z], q=[0.7071068, 0, -0.7071068, 0]))   # normal +x -> +z
+    plane.set_rest_offset(-params.rest_offset)     # objects rest exactly on z (their skin sinks into the plane)
+    comp.attach(plane)
+    e.add_component(comp)
+    scene.add_entity(e)
+    return e
+
+
+def add_body(scene, body: BodySpec, pose: np.ndarray, params: PhysicsParams, *, dynamic: bool | None = None):
+    """Add one body at a 4x4 pose; returns (entity, component)."""
+    sapien = _sapien()
+    dynamic = body.dynamic if dynamic is None else dynamic
+    mat = sapien.physx.PhysxMaterial(params.friction, params.friction, params.restitution)
+    comp = sapien.physx.PhysxRigidDynamicComponent() if dynamic else sapien.physx.PhysxRigidStaticComponent()
+    for part in body.shapes():
+        sh = sapien.physx.PhysxCollisionShapeConvexMesh(np.asarray(part, np.float32), [1.0, 1.0, 1.0], mat)
+        sh.set_rest_offset(params.rest_offset)
+        sh.set_contact_offset(params.contact_offset)
+        if dynamic:
+            sh.set_density(params.density)
+        comp.attach(sh)
+    if dynamic:
+        comp.set_linear_damping(params.linear_damping)
+        comp.set_angular_damping(params.angular_damping)
+    e = sapien.Entity()
+    e.name = body.name
+    e.add_component(comp)
+    e.set_pose(to_pose(pose))
+    scene.add_entity(e)
+    return e, comp
+
+
+def to_pose(T: np.ndarray):
+    sapien = _sapien()
+    T = np.asarray(T, float)
+    return sapien.Pose(p=T[:3, 3].astype(np.float32), q=rotations.matrix_to_quat(T[:3, :3]).astype(np.float32))
+
+
+def from_pose(p) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = rotations.quat_to_matrix(np.asarray(p.q, float))
+    T[:3, 3] = np.asarray(p.p, float)
+    return T
+
+
+@dataclass
+class SettleOutput:
+    velocity: np.ndarray             # (P, n_dyn, 3) linear velocity after vel_steps
+    angular_velocity: np.ndarray     # (P, n_dyn, 3)
+    settled: np.ndarray              # (P, n_dyn, 4, 4) after total_steps
+
+
+@dataclass
+class BatchScene:
+    """`copies` copies of the bodies in one CPU PhysX scene (see the module docstring).
+
+    bodies: all bodies; the static ones sit at `static_poses` (same order as they appear
+    among the bodies); the dynamic ones are placed per candidate by `settle`.
+    """
+
+    bodies: list[BodySpec]
+    static_poses: list[np.ndarray]
+    copies: int
+    params: PhysicsParams = field(default_factory=PhysicsParams)
+    ground_z: float | None = 0.0
+    spacing: float | None = None
+
+    def __post_init__(self) -> None:
+        p = self.params
+        self.scene, self.px = make_scene(p)
+        dyn = [b for b in self.bodies if b.dynamic]
+        stat = [b for b in self.bodies if not b.dynamic]
+        if len(stat) != len(self.static_poses):
+            raise ValueError(f"{len(stat)} static bodies but {len(self.static_poses)} static poses")
+        reach = max([float(np.linalg.norm(b.hull, axis=1).max()) for b in self.bodies] + [0.1])
+        centres = [np.asarray(T)[:3, 3] for T in self.static_poses] or [np.zeros(3)]
+        extent = float(np.ptp(np.array(centres)[:, :2], axis=0).max()) + 2 * reach
+        self.spacing = float(self.spacing or max(5.0, 2 * extent + 2.0))
+        cols = int(np.ceil(np.sqrt(self.copies)))
+        self.offsets = np.array([[(c % cols) * self.spacing, (c // cols) * self.spacing, 0.0] for c in range(self.copies)])
+        if self.ground_z is not None:
+            add_ground(self.scene, self.ground_z, p)
+        self.dynamic: list[list] = []
+        park = np.eye(4)
+        for c in range(self.copies):
+            for b, T in zip(stat, self.static_poses):
+                T = np.array(T, float)
+                T[:3, 3] += self.offsets[c]
+                add_body(self.scene, b, T, p)
+            row = []
+            for k, b in enumerate(dyn):
+                park[:3, 3] = self.offsets[c] + (0, 0, 50.0 + 2 * reach * k)
+                row.append(add_body(self.scene, b, park, p)[1])
+            self.dynamic.append(row)
+        self.n_dyn = len(dyn)
+
+    def settle(self, poses: np.ndarray) -> SettleOutput:
+        """Settle P <= copies candidates (P, n_dyn, 4, 4); unused copies are parked high, asleep."""
+        p = self.params
+        poses = np.asarray(poses, float)
+        P = len(poses)
+        if P > self.copies:
+            raise ValueError(f"{P} candidates for a scene of {self.copies} copies")
+        for c in range(self.copies):
+            for k, comp in enumerate(self.dynamic[c]):
+                if c < P:
+                    T = poses[c, k].copy()
+                    T[:3, 3] += self.offsets[c]
+                    comp.entity.set_pose(to_pose(T))
+                    comp.set_linear_velocity([0.0, 0.0, 0.0])
+                    comp.set_angular_velocity([0.0, 0.0, 0.0])
+                    comp.wake_up()
+                else:
+                    comp.put_to_sleep()
+        vel = np.zeros((P, self.n_dyn, 3))
+        ang = np.zeros((P, self.n_dyn, 3))
+        out = np.zeros((P, self.n_dyn, 4, 4))
+        for step in range(p.total_steps):
+            for _ in range(p.substeps):
+                self.scene.step()
+            if step + 1 == p.vel_steps:
+                for c in range(P):
+                    for k, comp in enumerate(self.dynamic[c]):
+                        vel[c, k] = comp.linear_velocity
+                        ang[c, k] = comp.angular_velocity
+        for c in range(P):
+            for k, comp in enumerate(self.dynamic[c]):
+                T = from_pose(comp.entity.pose)
+                T[:3, 3] -= self.offsets[c]
+                out[c, k] = T
+        return SettleOutput(vel, ang, out)
+
+
+def settle_separately(bodies: list[BodySpec], static_poses: list[np.ndarray], poses: np.ndarray,
+                      params: PhysicsParams = PhysicsParams(), ground_z: float | None = 0.0) -> SettleOutput:
+    """The same as `BatchScene(...).settle(poses)` but one fresh scene per candidate (for comparison)."""
+    outs = [BatchScene(bodies, static_poses, 1, params, ground_z).settle(poses[c:c + 1]) for c in range(len(poses))]
+    return SettleOutput(np.concatenate([o.velocity for o in outs]), np.concatenate([o.angular_velocity for o in outs]),
+                        np.concatenate([o.settled for o in outs]))
