@@ -119,3 +119,31 @@ services:
     volumes:
     - ../runs:/app/runs
     restart: unless-stopped
+  reconstruction:
+    build:
+      context: ..
+      dockerfile: docker/Dockerfile
+      args:
+        EXTRA: reconstruction
+        VULKAN: '1'
+    image: resem3d/reconstruction:latest
+    command:
+    - python
+    - -m
+    - resem3d.reconstruction
+    environment:
+      RESEM3D_BUS_MODE: client
+      RESEM3D_BUS_CONNECT: tcp/zenohd:7447
+      RESEM3D_RERUN_URL: rerun+http://viewer:9876/proxy
+      RESEM3D_RECORDING_ID: ${RESEM3D_RECORDING_ID:-compose}
+      RESEM3D_RECONSTRUCTION_HOST: 0.0.0.0
+      RESEM3D_RECONSTRUCTION_DATA_DIR: /app/data/reconstruction
+    depends_on:
+    - zenohd
+    - viewer
+    volumes:
+    - ../runs:/app/runs
+    - ../data:/app/data
+    restart: unless-stopped
+    ports:
+    - 8101:8101
