@@ -96,27 +96,35 @@ class JobService(Service, metaclass=abc.ABCMeta):
         return {"worker": bool(self.runner and self.runner.alive),
                 "running": self.runner.running() if self.runner else []}
 
+    def __init__(self, config, bus) -> None:
+        super().__init__(config, bus)
+        config.data_dir.mkdir(parents=True, exist_ok=True)
+        self.store = JobStore(config.store_url)
+        self._last_event: dict[str, int] = {}
+        self.runner: JobRunner | None = None
+        self.server = None
+
+    def build_app(self):
+        """The FastAPI app of this service over its store (start() serves it; tests call it directly)."""
+        conf = self.config
+        app = create_app(service=self.name, store=self.store, data_dir=conf.data_dir,
+                         parse_submission=self.parse_submission, max_upload_bytes=int(conf.max_upload_mb * 2**20),
+                         description=self.description, health=self.health_extra)
+        self.extra_routes(app)
+        return app
+
     def start(self) -> None:
         import uvicorn
 
         conf = self.config
-        conf.data_dir.mkdir(parents=True, exist_ok=True)
-        self.store = JobStore(conf.store_url)
-        self._last_event: dict[str, int] = {}
-        self.runner = None
         if conf.worker:
             self.runner = JobRunner(
                 self.store, self.name, self.handler, conf.data_dir, worker_name=conf.worker_name or None,
                 options=RunnerOptions(concurrency=conf.concurrency, lease_s=conf.lease_s,
                                       max_attempts=conf.max_attempts),
                 on_update=self.publish)
-        self.server = None
         if conf.http:
-            self.app = create_app(service=self.name, store=self.store, data_dir=conf.data_dir,
-                                  parse_submission=self.parse_submission,
-                                  max_upload_bytes=int(conf.max_upload_mb * 2**20), description=self.description,
-                                  health=self.health_extra)
-            self.extra_routes(self.app)
+            self.app = self.build_app()
             self.server = uvicorn.Server(uvicorn.Config(self.app, host=conf.host, port=conf.port,
                                                         log_level="warning", access_log=False))
             self._http_thread = threading.Thread(target=self._serve, name=f"{self.name}-http", daemon=True)

@@ -23,6 +23,7 @@ Times are Unix seconds (float) in the database and ISO 8601 (UTC) in the API.
 from __future__ import annotations
 
 import json
+import math
 import time
 import uuid
 from dataclasses import dataclass
@@ -148,7 +149,20 @@ def _engine(url: str) -> Engine:
 
 
 def _json(value: Any) -> str:
-    return json.dumps(value, allow_nan=False, default=_json_default)
+    """Strict JSON; a non-finite number (a NaN metric) becomes null rather than failing the job."""
+    return json.dumps(_finite(value), allow_nan=False, default=_json_default)
+
+
+def _finite(value: Any) -> Any:
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite(v) for v in value]
+    if type(value).__module__ == "numpy" and hasattr(value, "item") and getattr(value, "ndim", 1) == 0:
+        return _finite(value.item())
+    return value
 
 
 def _json_default(value: Any):

@@ -44,16 +44,4 @@ def result_summary(result, folder) -> dict:
         pose = np.asarray(obj.pose, float)
         objects.append({"name": obj.name, "position": pose[:3, 3].round(5).tolist()})
     files = sorted(p.relative_to(folder).as_posix() for p in folder.rglob("*") if p.is_file())
-    return {"objects": objects, "metrics": _finite(result.metrics), "artifacts": files}
-
-
-def _finite(value):
-    if isinstance(value, dict):
-        return {k: _finite(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_finite(v) for v in value]
-    if isinstance(value, (float, np.floating)):
-        return float(value) if np.isfinite(value) else None
-    if isinstance(value, np.integer):
-        return int(value)
-    return value
+    return {"objects": objects, "metrics": result.metrics, "artifacts": files}  # the store nulls NaNs

@@ -5,6 +5,7 @@ from __future__ import annotations
 import threading
 import time
 
+import numpy as np
 import pytest
 
 from resem3d.jobs.store import (CANCELLED, FAILED, QUEUED, RUNNING, SUCCEEDED, JobConflict, JobNotFound, JobStore,
@@ -76,9 +77,8 @@ def test_report_and_events(store):
     events = store.events(job.id)
     assert [e.data["energy"] for e in events] == [1.5, 0.7]
     assert store.events(job.id, after=events[0].seq)[0].data == {"energy": 0.7}
-    with pytest.raises(ValueError):
-        store.report(job.id, data={"energy": float("nan")})  # not JSON: refused, nothing written
-    assert len(store.events(job.id)) == 2
+    store.report(job.id, data={"energy": float("nan"), "n": np.int64(3), "xs": [np.float32(0.5), float("inf")]})
+    assert store.events(job.id)[-1].data == {"energy": None, "n": 3, "xs": [0.5, None]}  # strict JSON, no NaN
 
 
 def test_finish_only_by_the_owner(store):
