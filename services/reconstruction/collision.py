@@ -29,8 +29,9 @@ def _dot(a, b):
 
 def _support(A: np.ndarray, B: np.ndarray, d: np.ndarray) -> np.ndarray:
     """Support point of A - B in direction d (per row)."""
-    ia = np.einsum("mvk,mk->mv", A, d).argmax(1)
-    ib = np.einsum("mvk,mk->mv", B, d).argmin(1)
+    dv = d[:, :, None]
+    ia = np.matmul(A, dv)[..., 0].argmax(1)
+    ib = np.matmul(B, dv)[..., 0].argmin(1)
     r = np.arange(len(d))
     return A[r, ia] - B[r, ib]
 
@@ -191,7 +192,7 @@ def pair_collisions(hulls: list[np.ndarray], poses: np.ndarray, pairs: list[tupl
     if not pairs or P == 0:
         return out
     H = _pad([np.asarray(h, float) for h in hulls])                  # (n, V, 3)
-    W = np.einsum("pnij,nvj->pnvi", poses[..., :3, :3], H) + poses[:, :, None, :3, 3]   # (P, n, V, 3)
+    W = np.matmul(H[None], np.swapaxes(poses[..., :3, :3], -1, -2)) + poses[:, :, None, :3, 3]   # (P, n, V, 3)
     lo, hi = W.min(2), W.max(2)                                      # (P, n, 3)
     I = np.array([p[0] for p in pairs])
     J = np.array([p[1] for p in pairs])

@@ -15,7 +15,7 @@ in ONE PhysX scene, each copy shifted on a horizontal grid (`spacing`, at least 
 twice the scene's extent plus 2 m) with its own static supports; one shared ground plane
 at z = ground_z serves them all. The scene is built once and reused: each evaluation
 sets the dynamic bodies' poses, zeroes their velocities and wakes them. Measured here
-(2-core machine, 64 candidates x 10 boxes, 60 steps): see `bench_batching` and the README.
+(2-core machine, 64 candidates x 10 boxes, 60 steps): see `bench_batching`.
 """
 
 from __future__ import annotations
@@ -120,6 +120,48 @@ def to_pose(T: np.ndarray):
     return sapien.Pose(p=T[:3, 3].astype(np.float32), q=rotations.matrix_to_quat(T[:3, :3]).astype(np.float32))
 
 
+def matrices_to_quats(R: np.ndarray) -> np.ndarray:
+    """Unit quaternions (..., 4) wxyz of rotation matrices (..., 3, 3), vectorised (Shepperd)."""
+    R = np.asarray(R, float)
+    shp = R.shape[:-2]
+    R = R.reshape(-1, 3, 3)
+    tr = R[:, 0, 0] + R[:, 1, 1] + R[:, 2, 2]
+    cand = np.stack([tr, R[:, 0, 0], R[:, 1, 1], R[:, 2, 2]], 1)
+    k = cand.argmax(1)
+    q = np.empty((len(R), 4))
+    for case in range(4):
+        i = k == case
+        if not i.any():
+            continue
+        r = R[i]
+        if case == 0:
+            s = np.sqrt(tr[i] + 1.0) * 2
+            q[i] = np.stack([0.25 * s, (r[:, 2, 1] - r[:, 1, 2]) / s, (r[:, 0, 2] - r[:, 2, 0]) / s, (r[:, 1, 0] - r[:, 0, 1]) / s], 1)
+        elif case == 1:
+            s = np.sqrt(1.0 + r[:, 0, 0] - r[:, 1, 1] - r[:, 2, 2]) * 2
+            q[i] = np.stack([(r[:, 2, 1] - r[:, 1, 2]) / s, 0.25 * s, (r[:, 0, 1] + r[:, 1, 0]) / s, (r[:, 0, 2] + r[:, 2, 0]) / s], 1)
+        elif case == 2:
+            s = np.sqrt(1.0 + r[:, 1, 1] - r[:, 0, 0] - r[:, 2, 2]) * 2
+            q[i] = np.stack([(r[:, 0, 2] - r[:, 2, 0]) / s, (r[:, 0, 1] + r[:, 1, 0]) / s, 0.25 * s, (r[:, 1, 2] + r[:, 2, 1]) / s], 1)
+        else:
+            s = np.sqrt(1.0 + r[:, 2, 2] - r[:, 0, 0] - r[:, 1, 1]) * 2
+            q[i] = np.stack([(r[:, 1, 0] - r[:, 0, 1]) / s, (r[:, 0, 2] + r[:, 2, 0]) / s, (r[:, 1, 2] + r[:, 2, 1]) / s, 0.25 * s], 1)
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    q *= np.where(q[:, :1] < 0, -1.0, 1.0)
+    return q.reshape(shp + (4,))
+
+
+def quats_to_matrices(q: np.ndarray) -> np.ndarray:
+    """Rotation matrices (..., 3, 3) of quaternions (..., 4) wxyz (normalised first)."""
+    q = np.asarray(q, float)
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    return np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
+        np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
+        np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1)], -2)
+
+
 def from_pose(p) -> np.ndarray:
     T = np.eye(4)
     T[:3, :3] = rotations.quat_to_matrix(np.asarray(p.q, float))
@@ -185,14 +227,16 @@ class BatchScene:
         P = len(poses)
         if P > self.copies:
             raise ValueError(f"{P} candidates for a scene of {self.copies} copies")
+        sapien = _sapien()
+        quats = matrices_to_quats(poses[..., :3, :3]).astype(np.float32)
+        pos = (poses[..., :3, 3] + self.offsets[:P, None]).astype(np.float32)
+        zero = np.zeros(3, np.float32)
         for c in range(self.copies):
             for k, comp in enumerate(self.dynamic[c]):
                 if c < P:
-                    T = poses[c, k].copy()
-                    T[:3, 3] += self.offsets[c]
-                    comp.entity.set_pose(to_pose(T))
-                    comp.set_linear_velocity([0.0, 0.0, 0.0])
-                    comp.set_angular_velocity([0.0, 0.0, 0.0])
+                    comp.entity.set_pose(sapien.Pose(pos[c, k], quats[c, k]))
+                    comp.set_linear_velocity(zero)
+                    comp.set_angular_velocity(zero)
                     comp.wake_up()
                 else:
                     comp.put_to_sleep()
@@ -207,11 +251,17 @@ class BatchScene:
                     for k, comp in enumerate(self.dynamic[c]):
                         vel[c, k] = comp.linear_velocity
                         ang[c, k] = comp.angular_velocity
+        ps = np.zeros((P, self.n_dyn, 3))
+        qs = np.zeros((P, self.n_dyn, 4))
         for c in range(P):
             for k, comp in enumerate(self.dynamic[c]):
-                T = from_pose(comp.entity.pose)
-                T[:3, 3] -= self.offsets[c]
-                out[c, k] = T
+                pose = comp.entity.pose
+                ps[c, k] = pose.p
+                qs[c, k] = pose.q
+        out[:] = np.eye(4)
+        if P:
+            out[..., :3, :3] = quats_to_matrices(qs)
+            out[..., :3, 3] = ps - self.offsets[:P, None]
         return SettleOutput(vel, ang, out)
 
 
@@ -221,3 +271,31 @@ def settle_separately(bodies: list[BodySpec], static_poses: list[np.ndarray], po
     outs = [BatchScene(bodies, static_poses, 1, params, ground_z).settle(poses[c:c + 1]) for c in range(len(poses))]
     return SettleOutput(np.concatenate([o.velocity for o in outs]), np.concatenate([o.angular_velocity for o in outs]),
                         np.concatenate([o.settled for o in outs]))
+
+
+def bench_batching(n_objects: int = 10, candidates: int = 64, repeats: int = 3) -> dict:
+    """Seconds to settle `candidates` placements of `n_objects` boxes (a row, each on the
+    ground): one grid scene built once and reused, its first build, and one fresh scene
+    per candidate. Medians over `repeats`."""
+    import time
+
+    import trimesh
+
+    box = trimesh.creation.box((0.1, 0.1, 0.1)).vertices
+    bodies = [BodySpec(f"b{i}", box) for i in range(n_objects)]
+    poses = np.tile(np.eye(4), (candidates, n_objects, 1, 1))
+    poses[..., 0, 3] = np.arange(n_objects) * 0.2
+    poses[..., 2, 3] = 0.055
+    t = time.perf_counter()
+    grid = BatchScene(bodies, [], candidates)
+    build = time.perf_counter() - t
+    reuse, separate = [], []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        grid.settle(poses)
+        reuse.append(time.perf_counter() - t)
+        t = time.perf_counter()
+        settle_separately(bodies, [], poses)
+        separate.append(time.perf_counter() - t)
+    return {"grid_build_s": build, "grid_settle_s": float(np.median(reuse)),
+            "separate_scenes_s": float(np.median(separate)), "objects": n_objects, "candidates": candidates}
