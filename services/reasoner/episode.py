@@ -13,6 +13,7 @@ simulator, perception and controller extras.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import logging
 import os
@@ -28,9 +29,19 @@ def _free_port() -> int:
 
 
 def run_episode(task: str, seed: int = 0, *, limit_s: float = 180.0, reasoner_overrides: dict | None = None,
-                options: dict[str, str] | None = None, verbose: bool = False, printer=print) -> dict:
+                options: dict[str, str] | None = None, verbose: bool = False, printer=print,
+                mode: str = "realtime", robot: str = "panda") -> dict:
     """Run one episode; return its final status as a dict (state, failure, success, message, ...).
-    `options` go into TaskRequest.options (setting, object_scale, refine, closed_loop)."""
+    `options` go into TaskRequest.options (setting, object_scale, refine, closed_loop).
+    `mode`: the simulator's clock, "realtime" or "lockstep" (the controller then answers every
+    joint state, its rollout step the simulator's control period). `robot`: the arm of all four
+    services.
+
+    The dict also holds the episode's record for the task benchmark (resem3d.bench.tasks):
+    `config` (the resolved settings of the four services, as they ran), `groundings` (every
+    constraint point as grounded, with the simulator's regions of its object at that moment),
+    `final` (each constraint's believed position at the end with its object's regions then, the
+    held object, the check's details) and `disturbance` (what the disturbance moved, if it did)."""
     os.environ.setdefault("RESEM3D_RERUN", "0")
     from resem3d.bus import Bus, BusConfig
     from resem3d.controller.service import ControllerConfig, ControllerService
@@ -68,13 +79,18 @@ def run_episode(task: str, seed: int = 0, *, limit_s: float = 180.0, reasoner_ov
     t0 = time.monotonic()
     final: dict = {}
     try:
-        start(SimulatorService(SimulatorConfig(task=task, seed=seed, robot_visuals="none"), buses[0]))
-        start(PerceptionService(PerceptionConfig(), peer()))
-        start(ControllerService(ControllerConfig(), peer()))
+        sim = start(SimulatorService(SimulatorConfig(task=task, seed=seed, robot_visuals="none", mode=mode,
+                                               robot=robot), buses[0]))
+        perception = start(PerceptionService(PerceptionConfig(robot=robot), peer()))
+        controller_config = (ControllerConfig(robot=robot, trigger="state", dt=sim.engine.control_dt)
+                             if mode == "lockstep" else ControllerConfig(robot=robot))
+        controller = start(ControllerService(controller_config, peer()))
         from resem3d import config as cfg
 
-        overrides = {"table_height": 0.0, "request_timeout_s": 60.0, **(reasoner_overrides or {})}
-        start(ReasonerService(cfg.build(ReasonerConfig, "reasoner", overrides), peer()))
+        overrides = {"table_height": 0.0, "request_timeout_s": 60.0, "robot": robot, **(reasoner_overrides or {})}
+        reasoner = start(ReasonerService(cfg.build(ReasonerConfig, "reasoner", overrides), peer()))
+        recorder = _Recorder(sim, reasoner, stop)
+        threading.Thread(target=recorder.run, daemon=True, name="episode-recorder").start()
         client = peer()
         done = threading.Event()
         last: dict = {}
@@ -90,7 +106,7 @@ def run_episode(task: str, seed: int = 0, *, limit_s: float = 180.0, reasoner_ov
             if m.state in (tasks_pb2.SUCCEEDED, tasks_pb2.FAILED, tasks_pb2.CANCELLED):
                 done.set()
 
-        client.subscribe(keys.task_status("panda"), tasks_pb2.TaskStatus, on_status)
+        client.subscribe(keys.task_status(robot), tasks_pb2.TaskStatus, on_status)
         time.sleep(1.0)
         client.request(keys.REASONER_TASK, tasks_pb2.TaskRequest(task_id=f"{task}-{seed}", env=task, seed=seed,
                                                                  options=dict(options or {})),
@@ -102,7 +118,14 @@ def run_episode(task: str, seed: int = 0, *, limit_s: float = 180.0, reasoner_ov
                  "failure": tasks_pb2.FailureCause.Name(m.failure) if m and m.failure else "",
                  "success": bool(m.success_check) if m else False,
                  "sim_time": m.header.sim_time if m else 0.0, "message": m.message if m else "no status",
-                 "attempts": sum(s.attempts for s in m.subtasks) if m else 0}
+                 "attempts": sum(s.attempts for s in m.subtasks) if m else 0,
+                 "subtasks": [{"index": s.index, "state": tasks_pb2.RunState.Name(s.state), "attempts": s.attempts,
+                               "failure": tasks_pb2.FailureCause.Name(s.failure) if s.failure else ""}
+                              for s in m.subtasks] if m else [],
+                 "mode": mode, "timed_out": not done.is_set(),
+                 "config": {svc.name: _settings(svc.config) for svc in (sim, perception, controller, reasoner)}}
+        recorder.poll()
+        final.update(recorder.finish())
     finally:
         stop.set()
         for svc in reversed(services):
@@ -118,12 +141,107 @@ def run_episode(task: str, seed: int = 0, *, limit_s: float = 180.0, reasoner_ov
     return final
 
 
+_SECRET_WORDS = ("key", "token", "secret", "password")
+
+
+def _settings(config) -> dict:
+    """A service's resolved settings as JSON values (a secret-looking field is left out)."""
+    out = {}
+    for f in dataclasses.fields(config):
+        if any(w in f.name.lower() for w in _SECRET_WORDS):
+            continue
+        value = getattr(config, f.name)
+        out[f.name] = value if isinstance(value, (bool, int, float, str, type(None))) else json.loads(
+            json.dumps(value, default=str))
+    return out
+
+
+def _regions(engine, obj: str) -> list[dict]:
+    """The simulator's named regions of `obj` now: centre, rotation (rows) and half extents."""
+    spec = engine.objects[obj].spec
+    out = []
+    for r in spec.regions:
+        c, rot, half = engine.region(obj, r.name)
+        out.append({"name": r.name, "center": [round(float(v), 5) for v in c],
+                    "rotation": [[round(float(v), 6) for v in row] for row in rot],
+                    "half": [round(float(v), 5) for v in half]})
+    return out
+
+
+class _Recorder:
+    """Watches the reasoner's constraint store from the episode's process: a point grounded anew
+    (a new extraction frame) is recorded with its object's simulator regions at that moment (the
+    arm holds still while the program grounds). Ground truth is read for scoring only; nothing
+    of it reaches the pipeline."""
+
+    def __init__(self, sim, reasoner, stop: threading.Event) -> None:
+        self.sim, self.reasoner, self.stop = sim, reasoner, stop
+        self.seen: set[tuple[str, str]] = set()
+        self.groundings: list[dict] = []
+
+    def run(self) -> None:
+        while not self.stop.is_set():
+            try:
+                self.poll()
+            except Exception:   # a scene being reset, a store being written: look again
+                pass
+            self.stop.wait(0.05)
+
+    def poll(self) -> None:
+        program = getattr(self.reasoner, "_program", None)
+        if program is None:
+            return
+        items = list(program.store.items.values())
+        new = [g for g in items if (g.id, g.frame_id) not in self.seen]
+        if not new:
+            return
+        engine = self.sim.engine
+        with self.sim.lock:
+            regions = {g.object: _regions(engine, g.object) for g in new if g.object in engine.objects}
+            t = float(engine.sim_time)
+        for g in new:
+            self.seen.add((g.id, g.frame_id))
+            self.groundings.append({"sim_time": round(t, 3), "id": g.id, "object": g.object, "part": g.part,
+                                    "region": g.region, "kind": g.kind, "frame_id": g.frame_id,
+                                    "position": [round(float(v), 5) for v in g.position],
+                                    "regions": regions.get(g.object)})
+
+    def finish(self) -> dict:
+        program = getattr(self.reasoner, "_program", None)
+        engine = self.sim.engine
+        final: list[dict] = []
+        with self.sim.lock:
+            held = engine.grasped
+            try:
+                _, details = engine.evaluate()
+                details = {k: (v if isinstance(v, (bool, int, float, str)) else str(v)) for k, v in details.items()}
+            except Exception as exc:
+                details = {"error": f"{type(exc).__name__}: {exc}"}
+            disturbance = engine.disturbance
+            regions = {}
+            for g in (program.store.all() if program is not None else []):
+                if g.object in engine.objects and g.object not in regions:
+                    regions[g.object] = _regions(engine, g.object)
+        for g in (program.store.all() if program is not None else []):
+            try:
+                believed = [round(float(v), 5) for v in program.prims.get_constraint(g.id)]
+            except Exception:
+                believed = None
+            final.append({"id": g.id, "object": g.object, "part": g.part, "region": g.region, "kind": g.kind,
+                          "position": believed, "regions": regions.get(g.object)})
+        return {"groundings": self.groundings, "final": {"constraints": final, "held": held or "", "check": details},
+                "disturbance": json.loads(json.dumps(disturbance, default=float)) if disturbance else None}
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m resem3d.reasoner.episode", description=__doc__.split("\n\n")[0])
     parser.add_argument("task")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--limit", type=float, default=180.0, help="wall seconds for the task")
     parser.add_argument("--verbose", action="store_true")
+    parser.add_argument("--robot", default="panda", choices=("panda", "ur5e"))
+    parser.add_argument("--mode", default="realtime", choices=("realtime", "lockstep"),
+                        help="the simulator's clock (lockstep: the simulator waits for each command)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="a reasoner setting")
     parser.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
                         help="a TaskRequest option: setting, object_scale, refine, closed_loop")
@@ -135,7 +253,8 @@ def main(argv: list[str] | None = None) -> int:
 
     overrides = cfg.parse_overrides(args.set)
     result = run_episode(args.task, args.seed, limit_s=args.limit, reasoner_overrides=overrides,
-                         options=cfg.parse_overrides(args.option), verbose=args.verbose)
+                         options=cfg.parse_overrides(args.option), verbose=args.verbose, mode=args.mode,
+                         robot=args.robot)
     print(json.dumps(result))
     return 0 if result.get("success") else 1
 

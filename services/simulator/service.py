@@ -103,7 +103,7 @@ class SimulatorService(Service):
                       "lockstep_timeouts": 0, "frames_out": 0, "estop_engaged": 0}
         self.camera_every = max(1, int(round(c.control_hz / c.camera_hz)))
         self.stats["frames_late"] = 0
-        self.render_lock = threading.Lock()
+        self.render_lock = threading.RLock()   # re-entered: a lockstep step renders under it
         self.frames_stop = threading.Event()
         self.frame_thread = None
         self.wall_start = time.monotonic()
@@ -232,6 +232,9 @@ class SimulatorService(Service):
                         self.stats["lockstep_timeouts"] += 1
                         break
                     self.cond.wait(left)
+            # the step renders under render_lock: take it before the engine lock, in the order a
+            # reset takes them (holding cond while waiting for render_lock deadlocked a reset)
+            with self.render_lock, self.cond:
                 self._step()
             return 0.0
         with self.lock:
