@@ -13,6 +13,7 @@
 | resem3d/<robot>/controller/cost | CostSpec (controller.proto) | reasoner -> controller |
 | resem3d/<robot>/controller/status | ControllerStatus (controller.proto) | controller -> reasoner |
 | resem3d/sim/clock | Header | simulator -> anyone |
+| resem3d/sim/episode | Episode | simulator -> anyone: at each reset and once a second |
 | resem3d/sim/<verb> | queryable: reset, evaluate, disturb, ground_truth | reasoner, benchmarks -> simulator |
 | resem3d/perception/<verb> | queryable: extract, refine, track | reasoner -> perception |
 | resem3d/reasoner/task | queryable: TaskRequest -> TaskStatus | CLI -> reasoner |
@@ -99,3 +100,7 @@ def controller_cost(robot: str) -> str:
 def controller_status(robot: str) -> str:
     """ControllerStatus (controller.proto): controller -> anyone."""
     return f"{ROOT}/{_part(robot, 'robot')}/controller/status"
+
+
+SIM_EPISODE = f"{ROOT}/sim/episode"
+"""Episode (episode.proto): simulator -> anyone, at every reset and once a second."""

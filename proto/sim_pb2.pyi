@@ -110,14 +110,18 @@ class ResetRequest(_message.Message):
     def __init__(self, task: _Optional[str] = ..., seed: _Optional[int] = ..., setting: _Optional[str] = ..., object_scale: _Optional[float] = ..., options: _Optional[_Mapping[str, str]] = ...) -> None: ...
 
 class ResetReply(_message.Message):
-    __slots__ = ("ok", "error", "scene")
+    __slots__ = ("ok", "error", "scene", "episode", "start_wall_ns")
     OK_FIELD_NUMBER: _ClassVar[int]
     ERROR_FIELD_NUMBER: _ClassVar[int]
     SCENE_FIELD_NUMBER: _ClassVar[int]
+    EPISODE_FIELD_NUMBER: _ClassVar[int]
+    START_WALL_NS_FIELD_NUMBER: _ClassVar[int]
     ok: bool
     error: str
     scene: SceneDescription
-    def __init__(self, ok: _Optional[bool] = ..., error: _Optional[str] = ..., scene: _Optional[_Union[SceneDescription, _Mapping]] = ...) -> None: ...
+    episode: int
+    start_wall_ns: int
+    def __init__(self, ok: _Optional[bool] = ..., error: _Optional[str] = ..., scene: _Optional[_Union[SceneDescription, _Mapping]] = ..., episode: _Optional[int] = ..., start_wall_ns: _Optional[int] = ...) -> None: ...
 
 class EvaluateRequest(_message.Message):
     __slots__ = ("has_point", "point")

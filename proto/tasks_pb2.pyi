@@ -88,7 +88,7 @@ class SubtaskStatus(_message.Message):
     def __init__(self, index: _Optional[int] = ..., description: _Optional[str] = ..., state: _Optional[_Union[RunState, str]] = ..., stage: _Optional[str] = ..., attempts: _Optional[int] = ..., failure: _Optional[_Union[FailureCause, str]] = ..., message: _Optional[str] = ..., started_sim_time: _Optional[float] = ..., ended_sim_time: _Optional[float] = ...) -> None: ...
 
 class TaskStatus(_message.Message):
-    __slots__ = ("header", "task_id", "instruction", "state", "stage", "subtasks", "failure", "message", "success_check")
+    __slots__ = ("header", "task_id", "instruction", "state", "stage", "subtasks", "failure", "message", "success_check", "episode")
     HEADER_FIELD_NUMBER: _ClassVar[int]
     TASK_ID_FIELD_NUMBER: _ClassVar[int]
     INSTRUCTION_FIELD_NUMBER: _ClassVar[int]
@@ -98,6 +98,7 @@ class TaskStatus(_message.Message):
     FAILURE_FIELD_NUMBER: _ClassVar[int]
     MESSAGE_FIELD_NUMBER: _ClassVar[int]
     SUCCESS_CHECK_FIELD_NUMBER: _ClassVar[int]
+    EPISODE_FIELD_NUMBER: _ClassVar[int]
     header: _common_pb2.Header
     task_id: str
     instruction: str
@@ -107,4 +108,5 @@ class TaskStatus(_message.Message):
     failure: FailureCause
     message: str
     success_check: bool
-    def __init__(self, header: _Optional[_Union[_common_pb2.Header, _Mapping]] = ..., task_id: _Optional[str] = ..., instruction: _Optional[str] = ..., state: _Optional[_Union[RunState, str]] = ..., stage: _Optional[str] = ..., subtasks: _Optional[_Iterable[_Union[SubtaskStatus, _Mapping]]] = ..., failure: _Optional[_Union[FailureCause, str]] = ..., message: _Optional[str] = ..., success_check: _Optional[bool] = ...) -> None: ...
+    episode: int
+    def __init__(self, header: _Optional[_Union[_common_pb2.Header, _Mapping]] = ..., task_id: _Optional[str] = ..., instruction: _Optional[str] = ..., state: _Optional[_Union[RunState, str]] = ..., stage: _Optional[str] = ..., subtasks: _Optional[_Iterable[_Union[SubtaskStatus, _Mapping]]] = ..., failure: _Optional[_Union[FailureCause, str]] = ..., message: _Optional[str] = ..., success_check: _Optional[bool] = ..., episode: _Optional[int] = ...) -> None: ...

@@ -2,8 +2,8 @@
 
     resem3d up [--viewer] [--only NAMES] [--duration S]   the stack as local processes
     resem3d run SERVICE [--set KEY=VALUE ...]            one service in the foreground
-    resem3d status                                       the live services
-    resem3d monitor [--seconds S]                        what flows on the bus
+    resem3d status [--connect EP]                        the live services
+    resem3d monitor [--seconds S] [--connect EP]         the rate of every key on the bus
     resem3d compose [--check | --write]                  docker/compose.yaml from the service list
     resem3d bench NAME [--quick] [--out PATH]            a benchmark (JSON)
     resem3d demo                                         the main job (offline)
@@ -77,8 +77,12 @@ def main(argv: list[str] | None = None) -> int:
     p_up.add_argument("--viewer", action="store_true", help="serve the rerun web viewer on 127.0.0.1")
     p_up.add_argument("--only", default="", help="comma-separated services (default: all enabled)")
     p_up.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
-    sub.add_parser("status", help="list the live services")
-    p_mon = sub.add_parser("monitor", help="print what flows on the bus")
+    p_status = sub.add_parser("status", help="list the live services")
+    p_mon = sub.add_parser("monitor", help="print the rate of every key on the bus")
+    for p in (p_status, p_mon):
+        p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+                       help="a stack's router (e.g. tcp/127.0.0.1:PORT, printed by demo and task run); "
+                            "default: the bus configuration")
     p_mon.add_argument("--seconds", type=float, default=5.0)
     p_mon.add_argument("--min-frames", type=int, default=0,
                        help="exit 1 unless at least this many RGB-D frames arrived")
@@ -100,11 +104,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "status":
         from resem3d.tools import status
 
-        return status()
+        return status(connect=args.connect)
     if args.command == "monitor":
         from resem3d.tools import monitor
 
-        return monitor(args.seconds, min_frames=args.min_frames)
+        return monitor(args.seconds, min_frames=args.min_frames, connect=args.connect)
     if args.command == "compose":
         from resem3d.compose import main as compose_main
 

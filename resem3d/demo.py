@@ -67,7 +67,7 @@ def run_task(bus, task: str, seed: int, *, robot: str, timeout_s: float, printer
             episode.sim_time = m.header.sim_time
             episode.subtasks = [(s.description, tasks_pb2.RunState.Name(s.state), s.attempts) for s in m.subtasks]
             running = [s for s in m.subtasks if s.state == tasks_pb2.RUNNING]
-            line = f"  [{task} sim {m.header.sim_time:6.1f} s] {episode.state} {m.stage}" + (
+            line = f"  [{task} episode {m.episode} sim {m.header.sim_time:6.1f} s] {episode.state} {m.stage}" + (
                 f": {running[0].index + 1}. {running[0].description}" if running else "")
         if line != last_line[0]:
             last_line[0] = line
@@ -129,7 +129,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--tasks", default=",".join(DEFAULT_TASKS), help="comma-separated simulator tasks")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--timeout", type=float, default=600.0, help="wall seconds per task")
-    parser.add_argument("--viewer", action="store_true", help="serve the rerun web viewer on 127.0.0.1:9090")
+    parser.add_argument("--serve", "--viewer", dest="viewer", action="store_true",
+                        help="serve the rerun web viewer on 127.0.0.1 (port 9090 when free) and print its link")
     args = parser.parse_args(argv)
     tasks = [t.strip() for t in args.tasks.split(",") if t.strip()]
     missing = {"simulator", "perception", "controller", "reasoner"} - {s.name for s in SERVICES}
@@ -154,8 +155,11 @@ def main(argv: list[str] | None = None) -> int:
             return 1
         print(f"stack up: {', '.join(['router', *(s.name for s in SERVICES)])}; logs in {stack.run_dir / 'logs'}",
               flush=True)
+        print(f"router: {endpoint} (inspect with `resem3d status --connect {endpoint}`, "
+              f"`resem3d monitor --connect {endpoint}`)", flush=True)
         if args.viewer:
-            print(f"rerun viewer: http://127.0.0.1:{launcher.VIEWER_WEB_PORT}", flush=True)
+            print(f"rerun viewer (live): {stack.viewer_link}", flush=True)
+        print(f"rerun recording (saved while it runs): {stack.run_dir}/*.rrd", flush=True)
         with Bus(BusConfig(connect=[endpoint])) as bus:
             # The simulator's first rendered frame compiles its shaders (5-10 s here).
             if monitor_counts(bus, FIRST_FRAME_TIMEOUT_S, until_first_frame=True)["rgbd"] == 0:

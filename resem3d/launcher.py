@@ -6,12 +6,19 @@ announced itself on the bus, then watches them: when one exits on its own, the
 rest are stopped and the exit status is 1. Ctrl-C or SIGTERM stops them all
 (SIGTERM, then SIGKILL after a grace period). Children are asked by the kernel
 to terminate if the launcher itself dies, so no process is orphaned.
+
+Rerun: every service saves ``runs/<recording id>/<service>.rrd``; with the viewer
+(``resem3d up --viewer``, ``resem3d demo --serve``) a ``rerun --serve-web`` child
+also receives the live streams, and the printed link (`Stack.viewer_link`)
+opens the web viewer on them (``?url=`` the gRPC proxy). The launcher sends the
+layout (`resem3d.viz.blueprint`) into the recording, saved as ``launcher.rrd``.
 """
 
 from __future__ import annotations
 
 import ctypes
 import os
+import socket
 import shutil
 import signal
 import subprocess
@@ -76,6 +83,23 @@ class Stack:
     router_endpoint: str = DEFAULT_ROUTER
     extra_env: dict[str, str] = field(default_factory=dict)
     children: list[Child] = field(default_factory=list)
+    grpc_port: int = 0                   # the viewer's ports; 0 = the defaults when free, else free ones
+    web_port: int = 0
+    rerun_stream: object = None
+
+    def __post_init__(self) -> None:
+        if self.viewer:
+            self.grpc_port = self.grpc_port or _port(VIEWER_GRPC_PORT)
+            self.web_port = self.web_port or _port(VIEWER_WEB_PORT, avoid=self.grpc_port)
+
+    @property
+    def grpc_url(self) -> str:
+        return f"rerun+http://127.0.0.1:{self.grpc_port}/proxy"
+
+    @property
+    def viewer_link(self) -> str:
+        """The web viewer's address, opening on this stack's live recording."""
+        return viz.viewer_url(self.web_port, self.grpc_url)
 
     def env(self) -> dict[str, str]:
         env = dict(os.environ)
@@ -84,7 +108,7 @@ class Stack:
         env["RESEM3D_BUS_CONNECT"] = self.router_endpoint
         env.setdefault("PYTHONUNBUFFERED", "1")
         if self.viewer:
-            env["RESEM3D_RERUN_URL"] = f"rerun+http://127.0.0.1:{VIEWER_GRPC_PORT}/proxy"
+            env["RESEM3D_RERUN_URL"] = self.grpc_url
         return env
 
     def start(self) -> None:
@@ -93,10 +117,12 @@ class Stack:
         if self.viewer:
             rerun_bin = shutil.which("rerun") or str(Path(sys.executable).parent / "rerun")
             viewer = Child("viewer", [rerun_bin, "--serve-web", "--bind", "127.0.0.1",
-                                      "--port", str(VIEWER_GRPC_PORT), "--web-viewer-port",
-                                      str(VIEWER_WEB_PORT)], logs / "viewer.log")
+                                      "--port", str(self.grpc_port), "--web-viewer-port",
+                                      str(self.web_port)], logs / "viewer.log")
             viewer.start(env)
             self.children.append(viewer)
+            _wait_port(self.grpc_port, 15.0)
+        self._send_blueprint(env)
         router = Child("router", [sys.executable, "-m", ROUTER.module, "--set",
                                   f"listen={self.router_endpoint}"], logs / "router.log")
         router.start(env)
@@ -125,7 +151,28 @@ class Stack:
     def first_exited(self) -> Child | None:
         return next((c for c in self.children if c.exited is not None), None)
 
+    def _send_blueprint(self, env: dict[str, str]) -> None:
+        """The viewer layout into the recording (launcher.rrd, and the live viewer)."""
+        if env.get("RESEM3D_RERUN", "1") in ("0", "false", "off"):
+            return
+        try:
+            bp = viz.blueprint(_cameras())
+            self.rerun_stream = viz.open_stream("launcher", url=self.grpc_url if self.viewer else None,
+                                                folder=self.run_dir, blueprint=bp)
+            self.rerun_stream.send_blueprint(bp, make_active=True, make_default=True)
+            self.rerun_stream.flush()
+        except Exception as exc:  # the layout is an aid: never a reason not to start
+            print(f"resem3d: no rerun layout: {exc}", file=sys.stderr)
+            self.rerun_stream = None
+
     def stop(self) -> None:
+        if self.rerun_stream is not None:
+            try:
+                self.rerun_stream.flush()
+                self.rerun_stream.disconnect()
+            except Exception:
+                pass
+            self.rerun_stream = None
         for child in reversed(self.children):
             if child.exited is None:
                 try:
@@ -143,6 +190,48 @@ class Stack:
                 child.process.wait()
             if child.log_file:
                 child.log_file.close()
+
+
+def _port_free(port: int) -> bool:
+    with socket.socket() as sock:
+        try:
+            sock.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+    return True
+
+
+def _port(preferred: int, avoid: int = 0) -> int:
+    """`preferred` when it is free, else a free port."""
+    if preferred != avoid and _port_free(preferred):
+        return preferred
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def _wait_port(port: int, timeout_s: float) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        with socket.socket() as sock:
+            sock.settimeout(0.2)
+            if sock.connect_ex(("127.0.0.1", port)) == 0:
+                return True
+        time.sleep(0.1)
+    return False
+
+
+def _cameras() -> tuple[str, ...]:
+    """The simulator's cameras from $RESEM3D_CONFIG ([simulator] cameras), else the default."""
+    try:
+        from resem3d import config as cfg
+
+        cams = cfg.read_toml(os.environ.get("RESEM3D_CONFIG")).get("simulator", {}).get("cameras")
+        if cams:
+            return tuple(str(c) for c in cams)
+    except Exception:
+        pass
+    return ("front",)
 
 
 def select(only: list[str] | None) -> list[ServiceSpec]:
@@ -181,6 +270,8 @@ def up(only: list[str] | None = None, *, viewer: bool = False, duration_s: float
         stack.start()
         print(f"starting {', '.join(['router', *(s.name for s in services)])}; logs in {stack.run_dir / 'logs'}",
               file=out, flush=True)
+        print(f"router: {stack.router_endpoint} (resem3d status --connect {stack.router_endpoint})", file=out,
+              flush=True)
         missing = stack.wait_ready()
         if missing:
             dead = stack.first_exited()
@@ -190,8 +281,10 @@ def up(only: list[str] | None = None, *, viewer: bool = False, duration_s: float
                 print(f"--- last lines of {dead.log_path} ---\n{dead.tail()}", file=sys.stderr)
             print(f"resem3d up: stopping (first failure: {culprit})", file=sys.stderr)
             return 1
-        print("all services are up" + (f"; viewer: http://127.0.0.1:{VIEWER_WEB_PORT}" if viewer else ""),
-              file=out, flush=True)
+        print("all services are up", file=out, flush=True)
+        if viewer:
+            print(f"rerun viewer (live): {stack.viewer_link}", file=out, flush=True)
+        print(f"rerun recording (saved while it runs): {stack.run_dir}/*.rrd", file=out, flush=True)
         deadline = None if duration_s is None else time.monotonic() + duration_s
         while not stopping and (deadline is None or time.monotonic() < deadline):
             dead = stack.first_exited()

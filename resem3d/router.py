@@ -24,6 +24,7 @@ class RouterConfig:
 
 class Router(Service):
     name = "router"
+    rerun = False                      # nothing of its own to show
     Config = RouterConfig
 
     @classmethod

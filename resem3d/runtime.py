@@ -38,6 +38,7 @@ SHUTDOWN_GRACE_S = 2.0
 class Service:
     name: ClassVar[str]
     Config: ClassVar[type]
+    rerun: ClassVar[bool] = True       # log into the shared rerun recording (resem3d.viz)
 
     def __init__(self, config, bus: Bus) -> None:
         self.config = config
@@ -105,7 +106,8 @@ def run(service_cls: type[Service], argv: list[str] | None = None) -> int:
         return 2
 
     try:
-        viz.init(service_cls.name)
+        if service_cls.rerun:
+            viz.init(service_cls.name)   # the one stream of this process (services use viz.stream())
     except Exception as exc:  # rerun is an aid: never a reason not to run
         log.warning("rerun logging is off: %s", exc)
 
@@ -123,6 +125,7 @@ def run(service_cls: type[Service], argv: list[str] | None = None) -> int:
     except Exception as exc:  # e.g. the port is taken
         print(f"{service_cls.name}: cannot open the Zenoh session: {exc}", file=sys.stderr)
         return 3
+    viz.follow_episodes(bus)             # the simulator's episodes: rerun timelines, task status
     service = service_cls(service_config, bus)
     try:
         service.start()
@@ -145,16 +148,21 @@ def run(service_cls: type[Service], argv: list[str] | None = None) -> int:
         log.exception("service loop failed")
         status = 1
     service.state = "stopping"
-    _force_exit_after(SHUTDOWN_GRACE_S, log)
+    timer = _force_exit_after(SHUTDOWN_GRACE_S, log)
     try:
         service.stop()
     finally:
         bus.close()
+    try:  # close the recording file now (its footer), not in an exit handler the timer may cut short
+        viz.shutdown()
+    except Exception as exc:
+        log.warning("closing the rerun recording failed: %s", exc)
+    timer.cancel()
     log.info("stopped")
     return status
 
 
-def _force_exit_after(seconds: float, log: logging.Logger) -> None:
+def _force_exit_after(seconds: float, log: logging.Logger) -> threading.Timer:
     def force() -> None:
         log.error("shutdown took longer than %.1f s; exiting", seconds)
         os._exit(1)
@@ -162,3 +170,4 @@ def _force_exit_after(seconds: float, log: logging.Logger) -> None:
     timer = threading.Timer(seconds, force)
     timer.daemon = True
     timer.start()
+    return timer

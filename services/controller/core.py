@@ -130,6 +130,7 @@ class ArmController:
         self._seeded = False
         self.constraints: dict[str, np.ndarray] = {}
         self.u_prev = torch.zeros(self.n)
+        self.last_info = None              # the last MPPI StepInfo (rollouts, costs: for rerun)
         self._evaluate = self._rollout_cost
         self._fk_batch = self.fk.forward
         if self.cfg.compile:
@@ -284,6 +285,7 @@ class ArmController:
             self.u_prev.zero_()
             return StepResult(zero, "fault", str(exc))
         step_ms = (time.perf_counter() - t0) * 1e3
+        self.last_info = info
         self.iterations += 1
         cmd = safe_command(q, u.double().numpy(), self.cfg.mppi.dt, self.lower, self.upper, self.u_max)
         self.u_prev = torch.tensor(cmd, dtype=torch.float32)

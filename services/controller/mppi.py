@@ -144,6 +144,8 @@ class StepInfo:
     mean_cost: float
     finite_fraction: float
     plan: torch.Tensor = field(repr=False)          # (H, n) smoothed mean
+    rollouts: torch.Tensor | None = field(default=None, repr=False)   # (K, H, n) this call's rollouts
+    costs: torch.Tensor | None = field(default=None, repr=False)      # (K,) their cost-to-go (inf: non-finite)
 
 
 class MPPI:
@@ -232,5 +234,5 @@ class MPPI:
         plan = torch.maximum(torch.minimum(plan, self.u_max), -self.u_max)
         fin = S[finite]
         info = StepInfo(eta=eta, beta=self.beta, min_cost=float(fin.min()), mean_cost=float(fin.mean()),
-                        finite_fraction=float(finite.float().mean()), plan=plan)
+                        finite_fraction=float(finite.float().mean()), plan=plan, rollouts=q, costs=S)
         return plan[0].clone(), info

@@ -49,12 +49,14 @@ from typing import Literal
 import numpy as np
 
 from resem3d import config as cfg
+from resem3d import viz
 from resem3d.proto import common_pb2, constraints_pb2, control_pb2, controller_pb2, keys, sensors_pb2
 from resem3d.robots import ROBOTS, get_robot
 from resem3d.runtime import Service
 
 from .costs import BaseFrame, CostSpecError, quat_to_matrix, spec_from_proto
 from .safety import Watchdog
+from .viz import ControllerViz
 
 log = logging.getLogger("resem3d.controller")
 
@@ -216,7 +218,9 @@ class ControllerService(Service):
         self.watchdog = Watchdog(c.watchdog_s)
         self.q: np.ndarray | None = None
         self.state_sim_time = 0.0
+        self.state_wall_ns = 0
         self.state_seq = 0
+        self.viz = ControllerViz(viz.stream(), self.spec.arm_joint_names)
         self.pending_spec = None            # (CostSpec | None,) when a new goal arrived
         self.pending_points: dict[str, np.ndarray] = {}
         self.spec_error = ""
@@ -256,6 +260,7 @@ class ControllerService(Service):
             self.q = q
             self.ee_reported = ee
             self.state_sim_time = msg.header.sim_time
+            self.state_wall_ns = msg.header.wall_time_ns
             self.state_seq = msg.header.seq
             self.state_count += 1
             self.watchdog.feed(time.monotonic())
@@ -303,6 +308,10 @@ class ControllerService(Service):
                 self.ctl.estop.release()
         if msg.engaged:
             log.warning("emergency stop: %s", msg.reason or "(no reason)")
+        self.viz.event(f"emergency stop {'engaged' if msg.engaged else 'released'}"
+                       + (f": {msg.reason}" if msg.reason else ""), "WARN" if msg.engaged else "INFO",
+                       self.state_sim_time, self.state_wall_ns)
+        if msg.engaged:
             self._publish_command(np.zeros(self.ctl.n), self.state_sim_time, self.state_seq)
 
     # -- periodic work -------------------------------------------------------------
@@ -332,7 +341,7 @@ class ControllerService(Service):
             self.processed_count = self.state_count
             q = None if self.q is None else self.q.copy()
             ee_reported = self.ee_reported
-            sim_time, tick = self.state_sim_time, self.state_seq
+            sim_time, tick, wall_ns = self.state_sim_time, self.state_seq, self.state_wall_ns
             fresh = self.watchdog.fresh(t0)
             pending, self.pending_spec = self.pending_spec, None
             points, self.pending_points = self.pending_points, {}
@@ -364,6 +373,7 @@ class ControllerService(Service):
                                      None, sim_time)
                 return 0.0 if c.trigger == "state" else 1.0 / c.rate_hz
             self._publish_command(result.command, sim_time, tick)
+            self.viz.step(self.ctl, q, result, sim_time, wall_ns)
             state, message = result.state, result.message
             mismatch = self._check_base(q, ee_reported, t0)
             if mismatch:
@@ -406,6 +416,7 @@ class ControllerService(Service):
             if self.ctl.cost is not None else 0.0)
         self.status_pub.put(msg)
         self.last = msg
+        self.viz.status(state, message, self.ctl.spec_id, sim_time)
 
     def counters(self) -> dict[str, float]:
         out = super().counters()

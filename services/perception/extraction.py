@@ -213,11 +213,69 @@ def _text_scale(text: str, font_size: int, max_width: int, thickness: int) -> fl
     return scale
 
 
+def _hits(cands: np.ndarray, boxes: np.ndarray, gap: int) -> np.ndarray:
+    """(C,) how many of `boxes` (B, 4) each candidate box (C, 4) overlaps (x0, y0, x1, y1; `gap` px apart)."""
+    if len(boxes) == 0:
+        return np.zeros(len(cands), int)
+    c, b = cands[:, None, :], boxes[None, :, :]
+    hit = (c[..., 0] < b[..., 2] + gap) & (b[..., 0] < c[..., 2] + gap) & \
+          (c[..., 1] < b[..., 3] + gap) & (b[..., 1] < c[..., 3] + gap)
+    return hit.sum(1)
+
+
+def layout_labels(positions, size: tuple[int, int], half: int, *, gap: int = 2, max_rings: int = 12
+                  ) -> list[tuple[int, int]]:
+    """Where to draw each label's square (centres), so that none overlaps another, covers another
+    label's anchor or leaves the image (`size` = (width, height), squares of side 2·half+1).
+
+    A label stays on its anchor when that is free (moved inside the image when it is at an edge);
+    otherwise it goes to the nearest free spot on rings of growing radius around its anchor
+    (16 directions per ring, the ring spacing one square), the first labels placed first. When
+    no ring up to `max_rings` has room, the least-overlapping candidate is taken.
+    """
+    w, h = size
+    side = 2 * half + 1
+    anchors = np.array([(int(x), int(y)) for x, y in positions], dtype=float).reshape(-1, 2)
+    angles = np.linspace(0, 2 * np.pi, 16, endpoint=False)
+    radii = np.arange(1, max_rings + 1) * (side + gap)
+    offsets = np.vstack([[0.0, 0.0], np.stack([np.outer(radii, np.cos(angles)).ravel(),
+                                                np.outer(radii, np.sin(angles)).ravel()], 1)])
+    lo, hi_x, hi_y = half, max(w - 1 - half, half), max(h - 1 - half, half)
+    anchor_boxes = np.hstack([anchors - 1, anchors + 1])
+    placed = np.zeros((0, 4))
+    out: list[tuple[int, int]] = []
+    for i, a in enumerate(anchors):
+        c = np.round(a + offsets)
+        c[:, 0] = np.clip(c[:, 0], lo, hi_x)
+        c[:, 1] = np.clip(c[:, 1], lo, hi_y)
+        boxes = np.hstack([c - half, c + half])
+        bad = _hits(boxes, placed, gap) + _hits(boxes, np.delete(anchor_boxes, i, 0), 0)
+        free = np.flatnonzero(bad == 0)
+        k = int(free[0]) if len(free) else int(np.argmin(_hits(boxes, placed, gap)))
+        placed = np.vstack([placed, boxes[k]])
+        out.append((int(c[k, 0]), int(c[k, 1])))
+    return out
+
+
 def draw_numbered_prompt(rgb: np.ndarray, positions, numbers, *, inner_offset: int = 12,
-                         outer_offset: int = 14, font_size: int = 25) -> np.ndarray:
-    """The part-level visual prompt: a numbered marker at each position (RGB uint8 copy)."""
+                         outer_offset: int = 14, font_size: int = 25, avoid_overlap: bool = True) -> np.ndarray:
+    """The part-level visual prompt: a numbered marker at each position (RGB uint8 copy).
+
+    With `avoid_overlap` (the default; not in the official code, whose markers overlap when parts
+    are close and are clipped at the image's edge) the markers are placed by `layout_labels`: a
+    marker that had to move is joined to its position by a leader line ending in a dot.
+    """
     img = np.ascontiguousarray(rgb, dtype=np.uint8).copy()
-    for (cx, cy), num in zip(positions, numbers):
+    h, w = img.shape[:2]
+    anchors = [(int(x), int(y)) for x, y in positions]
+    places = layout_labels(anchors, (w, h), outer_offset) if avoid_overlap else anchors
+    for (ax, ay), (cx, cy) in zip(anchors, places):
+        if abs(cx - ax) + abs(cy - ay) > outer_offset // 2:    # moved: a leader line to its anchor
+            cv2.line(img, (ax, ay), (cx, cy), (0, 0, 0), 3, cv2.LINE_AA)
+            cv2.line(img, (ax, ay), (cx, cy), (255, 255, 255), 1, cv2.LINE_AA)
+            cv2.circle(img, (ax, ay), 4, (0, 0, 0), -1, cv2.LINE_AA)
+            cv2.circle(img, (ax, ay), 2, (255, 255, 255), -1, cv2.LINE_AA)
+    for (cx, cy), num in zip(places, numbers):
         cx, cy = int(cx), int(cy)
         cv2.rectangle(img, (cx - outer_offset, cy - outer_offset), (cx + outer_offset, cy + outer_offset),
                       (0, 0, 0), thickness=-1)

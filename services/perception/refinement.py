@@ -8,6 +8,14 @@ official code, are not foreground); its label sits at the mean of its foreground
 pixels; labels are numbered 1, 2, ... row-major. `forward` and `inverse` are the
 exact affine maps between image and canvas.
 
+The grid prompt (`grid_prompt_image`): given the frame's RGB (the service passes it),
+the grid is drawn over the part's crop of the RGB image, resized and placed on the
+canvas exactly as the mask is (so the cells and the affine maps are unchanged), with
+the mask as an outline and the pixels off the mask dimmed, as the paper's figure
+shows; so a vision model sees the part it is asked about. The numbers are red on a
+white backing. Without RGB it is the official binary image (the mask in yellow on
+purple).
+
 Positional, faithful (`refine_positional(method="faithful")`): edge pixels (mask
 pixels with a 4-neighbour inside the image that is not in the mask) lifted to 3-D;
 Gaussian KDE of their heights (bandwidth factor 0.02, i.e. 0.02·std), evaluated on
@@ -156,12 +164,35 @@ def cell_label_of(norm: GridNormalization, cells: list[GridCell], x: float, y: f
     return None
 
 
-def grid_prompt_image(canvas: np.ndarray, cells: list[GridCell], grid=(4, 4), font_size: int = 35) -> np.ndarray:
-    """The label-grid image: viridis mask, gray grid lines, red numbers centred in their cells."""
+OUTLINE = (255, 235, 0)
+
+
+def crop_to_canvas(rgb: np.ndarray, norm: GridNormalization) -> np.ndarray:
+    """The RGB crop of the mask's bounding box, resized and placed on the canvas as the mask is
+    (area / linear interpolation; the margin is black)."""
+    crop = np.ascontiguousarray(rgb[norm.top:norm.top + norm.height, norm.left:norm.left + norm.width])
+    interp = cv2.INTER_AREA if norm.new_w < norm.width else cv2.INTER_LINEAR
+    resized = cv2.resize(crop, (norm.new_w, norm.new_h), interpolation=interp)
+    out = np.zeros((norm.canvas_h, norm.canvas_w, 3), np.uint8)
+    out[norm.top_left_y:norm.top_left_y + norm.new_h, norm.top_left_x:norm.top_left_x + norm.new_w] = resized
+    return out
+
+
+def grid_prompt_image(canvas: np.ndarray, cells: list[GridCell], grid=(4, 4), font_size: int = 35,
+                      rgb_canvas: np.ndarray | None = None) -> np.ndarray:
+    """The label-grid image: the part's RGB crop (`rgb_canvas`, from `crop_to_canvas`) with the mask's
+    outline, or without it the official viridis mask; gray grid lines, red numbers centred in their cells."""
     ch, cw = canvas.shape
-    img = np.empty((ch, cw, 3), dtype=np.uint8)
-    img[:] = BACKGROUND
-    img[canvas] = FOREGROUND
+    if rgb_canvas is None:
+        img = np.empty((ch, cw, 3), dtype=np.uint8)
+        img[:] = BACKGROUND
+        img[canvas] = FOREGROUND
+    else:
+        img = rgb_canvas.astype(np.uint8).copy()
+        img[~canvas] = (img[~canvas] * 0.45).astype(np.uint8)      # dim what is not the part
+        contours, _ = cv2.findContours(canvas.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+        cv2.drawContours(img, contours, -1, (0, 0, 0), 5, cv2.LINE_AA)
+        cv2.drawContours(img, contours, -1, OUTLINE, 2, cv2.LINE_AA)
     xl, yl = grid_lines(cw, ch, grid)
     img[:, xl] = GRID_GRAY
     img[yl, :] = GRID_GRAY
@@ -171,6 +202,9 @@ def grid_prompt_image(canvas: np.ndarray, cells: list[GridCell], grid=(4, 4), fo
         text = str(cell.number)
         (tw, th), _ = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, scale, 2)
         cx, cy = cell.col * cell_w + cell_w // 2, cell.row * cell_h + cell_h // 2
+        if rgb_canvas is not None:   # a white backing keeps the number readable on any image
+            cv2.rectangle(img, (cx - tw // 2 - 5, cy - th // 2 - 5), (cx + tw // 2 + 5, cy + th // 2 + 6),
+                          (255, 255, 255), -1)
         cv2.putText(img, text, (cx - tw // 2, cy + th // 2), cv2.FONT_HERSHEY_SIMPLEX, scale,
                     (255, 0, 0), 2, cv2.LINE_AA)
     return img
@@ -193,8 +227,9 @@ class GeometricRefinement:
 
 def refine_geometric(mask: np.ndarray, point_uv=None, *, depth=None, intrinsics: Intrinsics | None = None,
                      T_world_cam=None, grid=(4, 4), density: float = 0.1, target=(640, 640), pad=(40, 30),
-                     interpolation: str = "bilinear") -> GeometricRefinement:
-    """Build the grid for `mask`, map `point_uv` to its grid label, map every label back and lift it."""
+                     interpolation: str = "bilinear", rgb: np.ndarray | None = None) -> GeometricRefinement:
+    """Build the grid for `mask`, map `point_uv` to its grid label, map every label back and lift it;
+    with `rgb` (the frame the mask is on) the prompt shows the part's image under the grid."""
     canvas, norm = normalize_mask(mask, target, pad)
     cells = grid_cells(canvas, grid, density)
     for c in cells:
@@ -206,7 +241,11 @@ def refine_geometric(mask: np.ndarray, point_uv=None, *, depth=None, intrinsics:
         for c, p in zip(cells, pts):
             c.position = p
     label = None if point_uv is None else cell_label_of(norm, cells, point_uv[0], point_uv[1], grid)
-    return GeometricRefinement(norm, canvas, cells, grid_prompt_image(canvas, cells, grid), label)
+    if rgb is not None and np.asarray(rgb).shape[:2] != np.asarray(mask).shape:
+        raise ValueError(f"rgb {np.asarray(rgb).shape[:2]} and mask {np.asarray(mask).shape} differ in size")
+    rgb_canvas = None if rgb is None else crop_to_canvas(np.asarray(rgb, np.uint8), norm)
+    return GeometricRefinement(norm, canvas, cells, grid_prompt_image(canvas, cells, grid, rgb_canvas=rgb_canvas),
+                               label)
 
 
 # -- positional -------------------------------------------------------------------

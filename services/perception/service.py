@@ -37,7 +37,7 @@ import cv2
 import numpy as np
 
 from resem3d import config as cfg
-from resem3d import frames
+from resem3d import frames, viz
 from resem3d.perception.extraction import ExtractionParams, PartExtraction, extract_parts
 from resem3d.vision.geometry import Intrinsics, project, valid_depth
 from resem3d.perception.refinement import refine_geometric, refine_hole, refine_positional
@@ -193,6 +193,11 @@ class PerceptionService(Service):
         self.pub = None
         self.rr_errors = 0
         self.rr = self._init_rerun()
+        self._rr_track_rate = viz.RateLimit(10.0)
+        self._frame_cv = threading.Condition(self._frame_lock)
+        self.fresh_frame_timeout_s = 10.0   # an extraction after a reset waits this long for a new frame
+        self.episode_resets = 0
+        viz.EPISODES.on_new(self._on_episode)
         self.bus.subscribe(keys.rgbd(c.robot, c.camera), sensors_pb2.RgbdFrame, self._on_frame,
                            blobs=frames.RGBD_BLOBS)
         if c.segmenter == "ground_truth" and sim_pb2 is not None:
@@ -229,21 +234,17 @@ class PerceptionService(Service):
 
     # -- rerun ------------------------------------------------------------------------
     def _init_rerun(self):
-        try:
-            from resem3d import viz
-            return viz.init(self.name)
-        except Exception as exc:  # rerun must never stop the service
-            self.log.warning("rerun disabled: %s", exc)
-            return None
+        # the process's one stream, opened by the runtime (a second stream into the same file corrupts it)
+        return viz.stream()
 
-    def _rr(self, path: str, make, sim_time: float | None = None) -> None:
+    def _rr(self, path: str, make, sim_time: float | None = None, wall_ns: int = 0) -> None:
         if self.rr is None:
             return
         try:
             import rerun as rr
             if sim_time is not None:
-                rr.set_time("sim_time", duration=float(sim_time), recording=self.rr)
-            rr.log(path, make(rr), recording=self.rr)
+                viz.set_time(self.rr, sim_time, wall_ns)
+            self.rr.log(path, make(rr))
         except Exception as exc:
             self.rr_errors += 1
             self.log.debug("rerun log %s failed: %s", path, exc)
@@ -262,6 +263,24 @@ class PerceptionService(Service):
             self.frame = frame
             self.frames_in += 1
             self.frame_error = ""
+            self._frame_cv.notify_all()
+
+    def _on_episode(self, info) -> None:
+        """The simulator was reset: the kept frame, the extractions and the tracked points belong to
+        the previous scene. Drop them, so that the next request waits for a frame of the new one."""
+        with self._frame_lock:
+            if self.frame is not None and info.start_wall_ns and self.frame.header.wall_time_ns >= info.start_wall_ns:
+                return                      # already a frame of the new episode
+            self.frame = None
+            self.frame_error = f"waiting for a frame of episode {info.episode}"
+        with self._track_lock:
+            self.track_meta = {}
+            self.track_offsets = {}
+            self.refs = {}
+        with self._extract_lock:
+            self.extractions.clear()
+        self.episode_resets += 1
+        self.log.info("episode %d: frame, extractions and tracking reset", info.episode)
 
     def _on_ground_truth(self, msg) -> None:
         if not msg.HasField("segmentation"):
@@ -269,8 +288,17 @@ class PerceptionService(Service):
         labels = frames.image_array(msg.segmentation)
         self.segmenter.update(masks_from_labels(np.array(labels)))
 
-    def latest_frame(self) -> Frame:
+    def latest_frame(self, not_before_ns: int = 0, timeout_s: float | None = None) -> Frame:
+        """The latest frame; with `not_before_ns`, one stamped (header.wall_time_ns) no earlier,
+        waiting up to `timeout_s` for it (a request after a simulator reset)."""
+        timeout_s = self.fresh_frame_timeout_s if timeout_s is None else timeout_s
         with self._frame_lock:
+            if not_before_ns:
+                fresh = lambda: self.frame is not None and self.frame.header.wall_time_ns >= not_before_ns  # noqa: E731
+                if not self._frame_cv.wait_for(fresh, timeout_s):
+                    got = "none" if self.frame is None else f"frame {self.frame.header.seq} is older"
+                    raise PerceptionError(f"no RGB-D frame stamped after {not_before_ns} ns within {timeout_s:g} s "
+                                          f"({got})")
             frame = self.frame
         if frame is None:
             why = f" ({self.frame_error})" if self.frame_error else ""
@@ -279,7 +307,8 @@ class PerceptionService(Service):
 
     # -- extract ----------------------------------------------------------------------
     def extract(self, req: perception_pb2.ExtractRequest) -> perception_pb2.ExtractReply:
-        frame = self.latest_frame()
+        # header.wall_time_ns > 0: only a frame stamped at or after it (the reasoner sends its task's reset time)
+        frame = self.latest_frame(int(req.header.wall_time_ns))
         if not valid_depth(frame.depth).any():
             raise PerceptionError(f"frame {frame.header.seq} has no valid depth (all NaN or 0): cannot lift labels")
         with self._extract_lock:
@@ -313,8 +342,13 @@ class PerceptionService(Service):
                 pl.mask.CopyFrom(png_image(lab.mask.astype(np.uint8) * 255))
         for k, v in result.stages_ms.items():
             reply.stages_ms[k] = v
-        st = frame.header.sim_time
-        self._rr("perception/extract/prompt", lambda rr: rr.Image(result.prompt), st)
+        st, wall = frame.header.sim_time, frame.header.wall_time_ns
+        self._rr("perception/extract/prompt", lambda rr: rr.Image(result.prompt), st, wall)
+        after = (f", {(wall - req.header.wall_time_ns) / 1e6:.0f} ms after the reset"
+                 if req.header.wall_time_ns else "")
+        self._rr("perception/log", lambda rr: rr.TextLog(
+            f"extraction {ex.id}: frame {frame.header.seq} (sim {st:.2f} s{after}), "
+            f"{result.n_masks} masks -> {len(result.labels)} labels"), st, wall)
 
         def label_image(rr):
             img = np.zeros(frame.depth.shape, np.uint16)
@@ -322,8 +356,9 @@ class PerceptionService(Service):
                 img[lab.mask] = lab.number + 1
             return rr.SegmentationImage(img)
 
-        self._rr("perception/extract/labels", label_image, st)
-        self.log.info("extraction %d: %d masks -> %d labels (%.0f ms)", ex.id, result.n_masks, len(result.labels),
+        self._rr("perception/extract/labels", label_image, st, wall)
+        self.log.info("extraction %d on frame %d (sim %.2f s, wall %d%s): %d masks -> %d labels (%.0f ms)", ex.id,
+                      frame.header.seq, st, wall, after, result.n_masks, len(result.labels),
                       sum(result.stages_ms.values()))
         return reply
 
@@ -348,7 +383,7 @@ class PerceptionService(Service):
         t0 = time.perf_counter()
         if req.mode == perception_pb2.GEOMETRIC:
             g = refine_geometric(lab.mask, (lab.u, lab.v), depth=f.depth, intrinsics=f.intrinsics,
-                                 T_world_cam=f.T_world_cam)
+                                 T_world_cam=f.T_world_cam, rgb=f.rgb)
             reply.stages_ms["refine_geometric"] = (time.perf_counter() - t0) * 1e3
             reply.grid_prompt.CopyFrom(png_image(g.prompt))
             reply.extracted_grid_label = g.extracted_label or 0
@@ -368,7 +403,8 @@ class PerceptionService(Service):
                 reply.points.add(id=f"{lab.number}.{number}", kind=constraints_pb2.REGION, source_label=lab.number,
                                  position=vec3(cell.position), confidence=1.0, track_state=constraints_pb2.STATIC,
                                  pixel_u=cell.u, pixel_v=cell.v, camera=self.config.camera)
-            self._rr("perception/refine/grid", lambda rr: rr.Image(g.prompt), f.header.sim_time)
+            self._rr("perception/refine/grid", lambda rr: rr.Image(g.prompt), f.header.sim_time,
+                     f.header.wall_time_ns)
         elif req.mode == perception_pb2.POSITIONAL:
             method = req.method or self.config.positional_method
             if method not in ("faithful", "circle", "hole"):
@@ -390,8 +426,9 @@ class PerceptionService(Service):
             reply.points.add(id=f"{lab.number}.p", kind=constraints_pb2.REGION, source_label=lab.number,
                              position=vec3(res.point), confidence=1.0, track_state=constraints_pb2.STATIC,
                              pixel_u=float(uv[0, 0]), pixel_v=float(uv[0, 1]), camera=self.config.camera)
-            self._rr("perception/refine/positional", lambda rr: rr.Points3D([res.point], radii=0.005),
-                     f.header.sim_time)
+            self._rr("world/perception/refined", lambda rr: rr.Points3D([res.point], radii=0.008,
+                                                                        labels=[f"{lab.number}.p ({method})"]),
+                     f.header.sim_time, f.header.wall_time_ns)
         else:
             raise PerceptionError("refine mode must be GEOMETRIC or POSITIONAL")
         return reply
@@ -524,6 +561,21 @@ class PerceptionService(Service):
                 cp.position.CopyFrom(vec3(tp.position + self.track_offsets.get(tp.id, 0.0)))
         return out
 
+    def _log_tracked(self, msg: constraints_pb2.ConstraintSet) -> None:
+        """Tracked points in the image (over the simulator's camera image) and in 3D, coloured by state."""
+        names = {constraints_pb2.TRACKED: "tracked", constraints_pb2.OCCLUDED: "occluded",
+                 constraints_pb2.LOST: "lost", constraints_pb2.STATIC: "static"}
+        colors = {"tracked": (0, 220, 0), "occluded": (255, 170, 0), "lost": (255, 0, 0), "static": (0, 160, 255)}
+        states = [names.get(p.track_state, "tracked") for p in msg.points]
+        labels = [f"{p.id} ({s})" for p, s in zip(msg.points, states)]
+        cols = [colors[s] for s in states]
+        st, wall = msg.header.sim_time, self._last_header.wall_time_ns if getattr(self, "_last_header", None) else 0
+        self._rr(f"world/camera/{self.config.camera}/tracked", lambda rr: rr.Points2D(
+            [[p.pixel_u, p.pixel_v] for p in msg.points], labels=labels, colors=cols, radii=4.0), st, wall)
+        self._rr("world/tracked", lambda rr: rr.Points3D(
+            [[p.position.x, p.position.y, p.position.z] for p in msg.points], labels=labels, colors=cols,
+            radii=0.006), st, wall)
+
     def _next_delay(self, period: float) -> float:
         """Seconds to the next tick of a fixed-rate clock (work time does not slow the stream)."""
         now = time.monotonic()
@@ -565,9 +617,6 @@ class PerceptionService(Service):
             lost = [tp.id for tp in self.tracker.points() if tp.state == TrackState.LOST and tp.id in self.refs]
         if lost and frame is not None:
             self._maybe_reground(frame, lost)
-        self._rr("perception/track/points", lambda rr: rr.Points2D(
-            [[p.pixel_u, p.pixel_v] for p in msg.points], labels=[p.id for p in msg.points]), msg.header.sim_time)
-        self._rr("perception/track/points3d", lambda rr: rr.Points3D(
-            [[p.position.x, p.position.y, p.position.z] for p in msg.points], labels=[p.id for p in msg.points],
-            radii=0.004), msg.header.sim_time)
+        if self.rr is not None and self._rr_track_rate.ready():
+            self._log_tracked(msg)
         return self._next_delay(period)

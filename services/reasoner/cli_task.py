@@ -37,7 +37,8 @@ def _line(m: tasks_pb2.TaskStatus) -> str:
     what = f" | {running[0].index}. {running[0].description} (try {running[0].attempts})" if running else ""
     fail = f" | {tasks_pb2.FailureCause.Name(m.failure)}" if m.failure else ""
     msg = f" | {m.message}" if m.message else ""
-    return f"[sim {m.header.sim_time:7.2f} s] {tasks_pb2.RunState.Name(m.state)} {m.stage}{what}{fail}{msg}"
+    return (f"[episode {m.episode} sim {m.header.sim_time:7.2f} s] {tasks_pb2.RunState.Name(m.state)} "
+            f"{m.stage}{what}{fail}{msg}")
 
 
 def _open(connect: list[str]):
@@ -73,7 +74,9 @@ def _start_stack_if_needed(bus, args):
         dead = stack.first_exited()
         stack.stop()
         raise RuntimeError(f"{', '.join(missing)} did not start" + (f":\n{dead.tail()}" if dead else ""))
-    print(f"stack up; logs in {stack.run_dir / 'logs'}", flush=True)
+    print(f"stack up; logs in {stack.run_dir / 'logs'}; rerun recording {stack.run_dir}/*.rrd", flush=True)
+    print(f"router: {endpoint} (inspect with `resem3d status --connect {endpoint}`, "
+          f"`resem3d monitor --connect {endpoint}`)", flush=True)
     client = Bus(BusConfig(connect=[endpoint]))
     # a request sent before the router has told this new session about the reasoner's queryable
     # gets no reply (seen once from a fresh clone): wait until the reasoner is seen from here

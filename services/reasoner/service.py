@@ -34,6 +34,7 @@ from typing import Any, Literal, Sequence
 import numpy as np
 
 from resem3d import config as cfg
+from resem3d import viz
 from resem3d.proto import common_pb2, constraints_pb2, control_pb2, controller_pb2, keys, perception_pb2
 from resem3d.proto import sensors_pb2, sim_pb2, tasks_pb2
 from resem3d.reasoner.costs import CostSpec
@@ -46,6 +47,7 @@ from resem3d.reasoner.planner import TemplateBackend
 from resem3d.reasoner.program import Event, ProgramConfig, Status, TaskProgram
 from resem3d.reasoner.vocabulary import canonical
 from resem3d.runtime import Service
+from resem3d.reasoner.viz import ReasonerViz
 
 TRACK_STATES = {constraints_pb2.TRACKED: "tracked", constraints_pb2.OCCLUDED: "occluded",
                 constraints_pb2.LOST: "lost", constraints_pb2.STATIC: "static"}
@@ -198,6 +200,9 @@ class BusWorld:
         self._time = 0.0
         self._constraints: dict[str, ConstraintObservation] = {}
         self._task_sub = None
+        # after a simulator reset: messages stamped (simulator's wall clock) before this are stale
+        self.not_before_ns = 0
+        self.on_tracked = None           # callback({id: (position, state)}, sim_time, wall_ns), for rerun
         bus.subscribe(keys.joint_state(config.robot), sensors_pb2.JointState, self._on_state)
         bus.subscribe(keys.SIM_CLOCK, common_pb2.Header, self._on_clock)
 
@@ -212,8 +217,23 @@ class BusWorld:
         self._task_sub = self.bus.subscribe(keys.constraints(self.config.robot, task_id),
                                             constraints_pb2.ConstraintSet, self._on_constraints)
 
+    def reset_clock(self, sim_time: float, not_before_ns: int) -> None:
+        """The simulator was reset: its clock restarts at `sim_time`; joint states, clock ticks and
+        constraint points stamped before `not_before_ns` belong to the previous episode."""
+        with self._cv:
+            self._time = float(sim_time)
+            self.not_before_ns = int(not_before_ns)
+            self._state = None
+            self._constraints = {}
+            self._cv.notify_all()
+
+    def _stale(self, header) -> bool:
+        return bool(self.not_before_ns and header.wall_time_ns and header.wall_time_ns < self.not_before_ns)
+
     def _on_state(self, msg: sensors_pb2.JointState) -> None:
         with self._cv:
+            if self._stale(msg.header):
+                return
             self._state = msg
             if msg.header.sim_time > self._time:
                 self._time = msg.header.sim_time
@@ -221,15 +241,22 @@ class BusWorld:
 
     def _on_clock(self, msg: common_pb2.Header) -> None:
         with self._cv:
+            if self._stale(msg):
+                return
             if msg.sim_time > self._time:
                 self._time = msg.sim_time
                 self._cv.notify_all()
 
     def _on_constraints(self, msg: constraints_pb2.ConstraintSet) -> None:
         with self._cv:
+            if self._stale(msg.header):
+                return
             for p in msg.points:
                 self._constraints[p.id] = ConstraintObservation(p.id, _vec(p.position),
                                                                 TRACK_STATES.get(p.track_state, "tracked"))
+            seen = {cid: (c.position, c.state) for cid, c in self._constraints.items()}
+        if self.on_tracked is not None:
+            self.on_tracked(seen, msg.header.sim_time, msg.header.wall_time_ns)
 
     def wait_ready(self, timeout_s: float) -> bool:
         with self._cv:
@@ -364,6 +391,7 @@ class BusPerception:
         self.include_masks = include_masks
         self.task_id = "task"
         self.last_prompt: bytes = b""
+        self.not_before_ns = 0           # set at a reset: extract only from frames stamped after it
 
     def _req(self, verb: str, msg, reply_type):
         reply = self.bus.request(keys.perception(verb), msg, reply_type, timeout_s=self.config.request_timeout_s)
@@ -372,8 +400,11 @@ class BusPerception:
         return reply
 
     def extract_labels(self) -> PartLabels:
-        reply = self._req("extract", perception_pb2.ExtractRequest(include_masks=self.include_masks),
-                          perception_pb2.ExtractReply)
+        req = perception_pb2.ExtractRequest(include_masks=self.include_masks)
+        req.header.wall_time_ns = self.not_before_ns   # perception waits for a frame stamped after it
+        reply = self._req("extract", req, perception_pb2.ExtractReply)
+        if self.not_before_ns and reply.header.wall_time_ns < self.not_before_ns:
+            raise RuntimeError(f"perception extract: frame {reply.header.seq} is from before the reset")
         labels, masks = {}, {}
         for lab in reply.labels:
             labels[lab.number] = PartLabel(lab.number, (lab.u, lab.v),
@@ -555,6 +586,8 @@ class ReasonerService(Service):
         self.controller = BusController(self.bus, c, self.world)
         self.perception = BusPerception(self.bus, c, include_masks=c.vision == "oracle")
         self.planner, self.vision = make_backends(c, self.bus)
+        self.viz = ReasonerViz(viz.stream())
+        self.world.on_tracked = self.viz.tracked
         self.status_pub = self.bus.publisher(keys.task_status(c.robot), tasks_pb2.TaskStatus)
         self.bus.queryable(keys.REASONER_TASK, tasks_pb2.TaskRequest, tasks_pb2.TaskStatus, self.on_task)
         self._lock = threading.Lock()
@@ -568,6 +601,7 @@ class ReasonerService(Service):
 
     def _publish(self, status: Status, success_check: bool = False) -> tasks_pb2.TaskStatus:
         msg = status_to_proto(status, self.world.time(), success_check)
+        msg.episode = viz.EPISODES.current.episode
         self._last = msg
         self.status_pub.put(msg)
         return msg
@@ -595,14 +629,18 @@ class ReasonerService(Service):
 
             evaluating = bool(req.env and self.config.evaluate)
 
-            def on_event(_e: Event) -> None:
+            def on_event(e: Event) -> None:
                 if "p" not in holder:
                     return
                 st = holder["p"].status
+                self.viz.status(holder["p"], self.world.time())
+                if e.kind == "constraints":
+                    self.viz.grounded(e.constraints, self.world.time())
                 if evaluating and st.state in ("SUCCEEDED", "FAILED", "CANCELLED"):
                     # the final state goes out once, with the simulator's verdict (after settling)
                     msg = status_to_proto(st, self.world.time())
                     msg.state, msg.stage = tasks_pb2.RUNNING, "evaluation"
+                    msg.episode = viz.EPISODES.current.episode
                     self._last = msg
                     self.status_pub.put(msg)
                     return
@@ -617,6 +655,22 @@ class ReasonerService(Service):
             self._thread.start()
             return tasks_pb2.TaskStatus(task_id=task_id, instruction=req.instruction, state=tasks_pb2.PENDING)
 
+    def _after_reset(self, reset: sim_pb2.ResetReply) -> None:
+        """The simulator restarted its clock: so do the world view, the perception client (frames
+        from before the reset are refused) and the oracle's ground-truth cache."""
+        start_ns = reset.start_wall_ns or reset.scene.header.wall_time_ns
+        # the simulator's Episode message (with the run time offset) may come before or after this
+        viz.EPISODES.update(viz.EpisodeInfo(int(reset.episode), int(start_ns),
+                                            viz.EPISODES.current.run_time_offset, reset.scene.task),
+                            replace=False)
+        self.world.reset_clock(reset.scene.header.sim_time, start_ns)
+        self.perception.not_before_ns = start_ns
+        gt = getattr(self.vision, "gt", None)
+        if isinstance(gt, SimGroundTruth):
+            gt._cache = None
+        self.viz.text(f"simulator reset: episode {reset.episode}, {reset.scene.task} seed {reset.scene.seed}",
+                      "INFO", reset.scene.header.sim_time)
+
     def _run(self, program: TaskProgram, req: tasks_pb2.TaskRequest, task_id: str) -> None:
         instruction = req.instruction
         try:
@@ -628,6 +682,7 @@ class ReasonerService(Service):
                 if not reset.ok:
                     raise RuntimeError(f"simulator reset failed: {reset.error}")
                 instruction = instruction or reset.scene.instruction
+                self._after_reset(reset)
             if not self.world.wait_ready(self.config.request_timeout_s):
                 raise RuntimeError(f"no JointState on {keys.joint_state(self.config.robot)}")
             self.perception.task_id = task_id
@@ -646,6 +701,7 @@ class ReasonerService(Service):
                                 else f"simulator evaluate failed: {ev.error}")
                 status.message = f"{status.message}; {verdict_text}" if status.message else verdict_text
             self._publish(status, verdict)
+            self.viz.status(program, self.world.time())
         except Exception as exc:  # report, never die silently
             self.log.exception("task %s failed", task_id)
             program.status.state, program.status.failure = "FAILED", "OTHER"

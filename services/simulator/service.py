@@ -43,12 +43,13 @@ from typing import Literal
 import numpy as np
 
 from resem3d import config as cfg
-from resem3d import frames
-from resem3d.proto import common_pb2, control_pb2, keys, sensors_pb2, sim_pb2
+from resem3d import frames, viz
+from resem3d.proto import common_pb2, control_pb2, episode_pb2, keys, sensors_pb2, sim_pb2
 from resem3d.runtime import Service
 
 from . import messages
 from .engine import EngineConfig, SimEngine
+from .viz import SimViz
 
 
 @dataclass(kw_only=True)
@@ -93,6 +94,11 @@ class SimulatorService(Service):
         self.cond = threading.Condition(self.lock)
         self.robot_name = c.robot
         self.engine.reset(c.task, c.seed, setting=c.setting, object_scale=c.object_scale)
+        self.viz = SimViz(viz.stream())
+        self.episode = 0                 # +1 at every reset (episode.proto)
+        self.run_time_offset = 0.0       # simulated seconds of the earlier episodes
+        self.episode_wall_ns = time.time_ns()
+        self._episode_sent = 0.0
         self.tick_count = 0              # control ticks since start (lockstep tick, header.seq)
         self.frame_seq = 0
         self.command: control_pb2.JointVelocityCommand | None = None
@@ -112,6 +118,7 @@ class SimulatorService(Service):
         r = self.robot_name
         self.pub_state = self.bus.publisher(keys.joint_state(r), sensors_pb2.JointState)
         self.pub_clock = self.bus.publisher(keys.SIM_CLOCK, common_pb2.Header)
+        self.pub_episode = self.bus.publisher(keys.SIM_EPISODE, episode_pb2.Episode)
         self.pub_rgbd = {cam: self.bus.publisher(keys.rgbd(r, cam), sensors_pb2.RgbdFrame, drop_when_congested=True)
                          for cam in c.cameras} if c.render else {}
         self.pub_gt = {cam: self.bus.publisher(keys.ground_truth(r, cam), sim_pb2.GroundTruth,
@@ -127,6 +134,7 @@ class SimulatorService(Service):
                 ("ground_truth", sim_pb2.GroundTruthRequest, sim_pb2.GroundTruth, self._ground_truth)):
             self.bus.queryable(keys.sim(verb), req_t, rep_t, self._guarded(verb, handler, rep_t),
                                on_error=self._error_reply(rep_t))
+        self._new_episode()
         self._publish_state()
         if c.mode == "realtime" and self.pub_rgbd:
             self.frame_thread = threading.Thread(target=self._frame_worker, name="sim-frames", daemon=True)
@@ -197,8 +205,11 @@ class SimulatorService(Service):
             if msg.engaged and not self.estop:
                 self.stats["estop_engaged"] += 1
                 self.log.warning("emergency stop engaged: %s", msg.reason or "(no reason)")
+                self.viz.event(f"emergency stop engaged: {msg.reason or '(no reason)'}", "WARN",
+                               self.engine.sim_time)
             elif not msg.engaged and self.estop:
                 self.log.info("emergency stop released")
+                self.viz.event("emergency stop released", "INFO", self.engine.sim_time)
             self.estop = bool(msg.engaged)
             self.cond.notify_all()
 
@@ -236,9 +247,11 @@ class SimulatorService(Service):
             # reset takes them (holding cond while waiting for render_lock deadlocked a reset)
             with self.render_lock, self.cond:
                 self._step()
+                self._periodic()
             return 0.0
         with self.lock:
             self._step()
+            self._periodic()
         self.next_wall += self.engine.control_dt
         now = time.monotonic()
         if self.next_wall < now - 1.0:      # far behind: do not try to catch up in a burst
@@ -259,8 +272,48 @@ class SimulatorService(Service):
 
     def _publish_state(self) -> None:
         e = self.engine
-        self.pub_state.put(messages.joint_state(self.robot_name, e.joint_state(), e.sim_time, self.tick_count))
+        state = e.joint_state()
+        self.pub_state.put(messages.joint_state(self.robot_name, state, e.sim_time, self.tick_count))
         self.pub_clock.put(messages.header(e.sim_time, self.tick_count))
+        if self.viz.state_due():
+            robot = e.robot
+            self.viz.state(e.sim_time, [j.name for j in robot.all_joints], robot.articulation.qpos,
+                           state["ee_position"], self._scene().objects)
+
+    # -- episodes ----------------------------------------------------------------
+    def _episode_msg(self) -> episode_pb2.Episode:
+        e = self.engine
+        return episode_pb2.Episode(header=messages.header(e.sim_time, self.tick_count), episode=self.episode,
+                                   task=e.task.name, seed=e.seed, start_wall_ns=self.episode_wall_ns,
+                                   run_time_offset=self.run_time_offset)
+
+    def _new_episode(self) -> None:
+        """After a reset (and at the start): announce the episode, log the robot and the scene."""
+        e = self.engine
+        self.episode_wall_ns = time.time_ns()
+        info = viz.EpisodeInfo(self.episode, self.episode_wall_ns, self.run_time_offset, e.task.name)
+        viz.EPISODES.update(info)
+        self.pub_episode.put(self._episode_msg())
+        self._episode_sent = time.monotonic()
+        if self.viz.rec is not None:
+            scene = self._scene()
+            self.viz.episode(info, e.robot.desc.urdf, e.robot.base_pose.p, e.robot.base_pose.q, scene,
+                             {int(l.id): (l.object, l.part) for l in scene.labels})
+
+    def _periodic(self) -> None:
+        """Once a second the episode (for late joiners); the success check's values for rerun."""
+        now = time.monotonic()
+        if now - self._episode_sent >= 1.0:
+            self._episode_sent = now
+            self.pub_episode.put(self._episode_msg())
+        if self.viz.check_due():
+            try:
+                ok, details = self.engine.evaluate()
+            except Exception as exc:  # noqa: BLE001 - a check that cannot run now is not logged
+                self.log.debug("success check for rerun failed: %s", exc)
+                return
+            m = messages.evaluation(self.engine.task.name, ok, details, self.engine.sim_time)
+            self.viz.check(self.engine.sim_time, ok, dict(m.metrics))
 
     def _publish_frames(self) -> None:
         """Lockstep: render and publish now (the tick waits, so frames fall on fixed ticks)."""
@@ -276,6 +329,9 @@ class SimulatorService(Service):
             frame = engine.finish_capture(cam)
             msg, blobs = messages.rgbd(frame, seq)
             self.pub_rgbd[cam].put(msg, blobs)
+            if self.viz.frame_due(cam):
+                self.viz.frame(cam, frame.rgb, frame.depth, frame.ids, frame.intrinsics, frame.position,
+                               frame.rotation, frame.sim_time, msg.header.wall_time_ns)
             if cam in gt:
                 g = gt[cam]
                 g.camera = cam
@@ -322,20 +378,28 @@ class SimulatorService(Service):
     def _reset(self, req: sim_pb2.ResetRequest) -> sim_pb2.ResetReply:
         with self.render_lock, self.cond:
             task = req.task or self.config.task
+            elapsed = self.engine.sim_time
             self.engine.reset(task, int(req.seed), setting=req.setting or "static",
                               object_scale=req.object_scale or 1.0, options=dict(req.options))
             self.command = None
             self.pending_gripper = None
             self.next_wall = time.monotonic()
+            self.run_time_offset += elapsed
+            self.episode += 1
+            self._new_episode()
             self._publish_state()
-            self.log.info("reset to %s seed %d (%s)", task, req.seed, req.setting or "static")
-            return sim_pb2.ResetReply(ok=True, scene=self._scene())
+            self.log.info("reset to %s seed %d (%s): episode %d", task, req.seed, req.setting or "static",
+                          self.episode)
+            return sim_pb2.ResetReply(ok=True, scene=self._scene(), episode=self.episode,
+                                      start_wall_ns=self.episode_wall_ns)
 
     def _evaluate(self, req: sim_pb2.EvaluateRequest) -> sim_pb2.EvaluateReply:
         with self.lock:
             point = [req.point.x, req.point.y, req.point.z] if req.has_point else None
             ok, details = self.engine.evaluate(point)
-            return messages.evaluation(self.engine.task.name, ok, details, self.engine.sim_time)
+            reply = messages.evaluation(self.engine.task.name, ok, details, self.engine.sim_time)
+            self.viz.check(self.engine.sim_time, ok, dict(reply.metrics), verdict=True)
+            return reply
 
     def _disturb(self, req: sim_pb2.DisturbRequest) -> sim_pb2.DisturbReply:
         with self.lock:
@@ -343,6 +407,8 @@ class SimulatorService(Service):
                                     req.direction if req.has_direction else None)
             pose = self.engine.objects[d["object"]].pose
             dx, dy, dz = d["displacement"]
+            self.viz.event(f"disturbance: {d['object']} moved by ({dx:.3f}, {dy:.3f}, {dz:.3f}) m", "WARN",
+                           self.engine.sim_time)
             return sim_pb2.DisturbReply(ok=True, object=d["object"], displacement=common_pb2.Vec3(x=dx, y=dy, z=dz),
                                         pose=messages.pose_msg(pose.p, pose.q))
 
@@ -373,6 +439,8 @@ class SimulatorService(Service):
         out["commands_clamped_engine"] = float(robot.stats.clamped) if robot else 0.0
         wall = time.monotonic() - self.wall_start
         out["sim_time"] = self.engine.sim_time
+        out["episode"] = float(self.episode)
+        out["rerun_errors"] = float(self.viz.errors)
         out["realtime_factor"] = self.tick_count * self.engine.control_dt / wall if wall > 0 else 0.0
         return out
 

@@ -187,10 +187,13 @@ def test_rerun_logging_on_does_not_break_requests(tmp_path, monkeypatch):
     monkeypatch.setenv("RESEM3D_RUNS_DIR", str(tmp_path))
     monkeypatch.setenv("RESEM3D_RECORDING_ID", "test-perception")
     port = free_port()
+    from resem3d import viz
+
+    viz.init("perception")               # what the runtime does, once per process
     with Bus(BusConfig(connect=[], listen=[f"tcp/127.0.0.1:{port}"])) as bus:
         svc = PerceptionService(PerceptionConfig(), bus)
         svc.start()
-        assert svc.rr is not None
+        assert svc.rr is viz.stream() and svc.rr is not None   # the service opens no stream of its own
         r = S.demo_scene(0).render(*S.workcell_camera(320, 240))
         svc.frame = Frame(common_pb2.Header(seq=1), r.rgb, r.depth, r.intrinsics, r.T_world_cam, time.monotonic())
         rep = svc.extract(perception_pb2.ExtractRequest())
@@ -202,7 +205,7 @@ def test_rerun_logging_on_does_not_break_requests(tmp_path, monkeypatch):
         svc.frame = Frame(common_pb2.Header(seq=2), r.rgb, r.depth, r.intrinsics, r.T_world_cam, time.monotonic())
         svc.tick()
         assert svc.rr_errors == 0
-        svc.rr.flush()
+    viz.shutdown()
     assert (tmp_path / "test-perception" / "perception.rrd").stat().st_size > 0
 
 
