@@ -154,18 +154,26 @@ def run_params(record: dict) -> dict:
         "camera": [sim.get("cameras"), sim.get("width"), sim.get("height")],
         "mppi": [ctl.get("samples"), ctl.get("horizon"), ctl.get("trigger")],
         "limit_s": record.get("limit_s"),
+        "templates": cfg.get("templates"),
     }
 
 
+PER_EPISODE = {"simulator.task", "simulator.seed", "simulator.setting"}   # differ within one run by design
+
+
 def fingerprint(record: dict) -> dict:
-    """What every record of one results file shares: the commit and `run_params`. An episode that
-    crashed before it reported its configuration has the harness's part only (commit, robot,
-    clock, limit)."""
+    """What every record of one results file shares: the commit, the limit and every resolved
+    setting of the four services and the templates (`<table>.<field>`), but the task, seed and
+    setting. An episode that crashed before it reported its configuration has the harness's part
+    only (commit, limit, robot, clock)."""
+    out = {"commit": record.get("commit"), "limit_s": record.get("limit_s")}
     if not record.get("config"):
-        return {"commit": record.get("commit"), "robot": record.get("robot"),
-                "lockstep": record.get("mode") == "lockstep" if record.get("mode") else None,
-                "limit_s": record.get("limit_s")}
-    return {"commit": record.get("commit"), **run_params(record)}
+        return {**out, "simulator.robot": record.get("robot"), "simulator.mode": record.get("mode")}
+    for table, values in sorted(record["config"].items()):
+        for k, v in sorted((values or {}).items()):
+            if f"{table}.{k}" not in PER_EPISODE:
+                out[f"{table}.{k}"] = v
+    return out
 
 
 def differences(a: dict, b: dict) -> list[str]:
@@ -700,7 +708,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{rec_path}: {exc}", file=sys.stderr)
         return 2
     if existing:
-        wanted = {"commit": commit, "robot": args.robot, "limit_s": args.limit, "lockstep": args.mode == "lockstep"}
+        wanted = {"commit": commit, "simulator.robot": args.robot, "limit_s": args.limit, "simulator.mode": args.mode}
         have = fingerprint(existing[0])
         diff = [f"{k}: {have.get(k)!r} in the file vs {v!r} now" for k, v in wanted.items()
                 if k in have and have.get(k) != v]

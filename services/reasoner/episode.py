@@ -124,6 +124,9 @@ def run_episode(task: str, seed: int = 0, *, limit_s: float = 180.0, reasoner_ov
                               for s in m.subtasks] if m else [],
                  "mode": mode, "timed_out": not done.is_set(),
                  "config": {svc.name: _settings(svc.config) for svc in (sim, perception, controller, reasoner)}}
+        params = getattr(reasoner.planner, "params", None)      # the template planner's numbers
+        if dataclasses.is_dataclass(params):
+            final["config"]["templates"] = _settings(params)
         recorder.poll()
         final.update(recorder.finish())
     finally:

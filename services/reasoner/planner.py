@@ -33,7 +33,8 @@ nominal height above the target or the arm stalls on contact.
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass, field
+import math
+from dataclasses import asdict, dataclass, field, fields
 from typing import Any, Literal
 
 from resem3d.reasoner.mllm.base import MLLMError, Request, check_answer
@@ -188,6 +189,17 @@ def parse(instruction: str) -> Intent:
 # ---------------------------------------------------------------------------
 @dataclass(kw_only=True)
 class TemplateParams:
+    """The templates' numbers: configuration table ``[templates]`` (``RESEM3D_TEMPLATES_<FIELD>``),
+    validated as they are built; the task benchmark records them with each episode.
+
+    Held-out discipline: seeds 0-9 are the task benchmark's measuring seeds, so no number here may
+    be fitted to them. Four were chosen by watching episodes of seeds 0-2 (`insert_depth_m`,
+    `stir_deg`, `grind_depth_m`, `pour_reach_w`): they are configuration values, each with the
+    bound the geometry gives where it gives one (checked in `__post_init__`) and the seed it was
+    chosen on. Tune or validate them on seeds >= 100 (`resem3d bench tasks --seeds 100-109
+    --out benchmarks/results/tasks_tuning.json`), never on 0-9.
+    """
+
     approach_m: float = 0.10          # pre-grasp height / stand-off
     lift_m: float = 0.15
     pos_tol_m: float = 0.01
@@ -200,15 +212,25 @@ class TemplateParams:
     quat_w: float = 2.0
     place_clearance_m: float = 0.015
     insert_above_m: float = 0.06
-    insert_depth_m: float = 0.02        # then let go: 3 cm pushed a test tube through its grip in the hole (seed 1)
+    # then let go. Geometry: more than the rack's 6 mm top plate (the check wants the end below it;
+    # checked) and less than insert_above_m. 2 cm chosen on seed 1 (a measuring seed), where 3 cm
+    # pushed the tube through its grip: a configuration value, to validate on seeds >= 100.
+    insert_depth_m: float = 0.02
     pull_m: float = 0.20
     press_m: float = 0.065
     press_out_m: float = 0.012        # press the lever this far out from its top's centre (off the body)
     stir_radius_m: float = 0.012
-    stir_deg: float = 1300.0          # > the 720 deg the check asks: the tip lags the circle (1000 gave 717, seed 2)
+    # the program's own swept angle of the tool's end about the grounded opening. Geometry: the
+    # check's 720 deg are about the beaker's true axis; seen from two points inside the circle the
+    # end draws, its swept angles differ by less than half a turn, so at least 720 + 180 = 900
+    # (checked). The margin above that was chosen on seed 2 (a measuring seed; 1000 gave the check
+    # 717): a configuration value, to validate on seeds >= 100.
+    stir_deg: float = 1300.0
     grind_radius_m: float = 0.012     # the head (1.6 cm) sits ~1.5 cm off the grounded point: clear of the wall
     grind_rad_s: float = 1.5          # slower than stirring: the head rubs the bowl
     stir_depth_m: float = 0.03
+    # below the grounded bowl point; chosen on seed 0 (a measuring seed: deeper pressed the head on
+    # the floor and jammed it, see `build`): a configuration value, to validate on seeds >= 100
     grind_depth_m: float = 0.02
     grind_deg: float = 1400.0         # ~3.9 turns: each half turn is a half stroke of the check's 3
     circle_rad_s: float = 2.5
@@ -219,8 +241,9 @@ class TemplateParams:
     pour_track_m: float = 0.025       # ... while the lip is this close to where that tilt wants it,
     tilt_creep_deg: float = 3.0       # and by this much otherwise (a lip held off by 1.2 cm stalled the pour)
     tilt_w: float = 1.0
-    pour_reach_w: float = 50.0        # the lip's place weighs more than elsewhere: at 10, the arm tilted
-                                      # the beaker 15 cm short of the flask (measured, seed 0)
+    pour_reach_w: float = 50.0        # the lip's place weighs more than elsewhere: at 10 the arm tilted the
+                                      # beaker 15 cm short of the flask (seed 0, a measuring seed): a
+                                      # configuration value, to validate on seeds >= 100
     pour_lip_m: float = 0.11          # the lip's height over the target's opening while upright
     descent_step_m: float = 0.03      # a top grasp's descent follows a goal this far below the tool
     rim_grasp_m: float = 0.035        # a container held from above: this far under its rim
@@ -228,6 +251,27 @@ class TemplateParams:
     move_timeout_s: float = 20.0
     circle_timeout_s: float = 40.0
     gripper_timeout_s: float = 3.0
+
+    def __post_init__(self) -> None:
+        from resem3d.config import check
+
+        s = "templates"
+        for f in fields(self):
+            value = getattr(self, f.name)
+            check(isinstance(value, (int, float)) and math.isfinite(value) and value > 0, s, f.name, value,
+                  "a finite number > 0")
+        check(0.006 < self.insert_depth_m < self.insert_above_m, s, "insert_depth_m", self.insert_depth_m,
+              f"more than the rack's 6 mm top plate and less than insert_above_m ({self.insert_above_m})")
+        check(self.stir_deg >= 900.0, s, "stir_deg", self.stir_deg,
+              ">= 900 (the check's 720 deg about the true axis + half a turn about the grounded centre)")
+
+
+def load_params(overrides: dict | None = None) -> TemplateParams:
+    """TemplateParams from the configuration (defaults < $RESEM3D_CONFIG [templates] <
+    RESEM3D_TEMPLATES_<FIELD> < `overrides`)."""
+    from resem3d import config as cfg
+
+    return cfg.load(TemplateParams, "templates", overrides=overrides)
 
 
 @dataclass
@@ -746,7 +790,7 @@ class TemplateBackend:
     name = "template"
 
     def __init__(self, params: TemplateParams | None = None) -> None:
-        self.params = params or TemplateParams()
+        self.params = params or load_params()
         self._cache: dict[str, TaskTemplate] = {}
 
     def template(self, instruction: str) -> TaskTemplate:

@@ -107,10 +107,15 @@ def test_merge_refuses_other_parameters_naming_them(tmp_path, capsys):
     assert T.main(["--merge", str(a), str(b), "--out", str(tmp_path / "m.json"), "--no-plot"]) == 2
     assert not (tmp_path / "m.json").exists() and not (tmp_path / "m.jsonl").exists()
     text = capsys.readouterr().err
-    assert "merge refused" in text and "depth_noise: False vs True" in text and "arm_visible: False vs True" in text and "b.jsonl:1" in text
+    assert "merge refused" in text and "b.jsonl:1" in text
+    assert "simulator.depth_noise: False vs True" in text and "simulator.robot_visuals: 'none' vs 'full'" in text
     T.RecordWriter(b).append(rec(seed=2, commit="fff0000"))
     with pytest.raises(T.MergeRefused, match="commit: 'abc1234' vs 'fff0000'"):
         T.check_compatible(T.load_records(a) + T.load_records(b)[1:])
+    tuned = {**config(), "templates": {"stir_deg": 1500.0}}
+    with pytest.raises(T.MergeRefused, match=r"templates.stir_deg: 1300.0 vs 1500.0"):
+        T.check_compatible([rec(seed=0, config={**config(), "templates": {"stir_deg": 1300.0}}),
+                            rec(seed=1, config=tuned)])
     with pytest.raises(T.MergeRefused, match="appears twice"):
         T.check_compatible([rec(seed=0), rec(seed=0)])
 
