@@ -15,9 +15,12 @@ select a part; `--quick` is seed 0, static, full (10 episodes).
 Each episode runs in its own process (`python -m resem3d.reasoner.episode`, the four services as
 threads on a private bus), so one episode's failure or memory cannot touch the next. Its record
 is appended to `<out>.jsonl` (beside the JSON) as soon as it ends; the same command run again
-skips what the file already holds, so an interrupted run resumes. The file belongs to one commit
-and one set of parameters (`fingerprint`): a run or a merge whose records differ refuses, naming
-what differs (`--fresh` sets the old file aside instead).
+skips what the file already holds, so an interrupted run resumes (a kill or Ctrl-C still writes
+the JSON of what ran). The file belongs to one version of the loop's code (`code_fingerprint`:
+the commit's loop sources plus uncommitted changes to them; a commit elsewhere, such as a results
+file or another service, does not change it) and one set of resolved parameters (`fingerprint`):
+a run or a merge whose records differ refuses, naming what differs (`--fresh` sets the old file
+aside instead).
 
 Clock (`--mode`): real time by default. Lockstep (the simulator waits for each command, so a
 loaded machine does not change what the controller achieves) is the default only where it runs
@@ -161,12 +164,40 @@ def run_params(record: dict) -> dict:
 PER_EPISODE = {"simulator.task", "simulator.seed", "simulator.setting"}   # differ within one run by design
 
 
+# The code an episode runs: the loop's services, the core and the messages (not the benchmarks).
+LOOP_PATHS = ("services/simulator", "services/perception", "services/controller", "services/reasoner", "resem3d",
+              "proto")
+EXCLUDED = ("resem3d/bench/",)
+
+
+def _git(*args: str) -> str:
+    return subprocess.run(["git", *args], capture_output=True, text=True, timeout=30, check=True).stdout
+
+
+def code_fingerprint(rev: str = "HEAD", *, with_changes: bool = True) -> str:
+    """A digest of the loop's source at `rev` (the blobs of LOOP_PATHS but resem3d/bench), plus
+    the uncommitted changes to them when `with_changes`: episodes of two commits that differ only
+    elsewhere (another person's reconstruction, a results file) ran the same code."""
+    import hashlib
+
+    try:
+        listing = [line for line in _git("ls-tree", "-r", rev, "--", *LOOP_PATHS).splitlines()
+                   if not line.split("\t", 1)[-1].startswith(EXCLUDED)]
+        diff = _git("diff", rev, "--", *LOOP_PATHS, *(f":!{e}" for e in EXCLUDED)) if with_changes else ""
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    h = hashlib.sha1("\n".join(listing).encode())
+    h.update(diff.encode())
+    return h.hexdigest()[:12] + ("+changes" if diff else "")
+
+
 def fingerprint(record: dict) -> dict:
-    """What every record of one results file shares: the commit, the limit and every resolved
-    setting of the four services and the templates (`<table>.<field>`), but the task, seed and
-    setting. An episode that crashed before it reported its configuration has the harness's part
-    only (commit, limit, robot, clock)."""
-    out = {"commit": record.get("commit"), "limit_s": record.get("limit_s")}
+    """What every record of one results file shares: the loop's code (`code_fingerprint`; the
+    commit when a record has none), the limit and every resolved setting of the four services and
+    the templates (`<table>.<field>`), but the task, seed and setting. An episode that crashed
+    before it reported its configuration has the harness's part only (code, limit, robot, clock).
+    A record without a code digest is known by its commit only, and matches no digest."""
+    out = {"code": record.get("code") or f"commit {record.get('commit')}", "limit_s": record.get("limit_s")}
     if not record.get("config"):
         return {**out, "simulator.robot": record.get("robot"), "simulator.mode": record.get("mode")}
     for table, values in sorted(record["config"].items()):
@@ -479,7 +510,9 @@ def params_of(records: list[dict], mode_note: str = "") -> dict:
 
 def build_result(records: list[dict]) -> dict:
     check_compatible(records)
-    res = {"bench": "tasks", "commit": records[0].get("commit") if records else common.git_commit(),
+    commits = sorted({r.get("commit") for r in records if r.get("commit")})
+    res = {"bench": "tasks", "commit": commits[0] if len(commits) == 1 else commits or common.git_commit(),
+           "code": records[0].get("code") if records else None,
            "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
            "first_episode": min((r.get("date", "") for r in records), default=None),
            "last_episode": max((r.get("date", "") for r in records), default=None),
@@ -574,14 +607,14 @@ def episode_command(variant: str, setting: str, task: str, seed: int, limit_s: f
 
 
 def run_one(variant: str, setting: str, task: str, seed: int, *, limit_s: float, mode: str = "realtime",
-            robot: str = "panda", commit: str = "") -> dict:
+            robot: str = "panda", commit: str = "", code: str = "") -> dict:
     """One episode in its own process; its record (what the episode printed as JSON on its last
     line, or a CRASHED / TIMEOUT record) with the key, the harness's settings and the load."""
     load_before = os.getloadavg()[0]
     cmd = episode_command(variant, setting, task, seed, limit_s, mode, robot)
     t0 = time.monotonic()
     base = {"variant": variant, "setting": setting, "task": task, "seed": seed, "robot": robot, "mode": mode,
-            "limit_s": limit_s, "commit": commit, "cpus": os.cpu_count(),
+            "limit_s": limit_s, "commit": commit, "code": code, "cpus": os.cpu_count(),
             "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
     try:
         proc = subprocess.run(cmd, capture_output=True, text=True, timeout=limit_s + 180)
@@ -605,7 +638,8 @@ def run_one(variant: str, setting: str, task: str, seed: int, *, limit_s: float,
 
 
 def run_plan(todo: list[tuple[str, str, str, int]], existing: list[dict], writer: RecordWriter, *, limit_s: float,
-             mode: str, robot: str, commit: str, jobs: int = 1, runner=None, progress=True) -> list[dict]:
+             mode: str, robot: str, commit: str, code: str = "", jobs: int = 1, runner=None,
+             progress=True) -> list[dict]:
     """Run `todo`, appending each record as it ends; a record whose fingerprint differs from the
     file's stops the run (MergeRefused) without being written. Returns every record."""
     from tqdm import tqdm
@@ -638,7 +672,7 @@ def run_plan(todo: list[tuple[str, str, str, int]], existing: list[dict], writer
                   f"{', ' + cause + ': ' + rule[:100] if cause else ''})")
         bar.update(1)
 
-    kwargs = dict(limit_s=limit_s, mode=mode, robot=robot, commit=commit)
+    kwargs = dict(limit_s=limit_s, mode=mode, robot=robot, commit=commit, code=code)
     try:
         if jobs <= 1:
             for key in todo:
@@ -697,6 +731,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"nothing to run: variants {variants} run in the settings "
                      f"{ {v: VARIANTS[v].settings for v in variants} }, not in {settings}")
     commit = common.git_commit()
+    code = code_fingerprint()
     if args.fresh and rec_path.exists():
         aside = rec_path.with_suffix(f".{time.strftime('%Y%m%dT%H%M%S')}.jsonl")
         rec_path.rename(aside)
@@ -708,7 +743,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{rec_path}: {exc}", file=sys.stderr)
         return 2
     if existing:
-        wanted = {"commit": commit, "simulator.robot": args.robot, "limit_s": args.limit, "simulator.mode": args.mode}
+        wanted = {"code": code, "simulator.robot": args.robot, "limit_s": args.limit, "simulator.mode": args.mode}
         have = fingerprint(existing[0])
         diff = [f"{k}: {have.get(k)!r} in the file vs {v!r} now" for k, v in wanted.items()
                 if k in have and have.get(k) != v]
@@ -719,11 +754,15 @@ def main(argv: list[str] | None = None) -> int:
     done = {key_of(r) for r in existing}
     todo = [k for k in todo if k not in done]
     print(f"{len(done & set(plan(variants, settings, tasks, seeds)))} of the plan's episodes already in {rec_path}; "
-          f"{len(todo)} to run (commit {commit}, {args.mode}, jobs {args.jobs})", flush=True)
+          f"{len(todo)} to run (commit {commit}, code {code}, {args.mode}, jobs {args.jobs})", flush=True)
     records = existing
+    import signal
+
+    if threading.current_thread() is threading.main_thread():   # a kill writes the JSON of what ran
+        signal.signal(signal.SIGTERM, _interrupt)
     try:
         records = run_plan(todo, existing, RecordWriter(rec_path), limit_s=args.limit, mode=args.mode,
-                           robot=args.robot, commit=commit, jobs=args.jobs)
+                           robot=args.robot, commit=commit, code=code, jobs=args.jobs)
     except MergeRefused as exc:
         print(f"stopped: {exc}", file=sys.stderr)
         records = load_records(rec_path)
@@ -737,6 +776,10 @@ def main(argv: list[str] | None = None) -> int:
         return 130
     _report(write_outputs(records, out, with_plot=not args.no_plot), out)
     return 0
+
+
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt
 
 
 def _merge(paths: list[str], out: Path, rec_path: Path, with_plot: bool) -> int:

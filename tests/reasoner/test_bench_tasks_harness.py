@@ -110,7 +110,7 @@ def test_merge_refuses_other_parameters_naming_them(tmp_path, capsys):
     assert "merge refused" in text and "b.jsonl:1" in text
     assert "simulator.depth_noise: False vs True" in text and "simulator.robot_visuals: 'none' vs 'full'" in text
     T.RecordWriter(b).append(rec(seed=2, commit="fff0000"))
-    with pytest.raises(T.MergeRefused, match="commit: 'abc1234' vs 'fff0000'"):
+    with pytest.raises(T.MergeRefused, match="code: 'commit abc1234' vs 'commit fff0000'"):
         T.check_compatible(T.load_records(a) + T.load_records(b)[1:])
     tuned = {**config(), "templates": {"stir_deg": 1500.0}}
     with pytest.raises(T.MergeRefused, match=r"templates.stir_deg: 1300.0 vs 1500.0"):
@@ -136,16 +136,17 @@ def test_merge_of_compatible_parts_writes_one_results_file(tmp_path):
 
 
 def fake_runner(outcomes, calls):
-    def run(variant, setting, task, seed, *, limit_s, mode, robot, commit):
+    def run(variant, setting, task, seed, *, limit_s, mode, robot, commit, code):
         calls.append((variant, setting, task, seed))
         ok = outcomes.get((task, seed), True)
         return rec(task, seed, variant, setting, success=ok, state="SUCCEEDED" if ok else "FAILED",
-                   failure="" if ok else "CONTROLLER", commit=commit, limit_s=limit_s)
+                   failure="" if ok else "CONTROLLER", commit=commit, code=code, limit_s=limit_s)
     return run
 
 
 def test_an_interrupted_run_resumes_where_it_stopped(monkeypatch, tmp_path):
     monkeypatch.setattr(T.common, "git_commit", lambda: "abc1234")
+    monkeypatch.setattr(T, "code_fingerprint", lambda *a, **k: "c0de")
     calls = []
     run = fake_runner({("open_drawer", 0): False}, calls)
     n = {"left": 3}
@@ -175,16 +176,18 @@ def test_a_run_refuses_a_records_file_of_another_commit(monkeypatch, tmp_path, c
     out = tmp_path / "tasks.json"
     T.RecordWriter(out.with_suffix(".jsonl")).append(rec(commit="old0000"))
     monkeypatch.setattr(T.common, "git_commit", lambda: "new1111")
+    monkeypatch.setattr(T, "code_fingerprint", lambda *a, **k: "c0de")
     calls = []
     monkeypatch.setattr(T, "run_one", fake_runner({}, calls))
     assert T.main(["--quick", "--out", str(out), "--no-plot"]) == 2
-    assert "commit: 'old0000' in the file vs 'new1111' now" in capsys.readouterr().err and not calls
+    assert "code: 'commit old0000' in the file vs 'c0de' now" in capsys.readouterr().err and not calls
     assert T.main(["--quick", "--out", str(out), "--no-plot", "--fresh"]) == 0 and len(calls) == 10
     assert list(tmp_path.glob("tasks.*.jsonl"))                  # the old file was set aside, not deleted
 
 
 def test_an_episode_with_other_resolved_parameters_stops_the_run(monkeypatch, tmp_path):
     monkeypatch.setattr(T.common, "git_commit", lambda: "abc1234")
+    monkeypatch.setattr(T, "code_fingerprint", lambda *a, **k: "c0de")
     seq = iter([config(), config(depth_noise=True)])
     monkeypatch.setattr(T, "run_one", lambda v, s, t, seed, **kw: rec(t, seed, v, s, config=next(seq),
                                                                         commit="abc1234"))
@@ -196,6 +199,7 @@ def test_an_episode_with_other_resolved_parameters_stops_the_run(monkeypatch, tm
 
 def test_parallel_jobs_run_every_episode(monkeypatch, tmp_path):
     monkeypatch.setattr(T.common, "git_commit", lambda: "abc1234")
+    monkeypatch.setattr(T, "code_fingerprint", lambda *a, **k: "c0de")
     calls = []
     monkeypatch.setattr(T, "run_one", fake_runner({}, calls))
     out = tmp_path / "tasks.json"
@@ -321,3 +325,44 @@ def test_one_stale_point_of_an_object_whose_other_point_is_right_is_not_a_lost_o
     handle_off = dict(handle, position=[0.5, 0.3, 0.06])
     cids, d = T.final_drift(rec(final={"constraints": [handle_off, body]}))
     assert cids == "mug/handle+mug/body" and d == pytest.approx(np.hypot(0.01, 0.21), abs=1e-4)   # the nearer
+
+
+def test_code_fingerprint_follows_the_loops_sources_only(monkeypatch, tmp_path):
+    import subprocess
+
+    def git(*a):
+        subprocess.run(["git", *a], cwd=tmp_path, check=True, capture_output=True)
+
+    git("init", "-q")
+    git("config", "user.email", "t@t")
+    git("config", "user.name", "t")
+    for rel in ("services/reasoner/a.py", "resem3d/bench/b.py", "services/reconstruction/c.py"):
+        (tmp_path / rel).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / rel).write_text("x = 1\n")
+    git("add", ".")
+    git("commit", "-qm", "one")
+    monkeypatch.chdir(tmp_path)
+    first = T.code_fingerprint()
+    for rel in ("resem3d/bench/b.py", "services/reconstruction/c.py"):     # a bench or another service
+        (tmp_path / rel).write_text("x = 2\n")
+    git("commit", "-qam", "two")
+    assert T.code_fingerprint() == first
+    (tmp_path / "services/reasoner/a.py").write_text("x = 3\n")
+    assert T.code_fingerprint().endswith("+changes")                     # uncommitted change to the loop
+    git("commit", "-qam", "three")
+    assert T.code_fingerprint() not in (first, first + "+changes")
+    assert T.code_fingerprint("HEAD~1", with_changes=False) == first
+
+
+def test_a_run_resumes_across_commits_of_the_same_code(monkeypatch, tmp_path, capsys):
+    out = tmp_path / "tasks.json"
+    T.RecordWriter(out.with_suffix(".jsonl")).append(rec(commit="old0000", code="c0de"))
+    monkeypatch.setattr(T.common, "git_commit", lambda: "new1111")
+    monkeypatch.setattr(T, "code_fingerprint", lambda *a, **k: "c0de")
+    calls = []
+    monkeypatch.setattr(T, "run_one", fake_runner({}, calls))
+    assert T.main(["--quick", "--out", str(out), "--no-plot"]) == 0 and len(calls) == 9
+    assert json.loads(out.read_text())["commit"] == ["new1111", "old0000"]
+    monkeypatch.setattr(T, "code_fingerprint", lambda *a, **k: "0ther")
+    assert T.main(["--quick", "--seeds", "1", "--out", str(out), "--no-plot"]) == 2
+    assert "code: 'c0de' in the file vs '0ther' now" in capsys.readouterr().err
