@@ -175,12 +175,13 @@ def _pad(hulls: list[np.ndarray]) -> np.ndarray:
     return out
 
 
-def pair_collisions(hulls: list[np.ndarray], poses: np.ndarray, pairs: list[tuple[int, int]] | None = None,
+def pair_collisions(hulls: list, poses: np.ndarray, pairs: list[tuple[int, int]] | None = None,
                     *, max_iter: int = MAX_ITER, eps: float = EPS) -> np.ndarray:
-    """(P, n_pairs) booleans: do hulls i and j intersect at each candidate's poses?
+    """(P, n_pairs) booleans: do objects i and j intersect at each candidate's poses?
 
-    hulls: n local hull vertex arrays; poses: (P, n, 4, 4) (or (n, 4, 4) for one
-    candidate); pairs: index pairs, default all i < j.
+    hulls: per object its local hull vertex array, or a list of convex parts' vertex
+    arrays (an open container: the object pair collides when any pair of parts does);
+    poses: (P, n, 4, 4) (or (n, 4, 4) for one candidate); pairs: default all i < j.
     """
     poses = np.asarray(poses, float)
     if poses.ndim == 3:
@@ -191,6 +192,23 @@ def pair_collisions(hulls: list[np.ndarray], poses: np.ndarray, pairs: list[tupl
     out = np.zeros((P, len(pairs)), bool)
     if not pairs or P == 0:
         return out
+    if any(isinstance(h, (list, tuple)) for h in hulls):
+        owner, parts = [], []
+        for i, h in enumerate(hulls):
+            for part in (h if isinstance(h, (list, tuple)) else [h]):
+                owner.append(i)
+                parts.append(np.asarray(part, float))
+        owner = np.array(owner)
+        sub_pairs, back = [], []
+        for q, (i, j) in enumerate(pairs):
+            for a in np.nonzero(owner == i)[0]:
+                for b in np.nonzero(owner == j)[0]:
+                    sub_pairs.append((int(a), int(b)))
+                    back.append(q)
+        hit = pair_collisions(parts, poses[:, owner], sub_pairs, max_iter=max_iter, eps=eps)
+        cnt = np.zeros((len(pairs), P), int)
+        np.add.at(cnt, np.array(back, int), hit.T.astype(int))
+        return cnt.T > 0
     H = _pad([np.asarray(h, float) for h in hulls])                  # (n, V, 3)
     W = np.matmul(H[None], np.swapaxes(poses[..., :3, :3], -1, -2)) + poses[:, :, None, :3, 3]   # (P, n, V, 3)
     lo, hi = W.min(2), W.max(2)                                      # (P, n, 3)

@@ -90,7 +90,7 @@ def all_poses(problem: SettleProblem, dyn_poses: np.ndarray) -> np.ndarray:
 
 def score(problem: SettleProblem, placed: np.ndarray, velocity: np.ndarray, settled: np.ndarray) -> Evaluation:
     """Energies from the settle results (collision counts by the hull GJK)."""
-    hulls = [b.hull for b in problem.bodies]
+    hulls = [b.parts if b.parts else b.hull for b in problem.bodies]
     pen_s = pair_collisions(hulls, all_poses(problem, settled), problem.pen_pairs).sum(1)
     pen_p = (pair_collisions(hulls, all_poses(problem, placed), problem.pen_pairs).sum(1)
              if problem.place_pen else np.zeros(len(placed)))

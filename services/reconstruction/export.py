@@ -2,14 +2,17 @@
 
 Layout of the output folder:
 - `meshes/<obj>.obj`: each object's mesh in its own frame (origin = its canonical AABB centre);
-- `urdf/<obj>.urdf`: one link, visual and collision = `../meshes/<obj>.obj`, mass from
+- `urdf/<obj>.urdf`: one link, visual and collision = `../meshes/<obj>.obj` (for open
+  containers the collision is their convex parts, `collision/<obj>_<k>.obj`), mass from
   the mesh volume at `density` (500 kg/m³), inertia about the centre of mass;
 - `scene.glb`: a trimesh Scene of all objects at their poses (z up, metres);
 - `scene.json`: {"format", "frame" (up, floor_z, T_scene_input), "objects": [{"name",
-  "mesh", "urdf" (paths relative to the folder), "position" [x, y, z], "quaternion_wxyz",
+  "mesh", "urdf", "collision" (paths relative to the folder; collision lists convex
+  parts, empty when the mesh's hull is the collision shape), "position" [x, y, z], "quaternion_wxyz",
   "fixed", "mass"}], "tree" (§2.5 JSON), "metrics", "options"}.
 `load_scene_in_sapien(scene_json_path, scene)` adds a ground plane at floor_z and every
-object (its convex hull as the collision shape; fixed objects static) to a SAPIEN scene.
+object (its convex parts, else its convex hull, as collision shapes; fixed objects
+static) to a SAPIEN scene.
 """
 
 from __future__ import annotations
@@ -30,13 +33,15 @@ def safe_name(name: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]", "_", name) or "object"
 
 
-def urdf_text(name: str, mesh: trimesh.Trimesh, mesh_rel: str, density: float) -> str:
+def urdf_text(name: str, mesh: trimesh.Trimesh, mesh_rel: str, density: float, collision_rel: list[str] | None = None) -> str:
     m = mesh.copy()
     m.density = density
     mass = float(max(m.mass, 1e-6)) if m.is_volume else float(density * max(m.convex_hull.volume, 1e-9))
     com = m.center_mass if m.is_volume else m.convex_hull.center_mass
     I = m.moment_inertia if m.is_volume else m.convex_hull.moment_inertia * density
     ixx, iyy, izz = (max(float(I[i, i]), 1e-9) for i in range(3))
+    coll = "\n    ".join(f'<collision><geometry><mesh filename="{c}"/></geometry></collision>'
+                         for c in (collision_rel or [mesh_rel]))
     return f"""<?xml version="1.0"?>
 <robot name="{name}">
   <link name="{name}">
@@ -46,7 +51,7 @@ def urdf_text(name: str, mesh: trimesh.Trimesh, mesh_rel: str, density: float) -
       <inertia ixx="{ixx:.8g}" ixy="{float(I[0, 1]):.8g}" ixz="{float(I[0, 2]):.8g}" iyy="{iyy:.8g}" iyz="{float(I[1, 2]):.8g}" izz="{izz:.8g}"/>
     </inertial>
     <visual><geometry><mesh filename="{mesh_rel}"/></geometry></visual>
-    <collision><geometry><mesh filename="{mesh_rel}"/></geometry></collision>
+    {coll}
   </link>
 </robot>
 """
@@ -73,11 +78,17 @@ def export_scene(out_dir: Path, objects: list, tree: dict, metrics: dict, option
         used.add(fname)
         mesh_rel = f"meshes/{fname}.obj"
         ob.mesh.export(out / mesh_rel)
-        (out / "urdf" / f"{fname}.urdf").write_text(urdf_text(fname, ob.mesh, f"../{mesh_rel}", density))
+        coll = []
+        for k, part in enumerate(getattr(ob, "parts", None) or []):
+            (out / "collision").mkdir(exist_ok=True)
+            coll.append(f"collision/{fname}_{k}.obj")
+            trimesh.convex.convex_hull(part).export(out / coll[-1])
+        (out / "urdf" / f"{fname}.urdf").write_text(
+            urdf_text(fname, ob.mesh, f"../{mesh_rel}", density, [f"../{c}" for c in coll] or None))
         T = np.asarray(ob.pose, float)
         glb.add_geometry(ob.mesh, node_name=fname, geom_name=fname, transform=T)
         mass = float(density * (ob.mesh.volume if ob.mesh.is_volume else ob.mesh.convex_hull.volume))
-        entries.append({"name": ob.name, "mesh": mesh_rel, "urdf": f"urdf/{fname}.urdf",
+        entries.append({"name": ob.name, "mesh": mesh_rel, "urdf": f"urdf/{fname}.urdf", "collision": coll,
                         "position": [float(v) for v in T[:3, 3]],
                         "quaternion_wxyz": [float(v) for v in rotations.matrix_to_quat(T[:3, :3])],
                         "fixed": ob.name in fixed, "mass": mass})
@@ -124,9 +135,10 @@ def load_scene_in_sapien(scene_json_path, scene, *, ground: bool = True, params=
     for ob in doc["objects"]:
         mesh = trimesh.load(path.parent / ob["mesh"], force="mesh", process=False)
         hull = np.asarray(mesh.convex_hull.vertices)
+        parts = [np.asarray(trimesh.load(path.parent / c, force="mesh").vertices) for c in ob.get("collision", [])]
         T = np.eye(4)
         T[:3, :3] = rotations.quat_to_matrix(ob["quaternion_wxyz"])
         T[:3, 3] = ob["position"]
-        ent, _ = add_body(scene, BodySpec(ob["name"], hull, not ob["fixed"]), T, params)
+        ent, _ = add_body(scene, BodySpec(ob["name"], hull, not ob["fixed"], parts or None), T, params)
         out[ob["name"]] = ent
     return out

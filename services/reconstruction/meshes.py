@@ -4,8 +4,11 @@ Mesh backends (`MESH_BACKENDS`, chosen by name):
 - `embedded` (default): the visible points (scene frame, z up) are completed amodally by
   extruding them straight down to the support surface under them (the top of the object
   they stand on, or the floor z = 0) and closing the union with a convex hull (trimesh).
-  Points outside the 0.5-99.5 % range on any axis (flying pixels at mask edges) are
-  dropped first; a hull thinner than `min_thickness` is thickened downwards.
+  Points outside the 1.5-98.5 % range on any axis (flying pixels at mask edges) are
+  dropped first; a hull thinner than `min_thickness` is thickened downwards. Objects
+  that hold others ("inside" parents in the tree of the visible points) are built as
+  open containers instead (`container_shell`: convex wall and floor slabs), since a
+  convex hull would fill them; their contents are extruded down to the inner floor.
 - `image_to_3d`: an image-to-3-D model (the paper uses SAM 3D) as a TorchScript file
   (`model_path`), called as `model(rgb_crop [1,3,H,W] float 0..1, mask [1,1,H,W] float)`
   and returning (vertices [V,3], faces [F,3]) in a normalised object frame, which is then
@@ -74,11 +77,70 @@ def amodal_hull(points: np.ndarray, support_z: float = 0.0, *, max_points: int =
     return hull
 
 
+def _inside_convex(poly: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    """Points xy (N x 2) inside the counter-clockwise convex polygon."""
+    a = poly
+    b = np.roll(poly, -1, axis=0)
+    cross = (b[None, :, 0] - a[None, :, 0]) * (xy[:, None, 1] - a[None, :, 1]) - \
+            (b[None, :, 1] - a[None, :, 1]) * (xy[:, None, 0] - a[None, :, 0])
+    return (cross >= 0).all(1)
+
+
+def _simplify_polygon(poly: np.ndarray, max_sides: int) -> np.ndarray:
+    """At most `max_sides` vertices of a convex polygon: its support points in evenly spread directions."""
+    if len(poly) <= max_sides:
+        return poly
+    ang = np.linspace(0, 2 * np.pi, max_sides, endpoint=False)
+    dirs = np.c_[np.cos(ang), np.sin(ang)]
+    idx = sorted(set(int(i) for i in np.argmax(poly @ dirs.T, axis=0)))
+    return poly[idx]
+
+
+def container_shell(points: np.ndarray, support_z: float = 0.0, *, thickness: float | None = None,
+                    max_sides: int = 16, trim: float = 0.5) -> tuple[trimesh.Trimesh, list[np.ndarray], float]:
+    """An open container (tray, bowl) from its visible points: (mesh, convex parts, inner floor z).
+
+    The footprint is the convex hull of the points' x, y (at most `max_sides` sides); every
+    side becomes a vertical convex wall slab of `thickness` (default 8 % of the smaller
+    extent, 4-15 mm) from the support up to the rim (the 99th percentile height); the floor
+    is a slab from the support up to the inner floor height (the 10th percentile of the
+    points well inside the walls, or support + thickness when none is seen). The parts are
+    convex, so physics and the hull collision test can hold objects inside.
+    """
+    from resem3d.reconstruction.scene_tree import footprint
+
+    pts = trim_outliers(points, trim)
+    pts = pts[np.isfinite(pts).all(1)]
+    if len(pts) < 10:
+        raise ValueError(f"container_shell needs at least 10 points, got {len(pts)}")
+    F = _simplify_polygon(footprint(pts), max_sides)
+    ext = np.ptp(F, axis=0)
+    t = float(thickness if thickness is not None else np.clip(0.08 * ext.min(), 0.004, 0.015))
+    c = F.mean(0)
+    rim = max(float(np.percentile(pts[:, 2], 99)), support_z + 2 * t)
+    dirs = c - F
+    G = F + dirs / np.maximum(np.linalg.norm(dirs, axis=1, keepdims=True), 1e-9) * t * 1.2
+    inner = c + (F - c) * 0.7
+    ins = _inside_convex(inner, pts[:, :2])
+    floor_top = support_z + t
+    if ins.sum() >= 5:
+        floor_top = float(np.clip(np.percentile(pts[ins, 2], 10), support_z + 0.003, rim - t))
+    parts = []
+    n = len(F)
+    for i in range(n):
+        j = (i + 1) % n
+        quad = np.array([F[i], F[j], G[j], G[i]])
+        parts.append(np.vstack([np.c_[quad, np.full(4, support_z)], np.c_[quad, np.full(4, rim)]]))
+    parts.append(np.vstack([np.c_[G, np.full(len(G), support_z)], np.c_[G, np.full(len(G), floor_top)]]))
+    mesh = trimesh.util.concatenate([trimesh.convex.convex_hull(p) for p in parts])
+    return mesh, [np.asarray(trimesh.convex.convex_hull(p).vertices) for p in parts], floor_top
+
+
 @dataclass(kw_only=True)
 class EmbeddedMeshConfig:
     max_points: int = 3000
     min_thickness: float = 0.005
-    trim: float = 0.5
+    trim: float = 1.5             # percent cut at each end of every axis (depth noise inflates hulls)
 
     def __post_init__(self) -> None:
         s = "reconstruction.mesh.embedded"
@@ -96,6 +158,9 @@ class EmbeddedMeshBackend:
     def mesh(self, points: np.ndarray, support_z: float, *, rgb=None, mask=None) -> trimesh.Trimesh:
         c = self.config
         return amodal_hull(points, support_z, max_points=c.max_points, min_thickness=c.min_thickness, trim=c.trim)
+
+    def container(self, points: np.ndarray, support_z: float) -> tuple[trimesh.Trimesh, list[np.ndarray], float]:
+        return container_shell(points, support_z, trim=self.config.trim)
 
 
 # -- image-to-3-D (TorchScript) -----------------------------------------------------------

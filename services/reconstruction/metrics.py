@@ -34,12 +34,15 @@ STABLE_ROT_DEG = 5.0
 
 
 def physical_metrics(hulls: dict[str, np.ndarray], poses: dict[str, np.ndarray], fixed: set[str] = frozenset(),
-                     params: PhysicsParams | None = None, ground_z: float = 0.0) -> dict:
-    """The metrics above for objects given by local hulls and 4x4 poses."""
+                     params: PhysicsParams | None = None, ground_z: float = 0.0,
+                     parts: dict[str, list[np.ndarray]] | None = None) -> dict:
+    """The metrics above for objects given by local hulls (or, for open containers, their
+    convex `parts`, used for both the collision test and physics) and 4x4 poses."""
+    parts = parts or {}
     params = params or PhysicsParams()
     names = list(hulls)
     n = len(names)
-    H = [np.asarray(hulls[k], float) for k in names]
+    H = [parts[k] if parts.get(k) else np.asarray(hulls[k], float) for k in names]
     T = np.array([poses[k] for k in names], float)
     pairs = [(i, j) for i in range(n) for j in range(i + 1, n)]
     coll = pair_collisions(H, T, pairs)[0] if pairs else np.zeros(0, bool)
@@ -56,7 +59,7 @@ def physical_metrics(hulls: dict[str, np.ndarray], poses: dict[str, np.ndarray],
     vsteps = int(round(VEL_S / params.timestep))
     p = replace(params, total_steps=steps, vel_steps=vsteps)
     stat = [k for k in names if k in fixed]
-    bodies = [BodySpec(k, hulls[k], False) for k in stat] + [BodySpec(k, hulls[k], True) for k in dyn]
+    bodies = [BodySpec(k, hulls[k], False, parts.get(k)) for k in stat] + [BodySpec(k, hulls[k], True, parts.get(k)) for k in dyn]
     scene = BatchScene(bodies, [poses[k] for k in stat], 1, p, ground_z)
     start = np.array([poses[k] for k in dyn], float)
     res = scene.settle(start[None])

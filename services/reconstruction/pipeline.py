@@ -3,9 +3,11 @@
     result = reconstruct(inputs, ReconOptions(method="full"), Path("out"), progress=print_progress)
 
 Stages and their progress names, in order: "segment" (masks), "lift" (points), "gravity"
-(the scene frame: RANSAC support plane -> z up, floor at z = 0; then, unless raw, each
-object's most vertical axis onto z), "mesh" (amodal meshes), "tree" (the scene tree),
-"canonicalise" (supports, unless raw), "optimise_local" / "optimise_joint" (CEM, full
+(the scene frame: RANSAC support plane -> z up, floor at z = 0), "tree" (the scene tree,
+inferred from the visible points' robust heights and footprints, or by the VLM backend),
+"mesh" (amodal meshes completed down to the support the tree gives: a parent's top, a
+container's inner floor, or the floor; then, unless raw, each object's most vertical
+axis onto z), "canonicalise" (supports, unless raw), "optimise_local" / "optimise_joint" (CEM, full
 only), "metrics", "export". `progress(stage, fraction, **data)` is called at every
 stage's start and end (fraction 0 and 1) and after every CEM iteration with `iteration`
 and `energy` (the best energy so far); an exception raised by the callback propagates
@@ -136,6 +138,7 @@ class ReconObject:
     name: str
     mesh: trimesh.Trimesh            # in the object's frame (origin = its canonical AABB centre)
     pose: np.ndarray                 # 4x4 in the scene frame
+    parts: list[np.ndarray] = field(default_factory=list)   # convex collision parts (open containers), object frame
 
     def world_mesh(self) -> trimesh.Trimesh:
         return self.mesh.copy().apply_transform(self.pose)
@@ -230,42 +233,60 @@ def reconstruct(inputs: ReconInputs, options: ReconOptions, out_dir: Path,
     _call(progress, "gravity", 1.0, objects=len(objs))
     done("gravity")
     # -- meshes (amodal: extruded to the support under each object)
-    stage("mesh")
-    _call(progress, "mesh", 0.0)
-    vis_tree = infer_tree({b.name: b.points for b in objs}, robust=True)
-    tops = {b.name: float(np.percentile(b.points[:, 2], 99)) for b in objs}
-    bottoms = {b.name: float(np.percentile(b.points[:, 2], 1)) for b in objs}
-    backend = make_mesh_backend(o.mesh_backend, o.mesh_options)
-    world_meshes: dict[str, trimesh.Trimesh] = {}
-    for b in objs:
-        e = vis_tree.edge_of(b.name)
-        par = e.parent if e else "floor"
-        if par in vis_tree.roots:
-            support = 0.0
-        elif e.relation == "inside":
-            support = max(0.0, bottoms[par])
-        else:
-            support = min(tops[par], bottoms[b.name])
-        world_meshes[b.name] = backend.mesh(b.points, support, rgb=inputs.rgb, mask=b.mask)
-    if o.method != "raw":        # fine gravity alignment: each object's most vertical axis onto z
-        for n, m in world_meshes.items():
-            m.apply_transform(gravity.object_up_rotation(m.vertices))
-    _call(progress, "mesh", 1.0)
-    done("mesh")
-    # -- tree
+    # the scene tree from the visible points (robust heights); the meshes are completed along it
     stage("tree")
     _call(progress, "tree", 0.0)
-    tree = make_tree_backend(o.tree_backend, o.tree_options).tree(
-        {n: m.vertices for n, m in world_meshes.items()}, rgb=inputs.rgb, masks=masks)
+    tree_backend = make_tree_backend(o.tree_backend, o.tree_options)
+    if o.tree_backend == "geometric":
+        vis_tree = infer_tree({b.name: b.points for b in objs}, tree_backend.config, robust=True)
+    else:
+        vis_tree = tree_backend.tree({b.name: b.points for b in objs}, rgb=inputs.rgb, masks=masks)
+    tree = vis_tree
     fixed = {n for n in tree.nodes if tree.is_fixed(n)}
     _call(progress, "tree", 1.0, tree=tree.to_json())
     done("tree")
+    stage("mesh")
+    _call(progress, "mesh", 0.0)
+    tops = {b.name: float(np.percentile(b.points[:, 2], 95)) for b in objs}
+    bottoms = {b.name: float(np.percentile(b.points[:, 2], 5)) for b in objs}
+    backend = make_mesh_backend(o.mesh_backend, o.mesh_options)
+    containers = {e.parent for e in vis_tree.edges if e.relation == "inside"} if hasattr(backend, "container") else set()
+    world_meshes: dict[str, trimesh.Trimesh] = {}
+    world_parts: dict[str, list[np.ndarray]] = {}
+    inner_floor: dict[str, float] = {}
+    by_name = {b.name: b for b in objs}
+    for name in vis_tree.bfs():                      # parents first: contents sit on a container's inner floor
+        b = by_name[name]
+        e = vis_tree.edge_of(name)
+        par = e.parent if e else "floor"
+        if par in vis_tree.roots:
+            support = 0.0
+        elif e.relation == "inside":         # the container's inner floor + the canonical gap
+            support = inner_floor[par] + o.gap if par in inner_floor else max(0.0, bottoms[par])
+        else:
+            support = min(tops[par], bottoms[name])
+            if par in world_meshes:                   # the completed parent's top, not only its visible one
+                support = min(float(world_meshes[par].bounds[1, 2]), bottoms[name])
+        if name in containers:
+            mesh, parts, inner_floor[name] = backend.container(b.points, support)
+            world_meshes[name], world_parts[name] = mesh, parts
+        else:
+            world_meshes[name] = backend.mesh(b.points, support, rgb=inputs.rgb, mask=b.mask)
+    if o.method != "raw":        # fine gravity alignment: each object's most vertical axis onto z
+        for n, m in world_meshes.items():
+            if n in world_parts:     # containers are built upright
+                continue
+            m.apply_transform(gravity.object_up_rotation(m.vertices))
+    _call(progress, "mesh", 1.0)
+    done("mesh")
     # -- objects in their own frames
-    objects, poses = [], {}
+    objects, poses, parts = [], {}, {}
     for n in tree.nodes:
         local, T = _centred(world_meshes[n])
-        objects.append(ReconObject(n, local, T))
+        objects.append(ReconObject(n, local, T, [p - T[:3, 3] for p in world_parts.get(n, [])]))
         poses[n] = T
+        if n in world_parts:
+            parts[n] = objects[-1].parts
     # -- canonicalise
     if o.method != "raw":
         stage("canonicalise")
@@ -283,7 +304,7 @@ def reconstruct(inputs: ReconInputs, options: ReconOptions, out_dir: Path,
     if o.method == "full":
         stage("optimise")
         executor = make_executor(o.executor, workers=o.workers, ray_address=o.ray_address)
-        state = SceneState(hulls, before, tree, fixed)
+        state = SceneState(hulls, before, tree, fixed, parts)
 
         def prog(stage_name, fraction, **data):
             energy_history.append({"stage": stage_name, **{k: v for k, v in data.items() if k in ("iteration", "energy", "group")}})
@@ -300,7 +321,7 @@ def reconstruct(inputs: ReconInputs, options: ReconOptions, out_dir: Path,
     if o.metrics:
         stage("metrics")
         _call(progress, "metrics", 0.0)
-        metrics = physical_metrics(hulls, after, fixed)
+        metrics = physical_metrics(hulls, after, fixed, parts=parts)
         _call(progress, "metrics", 1.0, **{k: v for k, v in metrics.items() if isinstance(v, float)})
         done("metrics")
     timings["total_before_export"] = time.perf_counter() - t0

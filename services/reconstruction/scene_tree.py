@@ -12,12 +12,15 @@ Backends (`TREE_BACKENDS`):
 - `geometric` (default, `infer_tree`): every object is reduced to a footprint (the 2-D
   convex hull of its vertices in x, y), a bottom (min z) and a top (max z), in the z-up
   scene frame with the floor at z = 0. For a child A, in that order:
-  * inside: a container B whose footprint holds at least `inside_overlap` of A's, whose
-    rim (top) is more than `inside_margin` above A's bottom and whose bottom is below A's
-    bottom (+ `gap_below`), and whose footprint is larger than A's;
+  * inside: a hollow container B (`Proxy.of`) whose footprint holds at least
+    `inside_overlap` of A's and is more than 1.5 times as large, whose bottom is below
+    A's bottom (+ `gap_below`), and whose rim (top) is above A's bottom - `gap_above` (A
+    within the opening cannot rest on the rim: it is inside);
   * on: the object B whose top is the highest one at most `gap_above` above A's bottom
     (and at most `max_gap` below it), whose bottom is below A's bottom, and whose
     footprint overlaps at least `min_overlap` of A's; the one "just below" the child;
+    a solid B wins over a container (an object standing on another one inside a bowl
+    is on that one), a container's rim comes after its inside;
   * else A stands on the floor. Walls and ceilings are not fitted by the embedded
     backend (no wall points are objects), so attach/hang edges come only from a VLM.
   Types follow the fixed-set rule (hang or a wall/ceiling parent -> fixed, else movable).
@@ -196,24 +199,42 @@ class Proxy:
     footprint: np.ndarray
     bottom: float
     top: float
+    hollow: bool = False         # may hold objects inside
 
     @staticmethod
-    def of(name: str, vertices: np.ndarray, *, robust: bool = False) -> "Proxy":
+    def of(name: str, vertices: np.ndarray, *, robust: bool = False, depth: float = 0.0075) -> "Proxy":
+        """Footprint, bottom and top of a vertex/point set. Hollow: the median height of its
+        points over the central 70 % of its footprint is more than `depth` below that of the
+        points over the rest (a tray's floor seen inside its walls; a box's top is its highest
+        part); with fewer than 5 points in either (a few mesh vertices) it is not known and
+        counts as solid (pass `hollow` to `infer_tree` to say which are containers). On the
+        synthetic D435-like frames (σ ≈ 1 cm) trays and bowls gave 8-29 mm, solid boxes and
+        cylinders -16..7 mm."""
         v = np.asarray(vertices, float)
-        if robust and len(v) >= 50:   # visible points: ignore a few stray ones
-            bottom, top = np.percentile(v[:, 2], [1, 99])
+        if robust and len(v) >= 50:   # visible, noisy points (a D435's σ is ~1 cm at 1 m): 5th / 95th percentiles
+            bottom, top = np.percentile(v[:, 2], [5, 95])
         else:
             bottom, top = v[:, 2].min(), v[:, 2].max()
-        return Proxy(name, footprint(v), float(bottom), float(top))
+        fp = footprint(v)
+        c = fp.mean(0)
+        inner = c + (fp - c) * 0.7
+        a, b = inner, np.roll(inner, -1, axis=0)
+        xy = v[:, :2]
+        cross = (b[None, :, 0] - a[None, :, 0]) * (xy[:, None, 1] - a[None, :, 1]) - \
+                (b[None, :, 1] - a[None, :, 1]) * (xy[:, None, 0] - a[None, :, 0])
+        ins = (cross >= 0).all(1)
+        hollow = False
+        if ins.sum() >= 5 and (~ins).sum() >= 5:
+            hollow = bool(np.median(v[ins, 2]) < np.median(v[~ins, 2]) - depth)
+        return Proxy(name, fp, float(bottom), float(top), hollow)
 
 
 @dataclass(kw_only=True)
 class GeometricTreeConfig:
-    gap_above: float = 0.03       # a support's top may be this far above the child's bottom (penetration, noise)
+    gap_above: float = 0.01       # a support's top may be this far above the child's bottom (penetration, noise)
     max_gap: float = 1.0          # ... and this far below it at most
     min_overlap: float = 0.2      # share of the child's footprint over its support
-    inside_overlap: float = 0.9
-    inside_margin: float = 0.04     # > gap_above: a child sunk this far below a rim is inside, not on
+    inside_overlap: float = 0.6     # noisy visible footprints spill over a container's rim
     gap_below: float = 0.01
 
     def __post_init__(self) -> None:
@@ -222,20 +243,10 @@ class GeometricTreeConfig:
         cfg.check(self.max_gap > 0, s, "max_gap", self.max_gap, "metres > 0")
         cfg.check(0 < self.min_overlap <= 1, s, "min_overlap", self.min_overlap, "a fraction in (0, 1]")
         cfg.check(0 < self.inside_overlap <= 1, s, "inside_overlap", self.inside_overlap, "a fraction in (0, 1]")
-        cfg.check(self.inside_margin > self.gap_above, s, "inside_margin", self.inside_margin, "metres > gap_above")
 
 
-def support_of(child: Proxy, others: list[Proxy], c: GeometricTreeConfig) -> tuple[str, str]:
-    """(parent, relation) of one child among the other proxies (see the module docstring)."""
-    area_c = polygon_area(child.footprint)
-    for b in sorted(others, key=lambda p: p.top):
-        if b.name == child.name:
-            continue
-        if (b.top > child.bottom + c.inside_margin and b.bottom < child.bottom + c.gap_below
-                and polygon_area(b.footprint) > area_c
-                and overlap_fraction(child.footprint, b.footprint) >= c.inside_overlap):
-            return b.name, "inside"
-    best, best_top = None, -np.inf
+def _on_support(child: Proxy, others: list[Proxy], c: GeometricTreeConfig) -> Proxy | None:
+    best = None
     for b in others:
         if b.name == child.name:
             continue
@@ -245,16 +256,48 @@ def support_of(child: Proxy, others: list[Proxy], c: GeometricTreeConfig) -> tup
             continue
         if overlap_fraction(child.footprint, b.footprint) < c.min_overlap:
             continue
-        if b.top > best_top:
-            best, best_top = b.name, b.top
-    return (best, "on") if best is not None else ("floor", "on")
+        if best is None or b.top > best.top:
+            best = b
+    return best
+
+
+def support_of(child: Proxy, others: list[Proxy], c: GeometricTreeConfig) -> tuple[str, str]:
+    """(parent, relation) of one child among the other proxies (see the module docstring).
+
+    Precedence: "on" a solid object just below; else "inside" a container; else "on" any
+    object just below (a container's rim); else the floor."""
+    solid = _on_support(child, [b for b in others if not b.hollow], c)
+    area_c = polygon_area(child.footprint)
+    inside = None
+    for b in sorted(others, key=lambda p: p.top):
+        if b.name == child.name:
+            continue
+        if not (b.hollow and b.bottom < child.bottom + c.gap_below and polygon_area(b.footprint) > 1.5 * area_c
+                and overlap_fraction(child.footprint, b.footprint) >= c.inside_overlap):
+            continue
+        # within the opening and not above the rim: it cannot rest on the rim, it is inside
+        if b.top > child.bottom - c.gap_above:
+            inside = b
+            break
+    if solid is not None and (inside is None or solid.top > inside.bottom + c.gap_above):
+        return solid.name, "on"      # on an object (that may itself stand in the container)
+    if inside is not None:
+        return inside.name, "inside"
+    anyb = _on_support(child, others, c)
+    return (anyb.name, "on") if anyb is not None else ("floor", "on")
 
 
 def infer_tree(geoms: dict[str, np.ndarray], config: GeometricTreeConfig | None = None, *,
-               robust: bool = False) -> SceneTree:
-    """The geometric scene tree of objects given by their vertices (scene frame, z up)."""
+               robust: bool = False, hollow: set[str] | None = None) -> SceneTree:
+    """The geometric scene tree of objects given by their vertices (scene frame, z up).
+
+    `robust`: the vertices are visible points (5th/95th height percentiles). `hollow`:
+    the names that may contain others (default: judged from the points, `Proxy.of`)."""
     c = config or GeometricTreeConfig()
     proxies = [Proxy.of(n, v, robust=robust) for n, v in geoms.items()]
+    if hollow is not None:
+        for p in proxies:
+            p.hollow = p.name in hollow
     names = [p.name for p in proxies]
     parent: dict[str, tuple[str, str]] = {p.name: support_of(p, proxies, c) for p in proxies}
     # break any cycle (two objects claiming each other): the lower one goes to the floor
@@ -283,8 +326,8 @@ class GeometricTreeBackend:
     def __init__(self, config: GeometricTreeConfig | None = None) -> None:
         self.config = config or GeometricTreeConfig()
 
-    def tree(self, geoms: dict[str, np.ndarray], *, rgb=None, masks=None) -> SceneTree:
-        return infer_tree(geoms, self.config)
+    def tree(self, geoms: dict[str, np.ndarray], *, rgb=None, masks=None, hollow: set[str] | None = None) -> SceneTree:
+        return infer_tree(geoms, self.config, hollow=hollow)
 
 
 @dataclass(kw_only=True)
@@ -312,7 +355,7 @@ class VLMTreeBackend:
                                      "tree_options.endpoint (an OpenAI-compatible /v1 URL) and tree_options.model; "
                                      "no VLM runs offline here, use tree_backend='geometric'")
 
-    def tree(self, geoms: dict[str, np.ndarray], *, rgb=None, masks=None) -> SceneTree:
+    def tree(self, geoms: dict[str, np.ndarray], *, rgb=None, masks=None, hollow: set[str] | None = None) -> SceneTree:
         import base64
         import os
         import urllib.request

@@ -84,7 +84,7 @@ def test_ray_executor_on_a_local_head():
     ray = pytest.importorskip("ray")
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
-        ex = make_executor("ray", workers=2, shared=False)
+        ex = make_executor("ray", workers=1, shared=False)
         a = ex.evaluate(_problem(), _candidates())
         ex.close()
     finally:

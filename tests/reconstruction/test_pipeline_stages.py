@@ -114,7 +114,8 @@ def test_geometric_tree_on_inside_and_floor():
         "ball": _box((1.5, 0, 0.15), (0.1, 0.1, 0.1)),            # inside the bin (bottom under its rim)
         "chair": _box((-1.5, 0, 0.4), (0.4, 0.4, 0.8)),
     }
-    tree = scene_tree.infer_tree(geoms)
+    tree = scene_tree.infer_tree(geoms, hollow={"bin"})
+    assert scene_tree.infer_tree(geoms).parent_of("ball") == "floor"     # a solid bin holds nothing
     got = {e.child: (e.parent, e.relation, e.type) for e in tree.edges}
     assert got == {"table": ("floor", "on", "movable"), "book": ("table", "on", "movable"),
                    "mug": ("book", "on", "movable"), "bin": ("floor", "on", "movable"),
@@ -151,3 +152,32 @@ def test_canonical_offsets_follow_the_official_rules():
     assert off["apple"] == pytest.approx(off["book"])
     assert 0.55 + off["pan"] == pytest.approx(0.75 + off["table"] + 0.005)
     assert -0.07 + off["cup"] == pytest.approx(0.0)
+
+
+def test_container_shell_is_open_and_the_collision_test_sees_its_inside():
+    from resem3d.reconstruction.collision import pair_collisions
+
+    rng = np.random.default_rng(2)
+    # a tray 20 x 14 cm, walls 3 cm, floor at 8 mm, seen obliquely: its floor and its walls' faces
+    xy = np.c_[rng.uniform(-0.1, 0.1, 1000), rng.uniform(-0.07, 0.07, 1000)]
+    edge = (np.abs(xy[:, 0]) > 0.094) | (np.abs(xy[:, 1]) > 0.064)
+    side = rng.integers(0, 4, 1500)
+    t = rng.uniform(-1, 1, 1500)
+    wall_xy = np.where((side < 2)[:, None], np.c_[np.where(side == 0, -0.1, 0.1), 0.07 * t],
+                       np.c_[0.1 * t, np.where(side == 2, -0.07, 0.07)])
+    pts = np.vstack([np.c_[xy[~edge], np.full((~edge).sum(), 0.008)], np.c_[xy[edge], np.full(edge.sum(), 0.03)],
+                     np.c_[wall_xy, rng.uniform(0.008, 0.03, 1500)]])
+    mesh, parts, floor = meshes.container_shell(pts, 0.0, trim=0)
+    assert floor == pytest.approx(0.008, abs=1e-3) and mesh.bounds[1, 2] == pytest.approx(0.03, abs=1e-3)
+    box = trimesh.creation.box((0.06, 0.06, 0.04)).vertices
+    inside = np.eye(4)
+    inside[:3, 3] = (0, 0, 0.008 + 0.005 + 0.02)          # on the inner floor + 5 mm
+    through = inside.copy()
+    through[0, 3] = 0.09                                   # through the wall
+    hit = pair_collisions([parts, box], np.array([[np.eye(4), inside], [np.eye(4), through]]))[:, 0]
+    assert hit.tolist() == [False, True]
+    assert pair_collisions([mesh.convex_hull.vertices, box], np.array([np.eye(4), inside]))[0, 0]   # a hull would fill it
+    proxy = scene_tree.Proxy.of("tray", pts, robust=True)
+    solid = scene_tree.Proxy.of("box", np.vstack([np.c_[xy, np.full(1000, 0.03)], np.c_[wall_xy, rng.uniform(0, 0.03, 1500)]]),
+                                robust=True)
+    assert proxy.hollow and not solid.hollow
