@@ -1,0 +1,189 @@
+"""The 3D-RES network: point encoder, language head, cross-attention fusion, upsampling mask decoder.
+
+- Point encoder (PointNet++-style): a per-point MLP on (centred xyz, rgb − 0.5) of the backbone
+  points, then two set-abstraction levels (`centers1` and `centers2` centres: by default the first
+  points of the randomly ordered input, i.e. random sampling, which costs nothing on 2 CPU cores;
+  `sampling="fps"` uses farthest point sampling instead; k-nearest-neighbour grouping with relative positions, shared MLP, max pooling).
+  The second level is propagated back to the first by 3-NN inverse-distance interpolation.
+- Language: frozen MiniLM token features (see text.py) through a small trainable MLP head.
+- Fusion: `fusion_layers` pre-norm blocks on the level-1 tokens (+ a learned positional encoding of
+  their coordinates): self-attention among points (relations between objects), cross-attention from
+  points to words, feed-forward.
+- Decoder: the fused level-1 features are interpolated (3-NN, inverse distance) to every query point
+  and joined with that point's own per-point features; an MLP gives one logit per point.
+
+The query points may be more than the backbone points (all points of a 50k-point cloud while the
+backbone sees `num_points` of them), which is how prediction covers every point. Coordinates are
+centred inside the model (mean x, y and minimum z of the backbone points), so it sees the same frame
+for the backbone and the queries. No batch norm (small batches, DDP).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+from resem3d.config import check
+
+
+@dataclass(kw_only=True)
+class ModelConfig:
+    d_model: int = 96
+    point_dim: int = 64
+    centers1: int = 128
+    centers2: int = 32
+    knn: int = 16
+    fusion_layers: int = 2
+    heads: int = 4
+    text_dim: int = 384
+    sampling: str = "random"
+
+
+    def __post_init__(self) -> None:
+        s = "model"
+        check(self.d_model % self.heads == 0, s, "d_model", self.d_model, "a multiple of heads")
+        check(self.centers1 >= self.centers2 >= 4, s, "centers1", self.centers1, ">= centers2 >= 4")
+        check(self.knn >= 1, s, "knn", self.knn, ">= 1")
+        check(self.fusion_layers >= 1, s, "fusion_layers", self.fusion_layers, ">= 1")
+        check(self.sampling in ("random", "fps"), s, "sampling", self.sampling, "'random' or 'fps'")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def mlp(*dims: int, last_act: bool = True) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    for i in range(len(dims) - 1):
+        layers.append(nn.Linear(dims[i], dims[i + 1]))
+        if i < len(dims) - 2 or last_act:
+            layers += [nn.LayerNorm(dims[i + 1]), nn.GELU()]
+    return nn.Sequential(*layers)
+
+
+def farthest_point_sample(xyz: torch.Tensor, m: int) -> torch.Tensor:
+    """(B, N, 3) -> (B, m) indices, starting at point 0 (inputs arrive in random order)."""
+    B, N, _ = xyz.shape
+    m = min(m, N)
+    idx = torch.empty(B, m, dtype=torch.long, device=xyz.device)
+    dist = torch.full((B, N), float("inf"), device=xyz.device)
+    far = torch.zeros(B, dtype=torch.long, device=xyz.device)
+    ar = torch.arange(B, device=xyz.device)
+    for i in range(m):
+        idx[:, i] = far
+        c = xyz[ar, far].unsqueeze(1)
+        dist = torch.minimum(dist, ((xyz - c) ** 2).sum(-1))
+        far = dist.argmax(-1)
+    return idx
+
+
+def gather(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+    """x (B, N, C), idx (B, ...) -> (B, ..., C)."""
+    B = x.shape[0]
+    flat = idx.reshape(B, -1)
+    out = torch.gather(x, 1, flat.unsqueeze(-1).expand(-1, -1, x.shape[-1]))
+    return out.reshape(*idx.shape, x.shape[-1])
+
+
+def knn(query: torch.Tensor, ref: torch.Tensor, k: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """k nearest `ref` points of each `query` point: (distances², indices), each (B, Q, k)."""
+    d = torch.cdist(query, ref)
+    k = min(k, ref.shape[1])
+    dist, idx = d.topk(k, dim=-1, largest=False)
+    return dist ** 2, idx
+
+
+def interpolate(dst: torch.Tensor, src: torch.Tensor, feats: torch.Tensor, chunk: int = 16384) -> torch.Tensor:
+    """3-NN inverse-squared-distance interpolation of src features (B, S, C) at dst points (B, Q, 3)."""
+    outs = []
+    for start in range(0, dst.shape[1], chunk):
+        d2, idx = knn(dst[:, start:start + chunk], src, 3)
+        w = 1.0 / (d2 + 1e-8)
+        w = w / w.sum(-1, keepdim=True)
+        outs.append((gather(feats, idx) * w.unsqueeze(-1)).sum(-2))
+    return torch.cat(outs, 1)
+
+
+class SetAbstraction(nn.Module):
+    """FPS centres, kNN groups; max over the group of ReLU(W_f·f_j + W_r·(p_j − c)/0.3), then an MLP.
+
+    The first layer is linear, so it is applied to the N points before grouping (PointNet++'s
+    shared MLP with one grouped layer), which keeps the grouped tensor to one add and one max.
+    """
+
+    def __init__(self, in_dim: int, out_dim: int, centers: int, k: int) -> None:
+        super().__init__()
+        self.centers, self.k = centers, k
+        self.feat = nn.Linear(in_dim, out_dim)
+        self.rel = nn.Linear(3, out_dim, bias=False)
+        self.post = mlp(out_dim, out_dim)
+
+    def forward(self, xyz: torch.Tensor, feats: torch.Tensor, fps: bool) -> tuple[torch.Tensor, torch.Tensor]:
+        if fps:
+            cxyz = gather(xyz, farthest_point_sample(xyz, self.centers))
+        else:  # the first points: a random sample when the points come in random order
+            cxyz = xyz[:, : self.centers]
+        _, nidx = knn(cxyz, xyz, self.k)
+        rel = (gather(xyz, nidx) - cxyz.unsqueeze(2)) / 0.3
+        grouped = F.relu(gather(self.feat(feats), nidx) + self.rel(rel))
+        return cxyz, self.post(grouped.max(dim=2).values)
+
+
+class FusionBlock(nn.Module):
+    def __init__(self, d: int, heads: int) -> None:
+        super().__init__()
+        self.n1, self.n2, self.n3 = nn.LayerNorm(d), nn.LayerNorm(d), nn.LayerNorm(d)
+        self.self_attn = nn.MultiheadAttention(d, heads, batch_first=True)
+        self.cross_attn = nn.MultiheadAttention(d, heads, batch_first=True)
+        self.ffn = nn.Sequential(nn.Linear(d, 2 * d), nn.GELU(), nn.Linear(2 * d, d))
+
+    def forward(self, h: torch.Tensor, w: torch.Tensor, wpad: torch.Tensor) -> torch.Tensor:
+        x = self.n1(h)
+        h = h + self.self_attn(x, x, x, need_weights=False)[0]
+        h = h + self.cross_attn(self.n2(h), w, w, key_padding_mask=wpad, need_weights=False)[0]
+        return h + self.ffn(self.n3(h))
+
+
+class RefSegModel(nn.Module):
+    def __init__(self, cfg: ModelConfig | None = None) -> None:
+        super().__init__()
+        self.cfg = cfg = cfg or ModelConfig()
+        d, p = cfg.d_model, cfg.point_dim
+        self.point_mlp = mlp(6, 32, p)
+        self.sa1 = SetAbstraction(p, d, cfg.centers1, cfg.knn)
+        self.sa2 = SetAbstraction(d, d, cfg.centers2, cfg.knn)
+        self.up = mlp(2 * d, d)
+        self.pos = mlp(3, 64, d, last_act=False)
+        self.lang = nn.Sequential(nn.Linear(cfg.text_dim, d), nn.GELU(), nn.Linear(d, d), nn.LayerNorm(d))
+        self.fusion = nn.ModuleList(FusionBlock(d, cfg.heads) for _ in range(cfg.fusion_layers))
+        self.head = nn.Sequential(*mlp(d + p, 64), nn.Linear(64, 1))
+
+    @staticmethod
+    def _origin(xyz: torch.Tensor) -> torch.Tensor:
+        o = xyz.mean(1, keepdim=True).clone()
+        o[..., 2] = xyz[..., 2].min(1).values.unsqueeze(1)
+        return o
+
+    def forward(self, xyz: torch.Tensor, rgb: torch.Tensor, words: torch.Tensor, word_mask: torch.Tensor,
+                query_xyz: torch.Tensor | None = None, query_rgb: torch.Tensor | None = None) -> torch.Tensor:
+        """Backbone points (B, N, 3) + colours in [0, 1], words (B, L, 384) with mask (B, L) -> logits (B, Q)."""
+        o = self._origin(xyz)
+        xyz = xyz - o
+        f0 = self.point_mlp(torch.cat([xyz, rgb - 0.5], -1))
+        fps = self.cfg.sampling == "fps"
+        c1, f1 = self.sa1(xyz, f0, fps)
+        c2, f2 = self.sa2(c1, f1, fps)
+        h = self.up(torch.cat([f1, interpolate(c1, c2, f2)], -1)) + self.pos(c1)
+        w = self.lang(words)
+        wpad = ~word_mask
+        for block in self.fusion:
+            h = block(h, w, wpad)
+        if query_xyz is None:
+            qxyz, qf = xyz, f0
+        else:
+            qxyz = query_xyz - o
+            qf = self.point_mlp(torch.cat([qxyz, query_rgb - 0.5], -1))
+        up = interpolate(qxyz, c1, h)
+        return self.head(torch.cat([up, qf], -1)).squeeze(-1)
