@@ -147,3 +147,31 @@ services:
     restart: unless-stopped
     ports:
     - 8101:8101
+  trainer:
+    build:
+      context: ..
+      dockerfile: docker/Dockerfile
+      args:
+        EXTRA: trainer
+        VULKAN: '0'
+    image: resem3d/trainer:latest
+    command:
+    - python
+    - -m
+    - resem3d.trainer
+    environment:
+      RESEM3D_BUS_MODE: client
+      RESEM3D_BUS_CONNECT: tcp/zenohd:7447
+      RESEM3D_RERUN_URL: rerun+http://viewer:9876/proxy
+      RESEM3D_RECORDING_ID: ${RESEM3D_RECORDING_ID:-compose}
+      RESEM3D_TRAINER_HOST: 0.0.0.0
+      RESEM3D_TRAINER_DATA_DIR: /app/data/trainer
+    depends_on:
+    - zenohd
+    - viewer
+    volumes:
+    - ../runs:/app/runs
+    - ../data:/app/data
+    restart: unless-stopped
+    ports:
+    - 8102:8102

@@ -51,7 +51,7 @@ CATALOGUE: list[ServiceSpec] = [
 ]
 
 # The services this checkout ships, in start order: both launchers run exactly these.
-ENABLED: tuple[str, ...] = ("simulator", "perception", "controller", "reasoner", "reconstruction")
+ENABLED: tuple[str, ...] = ("simulator", "perception", "controller", "reasoner", "reconstruction", "trainer")
 SERVICES: list[ServiceSpec] = [s for s in CATALOGUE if s.name in ENABLED]
 # What a manipulation task needs (`resem3d demo`, `resem3d task run` start only these).
 LOOP: tuple[str, ...] = ("simulator", "perception", "controller", "reasoner")
