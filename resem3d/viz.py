@@ -252,5 +252,5 @@ def blueprint(cameras: tuple[str, ...] = ("front",)):
             rrb.Vertical(rrb.Spatial3DView(origin="world", name="3D scene"), docs, row_shares=[3, 2]),
             rrb.Vertical(rrb.Horizontal(*cams, prompts), rrb.Horizontal(*depth, scalars), row_shares=[1, 1]),
             column_shares=[1, 1]),
-        rrb.TimePanel(timeline="run_time"),
-        collapse_panels=False)
+        rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"),
+        rrb.TimePanel(timeline="run_time", state="collapsed"))

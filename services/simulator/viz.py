@@ -8,7 +8,8 @@
 | world/robot/tcp | the tool centre point | `state_hz` |
 | world/objects/<name> | the object's pose (Transform3D) with its name; its regions as boxes (world) | `state_hz` |
 | world/camera/<cam> | the camera's pose and pinhole (OpenCV axes) | `image_hz` |
-| world/camera/<cam>/rgb, depth, segmentation | the rendered images (segmentation labelled object/part) | `image_hz` |
+| world/camera/<cam>/rgb | the rendered colour image (JPEG) | `image_hz` |
+| world/camera/<cam>/depth, segmentation | depth (mm) and the segmentation, labelled object/part | `depth_hz` |
 | simulator/check/<metric> | the task's success check values (scalars) | `check_hz` |
 | simulator/events | resets, disturbances, emergency stops (text log) | as they happen |
 
@@ -47,12 +48,13 @@ def _xyzw(wxyz) -> list[float]:
 class SimViz:
     """Rate-limited logging of the simulator's state; every method is a no-op without a stream."""
 
-    def __init__(self, rec, *, state_hz: float = 5.0, image_hz: float = 2.0, check_hz: float = 1.0,
-                 episodes: viz.Episodes = viz.EPISODES) -> None:
+    def __init__(self, rec, *, state_hz: float = 5.0, image_hz: float = 2.0, depth_hz: float = 1.0,
+                 check_hz: float = 1.0, episodes: viz.Episodes = viz.EPISODES) -> None:
         self.rec = rec
         self.episodes = episodes
         self.state_rate = viz.RateLimit(state_hz)
         self.image_rate = viz.RateLimit(image_hz)
+        self.depth_rate = viz.RateLimit(depth_hz)
         self.check_rate = viz.RateLimit(check_hz)
         self.tree = None
         self.errors = 0
@@ -163,6 +165,8 @@ class SimViz:
                                  width=int(k["width"]), height=int(k["height"]),
                                  camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=0.2))
         rec.log(f"{base}/rgb", rr.Image(np.ascontiguousarray(rgb)).compress(jpeg_quality=80))
+        if not self.depth_rate.ready(camera):
+            return
         if depth_m is not None:   # millimetres as uint16: half the bytes of float metres
             mm = np.clip(np.nan_to_num(np.asarray(depth_m, np.float32) * 1000.0), 0, 65535).astype(np.uint16)
             rec.log(f"{base}/depth", rr.DepthImage(mm, meter=1000.0))
