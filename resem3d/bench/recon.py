@@ -31,8 +31,10 @@ Figures per method (definitions: `reconstruction.metrics` for the physical ones,
   world frame (the reconstruction's scene frame mapped back with `T_scene_input`);
   objects are matched by name (the ground-truth segmenter names each object after its
   label, i.e. maximal mask overlap), otherwise by the Hungarian assignment on centres;
-- `seconds_p50`: median wall time of `reconstruct`; `by_objects`: the same figures per
-  object count.
+- `b_iou_by_place`: the matched objects' box IoU pooled by where the GT object lies
+  (`floor`: on the support surface, `stacked`: on another object, `inside`: in a container);
+- `seconds_p50`: median wall time of `reconstruct`; `by_objects` / `by_support`: the same
+  figures per object count / per support (table, floor).
 Beside them: `seconds_per_scene_p50` (of `full`, else of the last method run),
 `seconds_by_objects` (object count -> median seconds of `full`), `seconds_fit` (least
 squares seconds = a + b * objects, with R^2), and `ground_truth`: the physical metrics of
@@ -121,6 +123,12 @@ def score(scene, result) -> dict:
         name_map = {names[i]: gt_names[j] for i, j in out["matches"]}
     tree = result.tree.to_json() if hasattr(result.tree, "to_json") else result.tree
     out.update(ev.tree_accuracy(tree, scene.tree, name_map))
+    # matched IoU by the GT object's place: on the support, stacked on an object, inside a container
+    by_rel: dict[str, list[float]] = {"floor": [], "stacked": [], "inside": []}
+    for (i, j), iou in zip(out["matches"], out["matched_iou"]):
+        o = scene.objects[j]
+        by_rel["floor" if o.parent == "floor" else ("inside" if o.relation == "inside" else "stacked")].append(iou)
+    out["iou_by_place"] = by_rel
     return out
 
 
@@ -136,6 +144,7 @@ def run_scene(scene, methods, options: dict, workdir: Path) -> dict:
         row = {k: res.metrics.get(k) for k in PHYS}
         row["n_movable"] = res.metrics.get("n_movable", len(res.objects))
         row.update({k: v for k, v in score(scene, res).items() if k not in ("matches", "matched_iou")})
+        row["cem_s"] = res.info.get("timings", {}).get("optimise")
         row["seconds"] = seconds
         row["n_objects_rec"] = len(res.objects)
         rows[m] = row
@@ -167,6 +176,8 @@ def aggregate(rows: list[dict]) -> dict:
         "fscore": mean("fscore"),
         "b_iou": mean("b_iou"),
         "tree_accuracy": mean("tree_accuracy"),
+        "b_iou_by_place": {p: (float(np.mean(v)) if v else None) for p in ("floor", "stacked", "inside")
+                           for v in [[x for r in rows for x in r.get("iou_by_place", {}).get(p, [])]]},
         "seconds_p50": common.percentile([r["seconds"] for r in rows], 50),
         "scenes": len(rows),
         "objects": int(sum(r["n_movable"] for r in rows)),
