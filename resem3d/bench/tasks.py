@@ -3,7 +3,7 @@ the MPPI controller, the SAPIEN simulator) on the ten tasks, judged by the simul
 
     resem3d bench tasks [--quick] [--variants full,no-refine,open-loop] [--settings static,disturbance]
                         [--tasks a,b] [--seeds 0-9] [--robot panda] [--limit 200] [--jobs 1]
-                        [--mode realtime|lockstep] [--out PATH] [--fresh]
+                        [--mode realtime|lockstep] [--rev HEAD | --live] [--out PATH] [--fresh]
     resem3d bench tasks --merge A.jsonl B.jsonl [--out PATH]
 
 The plan (benchmarks.md): the ten tasks on seeds 0-9 (the measuring seeds; tuning uses seeds 100
@@ -13,7 +13,9 @@ disturbance setting: 4 x 10 x 10 = 400 episodes. `--variants`, `--settings`, `--
 select a part; `--quick` is seed 0, static, full (10 episodes).
 
 Each episode runs in its own process (`python -m resem3d.reasoner.episode`, the four services as
-threads on a private bus), so one episode's failure or memory cannot touch the next. Its record
+threads on a private bus), so one episode's failure or memory cannot touch the next. It runs the
+code of one commit (`--rev`, default HEAD) from a clean export of it (`snapshot`), not the shared
+working tree, which other people edit during a run; `--live` runs the working tree instead. Its record
 is appended to `<out>.jsonl` (beside the JSON) as soon as it ends; the same command run again
 skips what the file already holds, so an interrupted run resumes (a kill or Ctrl-C still writes
 the JSON of what ran). The file belongs to one version of the loop's code (`code_fingerprint`:
@@ -597,9 +599,63 @@ def write_outputs(records: list[dict], out: Path, *, with_plot: bool = True) -> 
 # ---------------------------------------------------------------------------
 # Running episodes
 # ---------------------------------------------------------------------------
+REPO_ROOT = Path(__file__).resolve().parents[2]
+
+# Runs the episode module from a snapshot directory: the editable install's finder (loaded at start
+# by its .pth) maps resem3d.* to the working tree; its maps are pointed at the snapshot first.
+_BOOT = """
+import runpy, sys
+snap = sys.argv.pop(1)
+finders = [m for n, m in list(sys.modules.items()) if n.startswith("__editable___resem3d") and hasattr(m, "MAPPING")]
+if not finders:
+    raise SystemExit("the editable install's finder of resem3d is not loaded: cannot run from a snapshot")
+f = finders[0]
+root = f.MAPPING["resem3d"].rsplit("/", 1)[0]
+for k, v in f.MAPPING.items():
+    f.MAPPING[k] = snap + v[len(root):] if v.startswith(root) else v
+for k, vs in f.NAMESPACES.items():
+    f.NAMESPACES[k] = [snap + v[len(root):] if v.startswith(root) else v for v in vs]
+import resem3d, resem3d.reasoner
+assert resem3d.__file__.startswith(snap) and resem3d.reasoner.__file__.startswith(snap), resem3d.__file__
+sys.argv[0] = "resem3d.reasoner.episode"
+runpy.run_module("resem3d.reasoner.episode", run_name="__main__", alter_sys=True)
+"""
+
+
+def snapshot(rev: str = "HEAD") -> tuple[Path, str]:
+    """A clean export of `rev`'s tree (`git archive`) under the temporary directory, made once per
+    commit: episodes run from it, so edits in the working tree during a long run (other people's,
+    or yours) change nothing that runs. Returns (directory, short commit)."""
+    import tempfile
+
+    sha = _git("rev-parse", "--short=7", f"{rev}^{{commit}}").strip()
+    target = Path(tempfile.gettempdir()) / f"resem3d-bench-{sha}"
+    if not target.is_dir():
+        tmp = Path(tempfile.mkdtemp(prefix=f"resem3d-bench-{sha}-"))
+        archive = subprocess.run(["git", "archive", sha], capture_output=True, check=True, cwd=REPO_ROOT).stdout
+        subprocess.run(["tar", "-x", "-C", str(tmp)], input=archive, check=True)
+        try:
+            tmp.rename(target)
+        except OSError:     # made meanwhile by another run
+            pass
+    return target, sha
+
+
+def episode_env() -> dict:
+    """The episode's environment: a snapshot has no .cache, so the software Vulkan driver is found
+    where the working tree's setup put it."""
+    env = dict(os.environ)
+    vk = REPO_ROOT / ".cache" / "vulkan"
+    if "RESEM3D_VULKAN_DIR" not in env and "RESEM3D_VULKAN_ICD" not in env and vk.is_dir():
+        env["RESEM3D_VULKAN_DIR"] = str(vk)
+    return env
+
+
 def episode_command(variant: str, setting: str, task: str, seed: int, limit_s: float, mode: str,
-                    robot: str) -> list[str]:
-    cmd = [sys.executable, "-m", "resem3d.reasoner.episode", task, "--seed", str(seed), "--limit", str(limit_s),
+                    robot: str, snapshot_dir: Path | None = None) -> list[str]:
+    head = ([sys.executable, "-c", _BOOT, str(snapshot_dir)] if snapshot_dir is not None
+            else [sys.executable, "-m", "resem3d.reasoner.episode"])
+    cmd = [*head, task, "--seed", str(seed), "--limit", str(limit_s),
            "--mode", mode, "--robot", robot, "--option", f"setting={setting}"]
     for k, v in VARIANTS[variant].options:
         cmd += ["--option", f"{k}={v}"]
@@ -607,17 +663,19 @@ def episode_command(variant: str, setting: str, task: str, seed: int, limit_s: f
 
 
 def run_one(variant: str, setting: str, task: str, seed: int, *, limit_s: float, mode: str = "realtime",
-            robot: str = "panda", commit: str = "", code: str = "") -> dict:
+            robot: str = "panda", commit: str = "", code: str = "", snapshot_dir: Path | None = None) -> dict:
     """One episode in its own process; its record (what the episode printed as JSON on its last
     line, or a CRASHED / TIMEOUT record) with the key, the harness's settings and the load."""
     load_before = os.getloadavg()[0]
-    cmd = episode_command(variant, setting, task, seed, limit_s, mode, robot)
+    cmd = episode_command(variant, setting, task, seed, limit_s, mode, robot, snapshot_dir)
     t0 = time.monotonic()
     base = {"variant": variant, "setting": setting, "task": task, "seed": seed, "robot": robot, "mode": mode,
             "limit_s": limit_s, "commit": commit, "code": code, "cpus": os.cpu_count(),
+            "source": str(snapshot_dir) if snapshot_dir is not None else "working tree",
             "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
     try:
-        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=limit_s + 180)
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=limit_s + 180, env=episode_env(),
+                              cwd=snapshot_dir)
     except subprocess.TimeoutExpired:
         out = {"success": False, "state": "TIMEOUT", "message": f"the episode process ran past {limit_s + 180} s"}
     else:
@@ -638,8 +696,8 @@ def run_one(variant: str, setting: str, task: str, seed: int, *, limit_s: float,
 
 
 def run_plan(todo: list[tuple[str, str, str, int]], existing: list[dict], writer: RecordWriter, *, limit_s: float,
-             mode: str, robot: str, commit: str, code: str = "", jobs: int = 1, runner=None,
-             progress=True) -> list[dict]:
+             mode: str, robot: str, commit: str, code: str = "", snapshot_dir: Path | None = None,
+             jobs: int = 1, runner=None, progress=True) -> list[dict]:
     """Run `todo`, appending each record as it ends; a record whose fingerprint differs from the
     file's stops the run (MergeRefused) without being written. Returns every record."""
     from tqdm import tqdm
@@ -673,6 +731,8 @@ def run_plan(todo: list[tuple[str, str, str, int]], existing: list[dict], writer
         bar.update(1)
 
     kwargs = dict(limit_s=limit_s, mode=mode, robot=robot, commit=commit, code=code)
+    if snapshot_dir is not None:
+        kwargs["snapshot_dir"] = snapshot_dir
     try:
         if jobs <= 1:
             for key in todo:
@@ -706,6 +766,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--merge", nargs="+", metavar="JSONL",
                         help="merge these records files into --out (refused unless they share commit and "
                              "parameters); runs no episode")
+    parser.add_argument("--rev", default="HEAD",
+                        help="the commit whose code the episodes run (a clean export of it; default HEAD)")
+    parser.add_argument("--live", action="store_true",
+                        help="run the working tree as it is instead (uncommitted changes count in the code digest)")
     parser.add_argument("--no-plot", action="store_true")
     parser.add_argument("--out", default=str(common.RESULTS_DIR / "tasks.json"))
     args = parser.parse_args(argv)
@@ -730,8 +794,14 @@ def main(argv: list[str] | None = None) -> int:
     if not todo:
         parser.error(f"nothing to run: variants {variants} run in the settings "
                      f"{ {v: VARIANTS[v].settings for v in variants} }, not in {settings}")
-    commit = common.git_commit()
-    code = code_fingerprint()
+    if args.live:
+        snap, commit, code = None, common.git_commit(), code_fingerprint()
+    else:
+        try:
+            snap, commit = snapshot(args.rev)
+        except (OSError, subprocess.SubprocessError) as exc:
+            parser.error(f"--rev {args.rev}: cannot export it ({exc})")
+        code = code_fingerprint(commit, with_changes=False)
     if args.fresh and rec_path.exists():
         aside = rec_path.with_suffix(f".{time.strftime('%Y%m%dT%H%M%S')}.jsonl")
         rec_path.rename(aside)
@@ -754,7 +824,8 @@ def main(argv: list[str] | None = None) -> int:
     done = {key_of(r) for r in existing}
     todo = [k for k in todo if k not in done]
     print(f"{len(done & set(plan(variants, settings, tasks, seeds)))} of the plan's episodes already in {rec_path}; "
-          f"{len(todo)} to run (commit {commit}, code {code}, {args.mode}, jobs {args.jobs})", flush=True)
+          f"{len(todo)} to run (commit {commit}, code {code}, from {snap or 'the working tree'}, {args.mode}, "
+          f"jobs {args.jobs})", flush=True)
     records = existing
     import signal
 
@@ -762,7 +833,7 @@ def main(argv: list[str] | None = None) -> int:
         signal.signal(signal.SIGTERM, _interrupt)
     try:
         records = run_plan(todo, existing, RecordWriter(rec_path), limit_s=args.limit, mode=args.mode,
-                           robot=args.robot, commit=commit, code=code, jobs=args.jobs)
+                           robot=args.robot, commit=commit, code=code, snapshot_dir=snap, jobs=args.jobs)
     except MergeRefused as exc:
         print(f"stopped: {exc}", file=sys.stderr)
         records = load_records(rec_path)

@@ -136,7 +136,7 @@ def test_merge_of_compatible_parts_writes_one_results_file(tmp_path):
 
 
 def fake_runner(outcomes, calls):
-    def run(variant, setting, task, seed, *, limit_s, mode, robot, commit, code):
+    def run(variant, setting, task, seed, *, limit_s, mode, robot, commit, code, snapshot_dir=None):
         calls.append((variant, setting, task, seed))
         ok = outcomes.get((task, seed), True)
         return rec(task, seed, variant, setting, success=ok, state="SUCCEEDED" if ok else "FAILED",
@@ -145,7 +145,7 @@ def fake_runner(outcomes, calls):
 
 
 def test_an_interrupted_run_resumes_where_it_stopped(monkeypatch, tmp_path):
-    monkeypatch.setattr(T.common, "git_commit", lambda: "abc1234")
+    monkeypatch.setattr(T, "snapshot", lambda rev="HEAD": (tmp_path, "abc1234"))
     monkeypatch.setattr(T, "code_fingerprint", lambda *a, **k: "c0de")
     calls = []
     run = fake_runner({("open_drawer", 0): False}, calls)
@@ -175,7 +175,7 @@ def test_an_interrupted_run_resumes_where_it_stopped(monkeypatch, tmp_path):
 def test_a_run_refuses_a_records_file_of_another_commit(monkeypatch, tmp_path, capsys):
     out = tmp_path / "tasks.json"
     T.RecordWriter(out.with_suffix(".jsonl")).append(rec(commit="old0000"))
-    monkeypatch.setattr(T.common, "git_commit", lambda: "new1111")
+    monkeypatch.setattr(T, "snapshot", lambda rev="HEAD": (tmp_path, "new1111"))
     monkeypatch.setattr(T, "code_fingerprint", lambda *a, **k: "c0de")
     calls = []
     monkeypatch.setattr(T, "run_one", fake_runner({}, calls))
@@ -186,7 +186,7 @@ def test_a_run_refuses_a_records_file_of_another_commit(monkeypatch, tmp_path, c
 
 
 def test_an_episode_with_other_resolved_parameters_stops_the_run(monkeypatch, tmp_path):
-    monkeypatch.setattr(T.common, "git_commit", lambda: "abc1234")
+    monkeypatch.setattr(T, "snapshot", lambda rev="HEAD": (tmp_path, "abc1234"))
     monkeypatch.setattr(T, "code_fingerprint", lambda *a, **k: "c0de")
     seq = iter([config(), config(depth_noise=True)])
     monkeypatch.setattr(T, "run_one", lambda v, s, t, seed, **kw: rec(t, seed, v, s, config=next(seq),
@@ -198,7 +198,7 @@ def test_an_episode_with_other_resolved_parameters_stops_the_run(monkeypatch, tm
 
 
 def test_parallel_jobs_run_every_episode(monkeypatch, tmp_path):
-    monkeypatch.setattr(T.common, "git_commit", lambda: "abc1234")
+    monkeypatch.setattr(T, "snapshot", lambda rev="HEAD": (tmp_path, "abc1234"))
     monkeypatch.setattr(T, "code_fingerprint", lambda *a, **k: "c0de")
     calls = []
     monkeypatch.setattr(T, "run_one", fake_runner({}, calls))
@@ -357,7 +357,7 @@ def test_code_fingerprint_follows_the_loops_sources_only(monkeypatch, tmp_path):
 def test_a_run_resumes_across_commits_of_the_same_code(monkeypatch, tmp_path, capsys):
     out = tmp_path / "tasks.json"
     T.RecordWriter(out.with_suffix(".jsonl")).append(rec(commit="old0000", code="c0de"))
-    monkeypatch.setattr(T.common, "git_commit", lambda: "new1111")
+    monkeypatch.setattr(T, "snapshot", lambda rev="HEAD": (tmp_path, "new1111"))
     monkeypatch.setattr(T, "code_fingerprint", lambda *a, **k: "c0de")
     calls = []
     monkeypatch.setattr(T, "run_one", fake_runner({}, calls))
@@ -366,3 +366,21 @@ def test_a_run_resumes_across_commits_of_the_same_code(monkeypatch, tmp_path, ca
     monkeypatch.setattr(T, "code_fingerprint", lambda *a, **k: "0ther")
     assert T.main(["--quick", "--seeds", "1", "--out", str(out), "--no-plot"]) == 2
     assert "code: 'c0de' in the file vs '0ther' now" in capsys.readouterr().err
+
+
+def test_episodes_run_from_a_clean_snapshot_of_the_commit(monkeypatch, tmp_path):
+    import subprocess
+    import sys
+    import tempfile
+
+    monkeypatch.setattr(tempfile, "gettempdir", lambda: str(tmp_path))
+    snap, sha = T.snapshot("HEAD")
+    assert (snap / "services/reasoner/episode.py").is_file() and len(sha) == 7
+    assert T.snapshot("HEAD") == (snap, sha)                      # made once per commit
+    (snap / "services/reasoner/episode.py").write_text(
+        "import resem3d, sys\nprint('from', resem3d.__file__, sys.argv[1:])\n")
+    cmd = T.episode_command("full", "static", "mug_to_plate", 3, 10.0, "realtime", "panda", snap)
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=60, cwd=snap, env=T.episode_env())
+    assert out.returncode == 0, out.stderr
+    assert f"from {snap}/resem3d/__init__.py" in out.stdout and "'mug_to_plate', '--seed', '3'" in out.stdout
+    assert cmd[0] == sys.executable
