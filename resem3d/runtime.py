@@ -95,6 +95,15 @@ def run(service_cls: type[Service], argv: list[str] | None = None) -> int:
     args = _parser(service_cls.name).parse_args(argv)
     logs.setup(service_cls.name, args.log_level)
     log = logging.getLogger(f"resem3d.{service_cls.name}")
+    # First of all, so that a stop asked for during start-up is a clean stop, not a kill.
+    stop = threading.Event()
+
+    def on_signal(signum, _frame) -> None:
+        log.info("received %s, stopping", signal.Signals(signum).name)
+        stop.set()
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
     try:
         sets = list(args.set)
         sets += [f"host={args.host}"] if args.host is not None else []
@@ -110,15 +119,6 @@ def run(service_cls: type[Service], argv: list[str] | None = None) -> int:
             viz.init(service_cls.name)   # the one stream of this process (services use viz.stream())
     except Exception as exc:  # rerun is an aid: never a reason not to run
         log.warning("rerun logging is off: %s", exc)
-
-    stop = threading.Event()
-
-    def on_signal(signum, _frame) -> None:
-        log.info("received %s, stopping", signal.Signals(signum).name)
-        stop.set()
-
-    signal.signal(signal.SIGTERM, on_signal)
-    signal.signal(signal.SIGINT, on_signal)
 
     try:
         bus = Bus(bus_config)

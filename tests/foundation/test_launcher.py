@@ -81,7 +81,10 @@ def test_service_exits_on_sigterm_within_two_seconds(test_env, endpoint):
     proc = subprocess.Popen([sys.executable, "-m", "frame_source"], env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     try:
-        time.sleep(2.0)
+        deadline = time.monotonic() + 60  # start-up takes longer on a loaded machine: wait until it runs
+        for line in proc.stdout:
+            if b'"msg": "running"' in line or time.monotonic() > deadline:
+                break
         assert proc.poll() is None
         start = time.monotonic()
         proc.send_signal(signal.SIGTERM)
