@@ -17,7 +17,10 @@ below 0.01; the result is the best-ever sample. Choices of ours for a CPU popula
 (default `population` = 64 instead of the GPU's 2048, so a 10-object scene finishes in
 about a minute on 2 cores): at least `min_elites` = 4 elites (int(64·0.025) = 1 would
 collapse σ to 1e-5 at once), and the current mean is always one of the samples
-(`include_mean`), so the best-ever is never worse than the unperturbed placement.
+(`include_mean`), so the best-ever is never worse than the unperturbed placement; and,
+optionally (`patience` > 0; the pipeline's CPU default is 5), a stage also stops once the
+best energy has gained less than `min_gain` (0.002) over the last `patience` iterations
+(on the synthetic scenes the local stages plateau after ~8 of their 30 iterations).
 
 Stages (`optimise_scene`):
 1. Local groups: by a post-order DFS of the tree, every non-root node with movable
@@ -64,6 +67,8 @@ class CEMConfig:
     include_mean: bool = True
     init_std: tuple[float, ...] = tuple(INIT_STD)
     seed: int = 0
+    patience: int = 0               # > 0: also stop once the best energy gained < min_gain over this many iterations
+    min_gain: float = 0.002
 
     def __post_init__(self) -> None:
         s = "reconstruction.cem"
@@ -74,6 +79,8 @@ class CEMConfig:
         cfg.check(1 <= self.min_elites <= self.population, s, "min_elites", self.min_elites, "1 .. population")
         cfg.check(len(self.init_std) == 6 and all(v > 0 for v in self.init_std), s, "init_std", self.init_std,
                   "six positive numbers (tx, ty, tz, rx, ry, rz)")
+        cfg.check(self.patience >= 0, s, "patience", self.patience, "an integer >= 0 (0 = off)")
+        cfg.check(self.min_gain >= 0, s, "min_gain", self.min_gain, "a number >= 0")
 
     @property
     def n_elite(self) -> int:
@@ -122,6 +129,10 @@ def cem(evaluate: Callable[[np.ndarray], Evaluation], n_blocks: int, config: CEM
             if progress is not None:
                 progress(it, best.best_energy)
             if best.best_energy < config.threshold:
+                best.iterations = it
+                return best
+            if (config.patience and len(best.history) > config.patience
+                    and best.history[-1 - config.patience] - best.history[-1] < config.min_gain):
                 best.iterations = it
                 return best
         # warm start "prev_mean_std": μ and σ carry over to the next episode

@@ -210,14 +210,19 @@ def pair_collisions(hulls: list, poses: np.ndarray, pairs: list[tuple[int, int]]
         np.add.at(cnt, np.array(back, int), hit.T.astype(int))
         return cnt.T > 0
     H = _pad([np.asarray(h, float) for h in hulls])                  # (n, V, 3)
-    W = np.matmul(H[None], np.swapaxes(poses[..., :3, :3], -1, -2)) + poses[:, :, None, :3, 3]   # (P, n, V, 3)
-    lo, hi = W.min(2), W.max(2)                                      # (P, n, 3)
+    lo_l, hi_l = H.min(1), H.max(1)                                  # local boxes -> their 8 corners
+    corners = np.stack([np.where(np.array(b)[None], hi_l, lo_l) for b in np.ndindex(2, 2, 2)], 1)   # (n, 8, 3)
+    R, t = poses[..., :3, :3], poses[..., :3, 3]
+    C = np.matmul(corners[None], np.swapaxes(R, -1, -2)) + t[:, :, None]   # (P, n, 8, 3)
+    lo, hi = C.min(2), C.max(2)                                      # world boxes around the hulls
     I = np.array([p[0] for p in pairs])
     J = np.array([p[1] for p in pairs])
     near = ((lo[:, I] <= hi[:, J]) & (lo[:, J] <= hi[:, I])).all(-1)   # (P, n_pairs)
     pi, qi = np.nonzero(near)
     if pi.size:
-        out[pi, qi] = gjk_intersect(W[pi, I[qi]], W[pi, J[qi]], max_iter=max_iter, eps=eps)
+        def world(obj):
+            return np.matmul(H[obj], np.swapaxes(R[pi, obj], -1, -2)) + t[pi, obj][:, None]
+        out[pi, qi] = gjk_intersect(world(I[qi]), world(J[qi]), max_iter=max_iter, eps=eps)
     return out
 
 

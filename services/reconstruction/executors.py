@@ -214,9 +214,10 @@ class GpuExecutor:
     `px.set_scene_offset(scene, offset)` set before its bodies are added, then
     `px.gpu_init()`. Per evaluation: the candidates' poses (+ the scene offsets: the CUDA
     buffers hold PhysX's global frame) and zero velocities are written into
-    `px.cuda_rigid_dynamic_data` (rows [p(3), q wxyz(4), v(3), ω(3)] at each body's
-    `gpu_index`) and applied with `gpu_apply_rigid_dynamic_data()`; after 15 steps and
-    after 60 the buffer is fetched (`gpu_fetch_rigid_dynamic_data()`). Needs a CUDA GPU,
+    `px.cuda_rigid_body_data` (rows [p(3), q wxyz(4), v(3), ω(3)] at each body's
+    `gpu_pose_index`, as ManiSkill 3 does) and applied with `gpu_apply_rigid_dynamic_data()`;
+    after 15 steps and after 60 the buffer is fetched (`gpu_fetch_rigid_dynamic_data()`).
+    Not run here (no GPU on this machine): the code path follows SAPIEN 3.0.3's API. Needs a CUDA GPU,
     PhysX's GPU library (`sapien.physx.enable_gpu()`) and torch for the buffers.
     """
 
@@ -278,7 +279,7 @@ class GpuExecutor:
             scenes.append(scene)
             comps.append(row)
         px.gpu_init()
-        index = torch.tensor([[cp.gpu_index for cp in row] for row in comps], dtype=torch.long, device="cuda")
+        index = torch.tensor([[cp.gpu_pose_index for cp in row] for row in comps], dtype=torch.long, device="cuda")
         return px, scenes, index, torch.as_tensor(offsets, device="cuda")
 
     def evaluate(self, problem: SettleProblem, placed: np.ndarray) -> Evaluation:
@@ -292,7 +293,7 @@ class GpuExecutor:
             self._cache = {key: self._build(problem, P)}
         px, scenes, index, offsets = self._cache[key]
         p = problem.params
-        data = px.cuda_rigid_dynamic_data.torch()
+        data = px.cuda_rigid_body_data.torch()
         q = np.array([[rotations.matrix_to_quat(placed[c, k, :3, :3]) for k in range(n)] for c in range(P)])
         rows = torch.zeros((P, n, 13), dtype=torch.float32, device="cuda")
         rows[..., :3] = torch.as_tensor(placed[..., :3, 3], dtype=torch.float32, device="cuda") + offsets[:, None]

@@ -97,7 +97,7 @@ def _simplify_polygon(poly: np.ndarray, max_sides: int) -> np.ndarray:
 
 
 def container_shell(points: np.ndarray, support_z: float = 0.0, *, thickness: float | None = None,
-                    max_sides: int = 16, trim: float = 0.5) -> tuple[trimesh.Trimesh, list[np.ndarray], float]:
+                    max_sides: int = 8, trim: float = 0.5) -> tuple[trimesh.Trimesh, list[np.ndarray], float]:
     """An open container (tray, bowl) from its visible points: (mesh, convex parts, inner floor z).
 
     The footprint is the convex hull of the points' x, y (at most `max_sides` sides); every

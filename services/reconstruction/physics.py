@@ -15,7 +15,9 @@ in ONE PhysX scene, each copy shifted on a horizontal grid (`spacing`, at least 
 twice the scene's extent plus 2 m) with its own static supports; one shared ground plane
 at z = ground_z serves them all. The scene is built once and reused: each evaluation
 sets the dynamic bodies' poses, zeroes their velocities and wakes them. Measured here
-(2-core machine, 64 candidates x 10 boxes, 60 steps): see `bench_batching`.
+(`bench_batching`, 2 shared cores, 64 candidates x 10 boxes, 60 steps): 0.25 s per
+evaluation in the reused grid scene (1.3 s for its first build, sapien's import included)
+against 1.07 s with one fresh scene per candidate; 3 boxes: 0.045 s against 0.49 s.
 """
 
 from __future__ import annotations

@@ -56,6 +56,9 @@ class ReconOptions:
     executors, chosen so a 10-object scene takes about a minute on 2 cores; 2048, the
     official, on "gpu"). episodes / iterations / elite_frac: the official 2 / 15 / 0.025.
     min_elites: at least this many elites (our CPU-population choice, see cem.py).
+    patience: stop a CEM stage once its best energy gained < 0.002 over this many
+    iterations; None = 5 on the CPU executors (the time budget: a 10-object scene within
+    a minute on 2 cores), 0 (the official: all iterations unless E < 0.01) on "gpu".
     executor: "process" (CPU default, `workers` processes), "inline", "gpu", "ray"
     (`ray_address`). segmenter: "embedded" or "ground_truth" (inputs.labels).
     tree_backend: "geometric" | "vlm"; mesh_backend: "embedded" | "image_to_3d";
@@ -83,6 +86,7 @@ class ReconOptions:
     iterations: int = 15
     elite_frac: float = 0.025
     min_elites: int = 4
+    patience: int | None = None
     seed: int = 0
     gravity: str = "ransac"
     max_objects: int = 30
@@ -109,6 +113,8 @@ class ReconOptions:
         c(isinstance(self.iterations, int) and self.iterations >= 1, s, "iterations", self.iterations, "an integer >= 1")
         c(0 < self.elite_frac <= 1, s, "elite_frac", self.elite_frac, "a fraction in (0, 1]")
         c(isinstance(self.min_elites, int) and self.min_elites >= 1, s, "min_elites", self.min_elites, "an integer >= 1")
+        c(self.patience is None or (isinstance(self.patience, int) and self.patience >= 0), s, "patience",
+          self.patience, "an integer >= 0 (0 = off) or None (the executor's default)")
         c(self.population is None or self.min_elites <= self.population, s, "min_elites", self.min_elites,
           "at most population")
         c(self.gravity in ("ransac", "pose"), s, "gravity", self.gravity, "'ransac' or 'pose'")
@@ -126,8 +132,10 @@ class ReconOptions:
 
     def cem_config(self) -> CEMConfig:
         pop = self.population or default_population(self.executor if self.executor != "process" or self.workers > 1 else "inline")
+        patience = self.patience if self.patience is not None else (0 if self.executor == "gpu" else 5)
         return CEMConfig(population=pop, iterations=self.iterations, episodes=self.episodes,
-                         elite_frac=self.elite_frac, min_elites=min(self.min_elites, pop), seed=self.seed)
+                         elite_frac=self.elite_frac, min_elites=min(self.min_elites, pop), seed=self.seed,
+                         patience=patience)
 
 
 KNOWN_OPTIONS = tuple(f.name for f in fields(ReconOptions))

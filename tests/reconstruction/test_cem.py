@@ -80,3 +80,10 @@ def test_both_stages_fix_a_floating_and_an_interpenetrating_object():
     for n in names:      # everything stays near its reconstructed place, on its support
         assert np.linalg.norm(poses[n][:3, 3] - ref[n][:3, 3]) < 0.08
     assert poses["a"][2, 3] == pytest.approx(0.352, abs=4e-3) and poses["c"][2, 3] == pytest.approx(0.1, abs=3e-3)
+
+
+def test_patience_stops_a_stage_on_a_plateau():
+    flat = lambda X: Evaluation(np.full(len(X), 1.0), np.zeros((len(X), 7)), np.zeros((len(X), 1, 4, 4)))  # noqa: E731
+    res = cem(flat, 2, CEMConfig(population=8, iterations=15, episodes=2, patience=3))
+    assert res.iterations == 4
+    assert cem(flat, 2, CEMConfig(population=8, iterations=15, episodes=2)).iterations == 30     # official: all
