@@ -764,8 +764,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--quick", action="store_true", help="seed 0, static, full: 10 episodes")
     parser.add_argument("--fresh", action="store_true", help="set the records file aside and start over")
     parser.add_argument("--merge", nargs="+", metavar="JSONL",
-                        help="merge these records files into --out (refused unless they share commit and "
-                             "parameters); runs no episode")
+                        help="merge these records files into --out (refused unless they share the loop's code "
+                             "digest and every resolved parameter); runs no episode")
     parser.add_argument("--rev", default="HEAD",
                         help="the commit whose code the episodes run (a clean export of it; default HEAD)")
     parser.add_argument("--live", action="store_true",
@@ -819,7 +819,9 @@ def main(argv: list[str] | None = None) -> int:
                 if k in have and have.get(k) != v]
         if diff:
             print(f"{rec_path} holds {len(existing)} episodes of another run ({'; '.join(diff)}); "
-                  "pass --fresh to set it aside and start over, or --out another path", file=sys.stderr)
+                  f"resume them with --rev {existing[-1].get('commit', '?').removesuffix('-dirty')} (and their "
+                  "settings), pass --fresh to set the file aside and start over, or --out another path",
+                  file=sys.stderr)
             return 2
     done = {key_of(r) for r in existing}
     todo = [k for k in todo if k not in done]
