@@ -10,8 +10,10 @@ With `use_fixed_type` an edge whose type is "fixed" also makes its child fixed.
 
 Backends (`TREE_BACKENDS`):
 - `geometric` (default, `infer_tree`): every object is reduced to a footprint (the 2-D
-  convex hull of its vertices in x, y), a bottom (min z) and a top (max z), in the z-up
-  scene frame with the floor at z = 0. For a child A, in that order:
+  convex hull of its vertices in x, y), a bottom and a top (min / max z; for visible
+  points, `robust`, the 5th / 95th height percentiles), in the z-up scene frame with the
+  floor at z = 0; the pipeline runs it on the visible points, before completing meshes.
+  For a child A, "on" a solid object beats "inside", which beats "on" a container's rim:
   * inside: a hollow container B (`Proxy.of`) whose footprint holds at least
     `inside_overlap` of A's and is more than 1.5 times as large, whose bottom is below
     A's bottom (+ `gap_below`), and whose rim (top) is above A's bottom - `gap_above` (A
