@@ -261,6 +261,7 @@ def main(argv: list[str] | None = None) -> int:
         if getattr(args, key) is not None:
             options[key] = getattr(args, key)
     defaults = ReconOptions(**options)
+    commit_at_start = common.git_commit()     # the code imported now is the code measured
     load_before = os.getloadavg()
     t_start = time.perf_counter()
     per_method: dict[str, list[dict]] = {m: [] for m in methods}
@@ -316,6 +317,9 @@ def main(argv: list[str] | None = None) -> int:
               "load_avg_1_5_15_after": [round(v, 2) for v in os.getloadavg()],
               "machine": "2 shared cores (several people's jobs run beside this one; see load_avg)"}
     result = common.result("recon", params, figures)
+    if result["commit"] != commit_at_start:
+        params["commit_at_end"] = result["commit"]
+        result["commit"] = commit_at_start
     path = common.write(result, args.out)
     print_table(figures, methods)
     print(f"wrote {path}")

@@ -26,7 +26,8 @@ What a scene is (every choice below is fixed; only the seed varies a scene):
   edge (object 0 is a container, object 1 lies in it, object 2 stands on
   object 1); the rest are drawn at random.
 - Physics: the layout is placed 2 mm apart and settled in SAPIEN (CPU PhysX,
-  240 Hz, 1.5 s). A layout is kept only if it is then at rest (no object
+  240 Hz, 1.5 s, SAPIEN 3.0.3's default solver settings pinned: TGS, 10 position / 1
+  velocity iterations, contact offset 1 cm, rest offset 0). A layout is kept only if it is then at rest (no object
   moves more than 2 mm or turns more than 1 deg over the last 0.5 s), every
   intended relation still holds at the settled poses (a child's lowest point
   within 1 cm of its parent's top, or, inside, its centre within the
@@ -413,6 +414,11 @@ def _simulate(placed: list[_Placed], floor: bool):
     from resem3d.simulator.objects import build_object
 
     sapien.render.set_camera_shader_dir("minimal")
+    # PhysX settings are process-wide in SAPIEN and other code (the reconstruction's physics)
+    # changes them: pin SAPIEN 3.0.3's defaults so that a seed gives the same scene anywhere
+    sapien.physx.set_scene_config(gravity=np.array([0, 0, -9.81], np.float32), enable_tgs=True)
+    sapien.physx.set_body_config(solver_position_iterations=10, solver_velocity_iterations=1)
+    sapien.physx.set_shape_config(contact_offset=0.01, rest_offset=0.0)
     scene = sapien.Scene()
     scene.set_timestep(1.0 / PHYSICS_HZ)
     _build_support(scene, floor)

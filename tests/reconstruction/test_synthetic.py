@@ -61,6 +61,10 @@ def test_depth_and_labels_agree_with_the_gt_meshes(scene5):
 def test_seeded_noise_and_files(scene5, tmp_path):
     from resem3d.reconstruction.synthetic import load, make_scene, save
 
+    from resem3d.reconstruction.physics import PhysicsParams
+    from resem3d.reconstruction.physics import make_scene as physics_scene
+
+    physics_scene(PhysicsParams())        # the reconstruction's physics changes SAPIEN's process-wide config
     again = make_scene(5, 0, noise=False, width=W, height=H)
     assert np.allclose([o.pose for o in again.objects], [o.pose for o in scene5.objects], atol=1e-6)
     noisy = make_scene(5, 0, width=W, height=H)
