@@ -38,9 +38,11 @@ Figures per method (definitions: `reconstruction.metrics` for the physical ones,
 Beside them: `seconds_per_scene_p50` (of `full`, else of the last method run),
 `seconds_by_objects` (object count -> median seconds of `full`), `seconds_fit` (least
 squares seconds = a + b * objects, with R^2), and `ground_truth`: the physical metrics of
-the GT meshes at the GT poses under the same metric code (what the metric makes of
-truth: the single-hull collision proxy fills containers, so objects lying inside a tray
-or a bowl count as colliding with it).
+the GT objects at the GT poses under the same metric code (what the metric makes of
+truth), each object given as the convex pieces SAPIEN simulated (a tray or a bowl as its
+floor and wall boxes, a cylinder as one prism). The GT objects rest in contact (PhysX
+rest offset 0), and the metric counts touching hulls as colliding, so the GT's collision
+rate mostly measures resting contacts.
 """
 
 from __future__ import annotations
@@ -85,16 +87,19 @@ def gt_physical(scene) -> dict:
     from resem3d.reconstruction.collision import hull_vertices
     from resem3d.reconstruction.metrics import physical_metrics
 
-    hulls, poses = {}, {}
+    hulls, poses, parts = {}, {}, {}
     for o in scene.objects:
         w = o.world_mesh()
         lo, hi = w.bounds
         c = (lo + hi) / 2
         hulls[o.name] = hull_vertices(w.vertices - c)
+        R, t = o.pose[:3, :3], o.pose[:3, 3]
+        if len(o.parts) > 1:          # open containers (and the mug) as the simulator's convex pieces
+            parts[o.name] = [np.asarray(q) @ R.T + t - c for q in o.parts]
         T = np.eye(4)
         T[:3, 3] = c
         poses[o.name] = T
-    return physical_metrics(hulls, poses)
+    return physical_metrics(hulls, poses, parts=parts)
 
 
 def inputs_of(scene):

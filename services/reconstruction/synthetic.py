@@ -47,7 +47,8 @@ What a scene is (every choice below is fixed; only the seed varies a scene):
   its defaults (sigma = 0.01 z^2, 1 mm quantisation, holes at depth edges) is
   on unless ``noise=False`` (the kinder, noiseless setting).
 - Ground truth: per object its mesh in its own frame (origin at the bottom
-  centre, z up), its settled 6-DoF pose (4x4, world), its label in
+  centre, z up), its convex collision pieces as SAPIEN simulated them
+  (``parts``: boxes, 16-sided prisms for cylinders, the mug's convex pieces), its settled 6-DoF pose (4x4, world), its label in
   ``labels`` (object i has label i + 1; 0 = background), its parent and
   relation (the GT scene tree, every edge ``movable``), its visible pixels;
   the camera's intrinsics and pose (T_world_camera, OpenCV axes: x right,
@@ -109,6 +110,7 @@ class GTObject:
     parent: str                  # an object's name or "floor"
     relation: str                # "on" | "inside"
     visible_pixels: int = 0
+    parts: list = field(default_factory=list)   # convex collision pieces (V x 3, object frame) SAPIEN simulated
 
     def world_mesh(self) -> trimesh.Trimesh:
         m = self.mesh.copy()
@@ -150,6 +152,27 @@ class SyntheticScene:
 
 
 # -- object shapes ---------------------------------------------------------------------------------
+
+def _geom_piece(g) -> np.ndarray:
+    """Vertices (link frame) of a collision geom's convex piece, as the simulator builds it."""
+    from resem3d.simulator.objects import PRISM_SIDES, quat_to_matrix
+
+    if g.kind == "box":
+        local = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], float) * np.asarray(g.size)
+    elif g.kind == "cylinder":       # the simulator collides cylinders as a 16-sided prism
+        a = 2 * np.pi * (np.arange(PRISM_SIDES) + 0.5) / PRISM_SIDES
+        ring = np.stack([np.cos(a), np.sin(a)], 1) * g.size[0]
+        local = np.concatenate([np.c_[ring, np.full(PRISM_SIDES, z)] for z in (-g.size[1], g.size[1])])
+    elif g.kind == "convex":
+        local = np.asarray(trimesh.load(g.file, force="mesh", process=False).vertices, float) * np.asarray(g.size)
+    else:
+        raise ValueError(f"no collision piece for geom kind {g.kind!r}")
+    return local @ quat_to_matrix(g.quat).T + np.asarray(g.pos, float)
+
+
+def _spec_parts(spec) -> list[np.ndarray]:
+    return [_geom_piece(g) for link in spec.links for g in link.geoms if g.collide]
+
 
 @dataclass
 class _Shape:
@@ -510,7 +533,7 @@ def make_scene(n_objects: int, seed: int, *, floor: bool = False, noise: bool = 
         for i, (p, T) in enumerate(zip(placed, poses)):
             parent = "floor" if p.parent < 0 else placed[p.parent].name
             objects.append(GTObject(p.name, i + 1, p.shape.kind, p.shape.mesh, T, parent, p.relation,
-                                    int(counts[i])))
+                                    int(counts[i]), _spec_parts(p.shape.spec)))
         intr = dict(frame.intrinsics)
         intr["cx"], intr["cy"] = width / 2 - 0.5, height / 2 - 0.5   # pixel-index convention (docstring)
         return SyntheticScene(n, int(seed), bool(floor), bool(noise), frame.rgb, depth.astype(np.float32), labels,
@@ -539,7 +562,8 @@ def save(scene: SyntheticScene, folder) -> Path:
         path = f"meshes/{o.name}.obj"
         o.mesh.export(str(out / path))
         objs.append({"name": o.name, "label": o.label, "kind": o.kind, "pose": np.asarray(o.pose).tolist(),
-                     "parent": o.parent, "relation": o.relation, "visible_pixels": o.visible_pixels, "mesh": path})
+                     "parent": o.parent, "relation": o.relation, "visible_pixels": o.visible_pixels, "mesh": path,
+                     "parts": [np.round(np.asarray(q, float), 6).tolist() for q in o.parts]})
     gt = {"n_objects": scene.n_objects, "seed": scene.seed, "support": "floor" if scene.floor else "table",
           "support_height": scene.support_height, "up": [0.0, 0.0, 1.0], "noise": scene.noise,
           "attempts": scene.attempts, "intrinsics": intr, "camera_pose": intr["camera_pose"],
@@ -562,7 +586,8 @@ def load(folder) -> SyntheticScene:
     for o in gt["objects"]:
         mesh = trimesh.load(str(src / o["mesh"]), force="mesh", process=False)
         objects.append(GTObject(o["name"], int(o["label"]), o["kind"], mesh, np.asarray(o["pose"], float),
-                                o["parent"], o["relation"], int(o["visible_pixels"])))
+                                o["parent"], o["relation"], int(o["visible_pixels"]),
+                                [np.asarray(q, float) for q in o.get("parts", [])]))
     return SyntheticScene(int(gt["n_objects"]), int(gt["seed"]), gt["support"] == "floor", bool(gt["noise"]),
                           rgb, depth, labels, {k: intr[k] for k in ("fx", "fy", "cx", "cy", "width", "height")},
                           np.asarray(intr["camera_pose"], float), objects, float(gt["support_height"]),

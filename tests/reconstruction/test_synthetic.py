@@ -30,6 +30,13 @@ def test_scene_has_stacks_containers_and_visible_objects(scene5):
     counts = np.bincount(s.labels.ravel(), minlength=6)[1:]
     assert counts.min() >= min_visible_pixels(W, H)
     assert [o.visible_pixels for o in s.objects] == counts.tolist()
+    # collision pieces: a tray = floor + 4 walls, a bowl = disc + 14 wall boxes, solids one piece,
+    # all inside the object's mesh bounds
+    for o in s.objects:
+        assert len(o.parts) == {"tray": 5, "bowl": 15}.get(o.kind, len(o.parts)) >= 1
+        lo, hi = o.mesh.bounds
+        allv = np.concatenate(o.parts)
+        assert (allv >= lo - 0.003).all() and (allv <= hi + 0.003).all(), o.name
     names = {o.name for o in s.objects}
     assert all(e["parent"] in names | {"floor"} for e in s.tree["edges"])
     # children rest on their parents at the settled poses
@@ -82,5 +89,6 @@ def test_seeded_noise_and_files(scene5, tmp_path):
     assert np.abs(back.depth - noisy.depth).max() <= 0.0005 + 1e-6
     assert np.allclose(back.camera_pose, noisy.camera_pose) and back.tree == noisy.tree
     assert np.allclose(back.objects[2].world_mesh().bounds, noisy.objects[2].world_mesh().bounds, atol=1e-6)
+    assert np.allclose(back.objects[0].parts[1], noisy.objects[0].parts[1], atol=1e-6)
     with pytest.raises(ValueError):
         make_scene(0, 0)
