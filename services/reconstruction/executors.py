@@ -252,10 +252,12 @@ class GpuExecutor:
 
         sapien, torch = self.sapien, self.torch
         p = problem.params
+        before = sapien.physx.get_scene_config()
         sapien.physx.set_scene_config(gravity=np.array([0, 0, -9.81], np.float32), enable_tgs=True)
-        sapien.physx.set_body_config(solver_position_iterations=p.position_iterations,
-                                     solver_velocity_iterations=p.velocity_iterations)
-        px = sapien.physx.PhysxGpuSystem("cuda")
+        try:
+            px = sapien.physx.PhysxGpuSystem("cuda")
+        finally:
+            sapien.physx.set_scene_config(before)
         px.set_timestep(p.timestep / p.substeps)
         reach = max(float(np.linalg.norm(b.hull, axis=1).max()) for b in problem.bodies)
         spacing = max(5.0, 4 * reach + 2.0)

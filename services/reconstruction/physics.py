@@ -66,13 +66,19 @@ def _sapien():
 
 
 def make_scene(params: PhysicsParams):
-    """A physics-only SAPIEN scene on CPU PhysX with the given step settings."""
+    """A physics-only SAPIEN scene on CPU PhysX with the given step settings.
+
+    SAPIEN's scene settings are process-wide defaults read when a system is made: they are
+    set for this system and restored right after, so other code in the process (the
+    synthetic scenes, the simulator) keeps its own. Solver iterations and shape offsets
+    are set per body and per shape (`add_body`)."""
     sapien = _sapien()
+    before = sapien.physx.get_scene_config()
     sapien.physx.set_scene_config(gravity=np.array([0, 0, -9.81], np.float32), enable_tgs=True)
-    sapien.physx.set_body_config(solver_position_iterations=params.position_iterations,
-                                 solver_velocity_iterations=params.velocity_iterations)
-    sapien.physx.set_shape_config(contact_offset=params.contact_offset, rest_offset=0.0)
-    px = sapien.physx.PhysxCpuSystem()
+    try:
+        px = sapien.physx.PhysxCpuSystem()
+    finally:
+        sapien.physx.set_scene_config(before)
     px.set_timestep(params.timestep / params.substeps)
     return sapien.Scene([px]), px
 
@@ -86,6 +92,7 @@ def add_ground(scene, z: float, params: PhysicsParams):
     plane = sapien.physx.PhysxCollisionShapePlane(mat)
     plane.set_local_pose(sapien.Pose(p=[0, 0, z], q=[0.7071068, 0, -0.7071068, 0]))   # normal +x -> +z
     plane.set_rest_offset(-params.rest_offset)     # objects rest exactly on z (their skin sinks into the plane)
+    plane.set_contact_offset(params.contact_offset)
     comp.attach(plane)
     e.add_component(comp)
     scene.add_entity(e)
@@ -108,6 +115,8 @@ def add_body(scene, body: BodySpec, pose: np.ndarray, params: PhysicsParams, *, 
     if dynamic:
         comp.set_linear_damping(params.linear_damping)
         comp.set_angular_damping(params.angular_damping)
+        comp.set_solver_position_iterations(params.position_iterations)
+        comp.set_solver_velocity_iterations(params.velocity_iterations)
     e = sapien.Entity()
     e.name = body.name
     e.add_component(comp)
