@@ -34,6 +34,10 @@ from resem3d.services import ROUTER, SERVICES, ServiceSpec, by_name
 
 READY_TIMEOUT_S = 60.0
 STOP_GRACE_S = 3.0
+# A service stopped while it is still starting exits when its start() returns (SAPIEN's first render,
+# model loading): it gets this long before SIGKILL, so that it closes its rerun recording (a killed
+# process leaves the .rrd without its footer).
+STARTING_STOP_GRACE_S = 20.0
 VIEWER_GRPC_PORT = 9876
 VIEWER_WEB_PORT = 9090
 
@@ -83,6 +87,7 @@ class Stack:
     router_endpoint: str = DEFAULT_ROUTER
     extra_env: dict[str, str] = field(default_factory=dict)
     children: list[Child] = field(default_factory=list)
+    ready: set = field(default_factory=set)   # names that announced themselves
     grpc_port: int = 0                   # the viewer's ports; 0 = the defaults when free, else free ones
     web_port: int = 0
     rerun_stream: object = None
@@ -139,6 +144,7 @@ class Stack:
         with Bus(BusConfig(connect=[self.router_endpoint])) as bus:
             while time.monotonic() < deadline:
                 alive = {key.rsplit("/", 1)[-1] for key in bus.alive(keys.HEALTH_ALL, timeout_s=0.5)}
+                self.ready |= alive & wanted
                 missing = sorted(wanted - alive)
                 if not missing:
                     return []
@@ -173,16 +179,30 @@ class Stack:
             except Exception:
                 pass
             self.rerun_stream = None
-        for child in reversed(self.children):
+        # the viewer goes last: the services flush their streams into it as they stop
+        services = [c for c in self.children if c.name != "viewer"]
+        self._terminate(reversed(services))
+        self._reap(services)
+        viewers = [c for c in self.children if c.name == "viewer"]
+        self._terminate(viewers)
+        self._reap(viewers)
+
+    @staticmethod
+    def _terminate(children) -> None:
+        for child in children:
             if child.exited is None:
                 try:
                     os.killpg(child.process.pid, signal.SIGTERM)
                 except ProcessLookupError:
                     pass
-        deadline = time.monotonic() + STOP_GRACE_S
-        for child in self.children:
+
+    def _reap(self, children) -> None:
+        t0 = time.monotonic()
+        for child in children:
             if child.process is None:
                 continue
+            starting = child.name not in self.ready and child.name != "viewer"
+            deadline = t0 + (STARTING_STOP_GRACE_S if starting else STOP_GRACE_S)
             try:
                 child.process.wait(timeout=max(0.0, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:

@@ -249,7 +249,17 @@ def blueprint(cameras: tuple[str, ...] = ("front",)):
         name="log")
     return rrb.Blueprint(
         rrb.Horizontal(
-            rrb.Vertical(rrb.Spatial3DView(origin="world", name="3D scene"), docs, row_shares=[3, 2]),
+            # depth and segmentation stay out of the 3D view: a depth image under a pinhole is drawn as a
+            # point cloud there (307 k points at 640x480), which a software rasteriser cannot keep up with
+            rrb.Vertical(rrb.Spatial3DView(origin="world", name="3D scene",
+                                           # the workcell from the front right, above the table (z up)
+                                           eye_controls=rrb.EyeControls3D(position=[1.45, -0.95, 0.95],
+                                                                          look_target=[0.35, 0.0, 0.1],
+                                                                          eye_up=[0.0, 0.0, 1.0]),
+                                           contents=["+ $origin/**",
+                                                     *(f"- /world/camera/{c}/{kind}" for c in cameras
+                                                       for kind in ("depth", "segmentation"))]),
+                         docs, row_shares=[3, 2]),
             rrb.Vertical(rrb.Horizontal(*cams, prompts), rrb.Horizontal(*depth, scalars), row_shares=[1, 1]),
             column_shares=[1, 1]),
         rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"),

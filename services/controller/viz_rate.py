@@ -30,15 +30,17 @@ def _block(ctl, viz_logger, seconds: float, rate: float | None) -> dict:
     targets = [np.array([0.45, 0.0, 0.45]) + rng.uniform(-0.15, 0.15, 3) for _ in range(50)]
     ti, n, t_goal = 0, 0, 0.0
     ctl.set_spec(default_reach_spec(targets[0], id="t0"), 0.0)
-    times = []
+    times, viz_times = [], []
     t0 = time.monotonic()
     next_t = t0
     while time.monotonic() - t0 < seconds:
         s = time.perf_counter()
         result = ctl.step(q, n * ctl.mppi.dt)
         if viz_logger is not None:
+            v0 = time.perf_counter()
             viz_logger.step(ctl, q, result, n * ctl.mppi.dt)
             viz_logger.status(result.state, result.message, ctl.spec_id, n * ctl.mppi.dt)
+            viz_times.append((time.perf_counter() - v0) * 1e3)
         times.append((time.perf_counter() - s) * 1e3)
         q = q + result.command * ctl.mppi.dt
         n += 1
@@ -54,8 +56,12 @@ def _block(ctl, viz_logger, seconds: float, rate: float | None) -> dict:
             else:
                 next_t = time.monotonic()
     wall = time.monotonic() - t0
-    return {"hz": n / wall, "iterations": n, "iter_p50_ms": float(np.percentile(times, 50)),
-            "iter_p99_ms": float(np.percentile(times, 99))}
+    out = {"hz": n / wall, "iterations": n, "iter_p50_ms": float(np.percentile(times, 50)),
+           "iter_p99_ms": float(np.percentile(times, 99))}
+    if viz_times:   # the logging's own share: mean per iteration and its cost in a second of the loop
+        out.update(viz_mean_ms=float(np.mean(viz_times)), viz_p99_ms=float(np.percentile(viz_times, 99)),
+                   viz_ms_per_s=float(np.sum(viz_times) / wall))
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -92,9 +98,8 @@ def main(argv: list[str] | None = None) -> int:
                 results.setdefault(f"{pacing}_{setting}", []).append(r)
     rec.flush()
     rec.disconnect()
-    summary = {k: {"hz": float(np.mean([r["hz"] for r in v])),
-                   "iter_p50_ms": float(np.median([r["iter_p50_ms"] for r in v])),
-                   "iter_p99_ms": float(np.median([r["iter_p99_ms"] for r in v]))} for k, v in results.items()}
+    summary = {k: {key: float(np.mean([r[key] for r in v])) for key in v[0]
+                   if key not in ("setting", "pacing", "iterations")} for k, v in results.items()}
     size = (folder / "controller.rrd").stat().st_size
     print(json.dumps({"summary": summary, "recording_bytes": size, "rate_hz": args.rate}, indent=1))
     return 0

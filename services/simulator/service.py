@@ -8,6 +8,7 @@ Interface (keys from resem3d.proto.keys; <robot> is the configured robot):
 | ground_truth(<robot>, <camera>) | GroundTruth (sim.proto) | out, with the frames when publish_ground_truth |
 | joint_state(<robot>) | JointState; header.seq = control tick | out, every control period |
 | SIM_CLOCK | Header; seq = control tick | out, every control period |
+| SIM_EPISODE | Episode (episode.proto): +1 at every reset, with its start wall time | out, at each reset and 1 Hz |
 | cmd_joint_velocity(<robot>) | JointVelocityCommand | in |
 | cmd_gripper(<robot>) | GripperCommand | in |
 | estop(<robot>) | EmergencyStop | in |
@@ -30,6 +31,9 @@ velocity (``commands_expired``); NaN, a wrong joint count, wrong names or
 another robot's name are rejected with a logged reason
 (``commands_rejected``); an engaged EmergencyStop holds the arm still and
 ignores gripper commands until released.
+
+Rerun (`viz.SimViz`, rate-limited): every camera's images with pinhole and pose, the
+robot (URDF) with its joints, the objects, the success check's values, events.
 """
 
 from __future__ import annotations
