@@ -5,7 +5,8 @@ Runs, with the same model, steps, labelled batch size and seed (so the same labe
 ablations `semi-no-tscs` (TSCS off) and `semi-no-qdw` (QDW off: every pseudo-label weighs 1) at
 0.01. Each run trains with `resem3d.trainer.train.train` (its defaults unless overridden here),
 keeps the checkpoint with the best validation mIoU (on `val_max_expressions` validation
-expressions) and reports it on the whole synthetic test split: mIoU, Acc@0.25, Acc@0.5 (strict >),
+expressions) and reports it on the synthetic test split (`--test-expressions`, default a fixed
+seeded subset of 400 of its expressions, the same for every run; every point of each scene): mIoU, Acc@0.25, Acc@0.5 (strict >),
 overall / unique / multiple, **in percent** (as the paper reports them). `delta_miou` = semi −
 supervised mIoU at 0.01 (percentage points; the paper: +8.34 on ScanRefer at 1 %).
 
@@ -13,7 +14,10 @@ The burn-in epochs of a semi-supervised run are the supervised run's first epoch
 steps, data and seed), so they are computed once: the semi-supervised runs start from the
 supervised run's `burn_in.pt` (`TrainParams.burn_in_from`); their step counts still include them.
 
-Also written: `wall_s` (the whole benchmark), `wall_s_by_fraction`, each run's wall time and
+With `--jobs N` up to N runs of a phase (first the supervised runs, then the others) train at
+once in their own processes (`--threads` torch threads each).
+
+Also written: `wall_s` (the whole benchmark), `jobs`, each run's wall time and
 per-epoch history, the machine's load average before and after (the machine is shared), and a PNG
 of the training curves (validation mIoU and loss per epoch) beside the JSON.
 """
@@ -60,6 +64,23 @@ def plan(methods: list[str], fractions: list[float]) -> list[tuple[float, str]]:
     return out
 
 
+def _run_one(job: tuple[str, dict, str]) -> tuple[str, dict]:
+    """One training run (also in a worker process): its test figures in percent, history and wall time."""
+    from resem3d.trainer.train import TrainParams, train
+
+    key, d, out = job
+    print(f"[bench train] {key} ...", flush=True)
+    t_run = time.perf_counter()
+    r = train(TrainParams.from_dict(d), Path(out), resume=False)
+    wall = time.perf_counter() - t_run
+    summary = {"test": {k: _pct(v) for k, v in r["test"].items()}, "best_epoch": r["best_epoch"],
+               "val_best_miou": round(100 * r["val_best_miou"], 2), "promoted": r["promoted"],
+               "labelled_expressions": r["labelled_expressions"], "wall_s": round(wall, 1),
+               "burn_in_from_supervised": bool(d.get("burn_in_from")), "history": r["history"]}
+    print(f"[bench train] {key}: test {summary['test']['overall']} in {wall:.0f} s", flush=True)
+    return key, summary
+
+
 def plot(runs: dict, path: Path) -> None:
     import matplotlib
 
@@ -91,22 +112,26 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--methods", default=",".join(METHODS), help=f"comma-separated subset of {METHODS}")
     parser.add_argument("--epochs", type=int, default=None)
     parser.add_argument("--iters-per-epoch", type=int, default=None)
-    parser.add_argument("--threads", type=int, default=2, help="torch threads")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads per run")
+    parser.add_argument("--jobs", type=int, default=1,
+                        help="runs at once (processes); the semi-supervised runs are independent of each other")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--test-expressions", type=int, default=400,
+                        help="a fixed seeded subset of the test split, the same for every run (0 = all)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="any other TrainParams field, for every run")
     parser.add_argument("--work-dir", default=None, help="run folders (default: the trainer cache's bench/)")
     args = parser.parse_args(argv)
 
     from resem3d.config import parse_overrides
-    from resem3d.trainer.train import TrainParams, train
+    from resem3d.trainer.train import TrainParams
 
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     bad = [m for m in methods if m not in METHODS]
     if bad:
         parser.error(f"unknown methods {bad}; known: {list(METHODS)}")
     fractions = [float(f) for f in args.fractions.split(",") if f.strip()]
-    base: dict = {"seed": args.seed, "threads": args.threads}
+    base: dict = {"seed": args.seed, "threads": args.threads, "test_max_expressions": args.test_expressions}
     if args.quick:
         base.update(synthetic_scenes=40, epochs=4, iters_per_epoch=4, burn_in_epochs=1, tscs_every=1,
                     val_max_expressions=32, tscs_pool=32)
@@ -121,28 +146,34 @@ def main(argv: list[str] | None = None) -> int:
 
     load_before = os.getloadavg()
     t0 = time.perf_counter()
+    todo = plan(methods, fractions)
+    # Phase 1: the supervised runs (they write the burn-in the others continue); phase 2: the rest.
+    phases = [[(f, m) for f, m in todo if m == "supervised"], [(f, m) for f, m in todo if m != "supervised"]]
     runs: dict[str, dict] = {}
-    table: dict[str, dict] = {}
-    wall_by_fraction: dict[str, float] = {}
-    for fraction, method in plan(methods, fractions):
-        d = run_params(method, fraction, base)
-        shared = work / f"supervised_{fraction:g}" / "checkpoints" / "burn_in.pt"
-        if method != "supervised" and "supervised" in methods and shared.is_file():
-            d["burn_in_from"] = str(shared)  # the burn-in is the supervised run's first epochs
-        params = TrainParams.from_dict(d)
-        key = f"{method}@{fraction:g}"
-        print(f"[bench train] {key} ...", flush=True)
-        t_run = time.perf_counter()
-        r = train(params, work / key.replace("@", "_"), resume=False)
-        wall = time.perf_counter() - t_run
-        wall_by_fraction[f"{fraction:g}"] = wall_by_fraction.get(f"{fraction:g}", 0.0) + wall
-        runs[key] = {"test": {k: _pct(v) for k, v in r["test"].items()}, "best_epoch": r["best_epoch"],
-                     "val_best_miou": round(100 * r["val_best_miou"], 2), "promoted": r["promoted"],
-                     "labelled_expressions": r["labelled_expressions"], "wall_s": round(wall, 1),
-                     "history": r["history"]}
-        table.setdefault(method, {})[f"{fraction:g}"] = runs[key]["test"]["overall"]
-        print(f"[bench train] {key}: test {runs[key]['test']['overall']} in {wall:.0f} s", flush=True)
+    for phase in phases:
+        jobs = []
+        for fraction, method in phase:
+            d = run_params(method, fraction, base)
+            shared = work / f"supervised_{fraction:g}" / "checkpoints" / "burn_in.pt"
+            if method != "supervised" and "supervised" in methods and shared.is_file():
+                d["burn_in_from"] = str(shared)  # the burn-in is the supervised run's first epochs
+            TrainParams.from_dict(d)
+            key = f"{method}@{fraction:g}"
+            jobs.append((key, d, str(work / key.replace("@", "_"))))
+        if args.jobs > 1 and len(jobs) > 1:
+            import multiprocessing as mp
+
+            with mp.get_context("spawn").Pool(min(args.jobs, len(jobs))) as pool:
+                done = pool.map(_run_one, jobs)
+        else:
+            done = [_run_one(j) for j in jobs]
+        for key, r in done:
+            runs[key] = r
     wall_s = time.perf_counter() - t0
+    table: dict[str, dict] = {}
+    for key, r in runs.items():
+        method, fraction = key.split("@")
+        table.setdefault(method, {})[fraction] = r["test"]["overall"]
 
     def miou(method, f="0.01"):
         return table.get(method, {}).get(f, {}).get("miou")
@@ -161,7 +192,7 @@ def main(argv: list[str] | None = None) -> int:
         "qdw_gain": (round(miou("semi") - miou("semi-no-qdw"), 2)
                      if miou("semi") is not None and miou("semi-no-qdw") is not None else None),
         "wall_s": round(wall_s, 1),
-        "wall_s_by_fraction": {k: round(v, 1) for k, v in wall_by_fraction.items()},
+        "jobs": args.jobs,
         "load_avg_before": [round(v, 2) for v in load_before],
         "load_avg_after": [round(v, 2) for v in os.getloadavg()],
         "cpu_count": os.cpu_count(),

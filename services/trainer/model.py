@@ -10,7 +10,10 @@
   their coordinates): self-attention among points (relations between objects), cross-attention from
   points to words, feed-forward.
 - Decoder: the fused level-1 features are interpolated (3-NN, inverse distance) to every query point
-  and joined with that point's own per-point features; an MLP gives one logit per point.
+  and joined with that point's own per-point features; an MLP gives per-point mask features m_p, and
+  the logit is ⟨q, m_p⟩/8 + b with q the expression's query vector (its mean word feature, which
+  attends once to the fused point tokens), a MaskFormer/3D-STMN-style dynamic mask head: language and
+  geometry meet multiplicatively, which learns much faster than an MLP on concatenated features.
 
 The query points may be more than the backbone points (all points of a 50k-point cloud while the
 backbone sees `num_points` of them), which is how prediction covers every point. Coordinates are
@@ -158,7 +161,13 @@ class RefSegModel(nn.Module):
         self.pos = mlp(3, 64, d, last_act=False)
         self.lang = nn.Sequential(nn.Linear(cfg.text_dim, d), nn.GELU(), nn.Linear(d, d), nn.LayerNorm(d))
         self.fusion = nn.ModuleList(FusionBlock(d, cfg.heads) for _ in range(cfg.fusion_layers))
-        self.head = nn.Sequential(*mlp(d + p, 64), nn.Linear(64, 1))
+        self.head = nn.Sequential(*mlp(d + p, 64), nn.Linear(64, 64))     # per-point mask features
+        self.query_in = nn.Linear(d, d)
+        self.query_attn = nn.MultiheadAttention(d, cfg.heads, batch_first=True)
+        self.query_out = nn.Sequential(nn.LayerNorm(d), nn.Linear(d, 64))
+        # start at the prior of a target point (~10 % of a room), not at 50 %: the all-negative
+        # plateau of BCE + Dice is left sooner
+        self.bias = nn.Parameter(torch.tensor(-2.0))
 
     @staticmethod
     def _origin(xyz: torch.Tensor) -> torch.Tensor:
@@ -185,5 +194,11 @@ class RefSegModel(nn.Module):
         else:
             qxyz = query_xyz - o
             qf = self.point_mlp(torch.cat([qxyz, query_rgb - 0.5], -1))
+        # the expression's query: its mean word feature, attending to the fused point tokens
+        wm = word_mask.unsqueeze(-1).to(w.dtype)
+        q = self.query_in((w * wm).sum(1, keepdim=True) / wm.sum(1, keepdim=True).clamp(min=1))
+        q = q + self.query_attn(q, h, h, need_weights=False)[0]
+        q = self.query_out(q)                                              # (B, 1, 64)
         up = interpolate(qxyz, c1, h)
-        return self.head(torch.cat([up, qf], -1)).squeeze(-1)
+        feats = self.head(torch.cat([up, qf], -1))                         # (B, Q, 64)
+        return (feats * q).sum(-1) / 8.0 + self.bias

@@ -2,9 +2,11 @@
 
 `Predictor(checkpoint_path, device="cpu")` loads the checkpoint's student (`weights="teacher"` takes
 the EMA teacher of a semi-supervised run when it has one). `predict(points, colors, expression)`
-runs the backbone on `num_points` points drawn from the cloud (a fixed seed, so the answer is
-repeatable) and propagates the fused features back to every point, so any number of points is
-covered at the backbone's cost plus one interpolation; returns a bool mask (N,) = σ(logit) ≥ 0.5.
+draws `head_points` (4096) points of the cloud at random (a fixed seed, so the answer is
+repeatable); the backbone runs on the first `num_points` of them, the mask head on all of them (the
+fused features interpolated to each, as in training), and every other point takes the
+inverse-squared-distance average of its 3 nearest head points' logits (a k-d tree), so a 50k-point
+cloud costs the model on 4096 points plus one tree query. Returns a bool mask (N,) = σ(logit) ≥ 0.5.
 """
 
 from __future__ import annotations
@@ -22,9 +24,13 @@ MIN_POINTS = 32
 
 
 class Predictor:
-    def __init__(self, checkpoint_path: str | Path, device: str = "cpu", weights: str = "student") -> None:
+    def __init__(self, checkpoint_path: str | Path, device: str = "cpu", weights: str = "student",
+                 head_points: int = 4096) -> None:
         if weights not in ("student", "teacher"):
             raise ValueError(f"weights {weights!r} is not 'student' or 'teacher'")
+        if head_points < 64:
+            raise ValueError(f"head_points {head_points} is below 64")
+        self.head_points = int(head_points)
         ck = load_checkpoint(checkpoint_path)
         self.device = torch.device(device)
         self.model = model_from_checkpoint(ck, weights).to(self.device).eval()
@@ -38,14 +44,30 @@ class Predictor:
     def logits(self, points: np.ndarray, colors: np.ndarray | None, expression: str) -> np.ndarray:
         xyz, rgb, text = self._validate(points, colors, expression)
         n = len(xyz)
-        idx = _pick(n, self.num_points, np.random.default_rng(self.seed))
+        rng = np.random.default_rng(self.seed)
+        # the head runs on at most `head_points` points (the backbone's are their first `num_points`)
+        sub = _pick(n, self.num_points, rng) if n <= self.num_points else rng.permutation(n)[: self.head_points]
         w = self._words(text).unsqueeze(0).to(self.device)
         wm = torch.ones(w.shape[:2], dtype=torch.bool, device=self.device)
-        qx = torch.from_numpy(xyz).unsqueeze(0).to(self.device)
-        qc = torch.from_numpy(rgb).unsqueeze(0).to(self.device)
+        qx = torch.from_numpy(xyz[sub]).unsqueeze(0).to(self.device)
+        qc = torch.from_numpy(rgb[sub]).unsqueeze(0).to(self.device)
+        nb = self.num_points
         with torch.inference_mode():
-            out = self.model(qx[:, idx], qc[:, idx], w, wm, qx, qc)
-        return out[0].float().cpu().numpy()
+            out = self.model(qx[:, :nb], qc[:, :nb], w, wm, qx, qc)[0].float().cpu().numpy()
+        if len(sub) == n and n > self.num_points:  # every point had its own logit
+            full = np.empty(n, np.float32)
+            full[sub] = out
+            return full
+        if n <= self.num_points:
+            full = np.empty(n, np.float32)
+            full[sub] = out  # repeated indices carry the same logit
+            return full
+        # the other points: inverse-distance interpolation of the 3 nearest head points' logits
+        from scipy.spatial import cKDTree
+
+        d, j = cKDTree(xyz[sub]).query(xyz, k=3)
+        wgt = 1.0 / (d * d + 1e-8)
+        return (out[j] * wgt).sum(1) / wgt.sum(1)
 
     def predict(self, points: np.ndarray, colors: np.ndarray | None, expression: str) -> np.ndarray:
         """Bool mask (N,) of the points of the object `expression` refers to."""

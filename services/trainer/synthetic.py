@@ -264,14 +264,14 @@ def _make_room(rng, p: SyntheticParams):
         if cls in SUPPORTED and rng.uniform() < 0.45:
             pending_supported.append(cls)
             continue
-        _place_floor(rng, cls, objs, footprints, W, D)
+        _place_floor(rng, cls, objs, footprints, W, D, p)
     for cls in pending_supported:
         supports = [o for o in objs if o.cls in SUPPORTS and o.support is None]
         if supports and rng.uniform() < 0.9:
             sup = supports[int(rng.integers(len(supports)))]
-            _place_on(rng, cls, sup, objs)
+            _place_on(rng, cls, sup, objs, p)
         else:
-            _place_floor(rng, cls, objs, footprints, W, D)
+            _place_floor(rng, cls, objs, footprints, W, D, p)
     return objs, (W, D)
 
 
@@ -282,7 +282,7 @@ def _new_obj(rng, cls):
     return parts, w, d, h, color
 
 
-def _place_floor(rng, cls, objs, footprints, W, D):
+def _place_floor(rng, cls, objs, footprints, W, D, p: SyntheticParams):
     parts, w, d, h, color = _new_obj(rng, cls)
     for _ in range(60):
         x = rng.uniform(-W / 2 + w / 2, W / 2 - w / 2)
@@ -290,13 +290,13 @@ def _place_floor(rng, cls, objs, footprints, W, D):
         fp = (x - w / 2 - 0.1, x + w / 2 + 0.1, y - d / 2 - 0.1, y + d / 2 + 0.1)
         if all(fp[1] < f[0] or fp[0] > f[1] or fp[3] < f[2] or fp[2] > f[3] for f in footprints):
             footprints.append(fp)
-            pts = _sample_parts(rng, parts, (x, y, 0.0))
+            pts = _sample_parts(rng, parts, (x, y, 0.0), p)
             objs.append(_Obj(len(objs), cls, color, np.array([x, y, h / 2]), np.array([w, d, h]), None, pts))
             return True
     return False
 
 
-def _place_on(rng, cls, sup: _Obj, objs):
+def _place_on(rng, cls, sup: _Obj, objs, p: SyntheticParams):
     parts, w, d, h, color = _new_obj(rng, cls)
     sx, sy = sup.size[:2]
     if w > sx or d > sy:
@@ -311,22 +311,17 @@ def _place_on(rng, cls, sup: _Obj, objs):
         if all(abs(x - o.center[0]) > (w + o.size[0]) / 2 or abs(y - o.center[1]) > (d + o.size[1]) / 2
                for o in others):
             z0 = sup.top
-            pts = _sample_parts(rng, parts, (x, y, z0))
+            pts = _sample_parts(rng, parts, (x, y, z0), p)
             objs.append(_Obj(len(objs), cls, color, np.array([x, y, z0 + h / 2]), np.array([w, d, h]), sup.oid, pts))
             return True
     return False
 
 
-def _sample_parts(rng, parts, offset):
-    area = sum(_part_area(p) for p in parts)
-    return _sample_object(rng, parts, _count(area)) + np.asarray(offset)
-
-
-_DENSITY = {"d": 220.0, "lo": 120, "hi": 700}
-
-
-def _count(area: float) -> int:
-    return int(np.clip(area * _DENSITY["d"], _DENSITY["lo"], _DENSITY["hi"]))
+def _sample_parts(rng, parts, offset, p: SyntheticParams):
+    """Surface points of an object: point_density per m², clipped to [min, max]_object_points."""
+    area = sum(_part_area(q) for q in parts)
+    n = int(np.clip(area * p.point_density, p.min_object_points, p.max_object_points))
+    return _sample_object(rng, parts, n) + np.asarray(offset)
 
 
 # ---------------------------------------------------------------- expressions
@@ -456,7 +451,6 @@ def make_expressions(objs, rng, max_total: int, max_per_object: int):
 
 def generate(params: SyntheticParams, root: Path) -> None:
     """Write the whole set under `root` (overwriting)."""
-    _DENSITY.update(d=params.point_density, lo=params.min_object_points, hi=params.max_object_points)
     rng = np.random.default_rng(params.seed)
     data_dir = root / "scannet_data"
     data_dir.mkdir(parents=True, exist_ok=True)

@@ -88,26 +88,26 @@ class TrainParams:
     cache_dir: str = ""                 # synthetic sets and text features; "" = ~/.cache/resem3d/trainer
     label_fraction: float = 0.01
     method: str = "semi"
-    epochs: int = 16
-    iters_per_epoch: int = 25
-    batch_size: int = 16
-    unlabelled_batch_size: int = 16
+    epochs: int = 12
+    iters_per_epoch: int = 20
+    batch_size: int = 8
+    unlabelled_batch_size: int = 8
     lr: float = 2e-3
     weight_decay: float = 1e-4
     warmup_steps: int = 20
     grad_clip: float = 5.0
-    num_points: int = 384
+    num_points: int = 256
     device: str = "cpu"
     seed: int = 0
     threads: int = 0                    # torch threads per process; 0 = leave as is
     # model
     d_model: int = 96
-    centers1: int = 96
-    centers2: int = 24
+    centers1: int = 64
+    centers2: int = 16
     knn: int = 16
     fusion_layers: int = 2
     # semi-supervised
-    burn_in_epochs: int = 6
+    burn_in_epochs: int = 5
     ema_momentum: float = 0.99
     lambda_u: float = 1.0
     tscs: bool = True
@@ -126,13 +126,14 @@ class TrainParams:
     strong_drop: float = 0.2
     color_jitter: float = 0.15
     # evaluation
-    eval_every: int = 1
-    val_max_expressions: int = 150
+    eval_every: int = 2
+    val_max_expressions: int = 60
     eval_teacher: bool = False          # also evaluate the teacher on validation (history's teacher_miou)
     test_checkpoint: str = "best"
+    test_max_expressions: int = 0       # 0 = the whole test split; else a fixed seeded subset of that size
     max_train_expressions: int = 0      # 0 = all (small runs and tests)
     burn_in_from: str = ""              # a checkpoints/burn_in.pt of a run with the same supervised settings
-    eval_batch_size: int = 16
+    eval_batch_size: int = 32
 
     def __post_init__(self) -> None:
         s = SECTION
@@ -181,6 +182,7 @@ class TrainParams:
         check(self.val_max_expressions >= 1, s, "val_max_expressions", self.val_max_expressions, ">= 1")
         check(self.test_checkpoint in ("best", "last"), s, "test_checkpoint", self.test_checkpoint,
               "'best' or 'last'")
+        check(self.test_max_expressions >= 0, s, "test_max_expressions", self.test_max_expressions, ">= 0")
         check(self.max_train_expressions >= 0, s, "max_train_expressions", self.max_train_expressions, ">= 0")
         check(self.eval_batch_size >= 1, s, "eval_batch_size", self.eval_batch_size, ">= 1")
         check(not self.burn_in_from or (Path(self.burn_in_from).is_file() and self.method == "semi"), s,
@@ -641,6 +643,7 @@ def train(params: TrainParams, out_dir: Path, progress: Progress | None = None, 
             entry.update(tscs_promoted=len(new), tscs_checked=len(ious),
                          tscs_mean_iou=float(np.mean(ious)) if ious else None)
         entry["promoted_total"] = len(promoted)
+        entry.update(miou=None, acc25=None, acc50=None)  # validation figures, on evaluated epochs only
         if main and ((epoch + 1) % params.eval_every == 0 or epoch == params.epochs - 1):
             val = evaluate_model(student, val_ds, params, text, device, params.val_max_expressions)
             entry.update(miou=val["overall"]["miou"], acc25=val["overall"]["acc25"], acc50=val["overall"]["acc50"])
@@ -674,7 +677,7 @@ def train(params: TrainParams, out_dir: Path, progress: Progress | None = None, 
         ck = load_checkpoint(best_p if params.test_checkpoint == "best" and best_p.is_file() else last_p)
         model = model_from_checkpoint(ck).to(device)
         report("test", 0.0)
-        test = evaluate_model(model, test_ds, params, text, device)
+        test = evaluate_model(model, test_ds, params, text, device, params.test_max_expressions or None)
         per = test.pop("per_expression_iou")
         result = {"test": test, "test_checkpoint": params.test_checkpoint, "best_epoch": best["epoch"],
                   "val_best_miou": best["miou"], "labelled_expressions": n_lab,

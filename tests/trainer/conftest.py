@@ -8,7 +8,7 @@ torch.set_num_threads(1)
 TINY = dict(synthetic_scenes=8, num_points=64, centers1=32, centers2=8, knn=8, d_model=32, fusion_layers=1,
             batch_size=4, unlabelled_batch_size=4, iters_per_epoch=2, epochs=2, val_max_expressions=6,
             eval_batch_size=8, method="semi", burn_in_epochs=1, tscs_every=1, tscs_pool=4, tscs_threshold=0.0,
-            label_fraction=0.2, threads=1, warmup_steps=0)
+            label_fraction=0.2, threads=1, warmup_steps=0, eval_every=1)
 
 
 @pytest.fixture(scope="session")

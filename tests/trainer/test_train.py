@@ -128,12 +128,12 @@ def test_tscs_promotes_consistent_samples(tiny_params):
     torch.manual_seed(0)
     student, teacher = RefSegModel(p.model_config()), RefSegModel(p.model_config())
     for m, bias in ((student, 50.0), (teacher, 50.0)):
-        m.head[-1].bias.data.fill_(bias)  # every point positive in both: IoU 1 > 0.95
+        m.bias.data.fill_(bias)  # every point positive in both: IoU 1 > 0.95
     new, ious = _tscs(student, teacher, ds, [0, 1, 2, 3], p, text, torch.device("cpu"), 0, 0)
     assert len(ious) == 3 and all(v == pytest.approx(1.0) for v in ious)
     assert len(new) == 3 and all(m.all() and m.shape == (len(ds.scenes[ds.samples[i].scene_id].xyz),)
                                  for i, m in new.items())
-    student.head[-1].bias.data.fill_(-50.0)  # student predicts nothing: IoU 0, nobody joins
+    student.bias.data.fill_(-50.0)  # student predicts nothing: IoU 0, nobody joins
     new, ious = _tscs(student, teacher, ds, [0, 1, 2, 3], p, text, torch.device("cpu"), 0, 0)
     assert new == {} and all(v == 0.0 for v in ious)
 
