@@ -59,5 +59,9 @@ def test_run_service_train_and_predict_with_the_cli(tmp_path, capsys):
         assert code == 1 and "label_fraction" in capsys.readouterr().err
     finally:
         proc.terminate()
-        proc.wait(10)
+        try:
+            proc.wait(60)  # on a loaded machine loading torch (dlopen holds the GIL) can delay the stop
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            raise
     assert proc.returncode == 0
