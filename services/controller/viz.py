@@ -6,13 +6,14 @@
 | world/controller/rollouts/plan | the tool's path along the smoothed mean, the plan whose first step is sent | `rollout_hz` |
 | world/controller/rollouts/samples | `samples` other sampled rollouts (thin line strips) | `rollout_hz` |
 | world/controller/target | the goal's position target, when the spec has one | `rollout_hz` |
-| controller/cost/{state,rollout_min,rollout_mean} | the current state's cost; the rollouts' lowest and mean cost-to-go | every step |
-| controller/cost/{eta,beta} | MPPI's effective sample count and temperature | every step |
-| controller/error/{position,orientation,joint} | the goal's errors | every step |
-| controller/velocity/<joint> | the commanded joint velocities | every step |
+| controller/cost | series state, rollout_min, rollout_mean: the current state's cost; the rollouts' lowest and mean cost-to-go | `scalar_hz` |
+| controller/mppi | series eta, beta: MPPI's effective sample count and temperature | `scalar_hz` |
+| controller/error | series position (m), orientation (rad), joint (rad): the goal's errors | `scalar_hz` |
+| controller/velocity | a series per joint: the commanded joint velocities | `scalar_hz` |
 | controller/events | state changes (running, converged, no progress, ...), watchdog and e-stop events | as they happen |
 
-The rollouts are subsampled: `samples` of the K samples (a fixed spread of indices),
+Each group of scalars is one entity with a series per value (one log call, not one per value:
+measured with `python -m resem3d.controller.viz_rate`). The rollouts are subsampled: `samples` of the K samples (a fixed spread of indices),
 at `rollout_hz`; their tool positions come from Pinocchio (one forward kinematics per
 horizon step), about 0.2 ms for 8 paths of 16 steps.
 """
@@ -30,7 +31,7 @@ log = logging.getLogger("resem3d.controller.viz")
 
 
 class ControllerViz:
-    def __init__(self, rec, joint_names, *, rollout_hz: float = 5.0, scalar_hz: float = 30.0, samples: int = 6,
+    def __init__(self, rec, joint_names, *, rollout_hz: float = 5.0, scalar_hz: float = 10.0, samples: int = 6,
                  episodes: viz.Episodes = viz.EPISODES) -> None:
         self.rec = rec
         self.joint_names = list(joint_names)
@@ -40,6 +41,7 @@ class ControllerViz:
         self.episodes = episodes
         self.errors = 0
         self._state = ""
+        self._named = False
 
     def _guard(self, fn, *args) -> None:
         if self.rec is None:
@@ -79,23 +81,27 @@ class ControllerViz:
         if self.rollout_rate.ready("rollouts"):
             self._guard(self._rollouts, ctl, q, sim_time, wall_ns)
 
+    SERIES = {"controller/cost": ("state", "rollout_min", "rollout_mean"), "controller/mppi": ("eta", "beta"),
+              "controller/error": ("position", "orientation", "joint")}
+
     def _scalars(self, ctl, result, sim_time, wall_ns) -> None:
         import rerun as rr
 
         rec = self.rec
+        if not self._named:   # the series' names, once
+            for path, names in {**self.SERIES, "controller/velocity": tuple(self.joint_names)}.items():
+                rec.log(path, rr.SeriesLines(names=list(names)), static=True)
+            self._named = True
         viz.set_time(rec, sim_time, wall_ns, self.episodes)
         info = getattr(ctl, "last_info", None)
-        values = {"controller/cost/state": result.cost, "controller/error/position": result.position_error,
-                  "controller/error/orientation": result.orientation_error,
-                  "controller/error/joint": result.joint_error}
-        if info is not None:
-            values.update({"controller/cost/rollout_min": info.min_cost, "controller/cost/rollout_mean": info.mean_cost,
-                           "controller/cost/eta": info.eta, "controller/cost/beta": info.beta})
-        for path, v in values.items():
-            if v is not None and math.isfinite(v):
-                rec.log(path, rr.Scalars(float(v)))
-        for name, v in zip(self.joint_names, result.command):
-            rec.log(f"controller/velocity/{name}", rr.Scalars(float(v)))
+        nan = math.nan
+        values = {"controller/cost": (result.cost, info.min_cost if info else nan, info.mean_cost if info else nan),
+                  "controller/mppi": (info.eta if info else nan, info.beta if info else nan),
+                  "controller/error": (result.position_error, result.orientation_error, result.joint_error)}
+        for path, vs in values.items():
+            if any(v is not None and math.isfinite(v) for v in vs):
+                rec.log(path, rr.Scalars([float(v) if v is not None else nan for v in vs]))
+        rec.log("controller/velocity", rr.Scalars(np.asarray(result.command, float)))
 
     def _tool_path(self, ctl, qs: np.ndarray) -> np.ndarray:
         base = ctl.base

@@ -105,9 +105,8 @@ def test_controller_recording(folder):
     assert v.errors == 0
     e = entities(folder / "controller.rrd")
     for path in ["/world/controller/rollouts/best", "/world/controller/rollouts/plan",
-                 "/world/controller/rollouts/samples", "/world/controller/target", "/controller/cost/state",
-                 "/controller/cost/rollout_min", "/controller/error/position", "/controller/velocity/panda_joint1",
-                 "/controller/events"]:
+                 "/world/controller/rollouts/samples", "/world/controller/target", "/controller/cost",
+                 "/controller/mppi", "/controller/error", "/controller/velocity", "/controller/events"]:
         assert path in e, (path, sorted(e))
 
 
