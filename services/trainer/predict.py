@@ -4,9 +4,9 @@
 the EMA teacher of a semi-supervised run when it has one). `predict(points, colors, expression)`
 draws `head_points` (4096) points of the cloud at random (a fixed seed, so the answer is
 repeatable); the backbone runs on the first `num_points` of them, the mask head on all of them (the
-fused features interpolated to each, as in training), and every other point takes the
-inverse-squared-distance average of its 3 nearest head points' logits (a k-d tree), so a 50k-point
-cloud costs the model on 4096 points plus one tree query. Returns a bool mask (N,) = σ(logit) ≥ 0.5.
+fused features interpolated to each, as in training), and every other point takes the logit of its
+nearest head point (a k-d tree, nearest-neighbour upsampling), so a 50k-point cloud costs the model
+on 4096 points plus one tree query. Returns a bool mask (N,) = σ(logit) ≥ 0.5.
 """
 
 from __future__ import annotations
@@ -62,12 +62,11 @@ class Predictor:
             full = np.empty(n, np.float32)
             full[sub] = out  # repeated indices carry the same logit
             return full
-        # the other points: inverse-distance interpolation of the 3 nearest head points' logits
+        # every point takes the logit of its nearest head point (head points keep their own)
         from scipy.spatial import cKDTree
 
-        d, j = cKDTree(xyz[sub]).query(xyz, k=3)
-        wgt = 1.0 / (d * d + 1e-8)
-        return (out[j] * wgt).sum(1) / wgt.sum(1)
+        _, j = cKDTree(xyz[sub]).query(xyz, k=1, workers=-1)
+        return out[j]
 
     def predict(self, points: np.ndarray, colors: np.ndarray | None, expression: str) -> np.ndarray:
         """Bool mask (N,) of the points of the object `expression` refers to."""

@@ -155,6 +155,10 @@ def test_evaluate_and_predict(tiny_params, tmp_path):
     assert mask.dtype == bool and mask.shape == (500,)
     assert np.array_equal(mask, pred.predict(pts, cols, "the red chair"))  # repeatable
     assert pred.predict(pts, None, "the box").shape == (500,)
+    # more points than head points: each point carries the logit of its nearest head point
+    small = Predictor(ck, head_points=128)
+    lg = small.logits(pts, cols, "the red chair")
+    assert lg.shape == (500,) and np.isfinite(lg).all() and len(np.unique(lg)) <= 128
     bad = pts.copy()
     bad[3, 1] = np.nan
     for args, msg in [((pts, cols, "  "), "expression"), ((bad, cols, "x"), "NaN"),
