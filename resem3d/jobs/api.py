@@ -182,8 +182,9 @@ def create_app(*, service: str, store: JobStore, data_dir: Path, parse_submissio
                             status_code=202, headers={"Location": view["status_url"]})
 
     @app.get("/v1/jobs/{job_id}", summary="A job's status")
-    def status(job_id: str):
-        return job_view(_get(job_id))
+    async def status(job_id: str):
+        # The hot path (clients poll it): one indexed read, no thread hop, no re-encoding of the view.
+        return JSONResponse(job_view(_get(job_id)))
 
     @app.get("/v1/jobs/{job_id}/events", summary="A job's progress events")
     def events(job_id: str, after: int = Query(0, ge=0), limit: int = Query(1000, ge=1, le=10000)):
