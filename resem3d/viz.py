@@ -32,6 +32,7 @@ from pathlib import Path
 import rerun as rr
 
 APPLICATION_ID = "resem3d"
+FLUSH_TICK_S = 1.0                       # the SDK's batching tick (RERUN_FLUSH_TICK_SECS overrides it)
 
 _lock = threading.Lock()
 _stream: rr.RecordingStream | None = None
@@ -58,7 +59,10 @@ def open_stream(name: str, *, url: str | None = None, folder: Path | None = None
                 blueprint=None) -> rr.RecordingStream:
     """A new stream into the shared recording: saved to ``folder/<name>.rrd`` and, with
     `url`, streamed there too. Call `init` in a service; this is for tools and tests."""
-    stream = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id())
+    # chunks of about a second: at rerun's default tick a 5 Hz entity makes a chunk of 1-2 rows, and a
+    # demo's files hold thousands of tiny chunks that the (web) viewer ingests slowly
+    batcher = None if os.environ.get("RERUN_FLUSH_TICK_SECS") else rr.ChunkBatcherConfig(flush_tick=FLUSH_TICK_S)
+    stream = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id(), batcher_config=batcher)
     sinks = []
     if url:
         sinks.append(rr.GrpcSink(url))
