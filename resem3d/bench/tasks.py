@@ -319,8 +319,10 @@ def grounding_fault(record: dict) -> tuple[str, str] | None:
     """The first grounded point (in time) that missed its target, as (cause, reason):
 
     - a point that asks for a refined location (a region, or kind 'region') lying more than
-      REGION_MARGIN_M outside its target region: 'refinement'; 'extraction' instead when it lies
-      that far outside every region of its object too (the wrong part or object was chosen);
+      REGION_MARGIN_M outside its target region: 'refinement'; 'extraction' instead when its object
+      has a `body` region (one that covers it) and the point lies that far outside every region of
+      the object too (it is not on the object: the wrong part or object was chosen). Without a
+      body region (a pen has only its end and cap) a point off the target stays 'refinement';
     - a part-level point (no region asked) more than REGION_MARGIN_M outside its part's region:
       'extraction' (wrong part chosen).
     Points whose object has no matching region are not judged."""
@@ -333,7 +335,7 @@ def grounding_fault(record: dict) -> tuple[str, str] | None:
         refined = bool(g.get("region")) or g.get("kind") == "region"
         where = f"{g['id']} grounded {100 * d:.1f} cm outside {'/'.join(targets)} at sim {g.get('sim_time', 0):.1f} s"
         if refined:
-            d_obj = _distance(g, names)
+            d_obj = _distance(g, names) if "body" in names else None
             if d_obj is not None and d_obj > REGION_MARGIN_M:
                 return "extraction", f"{where}, off every region of {g['object']} ({100 * d_obj:.1f} cm)"
             return "refinement", where

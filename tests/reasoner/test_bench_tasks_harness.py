@@ -241,6 +241,11 @@ def test_classification_rules_in_order():
     # ... off every region of the mug: the wrong part or object was chosen
     far = grounded(position=(0.2, 0.3, 0.05))
     assert T.classify(rec(success=False, state="SUCCEEDED", groundings=[far]))[0] == "extraction"
+    # an object without a body region: a point off its end is a refinement miss (the no-refine pen's
+    # part-level point in its middle, measured), not a wrong object
+    pen = grounded("pen/end", position=(0.5, 0.0, 0.06), part="", region="end", kind="part",
+                   regions=(box("end", (0.5, 0.0, 0.008)), box("cap", (0.5, 0.0, 0.118))))
+    assert T.classify(rec(success=False, state="SUCCEEDED", groundings=[pen]))[0] == "refinement"
     # a part-level point off its part
     part = grounded("mug/body", position=(0.7, 0.0, 0.05), part="", region="", kind="part")
     assert T.classify(rec(success=False, state="FAILED", failure="OTHER", groundings=[part]))[0] == "extraction"
