@@ -36,12 +36,38 @@ Stages (`optimise_scene`):
    roots + movable objects not in any group"). Each entity carries its movable
    descendants rigidly (their poses relative to it from stage 1). All movable objects
    are dynamic, fixed objects static; collisions count among all objects.
-The final poses are the settled poses (60 steps) of the best-ever sample of the last stage.
+The final poses are the settled poses (60 steps) of the chosen sample of the last stage
+(the best-ever one, or with verification the one it picks).
+
+Joint settle (a deviation of ours, `joint_steps`; the pipeline's default is 120): the
+joint stage's energy settles each candidate for 120 steps (2 s, the stability metric's
+and REST3D replay's settle) instead of the official 60; the velocity is still read at
+step 15 and the terms and weights are the official ones. Why: the tops of 3-high stacks
+tip over slowly, inside 2 s but not inside 1 s, so the 60-step energy could not tell them
+from settled ones. Measured on the tuning seeds 100 / 101 with 20 objects (noise on,
+population 64): stability 0.90 / 0.90 -> 1.00 / 0.95, collision 0, similar seconds on the
+loaded machine (234 s vs 220 s for seed 100, both at load 11-14). The local stages keep
+60 steps (their group root is pinned, so their children's tips show up sooner).
+
+Verification (a choice of ours, `verify_pool` > 0; the pipeline's default is 0 = off): the
+energy sees only a 60-step (1 s) settle, so a slow tip (the top of a 3-high stack turning
+over in the 2 s stability settle) scores as settled. Each stage therefore keeps its
+`verify_pool` lowest-energy samples over all iterations, settles each one's 60-step poses
+again from rest for `verify_steps` = 120 steps (2 s: REST3D's replay settle and our
+stability metric's) in the same scene, and returns the pooled sample with the fewest
+pairs colliding when settled, then the fewest objects that moved >= 1 cm or turned >= 5°
+in that re-settle, then the lowest energy (`verify`). The energy terms and weights of the
+iterations are the official ones; verification only chooses among their best samples.
+Measured alone (without the joint settle) on seeds 100 / 101 with 20 objects: stability
+0.90 / 0.95 against 0.90 / 0.90, so it is kept as an option, off by default (the joint
+settle gained more, and the two together were not measured).
+With `final_settle` the joint stage returns the chosen sample's re-settled poses (the
+replay's 120 steps applied before export) instead of its 60-step ones.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Callable
 
 import numpy as np
@@ -69,6 +95,12 @@ class CEMConfig:
     seed: int = 0
     patience: int = 0               # > 0: also stop once the best energy gained < min_gain over this many iterations
     min_gain: float = 0.002
+    verify_pool: int = 0            # > 0: re-settle this many best candidates of a stage from rest (module docstring)
+    verify_steps: int = 120         # ... for this many steps (2 s, the stability metric's and REST3D replay's settle)
+    verify_disp: float = 0.01       # an object that moves >= verify_disp m or turns >= verify_rot_deg in it is unsettled
+    verify_rot_deg: float = 5.0
+    joint_steps: int = 0            # > 0 (pipeline default 120): the joint stage's energy settles this many steps instead of params.total_steps
+    final_settle: bool = False      # with verify_pool: the joint stage returns the chosen candidate's re-settled poses
 
     def __post_init__(self) -> None:
         s = "reconstruction.cem"
@@ -81,6 +113,9 @@ class CEMConfig:
                   "six positive numbers (tx, ty, tz, rx, ry, rz)")
         cfg.check(self.patience >= 0, s, "patience", self.patience, "an integer >= 0 (0 = off)")
         cfg.check(self.min_gain >= 0, s, "min_gain", self.min_gain, "a number >= 0")
+        cfg.check(self.verify_pool >= 0, s, "verify_pool", self.verify_pool, "an integer >= 0 (0 = off)")
+        cfg.check(self.joint_steps >= 0, s, "joint_steps", self.joint_steps, "an integer >= 0 (0 = params.total_steps)")
+        cfg.check(self.verify_steps >= 1, s, "verify_steps", self.verify_steps, "an integer >= 1")
 
     @property
     def n_elite(self) -> int:
@@ -95,6 +130,23 @@ class CEMResult:
     best_settled: np.ndarray | None
     history: list[float] = field(default_factory=list)      # best-ever energy after each iteration
     iterations: int = 0
+    pool_x: np.ndarray | None = None          # the `verify_pool` lowest-energy samples seen, best first
+    pool_energy: np.ndarray | None = None
+    pool_terms: np.ndarray | None = None
+    pool_settled: np.ndarray | None = None
+
+
+def _merge_pool(res: CEMResult, X: np.ndarray, ev: Evaluation, k: int) -> None:
+    """Keep the k lowest-energy samples over all iterations in `res.pool_*`."""
+    E = np.asarray(ev.energy, float)
+    if res.pool_x is None:
+        px, pe, pt, ps = X, E, ev.terms, ev.settled
+    else:
+        px, pe = np.concatenate([res.pool_x, X]), np.concatenate([res.pool_energy, E])
+        pt, ps = np.concatenate([res.pool_terms, ev.terms]), np.concatenate([res.pool_settled, ev.settled])
+    order = np.argsort(pe, kind="stable")[:k]
+    res.pool_x, res.pool_energy = px[order].copy(), pe[order].copy()
+    res.pool_terms, res.pool_settled = pt[order].copy(), ps[order].copy()
 
 
 def cem(evaluate: Callable[[np.ndarray], Evaluation], n_blocks: int, config: CEMConfig,
@@ -117,6 +169,8 @@ def cem(evaluate: Callable[[np.ndarray], Evaluation], n_blocks: int, config: CEM
             if E[i] < best.best_energy:
                 best.best_x, best.best_energy = X[i].copy(), float(E[i])
                 best.best_terms, best.best_settled = ev.terms[i].copy(), ev.settled[i].copy()
+            if config.verify_pool:
+                _merge_pool(best, X, ev, config.verify_pool)
             k = config.n_elite
             idx = np.argpartition(E, k - 1)[:k] if k < len(E) else np.arange(len(E))
             elites = X[idx].copy()
@@ -138,6 +192,39 @@ def cem(evaluate: Callable[[np.ndarray], Evaluation], n_blocks: int, config: CEM
         # warm start "prev_mean_std": μ and σ carry over to the next episode
     best.iterations = it
     return best
+
+
+def verify(executor, problem: SettleProblem, res: CEMResult, config: CEMConfig) -> dict:
+    """Choose a stage's result among its pool by a longer settle (module docstring, "Verification").
+
+    Each pooled candidate's settled poses (the 60-step ones the energy scored) are settled
+    again from rest for `verify_steps` steps in the stage's own scene (same bodies, statics
+    and supports); an object that moves >= `verify_disp` or turns >= `verify_rot_deg` is
+    unsettled. The choice is the candidate with, in order: the fewest pairs colliding when
+    settled (the energy's settled_pen term; never trade a collision for stability), the
+    fewest unsettled objects, the lowest energy. `res.best_*` is replaced by it; returns
+    {"index", "unsettled" (per pooled candidate), "best_unsettled_before", "resettled" (the
+    chosen candidate's poses after the re-settle)}."""
+    from dataclasses import replace
+
+    from resem3d.reconstruction.energy import rotation_angle
+
+    start = res.pool_settled
+    vp = replace(problem, params=replace(problem.params, total_steps=config.verify_steps,
+                                         vel_steps=min(problem.params.vel_steps, config.verify_steps)),
+                 key=problem.key + "/verify", place_pen=False)
+    ev = executor.evaluate(vp, start)
+    end = ev.settled
+    disp = np.linalg.norm(end[..., :3, 3] - start[..., :3, 3], axis=-1)
+    rot = np.degrees(rotation_angle(end[..., :3, :3], start[..., :3, :3]))
+    unsettled = ((disp >= config.verify_disp) | (rot >= config.verify_rot_deg)).sum(1)
+    pen = np.asarray(res.pool_terms)[:, 5]
+    i = int(np.lexsort((res.pool_energy, unsettled, pen))[0])
+    out = {"index": i, "unsettled": unsettled.tolist(), "best_unsettled_before": int(unsettled[0]),
+           "resettled": end[i].copy()}
+    res.best_x, res.best_energy = res.pool_x[i].copy(), float(res.pool_energy[i])
+    res.best_terms, res.best_settled = res.pool_terms[i].copy(), res.pool_settled[i].copy()
+    return out
 
 
 # -- poses from samples -----------------------------------------------------------------------
@@ -262,11 +349,13 @@ def optimise_scene(state: SceneState, executor, config: CEMConfig, *, params: Ph
                          group=root)
 
         res = cem(ev, len(kids), config, prog)
+        ver = verify(executor, problem, res, config) if config.verify_pool else None
         for k, kid in enumerate(kids):
             poses[kid] = res.best_settled[k]
             settled_reg.add(kid)
         info["local"].append({"root": root, "children": kids, "energy": res.best_energy, "history": res.history,
-                              "iterations": res.iterations})
+                              "iterations": res.iterations,
+                              "verify": None if ver is None else {k: v for k, v in ver.items() if k != "resettled"}})
     # joint stage
     entities = [n for n in tree.bfs() if state.movable(n)
                 and (tree.parent_of(n) in (None, *tree.roots) or not state.movable(tree.parent_of(n)))]
@@ -280,7 +369,8 @@ def optimise_scene(state: SceneState, executor, config: CEMConfig, *, params: Ph
         ref = np.array([poses[n] for n in dyn])
         ent_ref = np.array([poses[e] for e in entities])
         rel = {n: np.linalg.inv(poses[e]) @ poses[n] for e in entities for n in members[e]}
-        problem = SettleProblem(bodies, [poses[f] for f in fixed_objs], ref, pairs, True, params, weights, ground_z)
+        jparams = replace(params, total_steps=config.joint_steps) if config.joint_steps else params
+        problem = SettleProblem(bodies, [poses[f] for f in fixed_objs], ref, pairs, True, jparams, weights, ground_z)
 
         def place(X):
             E = perturb(ent_ref, X, body_frame=False)              # (P, n_ent, 4, 4)
@@ -302,8 +392,11 @@ def optimise_scene(state: SceneState, executor, config: CEMConfig, *, params: Ph
                 progress("optimise_joint", it / total_iters, iteration=it, energy=e)
 
         res = cem(evj, len(entities), config, progj)
+        ver = verify(executor, problem, res, config) if config.verify_pool else None
+        final = ver["resettled"] if (ver is not None and config.final_settle) else res.best_settled
         for k, n in enumerate(dyn):
-            poses[n] = res.best_settled[k]
+            poses[n] = final[k]
         info["joint"] = {"entities": entities, "energy": res.best_energy, "history": res.history,
-                         "iterations": res.iterations, "terms": None if res.best_terms is None else res.best_terms.tolist()}
+                         "iterations": res.iterations, "terms": None if res.best_terms is None else res.best_terms.tolist(),
+                         "verify": None if ver is None else {k: v for k, v in ver.items() if k != "resettled"}}
     return poses, info

@@ -59,6 +59,11 @@ class ReconOptions:
     patience: stop a CEM stage once its best energy gained < 0.002 over this many
     iterations; None = 5 on the CPU executors (the time budget: a 10-object scene within
     a minute on 2 cores), 0 (the official: all iterations unless E < 0.01) on "gpu".
+    verify_pool / final_settle: re-settle each CEM stage's best samples for 2 s and choose
+    the one that stays put, and return the joint stage's choice re-settled (cem.py,
+    "Verification"; default 0 = off / off). joint_steps: > 0 = the joint stage's energy
+    settles this many steps instead of the official 60 (cem.py, "Joint settle"; default
+    120, chosen by measurement on tuning seeds; 0 = the official 60).
     executor: "process" (CPU default, `workers` processes), "inline", "gpu", "ray"
     (`ray_address`). segmenter: "embedded" or "ground_truth" (inputs.labels).
     tree_backend: "geometric" | "vlm"; mesh_backend: "embedded" | "image_to_3d";
@@ -87,6 +92,9 @@ class ReconOptions:
     elite_frac: float = 0.025
     min_elites: int = 4
     patience: int | None = None
+    verify_pool: int = 0
+    final_settle: bool = False
+    joint_steps: int = 120
     seed: int = 0
     gravity: str = "ransac"
     max_objects: int = 30
@@ -115,6 +123,11 @@ class ReconOptions:
         c(isinstance(self.min_elites, int) and self.min_elites >= 1, s, "min_elites", self.min_elites, "an integer >= 1")
         c(self.patience is None or (isinstance(self.patience, int) and self.patience >= 0), s, "patience",
           self.patience, "an integer >= 0 (0 = off) or None (the executor's default)")
+        c(isinstance(self.verify_pool, int) and self.verify_pool >= 0, s, "verify_pool", self.verify_pool,
+          "an integer >= 0 (0 = off)")
+        c(isinstance(self.joint_steps, int) and self.joint_steps >= 0, s, "joint_steps", self.joint_steps,
+          "an integer >= 0 (0 = the official 60-step settle)")
+        c(isinstance(self.final_settle, bool), s, "final_settle", self.final_settle, "true or false")
         c(self.population is None or self.min_elites <= self.population, s, "min_elites", self.min_elites,
           "at most population")
         c(self.gravity in ("ransac", "pose"), s, "gravity", self.gravity, "'ransac' or 'pose'")
@@ -135,7 +148,8 @@ class ReconOptions:
         patience = self.patience if self.patience is not None else (0 if self.executor == "gpu" else 5)
         return CEMConfig(population=pop, iterations=self.iterations, episodes=self.episodes,
                          elite_frac=self.elite_frac, min_elites=min(self.min_elites, pop), seed=self.seed,
-                         patience=patience)
+                         patience=patience, verify_pool=self.verify_pool, final_settle=self.final_settle,
+                         joint_steps=self.joint_steps)
 
 
 KNOWN_OPTIONS = tuple(f.name for f in fields(ReconOptions))

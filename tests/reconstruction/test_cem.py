@@ -87,3 +87,60 @@ def test_patience_stops_a_stage_on_a_plateau():
     res = cem(flat, 2, CEMConfig(population=8, iterations=15, episodes=2, patience=3))
     assert res.iterations == 4
     assert cem(flat, 2, CEMConfig(population=8, iterations=15, episodes=2)).iterations == 30     # official: all
+
+
+class _SlideExecutor:
+    """A fake settle: a candidate whose x > 0.05 slides 5 cm along x over a re-settle."""
+
+    def evaluate(self, problem, placed):
+        out = np.array(placed, float)
+        out[..., 0, 3] += np.where(out[..., 0, 3] > 0.05, 0.05, 0.0)
+        return Evaluation(np.zeros(len(out)), np.zeros((len(out), 7)), out)
+
+
+def test_verify_prefers_no_settled_collision_then_fewest_unsettled_then_energy():
+    from resem3d.reconstruction.cem import CEMResult, verify
+    from resem3d.reconstruction.executors import SettleProblem
+    from resem3d.reconstruction.physics import BodySpec
+
+    problem = SettleProblem([BodySpec("a", trimesh.creation.box((0.1, 0.1, 0.1)).vertices)], [], np.eye(4)[None], [])
+    settled = np.tile(np.eye(4), (4, 1, 1, 1))
+    settled[:, 0, 0, 3] = [0.1, 0.0, 0.0, 0.2]          # the best-energy candidate (0) slides in the longer settle
+    terms = np.zeros((4, 7))
+    terms[1, 5] = 1                                     # candidate 1 stays put but collides when settled
+    res = CEMResult(np.zeros(6), 0.1, terms[0], settled[0], pool_x=np.arange(4)[:, None] * np.ones(6),
+                    pool_energy=np.array([0.1, 0.2, 0.3, 0.4]), pool_terms=terms, pool_settled=settled)
+    out = verify(_SlideExecutor(), problem, res, CEMConfig(verify_pool=4))
+    assert out["unsettled"] == [1, 0, 0, 1] and out["best_unsettled_before"] == 1
+    assert out["index"] == 2 and res.best_energy == 0.3 and np.allclose(res.best_x, 2.0)
+    assert np.allclose(res.best_settled, settled[2]) and np.allclose(out["resettled"], settled[2])
+
+
+def test_cem_pool_keeps_the_lowest_energies_seen():
+    target = np.array([0.03, -0.02, 0.0, 0.0, 0.0, 0.04])
+    res = cem(_quadratic(target), 1, CEMConfig(population=16, iterations=5, episodes=1, threshold=0, verify_pool=6))
+    assert len(res.pool_x) == 6 and np.all(np.diff(res.pool_energy) >= 0)
+    assert res.pool_energy[0] == res.best_energy and np.allclose(res.pool_x[0], res.best_x)
+
+
+class _RecordingExecutor:
+    """Settles nothing (every candidate rests where placed, energy 0) and records the problems."""
+
+    def __init__(self):
+        self.problems = []
+
+    def evaluate(self, problem, placed):
+        self.problems.append(problem)
+        P = len(placed)
+        return Evaluation(np.zeros(P), np.zeros((P, 7)), np.array(placed, float))
+
+
+def test_joint_steps_lengthen_only_the_joint_settle_and_verification_settles_120_steps():
+    box = trimesh.creation.box((0.1, 0.1, 0.1)).vertices
+    hulls = {"a": box, "b": box}
+    tree = SceneTree(["a", "b"], [Edge("a", "floor"), Edge("b", "a")])
+    ex = _RecordingExecutor()
+    optimise_scene(SceneState(hulls, {"a": _T(0, 0, 0.05), "b": _T(0, 0, 0.155)}, tree, set()), ex,
+                   CEMConfig(population=8, iterations=2, episodes=1, joint_steps=120, verify_pool=4))
+    steps = [(p.key.endswith("/verify"), p.params.total_steps, len(p.reference)) for p in ex.problems]
+    assert steps == [(False, 60, 1), (True, 120, 1), (False, 120, 2), (True, 120, 2)]
