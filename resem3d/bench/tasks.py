@@ -379,7 +379,8 @@ def classify(record: dict) -> tuple[str | None, str]:
     3. a grounded point missed its target region (`grounding_fault`): extraction or refinement,
        whatever the program noticed later (a wrong point is the earlier cause);
     4. the program noticed the failure: its cause (CONTROLLER, TRACKING, OTHER; a precondition
-       failure is other; an exhausted retry budget takes the last failure's cause);
+       failure is other; an exhausted retry budget takes the last failure's cause), except that
+       other becomes tracking when `final_drift` finds an object the program's points had lost;
     5. the program said SUCCEEDED (or its cause says nothing): tracking when the program's points
        of an object all ended more than DRIFT_M outside their regions (`final_drift`: the program
        saw the task done where the object was not), else other (physics: the object slipped,
@@ -397,13 +398,20 @@ def classify(record: dict) -> tuple[str | None, str]:
     fault = grounding_fault(record)
     if fault is not None:
         return fault
+    drift = final_drift(record)
+    noticed, why = None, ""
     if failure == "RETRY_BUDGET":
         m = _LAST.search(record.get("message", ""))
         if m and m.group(1) in PROGRAM_CAUSE:
-            return PROGRAM_CAUSE[m.group(1)], f"retry budget exhausted, last failure {m.group(1)}"
+            noticed, why = PROGRAM_CAUSE[m.group(1)], f"retry budget exhausted, last failure {m.group(1)}"
     elif failure in PROGRAM_CAUSE:
-        return PROGRAM_CAUSE[failure], f"the program failed: {failure}"
-    drift = final_drift(record)
+        noticed, why = PROGRAM_CAUSE[failure], f"the program failed: {failure}"
+    if noticed == "other" and drift is not None:
+        # a missed grasp or a dropped object where the program's points were not on the object (open
+        # loop after a disturbance: the constraints stayed where the object had been)
+        return "tracking", f"{why}; {drift[0]} believed {100 * drift[1]:.1f} cm outside its region at the end"
+    if noticed is not None:
+        return noticed, why
     said = "the program said SUCCEEDED" if state == "SUCCEEDED" else f"the program ended {state} {failure}".strip()
     if drift is not None:
         return "tracking", f"{said}; {drift[0]} believed {100 * drift[1]:.1f} cm outside its region at the end"

@@ -389,3 +389,16 @@ def test_episodes_run_from_a_clean_snapshot_of_the_commit(monkeypatch, tmp_path)
     assert out.returncode == 0, out.stderr
     assert f"from {snap}/resem3d/__init__.py" in out.stdout and "'mug_to_plate', '--seed', '3'" in out.stdout
     assert cmd[0] == sys.executable
+
+
+def test_a_missed_grasp_on_points_the_object_left_is_tracking():
+    moved = box("handle", (0.5, 0.2, 0.05), (0.016, 0.008, 0.028))
+    frozen = {"constraints": [{"id": "mug/handle", "object": "mug", "part": "handle", "region": "handle",
+                               "kind": "region", "position": [0.5, 0.0, 0.06], "regions": [moved]}]}
+    budget = "retry budget exhausted: ...; last failure: subtask 3: OTHER: after close the postcondition is false"
+    r = rec(success=False, state="FAILED", failure="RETRY_BUDGET", message=budget, groundings=[grounded()],
+            final=frozen, variant="open-loop", setting="disturbance")
+    cause, why = T.classify(r)
+    assert cause == "tracking" and "last failure OTHER" in why and "mug/handle" in why
+    r["final"]["constraints"][0]["position"] = [0.5, 0.2, 0.06]     # the points were on the object: physics
+    assert T.classify(r)[0] == "other"
