@@ -298,6 +298,8 @@ def up(only: list[str] | None = None, *, viewer: bool = False, duration_s: float
             culprit = dead.name if dead else missing[0]
             print(f"resem3d up: {', '.join(missing)} did not start", file=sys.stderr)
             if dead:
+                print(f"resem3d up: {dead.name} exited with status {dead.exited} before it was ready",
+                      file=sys.stderr)
                 print(f"--- last lines of {dead.log_path} ---\n{dead.tail()}", file=sys.stderr)
             print(f"resem3d up: stopping (first failure: {culprit})", file=sys.stderr)
             return 1
