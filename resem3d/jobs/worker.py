@@ -117,7 +117,12 @@ def resolve(path: str) -> Callable:
     return getattr(importlib.import_module(module), name)
 
 
-def _die_with_parent(parent: int) -> None:
+def die_with_parent(parent: int | None = None) -> None:
+    """Have the kernel SIGKILL this process when its parent dies (Linux PR_SET_PDEATHSIG).
+
+    For a job's process and for the pools a job starts: none may outlive a killed service.
+    """
+    parent = os.getppid() if parent is None else parent
     try:
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
     except (OSError, AttributeError):  # not Linux: the lease recovers such jobs
@@ -127,7 +132,7 @@ def _die_with_parent(parent: int) -> None:
 
 
 def _child_main(url: str, job_id: str, handler: str, folder: str, worker: str, parent: int) -> None:
-    _die_with_parent(parent)
+    die_with_parent(parent)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C stops the service, which stops us
     folder_p = Path(folder)
     folder_p.mkdir(parents=True, exist_ok=True)

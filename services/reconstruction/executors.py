@@ -141,7 +141,10 @@ class InlineExecutor:
 
 
 def _worker_init() -> None:
+    from resem3d.jobs.worker import die_with_parent
+
     os.environ.setdefault("OMP_NUM_THREADS", "1")
+    die_with_parent()  # a pool worker never outlives the job (or script) that started it
 
 
 class ProcessExecutor:
