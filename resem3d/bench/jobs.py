@@ -28,6 +28,7 @@ from pathlib import Path
 import httpx
 
 from resem3d.bench import common
+from resem3d.jobs.client import JobError, wait_until_up
 
 
 def _free_port() -> int:
@@ -83,17 +84,11 @@ def main(argv: list[str] | None = None) -> int:
                                  "--set", f"data_dir={tmp_p / 'data'}", "--set", "worker_name=bench"],
                                 env=env, stdout=subprocess.DEVNULL, stderr=open(tmp_p / "service.log", "wb"))
         try:
-            deadline = time.monotonic() + 60
-            while True:
-                try:
-                    if httpx.get(f"{base}/healthz", timeout=1).status_code == 200:
-                        break
-                except httpx.HTTPError:
-                    pass
-                if proc.poll() is not None or time.monotonic() > deadline:
-                    print((tmp_p / "service.log").read_text()[-2000:], file=sys.stderr)
-                    return 1
-                time.sleep(0.2)
+            try:
+                wait_until_up(base, "reconstruction", timeout_s=60, process=proc)
+            except JobError as exc:
+                print(f"{exc}\n{(tmp_p / 'service.log').read_text()[-2000:]}", file=sys.stderr)
+                return 1
             upload = {k: (v.name, v.read_bytes()) for k, v in files.items()}
             job = httpx.post(f"{base}/v1/jobs", files=upload, data={"options": json.dumps({"method": "full"})},
                              timeout=30).json()

@@ -30,6 +30,25 @@ def _detail(response: httpx.Response) -> str:
     return f"HTTP {response.status_code}: {detail}"
 
 
+def wait_until_up(base_url: str, service: str, *, timeout_s: float = 60.0, process=None) -> None:
+    """Wait until the job service `service` answers GET /healthz at `base_url`.
+
+    With `process` (a Popen of the service), fail at once when it exits. Raises JobError.
+    """
+    deadline = time.monotonic() + timeout_s
+    while True:
+        if process is not None and process.poll() is not None:
+            raise JobError(f"{service} exited with status {process.returncode} before it answered")
+        try:
+            if httpx.get(f"{base_url.rstrip('/')}/healthz", timeout=1).json().get("service") == service:
+                return
+        except (httpx.HTTPError, ValueError):
+            pass
+        if time.monotonic() > deadline:
+            raise JobError(f"{service} did not answer on {base_url} within {timeout_s:.0f} s")
+        time.sleep(0.2)
+
+
 class JobClient:
     def __init__(self, base_url: str, *, timeout_s: float = 30.0) -> None:
         self.base = base_url.rstrip("/")

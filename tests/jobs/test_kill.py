@@ -14,6 +14,7 @@ from pathlib import Path
 import httpx
 
 from resem3d.bus import free_loopback_endpoint
+from resem3d.jobs.client import JobError, wait_until_up
 
 HERE = Path(__file__).parent
 
@@ -26,15 +27,10 @@ def start(port: int, data: Path, router: str) -> subprocess.Popen:
 
 
 def wait_up(base: str, proc: subprocess.Popen, timeout: float = 30) -> None:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        assert proc.poll() is None, proc.stderr.read().decode()[-2000:]
-        try:
-            if httpx.get(f"{base}/healthz", timeout=1).status_code == 200:
-                return
-        except httpx.HTTPError:
-            time.sleep(0.2)
-    raise AssertionError("service did not come up")
+    try:
+        wait_until_up(base, "echo", timeout_s=timeout, process=proc)
+    except JobError as exc:
+        raise AssertionError(f"{exc}: {proc.stderr.read().decode()[-2000:]}") from None
 
 
 def test_kill_9_mid_job_loses_nothing(tmp_path):

@@ -8,13 +8,12 @@ import os
 import socket
 import subprocess
 import sys
-import time
 
 import cv2
-import httpx
 import numpy as np
 
 from resem3d.bus import free_loopback_endpoint
+from resem3d.jobs.client import JobError, wait_until_up
 from resem3d.reconstruction import cli
 
 sys.path.insert(0, os.path.dirname(__file__))
@@ -38,16 +37,10 @@ def test_run_service_and_submit_with_the_cli(tmp_path, capsys):
                             env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     url = f"http://127.0.0.1:{port}"
     try:
-        deadline = time.monotonic() + 60
-        while True:
-            assert proc.poll() is None, proc.stderr.read().decode()[-3000:]
-            try:
-                if httpx.get(f"{url}/healthz", timeout=1).json()["service"] == "reconstruction":
-                    break
-            except httpx.HTTPError:
-                pass
-            assert time.monotonic() < deadline
-            time.sleep(0.3)
+        try:
+            wait_until_up(url, "reconstruction", timeout_s=60, process=proc)
+        except JobError as exc:
+            raise AssertionError(f"{exc}: {proc.stderr.read().decode()[-3000:]}") from None
         options = json.dumps({"segmenter": "ground_truth", "population": 8, "iterations": 2, "episodes": 1,
                               "executor": "inline"})
         out = tmp_path / "result"

@@ -8,12 +8,11 @@ import os
 import socket
 import subprocess
 import sys
-import time
 
-import httpx
 import numpy as np
 
 from resem3d.bus import free_loopback_endpoint
+from resem3d.jobs.client import JobError, wait_until_up
 from resem3d.trainer import cli
 
 sys.path.insert(0, os.path.dirname(__file__))
@@ -31,16 +30,10 @@ def test_run_service_train_and_predict_with_the_cli(tmp_path, capsys):
                             env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     url = f"http://127.0.0.1:{port}"
     try:
-        deadline = time.monotonic() + 60
-        while True:
-            assert proc.poll() is None, proc.stderr.read().decode()[-3000:]
-            try:
-                if httpx.get(f"{url}/healthz", timeout=1).json()["service"] == "trainer":
-                    break
-            except httpx.HTTPError:
-                pass
-            assert time.monotonic() < deadline
-            time.sleep(0.3)
+        try:
+            wait_until_up(url, "trainer", timeout_s=60, process=proc)
+        except JobError as exc:
+            raise AssertionError(f"{exc}: {proc.stderr.read().decode()[-3000:]}") from None
         sets = [f"--set={k}={json.dumps(v)}" for k, v in TINY.items() if k not in ("method", "seed", "label_fraction")]
         out = tmp_path / "result"
         code = cli.main(["submit", "--method", "semi", "--label-fraction", "0.5", "--seed", "0", *sets,
