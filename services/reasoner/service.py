@@ -25,6 +25,7 @@ was close and the finger opening; closed with the fingers apart by more than
 
 from __future__ import annotations
 
+import logging
 import math
 import threading
 import time
@@ -35,7 +36,8 @@ import numpy as np
 
 from resem3d import config as cfg
 from resem3d import viz
-from resem3d.proto import common_pb2, constraints_pb2, control_pb2, controller_pb2, keys, perception_pb2
+from resem3d.proto import common_pb2, constraints_pb2, control_pb2, controller_pb2, episode_pb2, keys
+from resem3d.proto import perception_pb2
 from resem3d.proto import sensors_pb2, sim_pb2, tasks_pb2
 from resem3d.reasoner.costs import CostSpec
 from resem3d.reasoner.geometry import quat_to_matrix
@@ -48,6 +50,8 @@ from resem3d.reasoner.program import Event, ProgramConfig, Status, TaskProgram
 from resem3d.reasoner.vocabulary import canonical
 from resem3d.runtime import Service
 from resem3d.reasoner.viz import ReasonerViz
+
+log = logging.getLogger("resem3d.reasoner")
 
 TRACK_STATES = {constraints_pb2.TRACKED: "tracked", constraints_pb2.OCCLUDED: "occluded",
                 constraints_pb2.LOST: "lost", constraints_pb2.STATIC: "static"}
@@ -82,6 +86,10 @@ class ReasonerConfig:
     # rim 0.140 m at 0.044-0.075 m, seeds 0-2; the circle fit found both within 4 mm). "faithful" is the
     # reference behaviour, kept selectable.
     positional_method: Literal["faithful", "circle"] = "circle"
+    # The clock (SimClock): the largest forward step of the simulator's clock taken at once, and how
+    # many consistent samples an unsynced clock (at start, after a reset) needs before it takes one.
+    clock_max_jump_s: float = 0.5
+    clock_sync_count: int = 3
 
     def __post_init__(self) -> None:
         cfg.check(self.planner in ("template", "openai"), "reasoner", "planner", self.planner, "template or openai")
@@ -93,6 +101,10 @@ class ReasonerConfig:
                   self.positional_method, "faithful or circle")
         cfg.check(self.request_timeout_s > 0, "reasoner", "request_timeout_s", self.request_timeout_s, "seconds > 0")
         cfg.check(self.control_period_s > 0, "reasoner", "control_period_s", self.control_period_s, "seconds > 0")
+        cfg.check(math.isfinite(self.clock_max_jump_s) and 0 < self.clock_max_jump_s <= 10, "reasoner",
+                  "clock_max_jump_s", self.clock_max_jump_s, "0 < seconds <= 10")
+        cfg.check(1 <= self.clock_sync_count <= 100, "reasoner", "clock_sync_count", self.clock_sync_count,
+                  "1..100 samples")
         cfg.check((self.planner != "openai" and self.vision != "openai") or bool(self.openai_base_url) or
                   bool(self.replay_dir and self.replay_mode == "replay"), "reasoner", "openai_base_url",
                   self.openai_base_url, "an endpoint URL when planner or vision is openai")
@@ -187,17 +199,90 @@ def task_options(options) -> dict[str, Any]:
 
 
 # ---------------------------------------------------------------------------
+# The clock (pure)
+# ---------------------------------------------------------------------------
+class SimClock:
+    """The reasoner's simulated time, driven only by the simulator's clock stream
+    (``SIM_CLOCK``; pure, no bus).
+
+    A time is taken when it is finite and moves forward by at most `max_jump_s`
+    (0 < t - now <= max_jump_s; a repeat of `now` is a no-op). Anything else is
+    refused and counted by reason (``nonfinite``, ``backwards``, ``jump``): the
+    simulator's own stream advances by one control period per message and
+    restarts only at a reset. At a reset the clock restarts (`restart`): either
+    at a known time (the reasoner's own reset reply) or unsynced (an Episode
+    message with a new episode number); an unsynced clock takes a time only after
+    `sync_count` consecutive samples that move forward consistently, so one
+    forged sample cannot capture it. A forged sample within `max_jump_s` of the
+    truth can move the clock ahead by at most that much; the real stream then
+    reads as "backwards" until it catches up (so at most `max_jump_s` of stall).
+    """
+
+    REASONS = ("nonfinite", "backwards", "jump")
+
+    def __init__(self, max_jump_s: float = 0.5, sync_count: int = 3) -> None:
+        self.max_jump_s = float(max_jump_s)
+        self.sync_count = int(sync_count)
+        self.now = 0.0
+        self.synced = False
+        self._candidates: list[float] = []
+        self.rejected = {r: 0 for r in self.REASONS}
+        self.resyncs = 0
+
+    def restart(self, sim_time: float | None = None) -> None:
+        """A simulator reset: restart at `sim_time` (synced), or unsynced when it is None."""
+        self._candidates = []
+        if sim_time is not None and math.isfinite(sim_time) and sim_time >= 0:
+            self.now, self.synced = float(sim_time), True
+        else:
+            self.synced = False
+        self.resyncs += 1
+
+    def offer(self, t: float) -> str:
+        """Offer one sample: '' when taken (or a repeat), else the reason it was refused."""
+        if not math.isfinite(t) or t < 0:
+            return self._refuse("nonfinite")
+        if not self.synced:
+            c = self._candidates
+            if c and not (0.0 < t - c[-1] <= self.max_jump_s):
+                c.clear()
+            c.append(float(t))
+            if len(c) >= self.sync_count:
+                self.now, self.synced = c[-1], True
+                c.clear()
+            return ""
+        dt = t - self.now
+        if dt < 0:
+            return self._refuse("backwards")
+        if dt > self.max_jump_s:
+            return self._refuse("jump")
+        self.now = float(t)
+        return ""
+
+    def _refuse(self, reason: str) -> str:
+        self.rejected[reason] += 1
+        return reason
+
+
+# ---------------------------------------------------------------------------
 # Clients over the bus
 # ---------------------------------------------------------------------------
 class BusWorld:
-    """WorldView from JointState, the sim clock and the task's ConstraintSet stream."""
+    """WorldView from JointState, the sim clock and the task's ConstraintSet stream.
+
+    Time comes from ``SIM_CLOCK`` alone, through a `SimClock` (refused samples are
+    counted in `clock_rejected` and logged at most once a second); a JointState's
+    header does not move it. An Episode with a new episode number (a reset that
+    someone else asked for) restarts the clock unsynced."""
 
     def __init__(self, bus, config: ReasonerConfig) -> None:
         self.bus = bus
         self.config = config
         self._cv = threading.Condition()
         self._state: sensors_pb2.JointState | None = None
-        self._time = 0.0
+        self.clock = SimClock(config.clock_max_jump_s, config.clock_sync_count)
+        self._episode = -1
+        self._clock_logged = 0.0
         self._constraints: dict[str, ConstraintObservation] = {}
         self._task_sub = None
         # after a simulator reset: messages stamped (simulator's wall clock) before this are stale
@@ -205,6 +290,11 @@ class BusWorld:
         self.on_tracked = None           # callback({id: (position, state)}, sim_time, wall_ns), for rerun
         bus.subscribe(keys.joint_state(config.robot), sensors_pb2.JointState, self._on_state)
         bus.subscribe(keys.SIM_CLOCK, common_pb2.Header, self._on_clock)
+        bus.subscribe(keys.SIM_EPISODE, episode_pb2.Episode, self._on_episode)
+
+    @property
+    def _time(self) -> float:
+        return self.clock.now
 
     def follow_task(self, task_id: str) -> None:
         with self._cv:
@@ -217,11 +307,13 @@ class BusWorld:
         self._task_sub = self.bus.subscribe(keys.constraints(self.config.robot, task_id),
                                             constraints_pb2.ConstraintSet, self._on_constraints)
 
-    def reset_clock(self, sim_time: float, not_before_ns: int) -> None:
+    def reset_clock(self, sim_time: float, not_before_ns: int, episode: int | None = None) -> None:
         """The simulator was reset: its clock restarts at `sim_time`; joint states, clock ticks and
         constraint points stamped before `not_before_ns` belong to the previous episode."""
         with self._cv:
-            self._time = float(sim_time)
+            self.clock.restart(float(sim_time))
+            if episode is not None:
+                self._episode = max(self._episode, int(episode))
             self.not_before_ns = int(not_before_ns)
             self._state = None
             self._constraints = {}
@@ -235,17 +327,44 @@ class BusWorld:
             if self._stale(msg.header):
                 return
             self._state = msg
-            if msg.header.sim_time > self._time:
-                self._time = msg.header.sim_time
             self._cv.notify_all()
 
     def _on_clock(self, msg: common_pb2.Header) -> None:
         with self._cv:
             if self._stale(msg):
                 return
-            if msg.sim_time > self._time:
-                self._time = msg.sim_time
+            before = self.clock.now
+            why = self.clock.offer(msg.sim_time)
+            if self.clock.now != before:
                 self._cv.notify_all()
+        if why:
+            now = time.monotonic()
+            if now - self._clock_logged >= 1.0:
+                self._clock_logged = now
+                log.warning("refused a sim clock sample %r (%s; clock at %.3f s; refused so far: %s)",
+                            msg.sim_time, why, before, self.clock.rejected)
+
+    def _on_episode(self, msg: episode_pb2.Episode) -> None:
+        """A reset this reasoner did not ask for: the clock restarts (unsynced) in the new episode."""
+        with self._cv:
+            if int(msg.episode) <= self._episode:
+                return
+            first = self._episode < 0
+            self._episode = int(msg.episode)
+            if first:
+                return                    # the episode running when we joined: the clock syncs as it is
+            if msg.start_wall_ns:
+                self.not_before_ns = max(self.not_before_ns, int(msg.start_wall_ns))
+            self.clock.restart(None)
+            self._state = None
+            self._cv.notify_all()
+
+    def clock_counters(self) -> dict[str, float]:
+        with self._cv:
+            out = {f"clock_rejected_{k}": float(v) for k, v in self.clock.rejected.items()}
+            out["clock_restarts"] = float(self.clock.resyncs)
+            out["clock_sim_time"] = float(self.clock.now)
+            return out
 
     def _on_constraints(self, msg: constraints_pb2.ConstraintSet) -> None:
         with self._cv:
@@ -599,6 +718,11 @@ class ReasonerService(Service):
         if self._program is not None:
             self._program.cancel()
 
+    def counters(self) -> dict[str, float]:
+        out = super().counters()
+        out.update(self.world.clock_counters())
+        return out
+
     def _publish(self, status: Status, success_check: bool = False) -> tasks_pb2.TaskStatus:
         msg = status_to_proto(status, self.world.time(), success_check)
         msg.episode = viz.EPISODES.current.episode
@@ -663,7 +787,7 @@ class ReasonerService(Service):
         viz.EPISODES.update(viz.EpisodeInfo(int(reset.episode), int(start_ns),
                                             viz.EPISODES.current.run_time_offset, reset.scene.task),
                             replace=False)
-        self.world.reset_clock(reset.scene.header.sim_time, start_ns)
+        self.world.reset_clock(reset.scene.header.sim_time, start_ns, int(reset.episode))
         self.perception.not_before_ns = start_ns
         gt = getattr(self.vision, "gt", None)
         if isinstance(gt, SimGroundTruth):

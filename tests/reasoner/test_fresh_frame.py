@@ -12,7 +12,7 @@ from resem3d import frames, viz
 from resem3d.bus import Bus, BusConfig
 from resem3d.perception import synthetic as S
 from resem3d.perception.service import PerceptionConfig, PerceptionService
-from resem3d.proto import keys, sensors_pb2
+from resem3d.proto import common_pb2, keys, sensors_pb2
 from resem3d.reasoner.service import BusPerception, BusWorld, ReasonerConfig
 
 
@@ -109,22 +109,24 @@ def test_extraction_refuses_when_no_fresh_frame_comes(pair):
 
 def test_world_clock_restarts_with_the_simulator(pair):
     svc_bus, client = pair
-    world = BusWorld(client, ReasonerConfig())
+    world = BusWorld(client, ReasonerConfig(clock_sync_count=1))
     pub_state = svc_bus.publisher(keys.joint_state("panda"), sensors_pb2.JointState)
-    assert wait_for(lambda: pub_state.has_subscribers)
+    pub_clock = svc_bus.publisher(keys.SIM_CLOCK, common_pb2.Header)
+    assert wait_for(lambda: pub_state.has_subscribers and pub_clock.has_subscribers)
 
     def state(sim_time, wall_ns):
         m = sensors_pb2.JointState(robot="panda", names=["j"], position=[0.0])
         m.header.sim_time, m.header.wall_time_ns = sim_time, wall_ns
-        return m
+        pub_state.put(m)
+        pub_clock.put(common_pb2.Header(sim_time=sim_time, wall_time_ns=wall_ns))
 
-    pub_state.put(state(40.0, time.time_ns()))             # late in the old episode
+    state(40.0, time.time_ns())                            # late in the old episode
     assert wait_for(lambda: world.time() == 40.0)
     reset_ns = time.time_ns()
     world.reset_clock(0.0, reset_ns)
     assert world.time() == 0.0 and not world.wait_ready(0.05)
-    pub_state.put(state(41.0, reset_ns - 1))              # stale: stamped before the reset
+    state(41.0, reset_ns - 1)                              # stale: stamped before the reset
     time.sleep(0.3)
     assert world.time() == 0.0 and not world.wait_ready(0.05)
-    pub_state.put(state(0.1, time.time_ns()))
+    state(0.1, time.time_ns())
     assert world.wait_ready(5.0) and wait_for(lambda: world.time() == 0.1)

@@ -134,6 +134,7 @@ class FakeStack:
         self.specs = 0
         self.lock = threading.Lock()
         self.state_pub = bus.publisher(keys.joint_state("panda"), sensors_pb2.JointState)
+        self.clock_pub = bus.publisher(keys.SIM_CLOCK, common_pb2.Header)
         bus.subscribe(keys.controller_cost("panda"), controller_pb2.CostSpec, self.on_cost)
         bus.subscribe(keys.cmd_gripper("panda"), control_pb2.GripperCommand, self.on_gripper)
         bus.queryable(keys.perception("extract"), perception_pb2.ExtractRequest, perception_pb2.ExtractReply,
@@ -210,6 +211,7 @@ class FakeStack:
                 o = msg.ee_pose.orientation
                 o.w, o.x, o.y, o.z = s.quat
             self.state_pub.put(msg)
+            self.clock_pub.put(common_pb2.Header(sim_time=msg.header.sim_time, wall_time_ns=time.time_ns()))
             if self.cset_pub is not None:
                 cs = constraints_pb2.ConstraintSet(task_id=self.task_id)
                 p = cs.points.add(id="toaster/lever_top", track_state=constraints_pb2.TRACKED)
