@@ -104,3 +104,8 @@ def controller_status(robot: str) -> str:
 
 SIM_EPISODE = f"{ROOT}/sim/episode"
 """Episode (episode.proto): simulator -> anyone, at every reset and once a second."""
+
+
+def scene_field(robot: str) -> str:
+    """SceneField (scene_field.proto): the scene distance field builder -> controller."""
+    return f"{ROOT}/{_part(robot, 'robot')}/scene/field"

@@ -46,6 +46,14 @@ Floor (`floor_z` set): a plane term keeping the arm's spheres above the table
 about 6 cm of the plane can stall a few centimetres short (the wrist spheres
 near the plane make most samples costly); 12 cm above it they are reached.
 
+Scene collision (`scene_weight` > 0 and a field given with `set_scene_field`):
+the `SceneCollisionCost` of the arm's reduced sphere set against the scene
+distance field (built from the cameras' points, see `scene_field`), with
+`scene_margin`, added to every goal's rollout and state cost; spheres within
+`scene_exempt_radius` of the goal's position target are exempt (the object to
+be grasped is in the field). The field can be replaced at any time (camera
+rate); None removes the term.
+
 Fine approach (`fine_distance` > 0, not in the official code): below that
 position error the sampling σ shrinks linearly with the error, to at least
 `fine_min_scale`·σ, so the arm settles instead of hovering about the target;
@@ -65,7 +73,7 @@ import torch
 
 from resem3d.robots import RobotSpec
 
-from .costs import BaseFrame, CostFunction, CostSpec, CostTerm
+from .costs import BaseFrame, CostFunction, CostSpec, CostTerm, SceneCollisionCost
 from .ik import solve_ik_restarts
 from .kinematics import ArmModel, TorchFK
 from .mppi import MPPI, MPPIConfig, NonFiniteCost
@@ -93,6 +101,9 @@ class CoreConfig:
     floor_z: float | None = None        # world z of a surface the arm stays above (a plane term) ...
     floor_weight: float = 20.0          # ... with this weight ...
     floor_margin: float = 0.01          # ... and margin (m), added to specs without a plane term
+    scene_weight: float = 0.0           # > 0: the scene collision term (when a field is set) ...
+    scene_margin: float = 0.03          # ... with this margin (m) ...
+    scene_exempt_radius: float = 0.08   # ... and no cost for spheres this close to the position target (m)
     progress_fraction: float = 0.01
     compile: bool = False               # torch.compile the batched FK (the first iteration compiles, ~20 s)
 
@@ -131,6 +142,8 @@ class ArmController:
         self.constraints: dict[str, np.ndarray] = {}
         self.u_prev = torch.zeros(self.n)
         self.last_info = None              # the last MPPI StepInfo (rollouts, costs: for rerun)
+        self.scene: SceneCollisionCost | None = None
+        self._exempt: torch.Tensor | None = None
         self._evaluate = self._rollout_cost
         self._fk_batch = self.fk.forward
         if self.cfg.compile:
@@ -173,6 +186,18 @@ class ArmController:
             self._attract = None
             self._reset_progress(now_s)
 
+    def set_scene_field(self, field) -> None:
+        """Use a `scene_field.SceneField` (base frame) for the collision term; None removes it."""
+        if field is None or self.cfg.scene_weight <= 0:
+            self.scene = None
+            return
+        self.scene = SceneCollisionCost(field.to_torch(), self.fk.collision_radii, weight=self.cfg.scene_weight,
+                                        margin=self.cfg.scene_margin, exempt_radius=self.cfg.scene_exempt_radius)
+
+    def _exempt_centre(self) -> torch.Tensor | None:
+        t = self.cost.position_target() if self.cost is not None else None
+        return None if t is None else torch.tensor(t, dtype=torch.float32)
+
     @property
     def spec_id(self) -> str:
         return self.cost.spec.id if self.cost is not None else ""
@@ -197,8 +222,11 @@ class ArmController:
     # -- one iteration -----------------------------------------------------------
     def _rollout_cost(self, q: torch.Tensor, u: torch.Tensor, u_prev: torch.Tensor) -> torch.Tensor:
         K, H, n = q.shape
-        fk = self._fk_batch(q.reshape(K * H, n), spheres=self.cost.needs_spheres)
+        scene = self.scene
+        fk = self._fk_batch(q.reshape(K * H, n), spheres=self.cost.needs_spheres, collision=scene is not None)
         c = self.cost(q, u, u_prev, fk)
+        if scene is not None:
+            c = c + scene(fk.cspheres, self._exempt).view(K, H)
         if self._attract is not None:
             c = c + self.cfg.ik_attraction * torch.linalg.vector_norm(q - self._attract, dim=-1)
         return c
@@ -270,6 +298,7 @@ class ArmController:
         pos, rot = self.arm.tool_pose(q)
         self._update_ik_goal(q, pos)
         guide = self._line_to(q, self.q_goal) if (self.cfg.ik_guide and self.q_goal is not None) else None
+        self._exempt = self._exempt_centre()
         t0 = time.perf_counter()
         u_prev = self.u_prev
         try:
@@ -316,5 +345,9 @@ class ArmController:
     def _state_cost(self, q: np.ndarray) -> float:
         qt = torch.tensor(q, dtype=torch.float32).view(1, 1, self.n)
         zero = torch.zeros_like(qt)
-        fk = self.fk.forward(qt.view(1, self.n), spheres=self.cost.needs_spheres)
-        return float(self.cost(qt, zero, zero.view(self.n), fk)[0, 0])
+        scene = self.scene
+        fk = self.fk.forward(qt.view(1, self.n), spheres=self.cost.needs_spheres, collision=scene is not None)
+        c = float(self.cost(qt, zero, zero.view(self.n), fk)[0, 0])
+        if scene is not None:
+            c += float(scene(fk.cspheres, self._exempt_centre())[0])
+        return c

@@ -26,6 +26,14 @@ or obstacle update, and each sphere centre reads the distance of its voxel (near
 lookup: within about two voxels of the true distance, unbiased on average); outside the padded grid the
 distance is taken as large (no cost).
 
+Scene collision (`SceneCollisionCost`, not a spec term: the controller adds it
+to every goal while it has a scene distance field, see `core`):
+w·Σ_s relu(r_s + m − d(c_s)) over the reduced sphere set of `TorchFK`
+(`cspheres`), d the trilinear lookup of the field (`scene_field`), all K×H×S
+centres in one batched gather; spheres whose centre lies within `exempt_radius`
+of the exemption centre (the goal's position target: the object being grasped)
+do not count, so the gripper may touch what it is meant to touch.
+
 `validate_spec` rejects unknown kinds, missing or non-finite parameters and
 negative weights with a `CostSpecError` that names the term and the field.
 """
@@ -299,6 +307,41 @@ class DistanceGrid:
         return self.grid[(ijk @ self.strides).long()]
 
 
+class SceneCollisionCost:
+    """w·Σ_s relu(r_s + m − d(c_s)) per configuration, d a `TorchSceneField`, with an exemption ball.
+
+    `__call__(centres (N, S, 3), exempt (3,) or None)` -> (N,) costs, base frame.
+    """
+
+    def __init__(self, field, radii: torch.Tensor, *, weight: float, margin: float = 0.02,
+                 exempt_radius: float = 0.0) -> None:
+        for name, v in (("weight", weight), ("margin", margin), ("exempt_radius", exempt_radius)):
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"scene collision: {name} = {v!r} must be finite and >= 0")
+        self.field = field
+        self.weight = float(weight)
+        self.margin = float(margin)
+        self.exempt_radius = float(exempt_radius)
+        self.reach = radii.to(field.cells.dtype) + self.margin           # (S,)
+
+    def __call__(self, centres: torch.Tensor, exempt: torch.Tensor | None = None) -> torch.Tensor:
+        N, S, _ = centres.shape
+        flat = centres.reshape(-1, 3)
+        dist = self.field.lookup_t(flat.t().contiguous()).view(N, S)      # one batched trilinear lookup
+        pen = torch.relu(self.reach - dist)
+        if exempt is not None and self.exempt_radius > 0:
+            # only spheres with a cost can be exempt: test those (few) against the exemption ball
+            hit = pen.view(-1).nonzero().squeeze(1)
+            if hit.numel():
+                near = ((flat.index_select(0, hit) - exempt) ** 2).sum(-1) < self.exempt_radius ** 2
+                pen.view(-1).index_fill_(0, hit[near], 0.0)
+        return self.weight * pen.sum(-1)
+
+    def clearance(self, centres: torch.Tensor) -> torch.Tensor:
+        """min_s d(c_s) − r_s per configuration (N,): the field's clearance of the arm (m)."""
+        return (self.field(centres) - (self.reach - self.margin)).amin(-1)
+
+
 @dataclass
 class _Compiled:
     kind: str
@@ -468,4 +511,5 @@ class CostFunction:
 
 __all__ = ["KINDS", "CostSpecError", "CostTerm", "CostSpec", "default_reach_spec", "validate_spec",
            "spec_from_proto", "spec_to_proto", "spec_from_dicts", "CostFunction", "BaseFrame", "DistanceGrid",
+           "SceneCollisionCost",
            "quat_to_matrix", "matrix_to_quat", "replace"]

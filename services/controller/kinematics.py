@@ -12,6 +12,15 @@ local z (every Panda and UR5e arm joint) take a cheap column update; other
 revolute axes go through Rodrigues' formula. It can also place the coarse
 collision spheres of the arm (`RobotSpec.link_radii`, `tool_spheres`): spheres
 spaced along the segment from each joint to the next, attached to that joint.
+
+The collision cost against a scene field uses a reduced set of those spheres
+(`forward(..., collision=True)` -> `FKResult.cspheres`, radii
+`collision_radii`): spheres whose centre does not move with q (on the base's
+axis) are left out, since their cost is the same for every MPPI sample and so
+cannot change the weighted mean; spheres at the same centre (the end of one
+link and the start of the next) are kept once, with the larger radius. For the
+Panda this is 19 of 26 spheres (found numerically at start-up from 256 random
+configurations).
 """
 
 from __future__ import annotations
@@ -73,6 +82,7 @@ class FKResult:
     pos: torch.Tensor                  # (N, 3) tool position
     rot: torch.Tensor                  # (N, 3, 3) tool rotation
     spheres: torch.Tensor | None       # (N, S, 3) collision sphere centres
+    cspheres: torch.Tensor | None = None  # (N, C, 3) the reduced set for the scene collision cost
 
 
 class TorchFK:
@@ -113,6 +123,7 @@ class TorchFK:
         self.tool_rot = torch.tensor(tool.placement.rotation, dtype=dtype)
         self.tool_trans = torch.tensor(tool.placement.translation, dtype=dtype)
         self._spheres = self._sphere_model(arm)
+        self._cspheres = self._collision_subset(arm)
 
     # -- collision spheres -----------------------------------------------------
     def _sphere_model(self, arm: ArmModel):
@@ -145,6 +156,52 @@ class TorchFK:
         per_joint = [torch.tensor(offs[idx == j].T.copy(), dtype=self.dtype) for j in range(self.nj)]
         return per_joint, torch.tensor(radii[order], dtype=self.dtype), torch.tensor(idx[order])
 
+    def _collision_subset(self, arm: ArmModel):
+        if self._spheres is None:
+            return None
+        rng = np.random.default_rng(0)
+        q = torch.tensor(rng.uniform(arm.spec.lower, arm.spec.upper, (256, self.nj)), dtype=self.dtype)
+        c = self.forward(q, spheres=True).spheres.double()                   # (256, S, 3)
+        radii = self._spheres[1].double().numpy()
+        joint = self._spheres[2].numpy()
+        moving = (c - c[:1]).norm(dim=-1).amax(0).numpy() > 1e-5
+        keep: list[int] = []
+        for s in np.nonzero(moving)[0]:
+            same = [k for k in keep if float((c[:, k] - c[:, s]).norm(dim=-1).max()) < 1e-5]
+            if same:
+                if radii[s] > radii[same[0]]:
+                    keep[keep.index(same[0])] = s
+            else:
+                keep.append(int(s))
+        keep = sorted(keep)
+        # offsets of the kept spheres, per joint (as forward() emits them: grouped by joint)
+        flat_off, flat_joint = [], []
+        for j in range(self.nj):
+            offs = self._spheres[0][j]
+            first = int(np.nonzero(joint == j)[0][0]) if (joint == j).any() else 0
+            for s in keep:
+                if joint[s] == j:
+                    flat_off.append(offs[:, s - first])
+                    flat_joint.append(j)
+        flat_joint = np.array(flat_joint)
+        per_joint = [torch.stack([o for o, jj in zip(flat_off, flat_joint) if jj == j], 1)
+                     if (flat_joint == j).any() else torch.zeros((3, 0), dtype=self.dtype) for j in range(self.nj)]
+        return per_joint, torch.tensor(radii[keep], dtype=self.dtype), torch.tensor(keep)
+
+    @property
+    def collision_radii(self) -> torch.Tensor:
+        """Radii of the reduced sphere set (`FKResult.cspheres`)."""
+        if self._cspheres is None:
+            return torch.zeros(0, dtype=self.dtype)
+        return self._cspheres[1]
+
+    @property
+    def collision_index(self) -> torch.Tensor:
+        """Index into the full sphere set of each sphere of the reduced set."""
+        if self._cspheres is None:
+            return torch.zeros(0, dtype=torch.long)
+        return self._cspheres[2]
+
     @property
     def sphere_radii(self) -> torch.Tensor:
         if self._spheres is None:
@@ -159,13 +216,15 @@ class TorchFK:
         return self._spheres[2]
 
     # -- forward kinematics ----------------------------------------------------
-    def forward(self, q: torch.Tensor, spheres: bool = False) -> FKResult:
-        """FK of q (N, nj) -> tool pose; the collision sphere centres too when `spheres`."""
+    def forward(self, q: torch.Tensor, spheres: bool = False, collision: bool = False) -> FKResult:
+        """FK of q (N, nj) -> tool pose; the sphere centres too when `spheres`, the reduced set when `collision`."""
         N = q.shape[0]
         c, s = torch.cos(q), torch.sin(q)
         R = None
         p = None
         centres = []
+        ccentres = []
+        collision = collision and getattr(self, "_cspheres", None) is not None
         for j in range(self.nj):
             if R is None:
                 Rm = self.M_rot[j].expand(N, 3, 3)
@@ -183,12 +242,19 @@ class TorchFK:
                 offs_t = self._spheres[0][j]          # (3, S_j)
                 if offs_t.shape[1]:
                     centres.append((R @ offs_t).transpose(1, 2) + p.unsqueeze(1))
+            if collision:
+                offs_c = self._cspheres[0][j]
+                if offs_c.shape[1]:
+                    ccentres.append((R @ offs_c).transpose(1, 2) + p.unsqueeze(1))
         pos = p + R @ self.tool_trans
         rot = R @ self.tool_rot
         sph = None
         if spheres:
             sph = torch.cat(centres, 1) if centres else q.new_zeros((N, 0, 3))
-        return FKResult(pos, rot, sph)
+        csph = None
+        if collision:
+            csph = torch.cat(ccentres, 1) if ccentres else q.new_zeros((N, 0, 3))
+        return FKResult(pos, rot, sph, csph)
 
 
 def _rodrigues(axis: torch.Tensor, c: torch.Tensor, s: torch.Tensor) -> torch.Tensor:

@@ -1,0 +1,209 @@
+"""The scene distance field: an ESDF on a voxel grid, built from depth point clouds.
+
+`SceneField.from_points(points, ...)` takes the camera points (already in the
+robot's base frame), drops those that belong to the robot itself (inside one
+of the arm's collision spheres at the frame's joint state, inflated by
+`robot_pad`), those of the held object (within `held_radius` of the given
+centres) and those outside the workspace box, marks the remaining points'
+voxels occupied and computes, for every voxel centre, the Euclidean distance
+to the nearest occupied voxel centre, less half a voxel (a point anywhere in
+an occupied voxel is then never farther than the field says, up to the
+voxel's half diagonal).
+
+Library: the distance transform is `scipy.ndimage.distance_transform_edt`, an
+exact Euclidean distance transform (Maurer's linear-time algorithm, in C) from a
+well-kept library that is already a dependency of the project; it is exact
+rather than a chamfer approximation, and on the grids used here (about 10^5
+voxels) it takes a few milliseconds, inside a camera frame. TSDF/ESDF
+libraries built for mapping (nvblox, voxblox, Open3D's VoxelBlockGrid)
+integrate over time or need a GPU and build steps this project does not have;
+a fresh field per frame from the current points is what a scene with moving
+distractors needs here.
+
+The grid is the bounding box of the kept points padded by `pad`, clipped to
+the workspace box (`lo`, `hi`). A query outside the grid is clamped to it:
+projecting onto a box that holds every obstacle point never moves a point
+away from any of them, so the clamped value is a lower bound of the true
+distance (conservative), and it is at least about `pad` there.
+
+Lookups (`TorchSceneField`) are trilinear and batched: one call for any
+number of query points (the K x H x S sphere centres of MPPI). The grid is
+stored "corner-packed": row i holds the 8 corner values of voxel cell i, so
+one `index_select` of 8 contiguous floats per query point feeds the
+interpolation.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+
+def robot_point_mask(points: np.ndarray, centres: np.ndarray, radii: np.ndarray, pad: float) -> np.ndarray:
+    """True for points within r_s + pad of any sphere centre (the robot's own points)."""
+    points = np.asarray(points, dtype=np.float32).reshape(-1, 3)
+    centres = np.asarray(centres, dtype=np.float32).reshape(-1, 3)
+    radii = np.asarray(radii, dtype=np.float32).reshape(-1)
+    mask = np.zeros(len(points), dtype=bool)
+    if len(centres) == 0 or len(points) == 0:
+        return mask
+    # coarse cull: only points inside the spheres' bounding box can be the robot's
+    reach = float(radii.max()) + pad
+    box_lo = centres.min(0) - reach
+    box_hi = centres.max(0) + reach
+    cand = np.nonzero(((points >= box_lo) & (points <= box_hi)).all(1))[0]
+    if len(cand) == 0:
+        return mask
+    p = points[cand]
+    limit = (radii + pad) ** 2
+    inside = np.zeros(len(cand), dtype=bool)
+    for c, l2 in zip(centres, limit):
+        d = p - c
+        inside |= np.einsum("ij,ij->i", d, d) <= l2
+    mask[cand] = inside
+    return mask
+
+
+@dataclass
+class SceneField:
+    """Distance (m) to the nearest obstacle point at the voxel centres lo + voxel * (i, j, k)."""
+
+    dist: np.ndarray            # (X, Y, Z) float32
+    lo: np.ndarray              # (3,) base-frame position of voxel (0, 0, 0)'s centre
+    voxel: float
+    n_points: int = 0           # obstacle points kept
+    n_robot: int = 0            # points removed as the robot's
+    n_held: int = 0             # points removed as the held object's
+    far: float = 1.0            # the value of a field with no obstacle
+
+    @classmethod
+    def from_points(cls, points, *, voxel: float = 0.02, pad: float = 0.3,
+                    lo=(-1.0, -1.0, -0.3), hi=(1.0, 1.0, 1.4),
+                    robot_spheres: tuple[np.ndarray, np.ndarray] | None = None, robot_pad: float = 0.03,
+                    held_centres=None, held_radius: float = 0.0) -> "SceneField":
+        """The field of `points` (N, 3), base frame, with the robot's and the held object's points left out.
+
+        `robot_spheres`: (centres (S, 3), radii (S,)) of the arm at the frame's
+        joint state; `held_centres` (M, 3): points within `held_radius` of one
+        of them are the held object's.
+        """
+        if not (voxel > 0 and math.isfinite(voxel)):
+            raise ValueError(f"voxel = {voxel!r} must be a length > 0")
+        pts = np.asarray(points, dtype=np.float32).reshape(-1, 3)
+        pts = pts[np.isfinite(pts).all(1)]
+        lo = np.asarray(lo, dtype=np.float32)
+        hi = np.asarray(hi, dtype=np.float32)
+        pts = pts[((pts >= lo) & (pts <= hi)).all(1)]
+        n_robot = n_held = 0
+        if robot_spheres is not None and len(pts):
+            m = robot_point_mask(pts, robot_spheres[0], robot_spheres[1], robot_pad)
+            n_robot = int(m.sum())
+            pts = pts[~m]
+        if held_centres is not None and held_radius > 0 and len(pts):
+            hc = np.asarray(held_centres, dtype=np.float32).reshape(-1, 3)
+            m = robot_point_mask(pts, hc, np.zeros(len(hc)), held_radius)
+            n_held = int(m.sum())
+            pts = pts[~m]
+        if len(pts) == 0:
+            return cls(dist=np.full((2, 2, 2), pad, dtype=np.float32), lo=lo.astype(float), voxel=float(voxel),
+                       n_robot=n_robot, n_held=n_held, far=float(pad))
+        from scipy.ndimage import distance_transform_edt
+
+        g_lo = np.maximum(pts.min(0) - pad, lo)
+        g_hi = np.minimum(pts.max(0) + pad, hi)
+        shape = np.maximum(np.ceil((g_hi - g_lo) / voxel).astype(int) + 1, 2)
+        idx = np.clip(np.rint((pts - g_lo) / voxel).astype(int), 0, shape - 1)
+        occ = np.zeros(tuple(shape), dtype=bool)
+        occ[idx[:, 0], idx[:, 1], idx[:, 2]] = True
+        dist = distance_transform_edt(~occ, sampling=voxel).astype(np.float32)
+        dist = np.maximum(dist - 0.5 * voxel, 0.0)
+        return cls(dist=dist, lo=g_lo.astype(float), voxel=float(voxel), n_points=len(pts), n_robot=n_robot,
+                   n_held=n_held, far=float(pad))
+
+    def distance(self, x) -> np.ndarray:
+        """Trilinear distances at points x (..., 3) (numpy reference of `TorchSceneField`)."""
+        x = np.asarray(x, dtype=float)
+        shape = np.array(self.dist.shape)
+        f = np.clip((x - self.lo) / self.voxel, 0.0, shape - 1.0)
+        i = np.minimum(np.floor(f).astype(int), shape - 2)
+        t = f - i
+        out = np.zeros(x.shape[:-1])
+        for a in (0, 1):
+            for b in (0, 1):
+                for c in (0, 1):
+                    w = (t[..., 0] if a else 1 - t[..., 0]) * (t[..., 1] if b else 1 - t[..., 1]) * \
+                        (t[..., 2] if c else 1 - t[..., 2])
+                    out += w * self.dist[i[..., 0] + a, i[..., 1] + b, i[..., 2] + c]
+        return out
+
+    def to_torch(self, dtype=torch.float32, device="cpu") -> "TorchSceneField":
+        return TorchSceneField(self, dtype=dtype, device=device)
+
+    # -- the bus message ---------------------------------------------------------
+    def to_proto(self, header=None):
+        from resem3d.proto import scene_field_pb2
+
+        msg = scene_field_pb2.SceneField(
+            voxel=self.voxel, origin_x=float(self.lo[0]), origin_y=float(self.lo[1]), origin_z=float(self.lo[2]),
+            size_x=int(self.dist.shape[0]), size_y=int(self.dist.shape[1]), size_z=int(self.dist.shape[2]),
+            distance_f16=np.ascontiguousarray(self.dist, dtype="<f2").tobytes(), n_points=self.n_points,
+            n_robot_points=self.n_robot, n_held_points=self.n_held, far=self.far)
+        if header is not None:
+            msg.header.CopyFrom(header)
+        return msg
+
+    @classmethod
+    def from_proto(cls, msg) -> "SceneField":
+        shape = (msg.size_x, msg.size_y, msg.size_z)
+        if min(shape) < 2 or not (msg.voxel > 0):
+            raise ValueError(f"scene field of shape {shape} and voxel {msg.voxel}")
+        n = shape[0] * shape[1] * shape[2]
+        if len(msg.distance_f16) != 2 * n:
+            raise ValueError(f"scene field: {len(msg.distance_f16)} bytes for {n} float16 voxels")
+        dist = np.frombuffer(msg.distance_f16, dtype="<f2").astype(np.float32).reshape(shape)
+        return cls(dist=dist, lo=np.array([msg.origin_x, msg.origin_y, msg.origin_z]), voxel=float(msg.voxel),
+                   n_points=msg.n_points, n_robot=msg.n_robot_points, n_held=msg.n_held_points, far=msg.far)
+
+
+class TorchSceneField:
+    """Batched trilinear lookups of a `SceneField` in torch."""
+
+    def __init__(self, field: SceneField, dtype=torch.float32, device="cpu") -> None:
+        d = np.asarray(field.dist, dtype=np.float32)
+        X, Y, Z = d.shape
+        # cell (i, j, k) for i < X-1 ...; its 8 corners in the order (a, b, c) = 000, 001, 010, ..., 111
+        corners = [d[a:X - 1 + a, b:Y - 1 + b, c:Z - 1 + c] for a in (0, 1) for b in (0, 1) for c in (0, 1)]
+        packed = np.stack(corners, -1).reshape(-1, 8)
+        self.cells = torch.tensor(packed, dtype=dtype, device=device)
+        self.lo = torch.tensor(field.lo, dtype=dtype, device=device)
+        self.inv_voxel = 1.0 / field.voxel
+        self.max_f = torch.tensor([X - 1, Y - 1, Z - 1], dtype=dtype, device=device)
+        self.max_i = torch.tensor([X - 2, Y - 2, Z - 2], dtype=torch.long, device=device)
+        self.strides = ((Y - 1) * (Z - 1), Z - 1, 1)
+        self.lo_col = self.lo.view(3, 1)
+        self.max_f_col = self.max_f.view(3, 1)
+        self.max_i_col = self.max_i.view(3, 1)
+        self.field = field
+
+    def __call__(self, x: torch.Tensor) -> torch.Tensor:
+        """Trilinear distances (...,) at points x (..., 3), in one batched gather."""
+        shape = x.shape[:-1]
+        return self.lookup_t(x.reshape(-1, 3).t().contiguous()).view(shape)
+
+    def lookup_t(self, xt: torch.Tensor) -> torch.Tensor:
+        """Trilinear distances (N,) at points given as rows xt (3, N) (contiguous rows: the fast layout)."""
+        f = ((xt - self.lo_col) * self.inv_voxel).clamp_(min=0.0)
+        f = torch.minimum(f, self.max_f_col, out=f)
+        i = torch.minimum(f.long(), self.max_i_col)
+        t = f - i
+        idx = i[0] * self.strides[0] + i[1] * self.strides[1] + i[2]
+        v = self.cells.index_select(0, idx)                                   # (N, 8), corners a*4 + b*2 + c
+        v = torch.lerp(v[:, 0::2], v[:, 1::2], t[2].unsqueeze(1))            # along z -> (N, 4)
+        v = torch.lerp(v[:, 0::2], v[:, 1::2], t[1].unsqueeze(1))            # along y -> (N, 2)
+        return torch.lerp(v[:, 0], v[:, 1], t[0])                            # along x -> (N,)
+
+
+__all__ = ["SceneField", "TorchSceneField", "robot_point_mask"]

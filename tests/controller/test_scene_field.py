@@ -1,0 +1,166 @@
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from resem3d.controller.costs import SceneCollisionCost
+from resem3d.controller.kinematics import ArmModel, TorchFK
+from resem3d.controller.scene_field import SceneField, robot_point_mask
+from resem3d.robots import get_robot
+
+torch.set_num_threads(1)
+
+BOX_LO = np.array([0.3, -0.1, 0.0])
+BOX_HI = np.array([0.5, 0.1, 0.2])
+
+
+def box_surface(lo, hi, step=0.005):
+    """Points on the six faces of an axis-aligned box, `step` apart."""
+    axes = [np.arange(lo[i], hi[i] + 1e-9, step) for i in range(3)]
+    out = []
+    for i in range(3):
+        j, k = [a for a in range(3) if a != i]
+        u, v = np.meshgrid(axes[j], axes[k], indexing="ij")
+        for side in (lo[i], hi[i]):
+            p = np.zeros((u.size, 3))
+            p[:, i], p[:, j], p[:, k] = side, u.ravel(), v.ravel()
+            out.append(p)
+    return np.concatenate(out)
+
+
+def box_distance(x, lo=BOX_LO, hi=BOX_HI):
+    """Exact distance from points outside the box to it."""
+    d = np.maximum(np.maximum(lo - x, 0), x - hi)
+    return np.linalg.norm(np.maximum(d, 0), axis=-1)
+
+
+@pytest.fixture(scope="module")
+def panda():
+    arm = ArmModel(get_robot("panda"))
+    return arm, TorchFK(arm)
+
+
+def test_box_field_distance_at_known_points():
+    field = SceneField.from_points(box_surface(BOX_LO, BOX_HI), voxel=0.02, pad=0.3)
+    probes = np.array([[0.6, 0.0, 0.1],      # 0.10 in front of the x = 0.5 face
+                       [0.4, 0.0, 0.35],     # 0.15 above the top
+                       [0.4, -0.25, 0.1],    # 0.15 beside the y = -0.1 face
+                       [0.6, 0.2, 0.3],      # 0.1 * sqrt(3) from the corner
+                       [0.2, 0.0, 0.1]])     # 0.10 behind the x = 0.3 face
+    want = box_distance(probes)
+    np.testing.assert_allclose(want, [0.1, 0.15, 0.15, 0.1 * math.sqrt(3), 0.1], atol=1e-9)
+    got = field.distance(probes)
+    # within a voxel of the truth, and never more than the truth by more than a voxel's half diagonal
+    np.testing.assert_allclose(got, want, atol=0.02)
+    assert np.all(got <= want + 0.5 * math.sqrt(3) * 0.02)
+    # the torch lookup is the same trilinear value
+    tf = field.to_torch()
+    np.testing.assert_allclose(tf(torch.tensor(probes, dtype=torch.float32)).numpy(), got, atol=1e-5)
+    # on the surface: zero; far outside the padded grid: clamped to the border, still > pad - a voxel
+    assert field.distance(np.array([0.5, 0.0, 0.1])) < 0.011
+    assert float(tf(torch.tensor([[3.0, 0.0, 0.1]]))[0]) > 0.3 - 0.03
+
+
+def test_trilinear_value_on_a_hand_made_grid():
+    # d(i, j, k) = 1 + 2i + 3j + 5k + 7ijk on a 3 x 3 x 3 grid of 0.1 m voxels
+    i, j, k = np.meshgrid(np.arange(3), np.arange(3), np.arange(3), indexing="ij")
+    dist = (1 + 2 * i + 3 * j + 5 * k + 7 * i * j * k).astype(np.float32)
+    field = SceneField(dist=dist, lo=np.array([1.0, 2.0, 3.0]), voxel=0.1)
+    x = np.array([[1.0 + 0.1 * 1.25, 2.0 + 0.1 * 0.5, 3.0 + 0.1 * 0.75],
+                  [1.0, 2.0, 3.0], [1.2, 2.2, 3.2],
+                  [0.0, 2.05, 3.05]])                       # outside: clamped to i = 0
+    # trilinear interpolation of a multilinear function is exact
+    f = np.array([[1.25, 0.5, 0.75], [0, 0, 0], [2, 2, 2], [0, 0.5, 0.5]])
+    want = 1 + 2 * f[:, 0] + 3 * f[:, 1] + 5 * f[:, 2] + 7 * f.prod(1)
+    np.testing.assert_allclose(want[0], 1 + 2.5 + 1.5 + 3.75 + 7 * 1.25 * 0.5 * 0.75)
+    np.testing.assert_allclose(field.distance(x), want, rtol=1e-6)
+    got = field.to_torch()(torch.tensor(x, dtype=torch.float32).view(2, 2, 3))
+    assert got.shape == (2, 2)
+    np.testing.assert_allclose(got.view(-1).numpy(), want, rtol=1e-5)
+
+
+def test_robot_and_held_object_points_are_left_out(panda):
+    arm, fk = panda
+    q = torch.tensor(arm.spec.home_q, dtype=torch.float32).view(1, -1)
+    res = fk.forward(q, spheres=True)
+    centres, radii = res.spheres[0].double().numpy(), fk.sphere_radii.double().numpy()
+    rng = np.random.default_rng(0)
+    # points on the arm's sphere surfaces (what the camera sees of the robot)
+    dirs = rng.normal(size=(len(centres), 40, 3))
+    dirs /= np.linalg.norm(dirs, axis=-1, keepdims=True)
+    robot_pts = (centres[:, None] + radii[:, None, None] * dirs).reshape(-1, 3)
+    # a held object: a 3 cm ball 10 cm below the tool (the home pose points the tool down)
+    tool = res.pos[0].double().numpy()
+    held_c = tool + np.array([0, 0, -0.10])
+    held_pts = held_c + 0.03 * dirs[0]
+    box = box_surface(BOX_LO + [0.3, 0.3, 0], BOX_HI + [0.3, 0.3, 0], step=0.01)   # away from the arm
+    assert not robot_point_mask(box, centres, radii, 0.02).any()
+    assert robot_point_mask(robot_pts, centres, radii, 0.005).all()
+    pts = np.concatenate([robot_pts, held_pts, box])
+    field = SceneField.from_points(pts, robot_spheres=(centres, radii), robot_pad=0.02,
+                                   held_centres=[held_c], held_radius=0.05)
+    assert field.n_robot >= len(robot_pts) and field.n_held > 0
+    assert field.n_robot + field.n_held == len(robot_pts) + len(held_pts) and field.n_points == len(box)
+    only_box = SceneField.from_points(box)
+    probes = np.concatenate([centres, [held_c]])
+    np.testing.assert_allclose(field.distance(probes), only_box.distance(probes), atol=1e-6)
+    # without the exclusion the arm's own points would put it in collision with itself
+    raw = SceneField.from_points(pts)
+    assert raw.distance(centres).min() < 0.02 < field.distance(centres).min()
+
+
+def test_proto_round_trip_and_empty_field():
+    field = SceneField.from_points(box_surface(BOX_LO, BOX_HI, 0.01))
+    back = SceneField.from_proto(field.to_proto())
+    assert back.dist.shape == field.dist.shape and back.voxel == field.voxel
+    np.testing.assert_allclose(back.dist, field.dist, atol=2e-3)       # float16 on the wire
+    np.testing.assert_allclose(back.lo, field.lo)
+    empty = SceneField.from_points(np.zeros((0, 3)), pad=0.3)
+    assert empty.n_points == 0 and np.allclose(empty.distance(np.array([[0.1, 0.2, 0.3]])), 0.3)
+    msg = field.to_proto()
+    msg.distance_f16 = msg.distance_f16[:-2]
+    with pytest.raises(ValueError, match="bytes"):
+        SceneField.from_proto(msg)
+
+
+def test_collision_cost_hand_made_case():
+    # d(x) = x (m): the distance to the plane x = 0, on a grid over [0, 1] x [0, 1] x [0, 1]
+    n = 11
+    i = np.arange(n, dtype=np.float32)[:, None, None] * np.ones((1, n, n), dtype=np.float32)
+    field = SceneField(dist=0.1 * i, lo=np.zeros(3), voxel=0.1).to_torch()
+    radii = torch.tensor([0.05, 0.10])
+    cost = SceneCollisionCost(field, radii, weight=10.0, margin=0.02, exempt_radius=0.1)
+    centres = torch.tensor([[[0.03, 0.5, 0.5], [0.50, 0.5, 0.5]],     # sphere 0 at 0.03: 0.05 + 0.02 - 0.03 = 0.04
+                            [[0.50, 0.5, 0.5], [0.10, 0.5, 0.5]],     # sphere 1 at 0.10: 0.10 + 0.02 - 0.10 = 0.02
+                            [[0.255, 0.5, 0.5], [0.9, 0.5, 0.5]]])    # no contact
+    got = cost(centres)
+    np.testing.assert_allclose(got.numpy(), [10 * 0.04, 10 * 0.02, 0.0], atol=1e-5)
+    # the exemption ball around (0.05, 0.5, 0.5) removes sphere 0 of sample 0 only (sample 1's sphere is 0.05 away,
+    # inside too): radius 0.1
+    got = cost(centres, torch.tensor([0.05, 0.5, 0.5]))
+    np.testing.assert_allclose(got.numpy(), [0.0, 0.0, 0.0], atol=1e-6)
+    got = cost(centres, torch.tensor([0.03, 0.7, 0.5]))                  # 0.2 away: no exemption
+    np.testing.assert_allclose(got.numpy(), [0.4, 0.2, 0.0], atol=1e-5)
+    np.testing.assert_allclose(cost.clearance(centres).numpy(), [-0.02, 0.0, 0.205], atol=1e-5)
+    with pytest.raises(ValueError, match="margin"):
+        SceneCollisionCost(field, radii, weight=1.0, margin=-1.0)
+
+
+def test_collision_spheres_subset(panda):
+    arm, fk = panda
+    q = torch.tensor(np.random.default_rng(3).uniform(arm.spec.lower, arm.spec.upper, (20, 7)), dtype=torch.float32)
+    res = fk.forward(q, spheres=True, collision=True)
+    assert res.cspheres.shape == (20, len(fk.collision_radii), 3) and len(fk.collision_radii) == 19
+    torch.testing.assert_close(res.cspheres, res.spheres[:, fk.collision_index])
+    torch.testing.assert_close(fk.collision_radii, fk.sphere_radii[fk.collision_index])
+    # the left-out spheres either never move or sit on a kept sphere's centre with no larger radius
+    kept = set(fk.collision_index.tolist())
+    for s in range(res.spheres.shape[1]):
+        if s in kept:
+            continue
+        moves = float((res.spheres[:, s] - res.spheres[:1, s]).norm(dim=-1).max()) > 1e-5
+        if moves:
+            d = (res.spheres[:, [s]] - res.cspheres).norm(dim=-1).amax(0)
+            k = int(d.argmin())
+            assert float(d[k]) < 1e-5 and float(fk.collision_radii[k]) >= float(fk.sphere_radii[s])
