@@ -26,13 +26,38 @@ measured on the same targets: our MPPI with the official parameters only
 (`official_params_*`: noise variance 10, no IK seed or guide, no antithetic
 pairs, no fine approach). The baseline's `lambda_` = 1 was the best of
 {0.01, 0.1, 1, 10} on 6 quick-run targets.
+
+`collision` section (skipped with `--no-collision`): the same reaching problem
+with one obstacle per target, a box or a vertical cylinder (the simulator asset
+library's `geometry.box` / `geometry.cylinder_piece`, 32 sides), centred near
+the midpoint of the straight segment from the start tool position to the
+target, so that the straight path goes through it. Sizes: box half extents
+4-7 cm, cylinder radius 3.5-6 cm and half height 5-9 cm. A target is kept when
+the obstacle is at least 10 cm from both ends and the start pose clears it by
+5 cm. The obstacle is perceived as a point cloud: points sampled on the mesh
+(about 1 per 0.5 cm²) and kept where the face looks at one of three fixed
+cameras (front, left, right; a convex shape's visible side), with 2 mm
+Gaussian noise, plus the arm's own points at the start state (points on its
+collision spheres facing a camera), which the field builder must leave out.
+The `SceneField` (2 cm voxels) is built from that cloud with the arm's
+spheres at the frame's joint state; both controllers get the same cost:
+10·‖p_tool − p*‖ + `SceneCollisionCost` (weight `--collision-weight`, margin
+and exemption radius of the controller's defaults) on the same reduced sphere
+set. Per episode: ours with the field, ours on the same target with no field
+(`no_collision_step_ms_p50`, the ratio's denominator), pytorch_mppi with the
+field. Collision-free: no sphere of the full set (26 for the Panda) at any
+executed state came closer to the true obstacle than its radius (analytic
+box / cylinder distance); clearance: the episode's minimum of that distance
+less the radius, p50 over episodes.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import time
+from dataclasses import replace
 
 import numpy as np
 import torch
@@ -52,7 +77,7 @@ def make_targets(arm, n: int, seed: int) -> list[np.ndarray]:
     return out
 
 
-def run_ours(ctl, target, max_steps: int):
+def run_ours(ctl, target, max_steps: int, on_state=None):
     from resem3d.controller.costs import default_reach_spec
 
     ctl.set_spec(default_reach_spec(target), 0.0)
@@ -64,6 +89,8 @@ def run_ours(ctl, target, max_steps: int):
         r = ctl.step(q, k * dt)
         times.append((time.perf_counter() - t0) * 1e3)
         q = q + r.command * dt
+        if on_state is not None:
+            on_state(q)
         if np.linalg.norm(ctl.arm.tool_pose(q)[0] - target) < 0.01:
             return k + 1, times
     return None, times
@@ -82,6 +109,8 @@ class Baseline:
         self.n = n
         umax = torch.tensor(u_max, dtype=torch.float32)
         self.cost = None
+        self.scene = None                   # a SceneCollisionCost, added to the running cost when set
+        self.exempt = None
 
         def dynamics(state, u, t):
             return state + u * dt
@@ -89,8 +118,11 @@ class Baseline:
         def running_cost(state, u, t):
             K = state.shape[0]
             q = state.view(K, 1, n)
-            res = self.fk.forward(state, spheres=False)
+            scene = self.scene
+            res = self.fk.forward(state, spheres=False, collision=scene is not None)
             c = self.cost(q, u.view(K, 1, n), self.zero, res).view(K)
+            if scene is not None:
+                c = c + scene(res.cspheres, self.exempt)
             return c * (gamma ** t)
 
         self.zero = torch.zeros(n)
@@ -98,12 +130,14 @@ class Baseline:
                          horizon=horizon, lambda_=lambda_, u_min=-umax, u_max=umax, step_dependent_dynamics=True,
                          sample_null_action=True, rollout_var_discount=gamma)
 
-    def run(self, target, max_steps: int):
+    def run(self, target, max_steps: int, scene=None, on_state=None):
         from resem3d.controller.costs import CostFunction, default_reach_spec
         from resem3d.controller.safety import safe_command
 
         spec = self.arm.spec
         self.cost = CostFunction(default_reach_spec(target), lower=spec.lower, upper=spec.upper)
+        self.scene = scene
+        self.exempt = torch.tensor(target, dtype=torch.float32)
         self.mppi.reset()
         self.mppi.U.zero_()
         q = spec.home_q.copy()
@@ -114,6 +148,8 @@ class Baseline:
             times.append((time.perf_counter() - t0) * 1e3)
             u = safe_command(q, u.double().numpy(), self.dt, spec.lower, spec.upper, self.u_max)
             q = q + u * self.dt
+            if on_state is not None:
+                on_state(q)
             if np.linalg.norm(self.arm.tool_pose(q)[0] - target) < 0.01:
                 return k + 1, times
         return None, times
@@ -123,6 +159,150 @@ def _summary(results) -> tuple[float, float | None]:
     steps = [s for s, _ in results]
     ok = [s for s in steps if s is not None]
     return len(ok) / len(steps), (float(np.median(ok)) if ok else None)
+
+
+# -- the collision section -------------------------------------------------------
+CAMERAS = np.array([[1.5, 0.0, 0.9], [0.4, 1.3, 0.9], [0.4, -1.3, 0.9]])   # base frame, m
+
+
+class Obstacle:
+    """A box (centre, half extents) or a vertical cylinder (centre, radius, half height), base frame."""
+
+    def __init__(self, kind: str, centre, size) -> None:
+        self.kind, self.centre, self.size = kind, np.asarray(centre, float), np.asarray(size, float)
+
+    def mesh(self):
+        from resem3d.simulator.assets import geometry
+
+        if self.kind == "box":
+            return geometry.box(self.size, self.centre)
+        r, h = self.size
+        return geometry.cylinder_piece(r, self.centre[2] - h, self.centre[2] + h, n=32, center=self.centre[:2])
+
+    def distance(self, x: np.ndarray) -> np.ndarray:
+        """Distance (..., ) from points x (..., 3) to the solid (0 inside)."""
+        d = x - self.centre
+        if self.kind == "box":
+            return np.linalg.norm(np.maximum(np.abs(d) - self.size, 0.0), axis=-1)
+        r, h = self.size
+        radial = np.maximum(np.linalg.norm(d[..., :2], axis=-1) - r, 0.0)
+        axial = np.maximum(np.abs(d[..., 2]) - h, 0.0)
+        return np.hypot(radial, axial)
+
+
+def perceive(obstacle: Obstacle, sphere_centres: np.ndarray, sphere_radii: np.ndarray, rng,
+             noise: float = 0.002) -> np.ndarray:
+    """Camera-like points: the obstacle's and the arm's surfaces facing one of CAMERAS, with noise."""
+    import trimesh
+
+    mesh = obstacle.mesh()
+    n = max(200, int(mesh.area / 0.5e-4))
+    pts, faces = trimesh.sample.sample_surface(mesh, n, seed=int(rng.integers(1 << 31)))
+    normals = mesh.face_normals[faces]
+    seen = (np.einsum("pk,pck->pc", normals, CAMERAS[None] - pts[:, None]) > 0).any(1)
+    out = [pts[seen]]
+    dirs = rng.normal(size=(len(sphere_centres), 60, 3))
+    dirs /= np.linalg.norm(dirs, axis=-1, keepdims=True)
+    rp = (sphere_centres[:, None] + sphere_radii[:, None, None] * dirs).reshape(-1, 3)
+    rn = dirs.reshape(-1, 3)
+    seen = (np.einsum("pk,pck->pc", rn, CAMERAS[None] - rp[:, None]) > 0).any(1)
+    out.append(rp[seen])
+    pts = np.concatenate(out)
+    return pts + rng.normal(scale=noise, size=pts.shape)
+
+
+def make_collision_problems(arm, fk, n: int, seed: int):
+    """(target, obstacle) pairs: the obstacle sits in the way of the straight tool path."""
+    rng = np.random.default_rng(seed)
+    home = arm.spec.home_q
+    p0 = arm.tool_pose(home)[0]
+    start_spheres = fk.forward(torch.tensor(home, dtype=torch.float32).view(1, -1), spheres=True).spheres[0].numpy()
+    radii = fk.sphere_radii.numpy()
+    out = []
+    while len(out) < n:
+        target = make_targets(arm, 1, int(rng.integers(1 << 31)))[0]
+        if np.linalg.norm(target - p0) < 0.3:
+            continue
+        centre = (p0 + target) / 2 + rng.uniform(-0.02, 0.02, 3)
+        if rng.random() < 0.5:
+            obs = Obstacle("box", centre, rng.uniform(0.04, 0.07, 3))
+        else:
+            obs = Obstacle("cylinder", centre, (rng.uniform(0.035, 0.06), rng.uniform(0.05, 0.09)))
+        if obs.distance(target) < 0.1 or obs.distance(p0) < 0.1:
+            continue
+        if (obs.distance(start_spheres) - radii).min() < 0.05:
+            continue
+        out.append((target, obs))
+    return out
+
+
+def true_clearance(fk, q, obstacle: Obstacle) -> float:
+    """min over the full sphere set of (distance to the obstacle − radius) at q."""
+    c = fk.forward(torch.tensor(q, dtype=torch.float32).view(1, -1), spheres=True).spheres[0].double().numpy()
+    return float((obstacle.distance(c) - fk.sphere_radii.double().numpy()).min())
+
+
+def run_collision(args, ours, base, n_problems: int) -> dict:
+    from resem3d.controller.costs import SceneCollisionCost
+    from resem3d.controller.scene_field import SceneField
+
+    fk = ours.fk
+    problems = make_collision_problems(ours.arm, fk, n_problems, seed=2000 + args.seed)
+    rng = np.random.default_rng(3000 + args.seed)
+    home = torch.tensor(ours.spec.home_q, dtype=torch.float32).view(1, -1)
+    start = fk.forward(home, spheres=True).spheres[0].double().numpy()
+    radii = fk.sphere_radii.double().numpy()
+    rec = {"ours": [], "none": [], "base": []}
+    build_ms, n_points, n_robot = [], [], []
+    for i, (target, obs) in enumerate(problems):
+        pts = perceive(obs, start, radii, rng)
+        t0 = time.perf_counter()
+        field = SceneField.from_points(pts, voxel=args.collision_voxel, robot_spheres=(start, radii))
+        build_ms.append((time.perf_counter() - t0) * 1e3)
+        n_points.append(field.n_points)
+        n_robot.append(field.n_robot)
+        for name in ("ours", "none", "base"):
+            clear = [true_clearance(fk, ours.spec.home_q, obs)]
+            on_state = lambda q: clear.append(true_clearance(fk, q, obs))  # noqa: E731
+            if name == "base":
+                scene = SceneCollisionCost(field.to_torch(), fk.collision_radii, weight=ours.cfg.scene_weight,
+                                           margin=ours.cfg.scene_margin, exempt_radius=ours.cfg.scene_exempt_radius)
+                steps, times = base.run(target, args.max_steps, scene=scene, on_state=on_state)
+            else:
+                ours.set_scene_field(field if name == "ours" else None)
+                steps, times = run_ours(ours, target, args.max_steps, on_state=on_state)
+            rec[name].append((steps, times, min(clear)))
+        ours.set_scene_field(None)
+        print(f"obstacle {i + 1}/{len(problems)} ({obs.kind}): ours {rec['ours'][-1][0]} steps, clearance "
+              f"{rec['ours'][-1][2]:+.3f} m; no field {rec['none'][-1][0]} steps, clearance {rec['none'][-1][2]:+.3f} m;"
+              f" baseline {rec['base'][-1][0]} steps, clearance {rec['base'][-1][2]:+.3f} m", flush=True)
+
+    def times(name):
+        return [t for _, ts, _ in rec[name] for t in ts]
+
+    def rates(name):
+        r = rec[name]
+        return (sum(s is not None for s, _, _ in r) / len(r), sum(c >= 0 for _, _, c in r) / len(r),
+                common.percentile([c for _, _, c in r], 50))
+
+    step, none, bstep = (common.percentile(times(k), 50) for k in ("ours", "none", "base"))
+    sr, cf, cl = rates("ours")
+    nsr, ncf, ncl = rates("none")
+    bsr, bcf, bcl = rates("base")
+    return {
+        "step_ms_p50": step, "step_ms_p99": common.percentile(times("ours"), 99),
+        "no_collision_step_ms_p50": none, "ratio": step / none,
+        "baseline_step_ms_p50": bstep, "speedup": bstep / step,
+        "reach_success_rate": sr, "collision_free_rate": cf, "clearance_m_p50": cl,
+        "reach_steps_p50": (float(np.median([s for s, _, _ in rec["ours"] if s is not None]))
+                            if sr > 0 else None),
+        "baseline_reach_success_rate": bsr, "baseline_collision_free_rate": bcf, "baseline_clearance_m_p50": bcl,
+        "no_field_reach_success_rate": nsr, "no_field_collision_free_rate": ncf, "no_field_clearance_m_p50": ncl,
+        "field_build_ms_p50": common.percentile(build_ms, 50), "field_points_p50": common.percentile(n_points, 50),
+        "field_robot_points_left_out_p50": common.percentile(n_robot, 50),
+        "episodes": len(problems), "obstacles": {k: sum(o.kind == k for _, o in problems) for k in ("box", "cylinder")},
+        "steps_measured": len(times("ours")), "baseline_steps_measured": len(times("base")),
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -141,6 +321,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--compile", action="store_true", help="torch.compile our batched FK (compile time excluded)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--no-official", action="store_true", help="skip the official-parameters variant")
+    parser.add_argument("--no-collision", action="store_true", help="skip the collision section")
+    parser.add_argument("--collision-only", action="store_true", help="only the collision section (for tuning)")
+    parser.add_argument("--collision-targets", type=int, default=None, help="default: 6 quick, 20 full")
+    parser.add_argument("--collision-weight", type=float, default=None, help="default: the controller service's")
+    parser.add_argument("--collision-voxel", type=float, default=0.02)
     args = parser.parse_args(argv)
 
     from resem3d.controller.core import ArmController
@@ -157,7 +342,10 @@ def main(argv: list[str] | None = None) -> int:
                                compile=args.compile, seed=args.seed, velocity_weight=0.0, joint_limit_weight=0.0,
                                ik_attraction=0.0)
     spec = get_robot(args.robot)
-    ours = ArmController(spec, core_config(svc_cfg))
+    core = core_config(svc_cfg)
+    if args.collision_weight is not None:
+        core = replace(core, scene_weight=args.collision_weight)
+    ours = ArmController(spec, core)
     dt = ours.cfg.mppi.dt
     base = Baseline(ours.arm, ours.fk, args.samples, args.horizon, dt, noise_var, ours.u_max,
                     ours.cfg.mppi.gamma, args.baseline_lambda)
@@ -175,6 +363,8 @@ def main(argv: list[str] | None = None) -> int:
     base.run(warm, 10)
 
     res_ours, res_base, res_off = [], [], []
+    if args.collision_only:
+        targets = []
     for i, target in enumerate(targets):
         res_ours.append(run_ours(ours, target, args.max_steps))
         res_base.append(base.run(target, args.max_steps))
@@ -183,10 +373,13 @@ def main(argv: list[str] | None = None) -> int:
         print(f"target {i + 1}/{len(targets)}: ours {res_ours[-1][0]} steps, baseline {res_base[-1][0]} steps"
               + (f", official params {res_off[-1][0]} steps" if official is not None else ""), flush=True)
 
-    t_ours = [t for _, ts in res_ours for t in ts]
-    t_base = [t for _, ts in res_base for t in ts]
-    sr, steps = _summary(res_ours)
-    bsr, bsteps = _summary(res_base)
+    collision = None
+    if not args.no_collision:
+        collision = run_collision(args, ours, base, args.collision_targets or (6 if args.quick else 20))
+    t_ours = [t for _, ts in res_ours for t in ts] or [math.nan]
+    t_base = [t for _, ts in res_base for t in ts] or [math.nan]
+    sr, steps = _summary(res_ours) if res_ours else (None, None)
+    bsr, bsteps = _summary(res_base) if res_base else (None, None)
     figures = {
         "step_ms_p50": common.percentile(t_ours, 50),
         "step_ms_p99": common.percentile(t_ours, 99),
@@ -200,7 +393,7 @@ def main(argv: list[str] | None = None) -> int:
         "steps_measured": len(t_ours),
         "baseline_steps_measured": len(t_base),
     }
-    if official is not None:
+    if official is not None and res_off:
         osr, osteps = _summary(res_off)
         t_off = [t for _, ts in res_off for t in ts]
         figures.update({"official_params_reach_success_rate": osr, "official_params_reach_steps_p50": osteps,
@@ -212,9 +405,18 @@ def main(argv: list[str] | None = None) -> int:
               "baseline_lambda": args.baseline_lambda, "threads": args.threads, "compile": args.compile,
               "seed": args.seed, "quick": args.quick, "torch": torch.__version__,
               "load_avg_1min": [round(load_before, 2), round(os.getloadavg()[0], 2)], "cpus": os.cpu_count()}
+    if collision is not None:
+        params["collision"] = {"targets": collision["episodes"], "voxel_m": args.collision_voxel,
+                               "weight": ours.cfg.scene_weight, "margin_m": ours.cfg.scene_margin,
+                               "exempt_radius_m": ours.cfg.scene_exempt_radius,
+                               "spheres_in_cost": int(len(ours.fk.collision_radii)),
+                               "spheres_checked": int(len(ours.fk.sphere_radii)), "cameras": CAMERAS.tolist(),
+                               "depth_noise_m": 0.002, "seed": 2000 + args.seed}
+        figures["collision"] = collision
     result = common.result("mppi", params, figures)
     path = common.write(result, args.out)
-    common.print_table([(k, v) for k, v in figures.items()])
+    common.print_table([(k, v) for k, v in figures.items() if k != "collision"]
+                       + [(f"collision.{k}", v) for k, v in (collision or {}).items()])
     print(f"wrote {path}")
     return 0
 

@@ -107,6 +107,9 @@ class ControllerConfig:
     joint_limit_margin: float = 0.02   # ... with this margin, rad
     floor_z: float | None = None       # world z of the table the arm must stay above (None = no floor term) ...
     floor_weight: float = 20.0         # ... its weight (targets within ~6 cm of the plane may stall, see core)
+    scene_weight: float = 100.0        # scene collision term against the scene distance field (0 = off) ...
+    scene_margin: float = 0.03         # ... its margin (m) ...
+    scene_exempt_radius: float = 0.08  # ... and the exemption ball around the position target (m)
     watchdog_s: float = 0.1
     deadline_s: float = 0.2
     base_check_m: float = 0.01         # tolerated |base·FK(q) - reported ee_pose| (0 = no check)
@@ -141,6 +144,9 @@ class ControllerConfig:
                   "a finite height (m) or none")
         cfg.check(self.floor_weight >= 0 and math.isfinite(self.floor_weight), s, "floor_weight",
                   self.floor_weight, "a finite weight >= 0")
+        for name in ("scene_weight", "scene_margin", "scene_exempt_radius"):
+            v = getattr(self, name)
+            cfg.check(v >= 0 and math.isfinite(v), s, name, v, "a finite number >= 0")
         cfg.check(self.joint_limit_margin >= 0, s, "joint_limit_margin", self.joint_limit_margin, "rad >= 0")
         cfg.check(self.watchdog_s > 0, s, "watchdog_s", self.watchdog_s, "seconds > 0")
         cfg.check(self.deadline_s > 0, s, "deadline_s", self.deadline_s, "seconds > 0")
@@ -179,7 +185,8 @@ def core_config(c: ControllerConfig):
                       fine_min_scale=c.fine_min_scale, velocity_weight=c.velocity_weight,
                       joint_limit_weight=c.joint_limit_weight, joint_limit_margin=c.joint_limit_margin,
                       floor_z=c.floor_z, floor_weight=c.floor_weight,
-                      compile=c.compile)
+                      scene_weight=c.scene_weight, scene_margin=c.scene_margin,
+                      scene_exempt_radius=c.scene_exempt_radius, compile=c.compile)
 
 
 def joint_positions(msg: sensors_pb2.JointState, names: tuple[str, ...]) -> np.ndarray:
