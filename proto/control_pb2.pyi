@@ -44,11 +44,13 @@ class GripperCommand(_message.Message):
     def __init__(self, header: _Optional[_Union[_common_pb2.Header, _Mapping]] = ..., robot: _Optional[str] = ..., action: _Optional[_Union[GripperAction, str]] = ...) -> None: ...
 
 class EmergencyStop(_message.Message):
-    __slots__ = ("header", "engaged", "reason")
+    __slots__ = ("header", "engaged", "reason", "release")
     HEADER_FIELD_NUMBER: _ClassVar[int]
     ENGAGED_FIELD_NUMBER: _ClassVar[int]
     REASON_FIELD_NUMBER: _ClassVar[int]
+    RELEASE_FIELD_NUMBER: _ClassVar[int]
     header: _common_pb2.Header
     engaged: bool
     reason: str
-    def __init__(self, header: _Optional[_Union[_common_pb2.Header, _Mapping]] = ..., engaged: _Optional[bool] = ..., reason: _Optional[str] = ...) -> None: ...
+    release: bool
+    def __init__(self, header: _Optional[_Union[_common_pb2.Header, _Mapping]] = ..., engaged: _Optional[bool] = ..., reason: _Optional[str] = ..., release: _Optional[bool] = ...) -> None: ...

@@ -28,6 +28,7 @@ class FailureCause(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     OTHER: _ClassVar[FailureCause]
     PRECONDITION: _ClassVar[FailureCause]
     RETRY_BUDGET: _ClassVar[FailureCause]
+    SERVICE_LOST: _ClassVar[FailureCause]
 RUN_STATE_UNSPECIFIED: RunState
 PENDING: RunState
 RUNNING: RunState
@@ -43,6 +44,7 @@ TRACKING: FailureCause
 OTHER: FailureCause
 PRECONDITION: FailureCause
 RETRY_BUDGET: FailureCause
+SERVICE_LOST: FailureCause
 
 class TaskRequest(_message.Message):
     __slots__ = ("task_id", "instruction", "env", "seed", "options")

@@ -305,6 +305,22 @@ class Bus:
         self._declared.append(token)
         return token
 
+    def watch(self, key_expr: str, on_change: Callable[[str, bool], None]):
+        """Call `on_change(key, alive)` for every liveliness token matching `key_expr`:
+        once for each token alive now (history), then at each appearance (True) and
+        disappearance (False). A process that dies (kill -9 included) loses its
+        tokens when its transport closes. Runs on Zenoh's thread; exceptions are logged."""
+        def on_sample(sample: zenoh.Sample) -> None:
+            try:
+                on_change(str(sample.key_expr), sample.kind != zenoh.SampleKind.DELETE)
+            except Exception:
+                self._count("callback_errors")
+                log.exception("liveliness callback for %s failed", sample.key_expr)
+
+        sub = self.session.liveliness().declare_subscriber(key_expr, on_sample, history=True)
+        self._declared.append(sub)
+        return sub
+
     def alive(self, key_expr: str, timeout_s: float = 0.3) -> list[str]:
         """Key expressions of the live tokens matching `key_expr`.
 

@@ -111,7 +111,7 @@ class ControllerConfig:
     scene_margin: float = 0.03         # ... its margin (m) ...
     scene_exempt_radius: float = 0.08  # ... and the exemption ball around the position target (m)
     watchdog_s: float = 0.1
-    deadline_s: float = 0.2
+    deadline_s: float = 0.12           # the simulator refuses more than its command_max_horizon_s (0.13)
     base_check_m: float = 0.01         # tolerated |base·FK(q) - reported ee_pose| (0 = no check)
     compile: bool = False              # torch.compile the batched FK (~15-20 s on the first iteration; ~15% faster steps)
     threads: int = 1                   # torch threads; 1 keeps the tail short on a shared 2-core machine
@@ -308,6 +308,13 @@ class ControllerService(Service):
             self.spec_error = ""
 
     def on_estop(self, msg: control_pb2.EmergencyStop) -> None:
+        from resem3d import estop as estop_rules
+
+        action, why = estop_rules.classify(msg)   # an empty or corrupt payload changes nothing
+        if not action:
+            log.warning("refused an emergency stop message: %s", why)
+            return
+        msg.engaged = action == estop_rules.ENGAGE
         with self.lock:
             if msg.engaged:
                 self.ctl.estop.engage(msg.reason)

@@ -238,6 +238,10 @@ class SimEngine:
             if target is not None and np.linalg.norm(self.tcp_position() - target) < 0.15:
                 self.disturb()
 
+    def brake(self) -> None:
+        """Stop the arm now (Robot.brake); the next non-zero command releases it."""
+        self.robot.brake()
+
     def set_gripper(self, close: bool) -> None:
         self.robot.set_gripper(close)
         if not close and self.attachment is not None:

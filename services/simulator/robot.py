@@ -9,6 +9,14 @@ joint drives (stiffness 1000, damping 100 on the Panda). Gravity and Coriolis
 forces are compensated every physics step with the articulation's passive
 forces, so a zero command holds the arm still.
 
+Braking (`Robot.brake`, what a stale or lost command stream triggers): a zero
+command alone lets the arm run on to its position target (up to MAX_LAG ahead)
+and settle through the overdamped position drive, which took 0.3-0.5 s to fall
+below 0.01 rad/s (engine test, seeds 100-101). The brake instead makes the drives
+pure dampers (stiffness 0, BRAKE_DAMPING_FACTOR x the damping, velocity target 0)
+until the arm is still (max |dq| < BRAKE_STILL_RAD_S) or BRAKE_MAX_PHYSICS_STEPS
+have passed, then holds the position it stopped at.
+
 The gripper is a pair of prismatic fingers driven to open or closed with a
 limited force. Grasping has two modes (EngineConfig.grasp):
 ``physical`` relies on finger friction only; ``assisted`` (default) also
@@ -147,6 +155,11 @@ def _without_visuals(urdf: Path) -> Path:
     return out
 
 
+BRAKE_DAMPING_FACTOR = 10.0
+BRAKE_STILL_RAD_S = 0.002
+BRAKE_MAX_PHYSICS_STEPS = 72          # 0.3 s at 240 Hz
+
+
 @dataclass
 class CommandStats:
     clamped: int = 0
@@ -189,8 +202,8 @@ class Robot:
         self.lower = limits[self.arm_idx, 0].copy()
         self.upper = limits[self.arm_idx, 1].copy()
         self.vmax = np.asarray(desc.velocity_limits, float)
-        for i in self.arm_idx:
-            self.all_joints[i].set_drive_properties(desc.stiffness, desc.damping, force_limit=1e4)
+        self.braking = 0                  # physics steps braked so far (0 = not braking)
+        self._drive_properties(desc.stiffness, desc.damping)
         for i in self.finger_idx:
             self.all_joints[i].set_drive_properties(2000.0, 100.0, force_limit=desc.finger_force)
         self.links = {l.name: l for l in self.articulation.links}
@@ -207,8 +220,28 @@ class Robot:
         joint = next(j for j in self.articulation.joints if j.child_link is self.fingers[0])
         return joint.parent_link
 
+    def _drive_properties(self, stiffness: float, damping: float) -> None:
+        for i in self.arm_idx:
+            self.all_joints[i].set_drive_properties(stiffness, damping, force_limit=1e4)
+
+    # -- braking -------------------------------------------------------------------
+    def brake(self) -> None:
+        """Stop the arm as fast as the drives allow (see the module docstring)."""
+        if self.braking:
+            return
+        self.braking = 1
+        self.v_target = np.zeros(len(self.arm_idx))
+        self._drive_properties(0.0, BRAKE_DAMPING_FACTOR * self.desc.damping)
+
+    def _end_brake(self) -> None:
+        self.braking = 0
+        self.q_target = self.q.copy()
+        self._drive_properties(self.desc.stiffness, self.desc.damping)
+
     # -- state -----------------------------------------------------------------
     def reset(self, q_arm: np.ndarray) -> None:
+        if self.braking:
+            self._end_brake()
         q = self.articulation.qpos.copy()
         q[self.arm_idx] = q_arm
         q[self.finger_idx] = self.desc.finger_open
@@ -254,8 +287,12 @@ class Robot:
         return clamped, ""
 
     def set_velocity(self, v: np.ndarray) -> None:
-        """Set the commanded velocity (already checked) for the next control period."""
-        self.v_target = np.asarray(v, float)
+        """Set the commanded velocity (already checked) for the next control period.
+        A non-zero velocity ends a brake (from the position the arm stopped at)."""
+        v = np.asarray(v, float)
+        if self.braking and np.any(v != 0):
+            self._end_brake()
+        self.v_target = v
 
     def set_gripper(self, close: bool) -> None:
         self.gripper_closed = bool(close)
@@ -265,6 +302,16 @@ class Robot:
 
     def before_physics_step(self) -> None:
         """Integrate the velocity target, apply drives and gravity compensation."""
+        if self.braking:
+            if self.braking > BRAKE_MAX_PHYSICS_STEPS or np.max(np.abs(self.dq)) < BRAKE_STILL_RAD_S:
+                self._end_brake()
+            else:
+                self.braking += 1
+                for i in self.arm_idx:
+                    self.all_joints[i].set_drive_velocity_target(0.0)
+                self.articulation.set_qf(self.articulation.compute_passive_force(
+                    gravity=True, coriolis_and_centrifugal=True))
+                return
         q_next = self.q_target + self.v_target * self.physics_dt
         # anti-windup: a blocked joint's target stays within MAX_LAG of where the joint is
         q_now = self.articulation.qpos[self.arm_idx]

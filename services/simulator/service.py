@@ -25,12 +25,25 @@ only when a JointVelocityCommand with ``tick == n`` has arrived, or after
 run gives the same result on a busy machine.
 
 Safety at the command intake: velocities beyond the joint limits are clamped
-(counted: ``commands_clamped``); a command past its ``deadline_sim_time`` (or
-older than ``command_timeout_s`` of simulated time when it has none) gives zero
-velocity (``commands_expired``); NaN, a wrong joint count, wrong names or
-another robot's name are rejected with a logged reason
-(``commands_rejected``); an engaged EmergencyStop holds the arm still and
+(counted: ``commands_clamped``); NaN or infinite values, a wrong joint count,
+wrong names, another robot's name, a non-finite stamp or deadline, and a
+deadline more than ``command_max_horizon_s`` after the command's stamp
+(header.sim_time) or after the simulator's own time are rejected with a logged
+reason (``commands_rejected``). A command past its ``deadline_sim_time`` (or
+older than ``command_timeout_s`` of simulated time when it has none) expires
+(``commands_expired``) and the arm brakes (`Robot.brake`: the drives become
+dampers until it is still, then hold where it stopped). The arm also brakes at
+once when the controller's liveliness token (``resem3d/health/<watch_controller>``)
+disappears, e.g. when its process is killed (``controller_lost``); its next
+command, from a restarted controller, is taken as usual. An EmergencyStop
+engages and releases only when well-formed (`resem3d.estop.classify`; refused
+ones are counted in ``estop_refused``); engaged, it brakes and holds the arm and
 ignores gripper commands until released.
+
+Queries are checked before anything changes: ``disturb`` needs finite values and
+``|distance| <= max_disturb_m``; ``reset`` a seed below 2**32, a finite
+``object_scale`` in 0.25..2 (0 = 1) and a known setting. Every reply of a failed
+request is ``ok = false`` with ``error = "<kind>: <text>"`` (`error_text`).
 
 Rerun (`viz.SimViz`, rate-limited): every camera's images with pinhole and pose, the
 robot (URDF) with its joints, the objects, the success check's values, events.
@@ -38,6 +51,8 @@ robot (URDF) with its joints, the objects, the success check's values, events.
 
 from __future__ import annotations
 
+import math
+import re
 import threading
 import traceback
 import time
@@ -47,8 +62,10 @@ from typing import Literal
 import numpy as np
 
 from resem3d import config as cfg
+from resem3d import estop as estop_rules
 from resem3d import frames, viz
 from resem3d.proto import common_pb2, control_pb2, episode_pb2, keys, sensors_pb2, sim_pb2
+from resem3d.replies import BadRequest, error_text, finite, require
 from resem3d.runtime import Service
 
 from . import messages
@@ -65,7 +82,12 @@ class SimulatorConfig(EngineConfig):
     mode: Literal["realtime", "lockstep"] = "realtime"
     lockstep_timeout_s: float = 1.0
     camera_hz: float = 10.0
-    command_timeout_s: float = 0.25
+    # A command's validity: deadline - stamp (and deadline - now) at most this; 0.13 s is 2 periods of the
+    # controller at its default 15 Hz (its deadline_s is 0.12). Without a deadline: command_timeout_s.
+    command_max_horizon_s: float = 0.13
+    command_timeout_s: float = 0.13
+    watch_controller: str = "controller"     # brake when resem3d/health/<this> disappears ("" = off)
+    max_disturb_m: float = 0.5
     publish_ground_truth: bool = False
 
     def __post_init__(self) -> None:
@@ -84,7 +106,59 @@ class SimulatorConfig(EngineConfig):
                   "0.001..60 seconds")
         cfg.check(0.0 < self.camera_hz <= 60.0, s, "camera_hz", self.camera_hz, "0 < camera_hz <= 60 "
                   "(in lockstep mode frames come every round(control_hz / camera_hz) ticks, at least 1)")
-        cfg.check(self.command_timeout_s > 0.0, s, "command_timeout_s", self.command_timeout_s, "> 0 seconds")
+        cfg.check(math.isfinite(self.command_max_horizon_s) and 0.0 < self.command_max_horizon_s <= 1.0, s,
+                  "command_max_horizon_s", self.command_max_horizon_s,
+                  "0 < seconds <= 1 (at most 2 periods of the controller: 0.13 at 15 Hz)")
+        cfg.check(0.0 < self.command_timeout_s <= self.command_max_horizon_s, s, "command_timeout_s",
+                  self.command_timeout_s, f"0 < seconds <= command_max_horizon_s ({self.command_max_horizon_s})")
+        cfg.check(self.watch_controller == "" or bool(re.match(r"^[A-Za-z0-9_\-.]+$", self.watch_controller)), s,
+                  "watch_controller", self.watch_controller, "a service name, or '' for none")
+        cfg.check(math.isfinite(self.max_disturb_m) and 0.0 < self.max_disturb_m <= 2.0, s, "max_disturb_m",
+                  self.max_disturb_m, "0 < metres <= 2")
+
+
+def command_horizon_problem(msg: control_pb2.JointVelocityCommand, now: float, max_horizon_s: float) -> str:
+    """Why a command's deadline is refused ('' when it is fine): a non-finite stamp or
+    deadline, or a deadline more than `max_horizon_s` after the stamp or after `now`."""
+    stamp, deadline = msg.header.sim_time, msg.deadline_sim_time
+    if not finite(stamp, deadline):
+        return f"non-finite stamp {stamp!r} or deadline {deadline!r}"
+    if deadline == 0:
+        return ""                                   # no deadline: command_timeout_s from its arrival
+    if deadline - stamp > max_horizon_s + 1e-9:
+        return (f"deadline {deadline:.3f} s is {deadline - stamp:.3f} s after the command's stamp "
+                f"{stamp:.3f} s (at most {max_horizon_s:g} s)")
+    if deadline - now > max_horizon_s + 1e-9:
+        return (f"deadline {deadline:.3f} s is {deadline - now:.3f} s after the simulator's time "
+                f"{now:.3f} s (at most {max_horizon_s:g} s)")
+    return ""
+
+
+SETTINGS = ("static", "disturbance")
+
+
+def check_reset(req: sim_pb2.ResetRequest) -> None:
+    """Refuse (BadRequest) a reset with a bad seed, scale or setting before anything changes."""
+    require(req.seed < 2 ** 32, f"seed {req.seed} is not valid: expected 0..{2 ** 32 - 1}")
+    require(finite(req.object_scale) and (req.object_scale == 0 or 0.25 <= req.object_scale <= 2.0),
+            f"object_scale {req.object_scale!r} is not valid: expected 0.25..2.0 (0 = 1.0)")
+    require(req.setting in ("", *SETTINGS), f"setting {req.setting!r} is not valid: expected one of {SETTINGS}")
+    from .tasks import task_names
+
+    require(not req.task or req.task in task_names(),
+            f"unknown task {req.task[:100]!r}; known: {', '.join(task_names())}")
+    require(len(req.options) <= 32 and all(len(k) <= 100 and len(v) <= 1000 for k, v in req.options.items()),
+            "options are not valid: at most 32, keys up to 100 and values up to 1000 characters")
+
+
+def check_disturb(req: sim_pb2.DisturbRequest, objects, max_distance_m: float) -> None:
+    """Refuse (BadRequest) a disturbance that is not finite, too far or of an unknown object."""
+    require(finite(req.distance, req.direction), f"distance {req.distance!r} and direction {req.direction!r} "
+            "must be finite")
+    require(abs(req.distance) <= max_distance_m,
+            f"distance {req.distance!r} m is not valid: expected |distance| <= {max_distance_m:g} m")
+    require(not req.object or req.object in objects,
+            f"no object {req.object[:100]!r}; the scene has {sorted(objects)}")
 
 
 class SimulatorService(Service):
@@ -107,10 +181,13 @@ class SimulatorService(Service):
         self.frame_seq = 0
         self.command: control_pb2.JointVelocityCommand | None = None
         self.command_received_sim = 0.0
+        self._brake_next = False           # brake at the next step (controller lost, emergency stop)
         self.estop = False
         self.pending_gripper: bool | None = None
         self.stats = {"commands_in": 0, "commands_clamped": 0, "commands_expired": 0, "commands_rejected": 0,
-                      "lockstep_timeouts": 0, "frames_out": 0, "estop_engaged": 0}
+                      "lockstep_timeouts": 0, "frames_out": 0, "estop_engaged": 0, "estop_refused": 0,
+                      "controller_lost": 0, "brakes": 0, "requests_refused": 0}
+        self.controller_alive = False
         self.camera_every = max(1, int(round(c.control_hz / c.camera_hz)))
         self.stats["frames_late"] = 0
         self.render_lock = threading.RLock()   # re-entered: a lockstep step renders under it
@@ -131,13 +208,15 @@ class SimulatorService(Service):
         self.bus.subscribe(keys.cmd_joint_velocity(r), control_pb2.JointVelocityCommand, self._on_velocity)
         self.bus.subscribe(keys.cmd_gripper(r), control_pb2.GripperCommand, self._on_gripper)
         self.bus.subscribe(keys.estop(r), control_pb2.EmergencyStop, self._on_estop)
+        if c.watch_controller:
+            self.bus.watch(keys.health(c.watch_controller), self._on_controller_liveliness)
         for verb, req_t, rep_t, handler in (
                 ("reset", sim_pb2.ResetRequest, sim_pb2.ResetReply, self._reset),
                 ("evaluate", sim_pb2.EvaluateRequest, sim_pb2.EvaluateReply, self._evaluate),
                 ("disturb", sim_pb2.DisturbRequest, sim_pb2.DisturbReply, self._disturb),
                 ("ground_truth", sim_pb2.GroundTruthRequest, sim_pb2.GroundTruth, self._ground_truth)):
             self.bus.queryable(keys.sim(verb), req_t, rep_t, self._guarded(verb, handler, rep_t),
-                               on_error=self._error_reply(rep_t))
+                               on_error=self._decode_error_reply(rep_t))
         self._new_episode()
         self._publish_state()
         if c.mode == "realtime" and self.pub_rgbd:
@@ -153,6 +232,14 @@ class SimulatorService(Service):
             return reply_type(ok=False, error=text)
         return make
 
+    def _decode_error_reply(self, reply_type):
+        make = self._error_reply(reply_type)
+
+        def on_error(text: str):
+            self.stats["requests_refused"] += 1
+            return make(error_text("bad_request", text))
+        return on_error
+
     def _guarded(self, verb: str, handler, reply_type):
         """Answer a failing request with an error reply (ok=False, error=...) instead of raising."""
         make = self._error_reply(reply_type)
@@ -160,8 +247,11 @@ class SimulatorService(Service):
         def run(req):
             try:
                 return handler(req)
+            except BadRequest as exc:
+                self.stats["requests_refused"] += 1
+                text = error_text("bad_request", str(exc))
             except Exception as exc:  # noqa: BLE001 - every failure becomes a reply
-                text = f"{type(exc).__name__}: {exc}"
+                text = error_text("failed", f"{type(exc).__name__}: {exc}")
                 # Zenoh finishes a query when its Query object is freed; a traceback kept
                 # alive by a reference cycle would hold it (and delay the reply) until a GC run
                 traceback.clear_frames(exc.__traceback__)
@@ -188,6 +278,9 @@ class SimulatorService(Service):
                 return self._reject(f"expected {len(robot.arm_idx)} joint velocities, got {v.shape[0]}")
             if not np.all(np.isfinite(v)):
                 return self._reject("command contains NaN or infinite values")
+            why = command_horizon_problem(msg, self.engine.sim_time, self.config.command_max_horizon_s)
+            if why:
+                return self._reject(why)
             self.command = msg
             self.command_received_sim = self.engine.sim_time
             self.cond.notify_all()
@@ -205,21 +298,48 @@ class SimulatorService(Service):
                 self.pending_gripper = False
 
     def _on_estop(self, msg: control_pb2.EmergencyStop) -> None:
+        action, why = estop_rules.classify(msg)
         with self.cond:
-            if msg.engaged and not self.estop:
+            if not action:
+                self.stats["estop_refused"] += 1
+                self.log.warning("refused an emergency stop message: %s", why)
+                return
+            engaged = action == estop_rules.ENGAGE
+            if engaged and not self.estop:
                 self.stats["estop_engaged"] += 1
                 self.log.warning("emergency stop engaged: %s", msg.reason or "(no reason)")
                 self.viz.event(f"emergency stop engaged: {msg.reason or '(no reason)'}", "WARN",
                                self.engine.sim_time)
-            elif not msg.engaged and self.estop:
+                self.command = None
+                self._brake_next = True
+            elif not engaged and self.estop:
                 self.log.info("emergency stop released")
                 self.viz.event("emergency stop released", "INFO", self.engine.sim_time)
-            self.estop = bool(msg.engaged)
+            self.estop = engaged
+            self.cond.notify_all()
+
+    def _on_controller_liveliness(self, key: str, alive: bool) -> None:
+        with self.cond:
+            if alive:
+                self.controller_alive = True
+                return
+            if not self.controller_alive:
+                return
+            self.controller_alive = False
+            self.stats["controller_lost"] += 1
+            self.log.warning("the controller's liveliness token is gone: braking")
+            self.viz.event("controller lost: braking", "WARN", self.engine.sim_time)
+            self.command = None
+            self._brake_next = True
             self.cond.notify_all()
 
     def _velocity_now(self) -> np.ndarray:
         n = len(self.engine.robot.arm_idx)
         cmd = self.command
+        if self._brake_next:
+            self._brake_next = False
+            self.stats["brakes"] += 1
+            self.engine.brake()
         if self.estop or cmd is None:
             return np.zeros(n)
         now = self.engine.sim_time
@@ -228,6 +348,8 @@ class SimulatorService(Service):
         if now > deadline + 1e-9:
             self.stats["commands_expired"] += 1
             self.command = None
+            self.stats["brakes"] += 1
+            self.engine.brake()
             return np.zeros(n)
         v = np.asarray(cmd.velocity, float)
         clamped, _ = self.engine.robot.check_command(v)
@@ -380,6 +502,7 @@ class SimulatorService(Service):
         return messages.scene(self.engine.describe(), self.robot_name, list(self.engine.cameras), self.tick_count)
 
     def _reset(self, req: sim_pb2.ResetRequest) -> sim_pb2.ResetReply:
+        check_reset(req)
         with self.render_lock, self.cond:
             task = req.task or self.config.task
             elapsed = self.engine.sim_time
@@ -407,6 +530,7 @@ class SimulatorService(Service):
 
     def _disturb(self, req: sim_pb2.DisturbRequest) -> sim_pb2.DisturbReply:
         with self.lock:
+            check_disturb(req, self.engine.objects, self.config.max_disturb_m)
             d = self.engine.disturb(req.object or None, req.distance or None,
                                     req.direction if req.has_direction else None)
             pose = self.engine.objects[d["object"]].pose
@@ -433,7 +557,7 @@ class SimulatorService(Service):
     def _ground_truth(self, req: sim_pb2.GroundTruthRequest) -> sim_pb2.GroundTruth:
         with self.render_lock, self.lock:
             if req.camera and req.camera not in self.engine.cameras:
-                raise KeyError(f"no camera {req.camera!r}; configured: {sorted(self.engine.cameras)}")
+                raise BadRequest(f"no camera {req.camera[:100]!r}; configured: {sorted(self.engine.cameras)}")
             return self._gt_message(req.camera if req.segmentation else "")
 
     def counters(self) -> dict[str, float]:

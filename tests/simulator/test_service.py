@@ -75,7 +75,8 @@ def test_lockstep_commands_and_queries(running):
         if start_q is None:
             start_q = np.array(last.position)
         pub.put(control_pb2.JointVelocityCommand(robot="panda", velocity=[0.5, 0, 0, 0, 0, 0, 0],
-                                                 deadline_sim_time=last.header.sim_time + 0.2,
+                                                 header=common_pb2.Header(sim_time=last.header.sim_time),
+                                                 deadline_sim_time=last.header.sim_time + 0.1,
                                                  tick=last.header.seq))
         answered += 1
     time.sleep(0.5)
@@ -92,6 +93,7 @@ def test_lockstep_commands_and_queries(running):
     assert svc.stats["commands_rejected"] == before + 2
     tick = states[-1].header.seq
     pub.put(control_pb2.JointVelocityCommand(robot="panda", velocity=[50, 0, 0, 0, 0, 0, 0], tick=tick,
+                                             header=common_pb2.Header(sim_time=states[-1].header.sim_time),
                                              deadline_sim_time=states[-1].header.sim_time + 0.1))
     time.sleep(0.5)
     assert svc.stats["commands_clamped"] >= 1

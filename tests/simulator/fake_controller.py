@@ -1,0 +1,39 @@
+"""A stand-in controller process (tests only): announces resem3d/health/controller like
+a service and answers every joint state with a fixed joint velocity, stamped and with
+a deadline as the real controller sends them. Prints "ready" after its first command."""
+
+import sys
+import time
+
+import numpy as np
+
+from resem3d.bus import Bus, BusConfig
+from resem3d.proto import common_pb2, control_pb2, keys, sensors_pb2
+
+VELOCITY = [0.8, -0.6, 0.6, 0.7, -0.8, 0.8, 1.2]
+
+
+def main(endpoint: str, deadline_s: float = 0.12) -> None:
+    bus = Bus(BusConfig(connect=[endpoint]))
+    pub = bus.publisher(keys.cmd_joint_velocity("panda"), control_pb2.JointVelocityCommand)
+    sent = [0]
+
+    def on_state(m: sensors_pb2.JointState) -> None:
+        # alternate the direction every second of simulated time: the arm keeps moving in its limits
+        sign = 1.0 if int(m.header.sim_time) % 2 == 0 else -1.0
+        pub.put(control_pb2.JointVelocityCommand(
+            header=common_pb2.Header(sim_time=m.header.sim_time, wall_time_ns=time.time_ns()), robot="panda",
+            velocity=list(sign * np.asarray(VELOCITY)), deadline_sim_time=m.header.sim_time + deadline_s,
+            tick=m.header.seq))
+        sent[0] += 1
+        if sent[0] == 1:
+            print("ready", flush=True)
+
+    bus.subscribe(keys.joint_state("panda"), sensors_pb2.JointState, on_state)
+    bus.announce(keys.health("controller"))
+    while True:
+        time.sleep(1.0)
+
+
+if __name__ == "__main__":
+    main(sys.argv[1])
