@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import logging
 import math
+import re
 import threading
 import time
 from dataclasses import dataclass, field
@@ -36,6 +37,7 @@ import numpy as np
 
 from resem3d import config as cfg
 from resem3d import viz
+from resem3d.replies import BadRequest, error_text, require
 from resem3d.proto import common_pb2, constraints_pb2, control_pb2, controller_pb2, episode_pb2, keys
 from resem3d.proto import perception_pb2
 from resem3d.proto import sensors_pb2, sim_pb2, tasks_pb2
@@ -52,6 +54,7 @@ from resem3d.runtime import Service
 from resem3d.reasoner.viz import ReasonerViz
 
 log = logging.getLogger("resem3d.reasoner")
+KEY_PART = re.compile(r"^[A-Za-z0-9_\-.]+$")      # what a task id or env name must be (it goes into keys)
 
 TRACK_STATES = {constraints_pb2.TRACKED: "tracked", constraints_pb2.OCCLUDED: "occluded",
                 constraints_pb2.LOST: "lost", constraints_pb2.STATIC: "static"}
@@ -90,6 +93,10 @@ class ReasonerConfig:
     # many consistent samples an unsynced clock (at start, after a reset) needs before it takes one.
     clock_max_jump_s: float = 0.5
     clock_sync_count: int = 3
+    # Services whose liveliness token (resem3d/health/<name>) the running task needs: when one that was
+    # seen disappears, the task fails at once with SERVICE_LOST ("SERVICE_LOST: <name>").
+    watch_services: list[str] = field(default_factory=lambda: ["controller", "perception", "simulator"])
+    max_instruction_chars: int = 2000
 
     def __post_init__(self) -> None:
         cfg.check(self.planner in ("template", "openai"), "reasoner", "planner", self.planner, "template or openai")
@@ -105,6 +112,10 @@ class ReasonerConfig:
                   "clock_max_jump_s", self.clock_max_jump_s, "0 < seconds <= 10")
         cfg.check(1 <= self.clock_sync_count <= 100, "reasoner", "clock_sync_count", self.clock_sync_count,
                   "1..100 samples")
+        cfg.check(all(KEY_PART.match(n) for n in self.watch_services), "reasoner", "watch_services",
+                  self.watch_services, "service names (letters, digits, '_', '-', '.')")
+        cfg.check(1 <= self.max_instruction_chars <= 100_000, "reasoner", "max_instruction_chars",
+                  self.max_instruction_chars, "1..100000")
         cfg.check((self.planner != "openai" and self.vision != "openai") or bool(self.openai_base_url) or
                   bool(self.replay_dir and self.replay_mode == "replay"), "reasoner", "openai_base_url",
                   self.openai_base_url, "an endpoint URL when planner or vision is openai")
@@ -196,6 +207,25 @@ def task_options(options) -> dict[str, Any]:
     if unknown:
         raise ValueError(f"unknown option(s) {unknown}; known: {sorted(known)}")
     return {"setting": setting, "object_scale": scale, "refine": flag("refine"), "closed_loop": flag("closed_loop")}
+
+
+def check_request(req: tasks_pb2.TaskRequest, max_instruction_chars: int = 2000) -> dict[str, Any]:
+    """Refuse (BadRequest) what no task can be made of; else the parsed options (task_options).
+    A cancel request is not checked here: it only ever cancels."""
+    require(bool(req.instruction.strip() or req.env), "an empty request: give an instruction or an env")
+    require(len(req.instruction) <= max_instruction_chars,
+            f"the instruction has {len(req.instruction)} characters: at most {max_instruction_chars}")
+    require(not req.task_id or (len(req.task_id) <= 100 and bool(KEY_PART.match(req.task_id))),
+            f"task_id {req.task_id[:100]!r} is not valid: up to 100 letters, digits, '_', '-', '.'")
+    require(not req.env or (len(req.env) <= 100 and bool(KEY_PART.match(req.env))),
+            f"env {req.env[:100]!r} is not valid: a simulator task name")
+    require(req.seed < 2 ** 32, f"seed {req.seed} is not valid: expected 0..{2 ** 32 - 1}")
+    opts = {k: v for k, v in req.options.items() if not (k == "cancel" and v == "false")}
+    require("cancel" not in opts, "cancel must be 'true' (a cancel request), or left out")
+    try:
+        return task_options(opts)
+    except ValueError as exc:
+        raise BadRequest(f"bad option: {exc}") from None
 
 
 # ---------------------------------------------------------------------------
@@ -708,11 +738,17 @@ class ReasonerService(Service):
         self.viz = ReasonerViz(viz.stream())
         self.world.on_tracked = self.viz.tracked
         self.status_pub = self.bus.publisher(keys.task_status(c.robot), tasks_pb2.TaskStatus)
-        self.bus.queryable(keys.REASONER_TASK, tasks_pb2.TaskRequest, tasks_pb2.TaskStatus, self.on_task)
-        self._lock = threading.Lock()
+        self.bus.queryable(keys.REASONER_TASK, tasks_pb2.TaskRequest, tasks_pb2.TaskStatus, self.on_task,
+                           on_error=lambda text: self._refusal(tasks_pb2.TaskRequest(), "bad_request", text))
+        self._lock = threading.RLock()
         self._program: TaskProgram | None = None
         self._thread: threading.Thread | None = None
         self._last = tasks_pb2.TaskStatus()
+        self._seen: set[str] = set()          # watched services seen alive, and those alive now
+        self._alive: set[str] = set()
+        self._lost: dict[str, str] = {}       # task id -> the name of the service it lost
+        self.refused = 0
+        self.bus.watch(keys.HEALTH_ALL, self._on_liveliness)
 
     def stop(self) -> None:
         if self._program is not None:
@@ -721,9 +757,62 @@ class ReasonerService(Service):
     def counters(self) -> dict[str, float]:
         out = super().counters()
         out.update(self.world.clock_counters())
+        out["tasks_lost_service"] = float(len(self._lost))
+        out["requests_refused"] = float(self.refused)
         return out
 
-    def _publish(self, status: Status, success_check: bool = False) -> tasks_pb2.TaskStatus:
+    # -- peers ------------------------------------------------------------------------
+    def _on_liveliness(self, key: str, alive: bool) -> None:
+        name = key.rsplit("/", 1)[-1]
+        if name not in self.config.watch_services:
+            return
+        with self._lock:
+            if alive:
+                self._seen.add(name)
+                self._alive.add(name)
+                return
+            if name not in self._alive:
+                return
+            self._alive.discard(name)
+            self.log.warning("service %s is gone (its liveliness token disappeared)", name)
+            program = self._program
+            if program is None or self._thread is None or not self._thread.is_alive():
+                return
+            if program.task_id in self._lost or program.status.state in ("SUCCEEDED", "FAILED", "CANCELLED"):
+                return
+            self._lost[program.task_id] = name
+            program.cancel()
+            self._publish_lost(program)
+
+    def _lost_status(self, program: TaskProgram) -> tasks_pb2.TaskStatus:
+        name = self._lost[program.task_id]
+        msg = status_to_proto(program.status, self.world.time())
+        msg.state, msg.failure = tasks_pb2.FAILED, tasks_pb2.SERVICE_LOST
+        msg.message = f"SERVICE_LOST: {name}"
+        msg.episode = viz.EPISODES.current.episode
+        return msg
+
+    def _publish_lost(self, program: TaskProgram) -> None:
+        msg = self._lost_status(program)
+        self._last = msg
+        self.status_pub.put(msg)
+        self.viz.text(f"task {program.task_id} failed: {msg.message}", "ERROR", self.world.time())
+
+    def _missing(self) -> list[str]:
+        """Watched services seen before and not alive now."""
+        return sorted(self._seen - self._alive)
+
+    @staticmethod
+    def _refusal(req: tasks_pb2.TaskRequest, kind: str, text: str, failure=tasks_pb2.OTHER) -> tasks_pb2.TaskStatus:
+        msg = tasks_pb2.TaskStatus(task_id=req.task_id[:100], state=tasks_pb2.FAILED, failure=failure,
+                                   message=error_text(kind, text))
+        msg.header.wall_time_ns = time.time_ns()
+        return msg
+
+    def _publish(self, status: Status, success_check: bool = False) -> tasks_pb2.TaskStatus | None:
+        with self._lock:
+            if status.task_id in self._lost:
+                return None                   # failed with SERVICE_LOST already
         msg = status_to_proto(status, self.world.time(), success_check)
         msg.episode = viz.EPISODES.current.episode
         self._last = msg
@@ -731,20 +820,39 @@ class ReasonerService(Service):
         return msg
 
     def on_task(self, req: tasks_pb2.TaskRequest) -> tasks_pb2.TaskStatus:
+        """Start a task (answers at once), or cancel the running one (``options: cancel=true``:
+        it never starts anything). Refusals are FAILED statuses whose message is
+        ``"<kind>: <why>"`` (resem3d.replies): bad_request, busy, service_lost."""
         with self._lock:
-            if self._thread is not None and self._thread.is_alive():
-                if req.options.get("cancel") == "true" and self._program is not None:
+            running = self._thread is not None and self._thread.is_alive() and self._program is not None
+            current = self._program.task_id if self._program is not None else ""
+            if "cancel" in req.options and req.options["cancel"] != "false":
+                if req.options["cancel"] != "true":
+                    self.refused += 1
+                    return self._refusal(req, "bad_request", "cancel must be 'true' or 'false'")
+                if running and current not in self._lost:
                     self._program.cancel()
                     return self._last
-                return tasks_pb2.TaskStatus(task_id=req.task_id, instruction=req.instruction,
-                                            state=tasks_pb2.FAILED, failure=tasks_pb2.OTHER,
-                                            message=f"busy with task {self._last.task_id!r}")
-            task_id = req.task_id or f"task-{int(time.time())}"
+                idle = tasks_pb2.TaskStatus()
+                idle.CopyFrom(self._last)
+                idle.message = "nothing to cancel: no task is running"
+                return idle
+            if running and req.task_id and req.task_id == current:
+                return self._last                 # the same request again (a retry after a lost reply)
+            if running and current not in self._lost:
+                self.refused += 1
+                return self._refusal(req, "busy", f"busy with task {current!r}")
             try:
-                opts = task_options(req.options)
-            except ValueError as exc:
-                return tasks_pb2.TaskStatus(task_id=task_id, instruction=req.instruction, state=tasks_pb2.FAILED,
-                                            failure=tasks_pb2.OTHER, message=f"bad option: {exc}")
+                opts = check_request(req, self.config.max_instruction_chars)
+            except BadRequest as exc:
+                self.refused += 1
+                return self._refusal(req, "bad_request", str(exc))
+            missing = self._missing()
+            if missing:
+                self.refused += 1
+                return self._refusal(req, "service_lost", f"SERVICE_LOST: {', '.join(missing)}",
+                                     tasks_pb2.SERVICE_LOST)
+            task_id = req.task_id or f"task-{int(time.time())}"
             pc = ProgramConfig(max_attempts_per_subtask=self.config.max_attempts_per_subtask,
                                max_regrounds=self.config.max_regrounds, control_period_s=self.config.control_period_s,
                                gripper_timeout_s=self.config.gripper_timeout_s, refine=opts["refine"],
@@ -754,8 +862,8 @@ class ReasonerService(Service):
             evaluating = bool(req.env and self.config.evaluate)
 
             def on_event(e: Event) -> None:
-                if "p" not in holder:
-                    return
+                if "p" not in holder or holder["p"].task_id in self._lost:
+                    return                    # a lost task's final status has gone out
                 st = holder["p"].status
                 self.viz.status(holder["p"], self.world.time())
                 if e.kind == "constraints":
@@ -833,6 +941,9 @@ class ReasonerService(Service):
             program.status.instruction = instruction
             self._publish(program.status)
         finally:
+            with self._lock:
+                if task_id in self._lost:     # the final word, once more, for late listeners
+                    self.status_pub.put(self._lost_status(program))
             try:
                 self.perception.bus.request(keys.perception("track"), perception_pb2.TrackRequest(task_id=task_id,
                                             stop=True), perception_pb2.TrackReply, timeout_s=2.0)

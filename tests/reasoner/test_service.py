@@ -303,3 +303,98 @@ def test_ground_truth_names_resolve_to_the_most_specific_simulator_object():
     assert SimGroundTruth._match("glass_rod", ["rod", "beaker"]) == "rod"
     assert SimGroundTruth._match("test_tube", ["tube", "rack"]) == "tube"
     assert SimGroundTruth._match("mortar", ["pestle"]) is None
+
+
+def test_a_lost_service_fails_the_task_and_a_restarted_one_runs_the_next(fakes):
+    port = free_port()
+    svc_bus = Bus(BusConfig(connect=[], listen=[f"tcp/127.0.0.1:{port}"]))
+    other = Bus(BusConfig(connect=[f"tcp/127.0.0.1:{port}"], listen=[]))
+    env = fakes.make("press_toaster_lever", speed=0.02)     # slow: the task is still running when we kill
+    stack = FakeStack(other, env)
+    svc = ReasonerService(ReasonerConfig(vision="oracle", planner="template", request_timeout_s=5.0), svc_bus)
+    svc.start()
+    statuses = []
+    other.subscribe(keys.task_status("panda"), tasks_pb2.TaskStatus, statuses.append)
+
+    def announce():
+        b = Bus(BusConfig(connect=[f"tcp/127.0.0.1:{port}"], listen=[]))
+        b.announce(keys.health("controller"))
+        return b
+
+    def wait(pred, timeout):
+        end = time.monotonic() + timeout
+        while time.monotonic() < end and not pred():
+            time.sleep(0.02)
+        return pred()
+
+    controller = announce()
+    try:
+        assert wait(lambda: "controller" in svc._alive, 5)
+        reply = other.request(keys.REASONER_TASK, tasks_pb2.TaskRequest(task_id="k1", instruction="Push the toaster "
+                              "lever down."), tasks_pb2.TaskStatus, timeout_s=5.0)
+        assert reply.state == tasks_pb2.PENDING
+        again = other.request(keys.REASONER_TASK, tasks_pb2.TaskRequest(task_id="k1", instruction="Push the toaster "
+                              "lever down."), tasks_pb2.TaskStatus, timeout_s=5.0)
+        assert again.task_id == "k1" and again.state != tasks_pb2.FAILED     # a retry is not a second task
+        assert wait(lambda: any(s.stage == "execution" for s in statuses), 60)
+        t0 = time.monotonic()
+        controller.close()                                   # its token disappears, as at a kill
+        assert wait(lambda: statuses and statuses[-1].state == tasks_pb2.FAILED, 5)
+        took = time.monotonic() - t0
+        last = statuses[-1]
+        assert last.failure == tasks_pb2.SERVICE_LOST and last.message == "SERVICE_LOST: controller", last
+        assert took < 2.0, took
+        time.sleep(0.5)
+        assert statuses[-1].state == tasks_pb2.FAILED and statuses[-1].failure == tasks_pb2.SERVICE_LOST
+        refused = other.request(keys.REASONER_TASK, tasks_pb2.TaskRequest(task_id="k2", instruction="Push the "
+                                "toaster lever down."), tasks_pb2.TaskStatus, timeout_s=5.0)
+        assert refused.state == tasks_pb2.FAILED and refused.message == "service_lost: SERVICE_LOST: controller"
+        controller = announce()                              # restarted: the next task runs normally
+        assert wait(lambda: "controller" in svc._alive, 5)
+        env.scene.speed = 0.5
+        reply = other.request(keys.REASONER_TASK, tasks_pb2.TaskRequest(task_id="k3", instruction="Push the toaster "
+                              "lever down."), tasks_pb2.TaskStatus, timeout_s=5.0)
+        assert reply.state == tasks_pb2.PENDING, reply
+        assert wait(lambda: statuses[-1].task_id == "k3" and statuses[-1].state in (tasks_pb2.SUCCEEDED,
+                                                                                     tasks_pb2.FAILED), 60)
+        assert statuses[-1].state == tasks_pb2.SUCCEEDED, statuses[-1]
+        print(f"\nSERVICE_LOST after {took:.3f} s")
+    finally:
+        stack.stop.set()
+        stack.thread.join(2)
+        svc.stop()
+        controller.close()
+        other.close()
+        svc_bus.close()
+
+
+def test_task_requests_are_checked_and_cancel_only_cancels():
+    port = free_port()
+    svc_bus = Bus(BusConfig(connect=[], listen=[f"tcp/127.0.0.1:{port}"]))
+    other = Bus(BusConfig(connect=[f"tcp/127.0.0.1:{port}"], listen=[]))
+    svc = ReasonerService(ReasonerConfig(vision="oracle", planner="template", request_timeout_s=1.0), svc_bus)
+    svc.start()
+    try:
+        time.sleep(0.3)
+
+        def ask(**kw):
+            return other.request(keys.REASONER_TASK, tasks_pb2.TaskRequest(**kw), tasks_pb2.TaskStatus, timeout_s=5.0)
+
+        for kw, why in (({}, "an empty request"), ({"instruction": "   "}, "an empty request"),
+                        ({"instruction": "x" * 1_000_000}, "at most 2000"),
+                        ({"instruction": "Open the drawer.", "task_id": "a/b"}, "task_id"),
+                        ({"instruction": "Open the drawer.", "options": {"speed": "9"}}, "unknown option"),
+                        ({"instruction": "Open the drawer.", "options": {"cancel": "maybe"}}, "cancel")):
+            r = ask(**kw)
+            assert r.state == tasks_pb2.FAILED and r.message.startswith("bad_request: ") and why in r.message, r
+            assert len(r.SerializeToString()) < 1000                     # nothing echoed back
+        idle = ask(options={"cancel": "true"})
+        assert "nothing to cancel" in idle.message and svc._thread is None   # no task was started
+        garbage = [x for x in other.session.get(keys.REASONER_TASK, payload=b"\xff\x00", timeout=5.0)]
+        bad = tasks_pb2.TaskStatus()
+        bad.ParseFromString(garbage[0].ok.payload.to_bytes())
+        assert bad.state == tasks_pb2.FAILED and bad.message.startswith("bad_request: "), bad
+    finally:
+        svc.stop()
+        other.close()
+        svc_bus.close()
