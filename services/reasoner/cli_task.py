@@ -8,8 +8,13 @@
 ``run`` starts the whole stack locally when no reasoner is on the configured bus
 (not with --connect or --no-start; it stops the stack at the end), prints each change of the task's state, stage and subtasks and exits 0
 when the task succeeded (and, with --env, the simulator agrees), 1 when it
-failed, 2 when no reasoner answered. The bus settings are the usual ones
-(``[bus]`` of $RESEM3D_CONFIG, RESEM3D_BUS_*), or --connect.
+failed (the cause on stderr, e.g. ``SERVICE_LOST: controller`` when a service
+died; ``SERVICE_LOST: reasoner`` when the reasoner itself did), 2 when no
+reasoner answered within --request-timeout. On a stack that is already running
+the request is sent again until the reasoner answers or that timeout passes (a
+reasoner that has just started may not be reachable yet); a repeated request
+carries the same task id, so it never starts a second task. The bus settings
+are the usual ones (``[bus]`` of $RESEM3D_CONFIG, RESEM3D_BUS_*), or --connect.
 """
 
 from __future__ import annotations
@@ -39,6 +44,20 @@ def _line(m: tasks_pb2.TaskStatus) -> str:
     msg = f" | {m.message}" if m.message else ""
     return (f"[episode {m.episode} sim {m.header.sim_time:7.2f} s] {tasks_pb2.RunState.Name(m.state)} "
             f"{m.stage}{what}{fail}{msg}")
+
+
+def _ask(bus, req: tasks_pb2.TaskRequest, timeout_s: float) -> tasks_pb2.TaskStatus:
+    """Send `req` to the reasoner, again and again until it answers or `timeout_s` passes."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        left = deadline - time.monotonic()
+        try:
+            return bus.request(keys.REASONER_TASK, req, tasks_pb2.TaskStatus, timeout_s=max(0.2, min(left, 2.0)))
+        except TimeoutError:
+            if deadline - time.monotonic() <= 0.05:
+                raise TimeoutError(f"no reply on {keys.REASONER_TASK} within {timeout_s:g} s "
+                                   "(is the reasoner running?)") from None
+            time.sleep(0.2)
 
 
 def _open(connect: list[str]):
@@ -115,6 +134,16 @@ def _run(args) -> int:
                 done.set()
 
         bus.subscribe(keys.task_status(robot), tasks_pb2.TaskStatus, on_status)
+        reasoner = {"seen": False, "lost": False}
+
+        def on_reasoner(_key: str, alive: bool) -> None:
+            if alive:
+                reasoner["seen"] = True
+            elif reasoner["seen"]:
+                reasoner["lost"] = True
+                done.set()
+
+        bus.watch(keys.health("reasoner"), on_reasoner)
         req = tasks_pb2.TaskRequest(task_id=task_id, instruction=args.instruction or "", env=args.env or "",
                                     seed=args.seed)
         for pair in args.option:
@@ -124,7 +153,7 @@ def _run(args) -> int:
                 return 2
             req.options[key.strip()] = value.strip()
         try:
-            reply = bus.request(keys.REASONER_TASK, req, tasks_pb2.TaskStatus, timeout_s=args.request_timeout)
+            reply = _ask(bus, req, args.request_timeout)
         except (TimeoutError, RuntimeError) as exc:
             print(f"resem3d task: {exc}", file=sys.stderr)
             return 2
@@ -137,8 +166,15 @@ def _run(args) -> int:
         if not done.wait(args.timeout):
             print(f"resem3d task: no final status within {args.timeout:g} s", file=sys.stderr)
             return 1
-        m = last["msg"]
+        m = last.get("msg")
+        if m is None or m.state not in FINAL:
+            print("resem3d task: failed: SERVICE_LOST: reasoner", file=sys.stderr)
+            return 1
         ok = m.state == tasks_pb2.SUCCEEDED and (m.success_check or not args.env)
+        if not ok:
+            cause = tasks_pb2.FailureCause.Name(m.failure) if m.failure else tasks_pb2.RunState.Name(m.state)
+            text = m.message if m.message.startswith(f"{cause}:") else f"{cause}: {m.message}" if m.message else cause
+            print(f"resem3d task: failed: {text}", file=sys.stderr)
         return 0 if ok else 1
     finally:
         bus.close()
@@ -151,8 +187,7 @@ def _cancel(args) -> int:
     if bus is None:
         return 2
     try:
-        reply = bus.request(keys.REASONER_TASK, tasks_pb2.TaskRequest(options={"cancel": "true"}),
-                            tasks_pb2.TaskStatus, timeout_s=args.request_timeout)
+        reply = _ask(bus, tasks_pb2.TaskRequest(options={"cancel": "true"}), args.request_timeout)
         print(_line(reply))
         return 0
     except (TimeoutError, RuntimeError) as exc:

@@ -85,3 +85,77 @@ def test_a_forged_clock_on_the_bus_does_not_move_the_reasoners_time():
     finally:
         other.close()
         mine.close()
+
+
+class FakeReasoner:
+    """A reasoner on the bus that accepts a task and then publishes `then` (a list of TaskStatus)."""
+
+    def __init__(self, endpoint, then, delay_s=0.0, announce=True):
+        self.bus = Bus(BusConfig(connect=[], listen=[endpoint]))
+        self.pub = self.bus.publisher(keys.task_status("panda"), tasks_pb2.TaskStatus)
+        self.then = then
+        self.requests = 0
+        if announce:
+            self.bus.announce(keys.health("reasoner"))
+
+        def declare():
+            time.sleep(delay_s)
+            self.bus.queryable(keys.REASONER_TASK, tasks_pb2.TaskRequest, tasks_pb2.TaskStatus, self.handle)
+
+        threading.Thread(target=declare, daemon=True).start()
+
+    def handle(self, req):
+        self.requests += 1
+
+        def later():
+            time.sleep(0.3)
+            for st in self.then:
+                if st is None:
+                    self.bus.close()          # the reasoner dies
+                    return
+                st.task_id = req.task_id
+                self.pub.put(st)
+                time.sleep(0.1)
+
+        threading.Thread(target=later, daemon=True).start()
+        return tasks_pb2.TaskStatus(task_id=req.task_id, state=tasks_pb2.PENDING)
+
+
+def run_cli(endpoint, capsys, *extra):
+    from resem3d.reasoner.cli_task import main as task_main
+
+    code = task_main(["run", "Open the drawer.", "--id", "c1", "--timeout", "20", "--connect", endpoint, *extra])
+    return code, capsys.readouterr()
+
+
+def test_task_run_exits_non_zero_with_the_lost_service(capsys):
+    endpoint = free_loopback_endpoint()
+    lost = tasks_pb2.TaskStatus(state=tasks_pb2.FAILED, failure=tasks_pb2.SERVICE_LOST,
+                                message="SERVICE_LOST: controller")
+    fake = FakeReasoner(endpoint, [tasks_pb2.TaskStatus(state=tasks_pb2.RUNNING), lost])
+    try:
+        code, out = run_cli(endpoint, capsys)
+    finally:
+        fake.bus.close()
+    assert code == 1 and "resem3d task: failed: SERVICE_LOST: controller" in out.err, out
+
+
+def test_task_run_notices_a_dead_reasoner(capsys):
+    endpoint = free_loopback_endpoint()
+    fake = FakeReasoner(endpoint, [tasks_pb2.TaskStatus(state=tasks_pb2.RUNNING), None])
+    t0 = time.monotonic()
+    code, out = run_cli(endpoint, capsys)
+    assert code == 1 and "SERVICE_LOST: reasoner" in out.err, out
+    assert time.monotonic() - t0 < 10
+    fake.bus.close()
+
+
+def test_task_run_waits_for_a_reasoner_that_is_starting(capsys):
+    endpoint = free_loopback_endpoint()
+    fake = FakeReasoner(endpoint, [tasks_pb2.TaskStatus(state=tasks_pb2.SUCCEEDED)], delay_s=1.5)
+    try:
+        code, out = run_cli(endpoint, capsys, "--request-timeout", "8")
+    finally:
+        fake.bus.close()
+    assert code == 0 and "task c1 accepted" in out.out, out
+    assert fake.requests == 1
