@@ -30,7 +30,7 @@ Scene collision (`SceneCollisionCost`, not a spec term: the controller adds it
 to every goal while it has a scene distance field, see `core`):
 w·Σ_s relu(r_s + m − d(c_s)) over the reduced sphere set of `TorchFK`
 (`cspheres`), d the trilinear lookup of the field (`scene_field`), all K×H×S
-centres in one batched gather; spheres whose centre lies within `exempt_radius`
+centres in one batched call (torch grid_sample); spheres whose centre lies within `exempt_radius`
 of the exemption centre (the goal's position target: the object being grasped)
 do not count, so the gripper may touch what it is meant to touch.
 
@@ -322,12 +322,12 @@ class SceneCollisionCost:
         self.weight = float(weight)
         self.margin = float(margin)
         self.exempt_radius = float(exempt_radius)
-        self.reach = radii.to(field.cells.dtype) + self.margin           # (S,)
+        self.reach = radii.to(field.volume.dtype) + self.margin          # (S,)
 
     def __call__(self, centres: torch.Tensor, exempt: torch.Tensor | None = None) -> torch.Tensor:
         N, S, _ = centres.shape
         flat = centres.reshape(-1, 3)
-        dist = self.field.lookup_t(flat.t().contiguous()).view(N, S)      # one batched trilinear lookup
+        dist = self.field(centres)                                        # one batched trilinear lookup
         pen = torch.relu(self.reach - dist)
         if exempt is not None and self.exempt_radius > 0:
             # only spheres with a cost can be exempt: test those (few) against the exemption ball

@@ -26,11 +26,13 @@ projecting onto a box that holds every obstacle point never moves a point
 away from any of them, so the clamped value is a lower bound of the true
 distance (conservative), and it is at least about `pad` there.
 
-Lookups (`TorchSceneField`) are trilinear and batched: one call for any
-number of query points (the K x H x S sphere centres of MPPI). The grid is
-stored "corner-packed": row i holds the 8 corner values of voxel cell i, so
-one `index_select` of 8 contiguous floats per query point feeds the
-interpolation.
+Lookups (`TorchSceneField`) are trilinear and batched: one call of torch's
+`grid_sample` (trilinear for a 5-D input, one C++ kernel, and the same call
+runs on CUDA) for any number of query points (the K x H x S sphere centres of
+MPPI). Measured on this machine (2 shared cores, load 5), for 155k points:
+grid_sample ~14 ms, an explicit 8-corner gather with torch ops ~35-58 ms
+(every elementwise pass over the points costs about as much as the gather),
+SciPy's map_coordinates ~29 ms.
 """
 
 from __future__ import annotations
@@ -174,36 +176,28 @@ class TorchSceneField:
     def __init__(self, field: SceneField, dtype=torch.float32, device="cpu") -> None:
         d = np.asarray(field.dist, dtype=np.float32)
         X, Y, Z = d.shape
-        # cell (i, j, k) for i < X-1 ...; its 8 corners in the order (a, b, c) = 000, 001, 010, ..., 111
-        corners = [d[a:X - 1 + a, b:Y - 1 + b, c:Z - 1 + c] for a in (0, 1) for b in (0, 1) for c in (0, 1)]
-        packed = np.stack(corners, -1).reshape(-1, 8)
-        self.cells = torch.tensor(packed, dtype=dtype, device=device)
         self.lo = torch.tensor(field.lo, dtype=dtype, device=device)
-        self.inv_voxel = 1.0 / field.voxel
-        self.max_f = torch.tensor([X - 1, Y - 1, Z - 1], dtype=dtype, device=device)
-        self.max_i = torch.tensor([X - 2, Y - 2, Z - 2], dtype=torch.long, device=device)
-        self.strides = ((Y - 1) * (Z - 1), Z - 1, 1)
-        self.lo_col = self.lo.view(3, 1)
-        self.max_f_col = self.max_f.view(3, 1)
-        self.max_i_col = self.max_i.view(3, 1)
         self.field = field
+        # the same grid for torch's grid_sample: a (1, 1, Z, Y, X) volume, so that a query's (x, y, z) are its
+        # (W, H, D) coordinates, normalised to [-1, 1] over the voxel centres (align_corners=True)
+        self.volume = torch.tensor(np.ascontiguousarray(d.transpose(2, 1, 0)), dtype=dtype,
+                                   device=device).view(1, 1, Z, Y, X)
+        size = np.array([X - 1, Y - 1, Z - 1], dtype=float) * field.voxel
+        scale = 2.0 / size
+        self.g_scale = torch.tensor(scale, dtype=dtype, device=device)
+        self.g_offset = torch.tensor(-np.asarray(field.lo, dtype=float) * scale - 1.0, dtype=dtype, device=device)
 
     def __call__(self, x: torch.Tensor) -> torch.Tensor:
-        """Trilinear distances (...,) at points x (..., 3), in one batched gather."""
-        shape = x.shape[:-1]
-        return self.lookup_t(x.reshape(-1, 3).t().contiguous()).view(shape)
+        """Trilinear distances (...,) at points x (..., 3), in one batched call of torch's grid_sample.
 
-    def lookup_t(self, xt: torch.Tensor) -> torch.Tensor:
-        """Trilinear distances (N,) at points given as rows xt (3, N) (contiguous rows: the fast layout)."""
-        f = ((xt - self.lo_col) * self.inv_voxel).clamp_(min=0.0)
-        f = torch.minimum(f, self.max_f_col, out=f)
-        i = torch.minimum(f.long(), self.max_i_col)
-        t = f - i
-        idx = i[0] * self.strides[0] + i[1] * self.strides[1] + i[2]
-        v = self.cells.index_select(0, idx)                                   # (N, 8), corners a*4 + b*2 + c
-        v = torch.lerp(v[:, 0::2], v[:, 1::2], t[2].unsqueeze(1))            # along z -> (N, 4)
-        v = torch.lerp(v[:, 0::2], v[:, 1::2], t[1].unsqueeze(1))            # along y -> (N, 2)
-        return torch.lerp(v[:, 0], v[:, 1], t[0])                            # along x -> (N,)
+        Queries outside the grid read its border (padding_mode="border"), which
+        is the clamped lookup described in the module's docstring.
+        """
+        shape = x.shape[:-1]
+        g = torch.addcmul(self.g_offset, x.reshape(1, -1, 1, 1, 3), self.g_scale)
+        out = torch.nn.functional.grid_sample(self.volume, g, mode="bilinear", padding_mode="border",
+                                              align_corners=True)
+        return out.view(shape)
 
 
 __all__ = ["SceneField", "TorchSceneField", "robot_point_mask"]
