@@ -28,6 +28,7 @@ what a disturbance does.
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from collections import OrderedDict
@@ -45,6 +46,7 @@ from resem3d.perception.reground import make_reference, reground
 from resem3d.vision.segmenters import SEGMENTERS, SegmenterUnavailable, make_segmenter, masks_from_labels
 from resem3d.perception.tracker import TRACKERS, TrackState, make_tracker
 from resem3d.proto import common_pb2, constraints_pb2, keys, perception_pb2, sensors_pb2
+from resem3d.replies import error_text
 from resem3d.runtime import Service
 
 try:  # only for decoding the simulator's ground truth; absent in a perception-only checkout
@@ -156,6 +158,32 @@ def frame_from_view(view: frames.RgbdView, expected: tuple[int, int] = (0, 0)) -
     return Frame(view.msg.header, np.array(view.color), np.array(view.depth_m), intr, T, time.monotonic())
 
 
+MAX_TRACK_POINTS = 256
+MAX_LABELS = 1024
+REFINE_METHODS = ("", "faithful", "circle", "hole")
+
+
+def check_request(req) -> None:
+    """Refuse (PerceptionError) requests out of range before any work: non-finite or too many
+    points, over-long ids, unknown refinement methods, too many labels."""
+    if isinstance(req, perception_pb2.TrackRequest):
+        if len(req.points) > MAX_TRACK_POINTS:
+            raise PerceptionError(f"{len(req.points)} points: at most {MAX_TRACK_POINTS}")
+        for p in req.points:
+            if len(p.id) > 200 or len(p.object) > 200 or len(p.camera) > 100:
+                raise PerceptionError(f"point {p.id[:50]!r}: id, object up to 200 and camera up to 100 characters")
+            values = (p.position.x, p.position.y, p.position.z, p.pixel_u, p.pixel_v, p.confidence)
+            if not all(math.isfinite(v) for v in values):
+                raise PerceptionError(f"point {p.id[:50]!r} has a non-finite position, pixel or confidence")
+            if not all(abs(v) <= 1e4 for v in values[:3]):
+                raise PerceptionError(f"point {p.id[:50]!r} is more than 10 km away")
+    elif isinstance(req, perception_pb2.RefineRequest):
+        if req.method not in REFINE_METHODS:
+            raise PerceptionError(f"method {req.method[:50]!r} is not one of {REFINE_METHODS[1:]}")
+        if len(req.grid_labels) > MAX_LABELS or len(req.more_labels) > MAX_LABELS:
+            raise PerceptionError(f"at most {MAX_LABELS} grid_labels and more_labels")
+
+
 class PerceptionService(Service):
     name = "perception"
     Config = PerceptionConfig
@@ -204,13 +232,13 @@ class PerceptionService(Service):
             self.bus.subscribe(keys.ground_truth(c.robot, c.camera), sim_pb2.GroundTruth, self._on_ground_truth)
         self.bus.queryable(keys.perception("extract"), perception_pb2.ExtractRequest, perception_pb2.ExtractReply,
                            self._guard(self.extract, perception_pb2.ExtractReply),
-                           on_error=lambda t: perception_pb2.ExtractReply(ok=False, error=t))
+                           on_error=lambda t: perception_pb2.ExtractReply(ok=False, error=error_text("bad_request", t)))
         self.bus.queryable(keys.perception("refine"), perception_pb2.RefineRequest, perception_pb2.RefineReply,
                            self._guard(self.refine, perception_pb2.RefineReply),
-                           on_error=lambda t: perception_pb2.RefineReply(ok=False, error=t))
+                           on_error=lambda t: perception_pb2.RefineReply(ok=False, error=error_text("bad_request", t)))
         self.bus.queryable(keys.perception("track"), perception_pb2.TrackRequest, perception_pb2.TrackReply,
                            self._guard(self.track, perception_pb2.TrackReply),
-                           on_error=lambda t: perception_pb2.TrackReply(ok=False, error=t))
+                           on_error=lambda t: perception_pb2.TrackReply(ok=False, error=error_text("bad_request", t)))
 
     def stop(self) -> None:
         pass
@@ -222,14 +250,17 @@ class PerceptionService(Service):
         return out
 
     def _guard(self, fn, reply_type):
-        """Answer bad input with ok=false and its reason (logged), not an exception."""
+        """Answer bad input with ok=false and its reason (logged), not an exception; the error
+        text is ``bad_request: ...`` (``failed: ...`` when no segmenter can run; resem3d.replies)."""
         def handler(req):
             try:
+                check_request(req)
                 return fn(req)
             except (PerceptionError, SegmenterUnavailable, ValueError, KeyError) as exc:
                 text = exc.args[0] if isinstance(exc, KeyError) and exc.args else str(exc)
                 self.log.warning("%s request refused: %s", fn.__name__, text)
-                return reply_type(ok=False, error=str(text))
+                kind = "failed" if isinstance(exc, SegmenterUnavailable) else "bad_request"
+                return reply_type(ok=False, error=error_text(kind, str(text)))
         return handler
 
     # -- rerun ------------------------------------------------------------------------
