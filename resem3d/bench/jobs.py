@@ -7,6 +7,13 @@ job runs sends rounds of 50 concurrent ``GET /v1/jobs/{id}`` requests (httpx,
 one connection each, as 50 clients would). The same rounds are sent after the
 job has ended (idle), in the same run, as the baseline.
 
+The client: by default each of the 50 requests is a minimal HTTP/1.1 GET over
+its own asyncio connection (``--client raw``), because the measuring process
+shares this machine's two cores with the service, and httpx's own per-request
+work (measured: about 2x the server's time) would be counted as the server's
+latency. ``--client httpx`` measures through httpx, one AsyncClient per request,
+as 50 Python clients would.
+
 Figures: ``status_p50_ms`` / ``status_p99_ms`` while the job runs (target
 p99 <= 100 ms), ``idle_p50_ms`` / ``idle_p99_ms``, ``requests``, ``errors``,
 ``job_status`` (the job's end) and ``job_s``.
@@ -37,7 +44,27 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-async def _round(base: str, path: str, n: int) -> tuple[list[float], int]:
+async def _raw_get(host: str, port: int, path: str) -> float | None:
+    start = time.perf_counter()
+    try:
+        reader, writer = await asyncio.open_connection(host, port)
+        writer.write(f"GET {path} HTTP/1.1\r\nHost: {host}\r\nConnection: close\r\n\r\n".encode())
+        await writer.drain()
+        data = await asyncio.wait_for(reader.read(), 10)
+        writer.close()
+    except (OSError, asyncio.TimeoutError):
+        return None
+    ok = data.startswith(b"HTTP/1.1 200 ") and data.rstrip().endswith(b"}")  # the whole JSON body arrived
+    return (time.perf_counter() - start) * 1000 if ok else None
+
+
+async def _raw_round(base: str, path: str, n: int) -> tuple[list[float], int]:
+    host, port = base.removeprefix("http://").rsplit(":", 1)
+    results = await asyncio.gather(*(_raw_get(host, int(port), path) for _ in range(n)))
+    return [r for r in results if r is not None], sum(r is None for r in results)
+
+
+async def _httpx_round(base: str, path: str, n: int) -> tuple[list[float], int]:
     async def one(client: httpx.AsyncClient) -> float | None:
         start = time.perf_counter()
         try:
@@ -70,9 +97,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rounds", type=int, default=20)
     p.add_argument("--objects", type=int, default=5, help="objects in the scene the running job reconstructs")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--client", choices=["raw", "httpx"], default="raw",
+                   help="raw: minimal asyncio HTTP/1.1 requests (the default); httpx: one httpx.AsyncClient each")
     p.add_argument("--out", default=None)
     args = p.parse_args(argv)
     rounds = 5 if args.quick else args.rounds
+    _round = _raw_round if args.client == "raw" else _httpx_round
 
     port = _free_port()
     base = f"http://127.0.0.1:{port}"
@@ -131,7 +161,8 @@ def main(argv: list[str] | None = None) -> int:
         "job_status": final["status"], "job_s": round(job_s, 2),
     }
     params = {"concurrency": args.concurrency, "rounds": rounds, "objects": args.objects, "seed": args.seed,
-              "service": "reconstruction", "store": "sqlite", "load_avg_1m": os.getloadavg()[0]}
+              "service": "reconstruction", "store": "sqlite", "client": args.client,
+              "load_avg_1m": os.getloadavg()[0]}
     result = common.result("jobs", params, figures)
     path_out = common.write(result, args.out)
     common.print_table([(k, v) for k, v in figures.items()])

@@ -131,8 +131,11 @@ def die_with_parent(parent: int | None = None) -> None:
         os._exit(1)
 
 
-def _child_main(url: str, job_id: str, handler: str, folder: str, worker: str, parent: int) -> None:
+def _child_main(url: str, job_id: str, handler: str, folder: str, worker: str, parent: int,
+                nice: int = 0) -> None:
     die_with_parent(parent)
+    if nice:
+        os.nice(nice)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C stops the service, which stops us
     folder_p = Path(folder)
     folder_p.mkdir(parents=True, exist_ok=True)
@@ -178,6 +181,10 @@ class RunnerOptions:
     cancel_grace_s: float = 3.0 # time a cancelled job gets to stop by itself before it is terminated
     kinds: tuple[str, ...] | None = None
     env: dict[str, str] = field(default_factory=dict)
+    # A job runs this much nicer than the service (0-19, its pools inherit it), so the
+    # API and the bus adapter keep the CPU they need while a job saturates the cores:
+    # without it, 50 concurrent status requests waited behind the CEM's pool workers.
+    job_nice: int = 10
 
 
 class JobRunner:
@@ -256,7 +263,7 @@ class JobRunner:
         try:
             process = self._mp.Process(target=_child_main, name=f"job-{job.id[:8]}",
                                        args=(self.store.url, job.id, self.handler, str(folder), self.worker,
-                                             os.getpid()))
+                                             os.getpid(), self.options.job_nice))
             process.start()
         finally:
             for k, v in env_backup.items():

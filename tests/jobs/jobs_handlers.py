@@ -40,3 +40,9 @@ def crash(params: dict, ctx) -> dict:
 def ignores_cancel(params: dict, ctx) -> dict:
     time.sleep(60)
     return {}
+
+
+def niceness(params: dict, ctx) -> dict:
+    import os
+
+    return {"nice": os.nice(0), "parent_nice": params["parent_nice"]}

@@ -121,3 +121,18 @@ def test_stop_and_restart_loses_nothing(store, tmp_path):
         again.stop()
     assert first.status == SUCCEEDED and first.result["starts"] == 2  # re-run after the interruption
     assert second.status == SUCCEEDED
+
+
+def test_a_job_runs_nicer_than_the_service(store, tmp_path):
+    """The API keeps the CPU while a job saturates the cores: the job's process is reniced."""
+    import os
+
+    runner, _ = runner_for(store, tmp_path, "niceness", job_nice=7)
+    job = store.submit("svc", {"parent_nice": os.nice(0)})
+    runner.start()
+    try:
+        done = wait_for(store, job.id, {SUCCEEDED, FAILED})
+    finally:
+        runner.stop()
+    assert done.status == SUCCEEDED, done.error
+    assert done.result["nice"] == min(19, done.result["parent_nice"] + 7)
