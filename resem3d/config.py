@@ -5,11 +5,17 @@ environment variables and command-line overrides, in that order of precedence
 A service's settings live in the table named after the service (``[controller]``),
 the bus's in ``[bus]``. Environment variables are ``RESEM3D_<SECTION>_<FIELD>``
 (``RESEM3D_CONTROLLER_RATE_HZ=20``); the TOML file is ``$RESEM3D_CONFIG``.
+
+A ``RESEM3D_*`` variable that is neither a setting nor one of EXTRA_ENV (read
+directly by the code) is an error that names the nearest valid name (difflib):
+`load` checks the variables of its own section, `check_environment` those of
+sections nobody knows (``resem3d up`` and the CLI call it).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import os
 import tomllib
 import types
@@ -18,6 +24,44 @@ from pathlib import Path
 from typing import Any, Mapping, TypeVar
 
 T = TypeVar("T")
+
+# RESEM3D_* variables read directly by the code (not settings of a section).
+EXTRA_ENV = frozenset({
+    "RESEM3D_CONFIG", "RESEM3D_LOG_LEVEL", "RESEM3D_RECORDING_ID", "RESEM3D_RUNS_DIR", "RESEM3D_RERUN",
+    "RESEM3D_RERUN_URL", "RESEM3D_VULKAN_ICD", "RESEM3D_VULKAN_DIR", "RESEM3D_ASSET_CACHE",
+    "RESEM3D_TRAINER_CACHE", "RESEM3D_PROMPT_PNG",
+})
+# The sections of the configuration (a service's name is its section).
+SECTIONS = ("bus", "router", "templates", "simulator", "perception", "controller", "reasoner", "reconstruction",
+            "trainer")
+
+
+def _nearest(name: str, candidates) -> str:
+    close = difflib.get_close_matches(name, sorted(candidates), n=1, cutoff=0.6)
+    return f"; did you mean {close[0]}?" if close else ""
+
+
+def unknown_env_error(name: str, candidates) -> "ConfigError":
+    hint = _nearest(name, candidates) or (f" (expected RESEM3D_<SECTION>_<FIELD> or one of {sorted(EXTRA_ENV)})")
+    return ConfigError(f"environment variable {name} is not a known setting{hint}")
+
+
+def check_environment(env: Mapping[str, str] | None = None, sections=SECTIONS) -> None:
+    """Raise ConfigError for a RESEM3D_* variable of no known section and not in EXTRA_ENV
+    (a misspelt section, e.g. RESEM3D_CONTROLER_RATE_HZ): it names the nearest valid name.
+    The fields of known sections are checked by `load` in the process that reads them."""
+    env = os.environ if env is None else env
+    prefixes = [f"RESEM3D_{s.upper()}_" for s in sections]
+    for key in sorted(env):
+        if not key.startswith("RESEM3D_") or key in EXTRA_ENV or any(key.startswith(p) for p in prefixes):
+            continue
+        rest = key[len("RESEM3D_"):]
+        guesses = set(EXTRA_ENV)
+        for p in prefixes:                 # the same field under each section's prefix
+            for cut in range(1, len(rest)):
+                if rest[cut - 1] == "_":
+                    guesses.add(p + rest[cut:])
+        raise unknown_env_error(key, guesses)
 
 
 class ConfigError(ValueError):
@@ -122,6 +166,8 @@ def load(cls: type[T], section: str, *, toml: Mapping[str, Any] | None = None,
             name = key[len(prefix):].lower()
             if name in names:
                 values[name] = value
+            elif key not in EXTRA_ENV:
+                raise unknown_env_error(key, [prefix + n.upper() for n in names] + sorted(EXTRA_ENV))
     values.update(overrides or {})
     return build(cls, section, values)
 

@@ -27,6 +27,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from resem3d import config as cfg
 from resem3d import viz
 from resem3d.bus import DEFAULT_ROUTER, Bus, BusConfig
 from resem3d.proto import keys
@@ -38,6 +39,7 @@ STOP_GRACE_S = 3.0
 # model loading): it gets this long before SIGKILL, so that it closes its rerun recording (a killed
 # process leaves the .rrd without its footer).
 STARTING_STOP_GRACE_S = 20.0
+MOVERS = ("reasoner", "controller")     # stopped before the arm is held still and the simulator stops
 VIEWER_GRPC_PORT = 9876
 VIEWER_WEB_PORT = 9090
 
@@ -172,6 +174,9 @@ class Stack:
             self.rerun_stream = None
 
     def stop(self) -> None:
+        """Stop every child. When the simulator runs, those that move the arm (reasoner,
+        controller) stop first, then the arm gets zero velocity (`_hold_still`), and only then
+        do the others and the simulator stop: the arm is never left with a live command."""
         if self.rerun_stream is not None:
             try:
                 self.rerun_stream.flush()
@@ -181,11 +186,36 @@ class Stack:
             self.rerun_stream = None
         # the viewer goes last: the services flush their streams into it as they stop
         services = [c for c in self.children if c.name != "viewer"]
+        sim = next((c for c in services if c.name == "simulator" and c.exited is None), None)
+        if sim is not None:
+            movers = [c for c in services if c.name in MOVERS]
+            self._terminate(movers)
+            self._reap(movers)
+            self._hold_still()
         self._terminate(reversed(services))
         self._reap(services)
         viewers = [c for c in self.children if c.name == "viewer"]
         self._terminate(viewers)
         self._reap(viewers)
+
+    def _hold_still(self, timeout_s: float = 2.0) -> bool:
+        """Send the simulator's arm zero joint velocity (a few times, once it listens); True if sent."""
+        from resem3d.proto import common_pb2, control_pb2
+
+        try:
+            with Bus(BusConfig(connect=[self.router_endpoint], listen=[])) as bus:
+                pub = bus.publisher(keys.cmd_joint_velocity(_robot()), control_pb2.JointVelocityCommand)
+                deadline = time.monotonic() + timeout_s
+                while not pub.has_subscribers and time.monotonic() < deadline:
+                    time.sleep(0.02)
+                for _ in range(3):
+                    pub.put(control_pb2.JointVelocityCommand(
+                        header=common_pb2.Header(wall_time_ns=time.time_ns()), robot=_robot(), velocity=[0.0] * 7))
+                    time.sleep(0.02)
+                return pub.has_subscribers
+        except Exception as exc:  # a stop goes on regardless
+            print(f"resem3d: could not send the arm zero velocity: {exc}", file=sys.stderr)
+            return False
 
     @staticmethod
     def _terminate(children) -> None:
@@ -241,6 +271,17 @@ def _wait_port(port: int, timeout_s: float) -> bool:
     return False
 
 
+def _robot() -> str:
+    """The simulator's robot from $RESEM3D_CONFIG ([simulator] robot), else the default."""
+    try:
+        from resem3d import config as cfg
+
+        robot = cfg.read_toml(os.environ.get("RESEM3D_CONFIG")).get("simulator", {}).get("robot")
+        return str(robot or os.environ.get("RESEM3D_SIMULATOR_ROBOT") or "panda")
+    except Exception:
+        return "panda"
+
+
 def _cameras() -> tuple[str, ...]:
     """The simulator's cameras from $RESEM3D_CONFIG ([simulator] cameras), else the default."""
     try:
@@ -269,6 +310,15 @@ def select(only: list[str] | None) -> list[ServiceSpec]:
     return chosen
 
 
+def check_configuration(service_names: list[str]) -> None:
+    """What can be checked before any process starts (ConfigError): the TOML file parses, the
+    bus settings are valid, no RESEM3D_* variable is misspelt. A service's own settings are
+    checked when it starts (it exits 2, and so does `up`)."""
+    toml = cfg.read_toml(os.environ.get("RESEM3D_CONFIG"))
+    cfg.check_environment(sections=(*cfg.SECTIONS, *service_names))
+    cfg.load(BusConfig, "bus", toml=toml)
+
+
 def up(only: list[str] | None = None, *, viewer: bool = False, duration_s: float | None = None,
        router_endpoint: str = DEFAULT_ROUTER, extra_env: dict[str, str] | None = None, out=sys.stdout) -> int:
     """Run the stack until Ctrl-C/SIGTERM (or `duration_s`); 0 on a clean stop."""
@@ -276,6 +326,11 @@ def up(only: list[str] | None = None, *, viewer: bool = False, duration_s: float
         services = select(only)
     except KeyError as exc:
         print(f"resem3d up: {exc.args[0]}", file=sys.stderr)
+        return 2
+    try:
+        check_configuration([s.name for s in services])
+    except cfg.ConfigError as exc:
+        print(f"resem3d up: bad configuration: {exc}", file=sys.stderr)
         return 2
     stack = Stack(services, viewer=viewer, router_endpoint=router_endpoint, extra_env=extra_env or {})
     stopping = False
@@ -302,7 +357,7 @@ def up(only: list[str] | None = None, *, viewer: bool = False, duration_s: float
                       file=sys.stderr)
                 print(f"--- last lines of {dead.log_path} ---\n{dead.tail()}", file=sys.stderr)
             print(f"resem3d up: stopping (first failure: {culprit})", file=sys.stderr)
-            return 1
+            return 2 if dead is not None and dead.exited == 2 else 1   # 2: a bad configuration
         print("all services are up", file=out, flush=True)
         if viewer:
             print(f"rerun viewer (live): {stack.viewer_link}", file=out, flush=True)

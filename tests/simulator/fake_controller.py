@@ -36,4 +36,6 @@ def main(endpoint: str, deadline_s: float = 0.12) -> None:
 
 
 if __name__ == "__main__":
-    main(sys.argv[1])
+    import os
+
+    main(sys.argv[1] if len(sys.argv) > 1 else os.environ["RESEM3D_BUS_CONNECT"])
