@@ -10,18 +10,25 @@
 | controller/mppi | series eta, beta: MPPI's effective sample count and temperature | `scalar_hz` |
 | controller/error | series position (m), orientation (rad), joint (rad): the goal's errors | `scalar_hz` |
 | controller/velocity | a series per joint: the commanded joint velocities | `scalar_hz` |
-| controller/events | state changes (running, converged, no progress, ...), watchdog and e-stop events | as they happen |
+| controller/events | state changes (running, converged, no progress, ...), watchdog and e-stop events | as they happen, state changes at most every `status_min_s` |
 
 Each group of scalars is one entity with a series per value (one log call, not one per value:
 measured with `python -m resem3d.controller.viz_rate`). The rollouts are subsampled: `samples` of the K samples (a fixed spread of indices),
 at `rollout_hz`; their tool positions come from Pinocchio (one forward kinematics per
 horizon step), about 0.2 ms for 8 paths of 16 steps.
+
+State changes are coalesced: on a loaded machine the state flaps between
+running and stale many times a second, which flooded the task log. A change
+within `status_min_s` of the last line is held back; the next line (or the
+next MPPI step after the interval) logs the current state with the number of
+changes held back, so the log always ends on the current state.
 """
 
 from __future__ import annotations
 
 import logging
 import math
+import time
 
 import numpy as np
 
@@ -32,8 +39,13 @@ log = logging.getLogger("resem3d.controller.viz")
 
 class ControllerViz:
     def __init__(self, rec, joint_names, *, rollout_hz: float = 5.0, scalar_hz: float = 10.0, samples: int = 6,
-                 episodes: viz.Episodes = viz.EPISODES) -> None:
+                 episodes: viz.Episodes = viz.EPISODES, status_min_s: float = 1.0, clock=time.monotonic) -> None:
         self.rec = rec
+        self.status_min_s = status_min_s
+        self.clock = clock
+        self._last_line = -math.inf
+        self._held: tuple | None = None   # the latest state change not logged yet
+        self._held_count = 0
         self.joint_names = list(joint_names)
         self.rollout_rate = viz.RateLimit(rollout_hz)
         self.scalar_rate = viz.RateLimit(scalar_hz)
@@ -63,19 +75,33 @@ class ControllerViz:
         self._guard(go)
 
     def status(self, state: str, message: str, spec_id: str, sim_time: float, wall_ns: int = 0) -> None:
-        """A line in the log when the controller's state changes."""
+        """A line in the log when the controller's state changes (coalesced, see the module's doc)."""
         if self.rec is None or state == self._state:
             return
         self._state = state
+        self._held = (state, message, spec_id, sim_time, wall_ns)
+        self._held_count += 1
+        self._flush_status()
+
+    def _flush_status(self) -> None:
+        now = self.clock()
+        if self._held is None or now - self._last_line < self.status_min_s:
+            return
+        state, message, spec_id, sim_time, wall_ns = self._held
         level = {"fault": "ERROR", "stale": "WARN", "stopped": "WARN", "no_progress": "WARN",
                  "timeout": "WARN"}.get(state, "INFO")
         what = f" ({spec_id})" if spec_id else ""
-        self.event(f"{state}{what}" + (f": {message}" if message else ""), level, sim_time, wall_ns)
+        held = f" [{self._held_count - 1} state changes within {self.status_min_s:g} s not shown]" \
+            if self._held_count > 1 else ""
+        self._held, self._held_count, self._last_line = None, 0, now
+        self.event(f"{state}{what}" + (f": {message}" if message else "") + held, level, sim_time, wall_ns)
 
     def step(self, ctl, q, result, sim_time: float, wall_ns: int = 0) -> None:
         """After an MPPI iteration of `ctl` (an ArmController) from joint positions `q`."""
         if self.rec is None:
             return
+        if self._held is not None:
+            self._flush_status()
         if self.scalar_rate.ready():
             self._guard(self._scalars, ctl, result, sim_time, wall_ns)
         if self.rollout_rate.ready("rollouts"):
