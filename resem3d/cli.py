@@ -42,6 +42,17 @@ def _delegate(module: str, argv: list[str]) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Every command: a bad configuration (TOML, a setting, a RESEM3D_* name) exits 2 with the reason."""
+    from resem3d.config import ConfigError
+
+    try:
+        return _main(argv)
+    except ConfigError as exc:
+        print(f"resem3d: bad configuration: {exc}", file=sys.stderr)
+        return 2
+
+
+def _main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] in DELEGATED:
         return _delegate(DELEGATED[argv[0]], argv[1:])

@@ -80,3 +80,15 @@ def test_stop_holds_the_arm_still_before_the_simulator_stops(monkeypatch, tmp_pa
         last_t, last_v = states[-1]
     assert last_v < 0.01, states[-10:]
     print(f"\nlast joint state before the simulator stopped: {last_v:.4f} rad/s at {last_t:.2f} s")
+
+
+@pytest.mark.parametrize("command", [["status"], ["monitor", "--seconds", "0.1"],
+                                     ["task", "run", "x", "--no-start", "--request-timeout", "0.5"]])
+def test_every_command_exits_2_on_bad_toml(monkeypatch, tmp_path, capsys, command):
+    from resem3d import cli
+
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[bus\n")
+    monkeypatch.setenv("RESEM3D_CONFIG", str(bad))
+    assert cli.main(command) == 2
+    assert "is not valid TOML" in capsys.readouterr().err
