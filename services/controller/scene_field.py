@@ -170,6 +170,63 @@ class SceneField:
                    n_points=msg.n_points, n_robot=msg.n_robot_points, n_held=msg.n_held_points, far=msg.far)
 
 
+def depth_points(depth_m: np.ndarray, fx: float, fy: float, cx: float, cy: float, T_world_cam: np.ndarray,
+                 stride: int = 4, max_depth: float = 3.0) -> np.ndarray:
+    """World points (M, 3) of every `stride`-th pixel of a depth image (m, NaN or <= 0 = none), OpenCV camera."""
+    d = np.asarray(depth_m, dtype=np.float32)[::stride, ::stride]
+    h, w = d.shape
+    v, u = np.mgrid[0:h, 0:w].astype(np.float32) * stride
+    ok = np.isfinite(d) & (d > 0) & (d < max_depth)
+    z = d[ok]
+    pc = np.stack([(u[ok] - cx) / fx * z, (v[ok] - cy) / fy * z, z], -1)
+    T = np.asarray(T_world_cam, dtype=np.float32)
+    return pc @ T[:3, :3].T + T[:3, 3]
+
+
+class SceneFieldBuilder:
+    """The field of the latest frame of each camera, each with the robot's state at that frame.
+
+    `add_frame(camera, points_world, q, holding)` keeps the camera's newest
+    points (mapped into the base frame) with the arm's spheres and tool
+    position at q; `build()` leaves out, per frame, the points within the arm's
+    spheres (+ `robot_pad`) and, when `holding`, those within `held_radius` of
+    the tool (the held object), then builds one `SceneField` from what is left
+    of all cameras.
+    """
+
+    def __init__(self, fk, base, *, voxel: float = 0.02, pad: float = 0.3, lo=(-1.0, -1.0, -0.3),
+                 hi=(1.0, 1.0, 1.4), robot_pad: float = 0.03, held_radius: float = 0.08) -> None:
+        self.fk, self.base = fk, base
+        self.voxel, self.pad, self.lo, self.hi = voxel, pad, lo, hi
+        self.robot_pad, self.held_radius = robot_pad, held_radius
+        self.frames: dict[str, tuple] = {}
+        self.radii = fk.sphere_radii.double().numpy()
+
+    def add_frame(self, camera: str, points_world: np.ndarray, q, holding: bool = False) -> None:
+        pts = self.base.point_to_base(np.asarray(points_world, dtype=float).reshape(-1, 3)).astype(np.float32)
+        res = self.fk.forward(torch.tensor(np.asarray(q), dtype=self.fk.dtype).view(1, -1), spheres=True)
+        centres = res.spheres[0].double().numpy()
+        tool = res.pos[0].double().numpy() if holding else None
+        self.frames[camera] = (pts, centres, tool)
+
+    def build(self) -> SceneField | None:
+        if not self.frames:
+            return None
+        kept, n_robot, n_held = [], 0, 0
+        for pts, centres, tool in self.frames.values():
+            m = robot_point_mask(pts, centres, self.radii, self.robot_pad)
+            n_robot += int(m.sum())
+            pts = pts[~m]
+            if tool is not None and self.held_radius > 0:
+                h = robot_point_mask(pts, tool[None], np.zeros(1), self.held_radius)
+                n_held += int(h.sum())
+                pts = pts[~h]
+            kept.append(pts)
+        field = SceneField.from_points(np.concatenate(kept), voxel=self.voxel, pad=self.pad, lo=self.lo, hi=self.hi)
+        field.n_robot, field.n_held = n_robot, n_held
+        return field
+
+
 class TorchSceneField:
     """Batched trilinear lookups of a `SceneField` in torch."""
 
@@ -200,4 +257,4 @@ class TorchSceneField:
         return out.view(shape)
 
 
-__all__ = ["SceneField", "TorchSceneField", "robot_point_mask"]
+__all__ = ["SceneField", "SceneFieldBuilder", "TorchSceneField", "depth_points", "robot_point_mask"]

@@ -7,7 +7,15 @@ Subscribes (robot = `robot_id`, default the robot's name):
   reported LOST does not move the target: the last known position is kept);
 - ``resem3d/<robot>/controller/cost`` (CostSpec): the goal; an empty one clears it;
 - ``resem3d/<robot>/estop`` (EmergencyStop): engage halts at once (a zero command
-  is sent from the callback), release resumes.
+  is sent from the callback), release resumes;
+- ``resem3d/<robot>/camera/<cam>/rgbd`` (RgbdFrame) for each of `scene_cameras`
+  (when `scene_weight` > 0): the depth of the newest frame of each camera,
+  with the robot's own points (its spheres at the joint state nearest the
+  frame's sim time) and, while the gripper holds something, the points near
+  the tool left out, makes the scene distance field (`scene_field`); a
+  background thread rebuilds it at up to `scene_rate_hz` and publishes it on
+  ``resem3d/<robot>/scene/field`` (SceneField); the control loop takes the
+  newest one for its collision term (on by default for every goal).
 
 Publishes at `rate_hz` (default 15; `trigger = "rate"`), or once per new joint
 state (`trigger = "state"`, for the simulator's lockstep mode: the simulator
@@ -39,6 +47,7 @@ missed by that much.
 
 from __future__ import annotations
 
+import collections
 import logging
 import math
 import threading
@@ -110,6 +119,11 @@ class ControllerConfig:
     scene_weight: float = 100.0        # scene collision term against the scene distance field (0 = off) ...
     scene_margin: float = 0.03         # ... its margin (m) ...
     scene_exempt_radius: float = 0.08  # ... and the exemption ball around the position target (m)
+    scene_cameras: list[str] = field(default_factory=lambda: ["front"])   # depth for the field ([] = none)
+    scene_rate_hz: float = 15.0        # most field rebuilds per second
+    scene_stride: int = 4              # every n-th depth pixel
+    scene_voxel: float = 0.02          # m
+    scene_held_radius: float = 0.08    # m around the tool left out while the gripper holds something
     watchdog_s: float = 0.1
     deadline_s: float = 0.12           # the simulator refuses more than its command_max_horizon_s (0.13)
     base_check_m: float = 0.01         # tolerated |base·FK(q) - reported ee_pose| (0 = no check)
@@ -144,7 +158,10 @@ class ControllerConfig:
                   "a finite height (m) or none")
         cfg.check(self.floor_weight >= 0 and math.isfinite(self.floor_weight), s, "floor_weight",
                   self.floor_weight, "a finite weight >= 0")
-        for name in ("scene_weight", "scene_margin", "scene_exempt_radius"):
+        cfg.check(self.scene_rate_hz > 0, s, "scene_rate_hz", self.scene_rate_hz, "a rate > 0")
+        cfg.check(self.scene_stride >= 1, s, "scene_stride", self.scene_stride, "an integer >= 1")
+        cfg.check(self.scene_voxel >= 0.005, s, "scene_voxel", self.scene_voxel, "metres >= 0.005")
+        for name in ("scene_weight", "scene_margin", "scene_exempt_radius", "scene_held_radius"):
             v = getattr(self, name)
             cfg.check(v >= 0 and math.isfinite(v), s, name, v, "a finite number >= 0")
         cfg.check(self.joint_limit_margin >= 0, s, "joint_limit_margin", self.joint_limit_margin, "rad >= 0")
@@ -238,6 +255,7 @@ class ControllerService(Service):
         self.ee_reported: np.ndarray | None = None
         self._base_warned_s = -math.inf
         self.last = None
+        self._start_scene(base)
         self.cmd_pub = self.bus.publisher(keys.cmd_joint_velocity(self.robot), control_pb2.JointVelocityCommand)
         self.status_pub = self.bus.publisher(keys.controller_status(self.robot), controller_pb2.ControllerStatus,
                                              drop_when_congested=True)
@@ -246,6 +264,86 @@ class ControllerService(Service):
                            self.on_constraints)
         self.bus.subscribe(keys.controller_cost(self.robot), controller_pb2.CostSpec, self.on_cost_spec)
         self.bus.subscribe(keys.estop(self.robot), control_pb2.EmergencyStop, self.on_estop)
+
+    # -- the scene distance field ------------------------------------------------
+    def _start_scene(self, base) -> None:
+        c: ControllerConfig = self.config
+        self.pending_field = None
+        self.scene_frames: dict[str, tuple] = {}
+        self.state_history: collections.deque = collections.deque(maxlen=64)   # (sim_time, q, holding)
+        self.holding = False
+        self.scene_event = threading.Event()
+        self.scene_stop = threading.Event()
+        self.scene_thread = None
+        self.counts.update({"scene_fields": 0, "scene_build_ms": 0.0})
+        if c.scene_weight <= 0 or not c.scene_cameras:
+            return
+        from resem3d import frames
+        from resem3d.proto import scene_field_pb2
+
+        from .scene_field import SceneFieldBuilder
+
+        self.scene_builder = SceneFieldBuilder(self.ctl.fk, base, voxel=c.scene_voxel,
+                                               held_radius=c.scene_held_radius)
+        self.field_pub = self.bus.publisher(keys.scene_field(self.robot), scene_field_pb2.SceneField,
+                                            drop_when_congested=True)
+        for cam in c.scene_cameras:
+            self.bus.subscribe(keys.rgbd(self.robot, cam), sensors_pb2.RgbdFrame, self.on_rgbd, blobs=frames.RGBD_BLOBS)
+        self.scene_thread = threading.Thread(target=self._scene_loop, name="scene-field", daemon=True)
+        self.scene_thread.start()
+
+    def on_rgbd(self, msg, blobs) -> None:
+        from resem3d.frames import RgbdView
+
+        from .scene_field import depth_points
+
+        view = RgbdView.from_message(msg, blobs)
+        k = msg.intrinsics
+        pts = depth_points(view.depth_m, k.fx, k.fy, k.cx, k.cy, view.T_world_camera, self.config.scene_stride)
+        t = msg.header.sim_time
+        with self.lock:
+            hist = list(self.state_history)
+        if not hist:
+            return                          # no joint state yet: the robot's points could not be left out
+        _, q, holding = min(hist, key=lambda h: abs(h[0] - t))
+        with self.lock:
+            self.scene_frames[msg.camera or "camera"] = (pts, q, holding, t)
+        self.scene_event.set()
+
+    def _scene_loop(self) -> None:
+        from resem3d.proto import common_pb2 as cpb
+
+        period = 1.0 / self.config.scene_rate_hz
+        while not self.scene_stop.is_set():
+            if not self.scene_event.wait(0.5):
+                continue
+            self.scene_event.clear()
+            t0 = time.monotonic()
+            try:
+                with self.lock:
+                    got, self.scene_frames = self.scene_frames, {}
+                for cam, (pts, q, holding, _) in got.items():
+                    self.scene_builder.add_frame(cam, pts, q, holding)
+                field = self.scene_builder.build()
+                build_ms = (time.monotonic() - t0) * 1e3
+                if field is not None:
+                    sim_time = max(t for *_, t in got.values()) if got else 0.0
+                    msg = field.to_proto(cpb.Header(sim_time=sim_time, wall_time_ns=time.time_ns(), frame_id="base"))
+                    msg.robot, msg.build_ms = self.robot, build_ms
+                    self.field_pub.put(msg)
+                    with self.lock:
+                        self.pending_field = field
+                        self.counts["scene_fields"] += 1
+                        self.counts["scene_build_ms"] = build_ms
+            except Exception:  # a bad frame must not end the thread
+                log.exception("scene field build failed")
+            self.scene_stop.wait(max(0.0, period - (time.monotonic() - t0)))
+
+    def stop(self) -> None:
+        if getattr(self, "scene_thread", None) is not None:
+            self.scene_stop.set()
+            self.scene_thread.join(timeout=2.0)
+        super().stop()
 
     # -- callbacks (Zenoh's thread) ---------------------------------------------
     def on_joint_state(self, msg: sensors_pb2.JointState) -> None:
@@ -269,6 +367,8 @@ class ControllerService(Service):
             self.state_sim_time = msg.header.sim_time
             self.state_wall_ns = msg.header.wall_time_ns
             self.state_seq = msg.header.seq
+            self.holding = bool(msg.gripper_closed and msg.gripper_opening > 0.004)
+            self.state_history.append((msg.header.sim_time, q, self.holding))
             self.state_count += 1
             self.watchdog.feed(time.monotonic())
             self.new_state.notify_all()
@@ -359,10 +459,13 @@ class ControllerService(Service):
             fresh = self.watchdog.fresh(t0)
             pending, self.pending_spec = self.pending_spec, None
             points, self.pending_points = self.pending_points, {}
+            scene, self.pending_field = self.pending_field, None
             spec_error, self.spec_error = self.spec_error, ""   # reported once
         clock = sim_time if sim_time > 0 else t0
         if points:
             self.ctl.update_constraints(points)
+        if scene is not None:
+            self.ctl.set_scene_field(scene)
         if pending is not None:
             try:
                 self.ctl.set_spec(pending[0], clock)

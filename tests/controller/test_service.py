@@ -250,3 +250,40 @@ def test_goal_follows_constraint_points(buses):
     svc.tick()
     np.testing.assert_allclose(svc.ctl.cost.position_target(), [0.5, 0.2, 0.3], atol=1e-6)
     svc.stop()
+
+
+def test_scene_field_from_depth_frames(buses):
+    from resem3d import frames
+    from resem3d.controller.scene_field import SceneField
+    from resem3d.proto import scene_field_pb2
+
+    user, svc_bus = buses
+    svc = ControllerService(ControllerConfig(samples=32, horizon=8, threads=1, scene_cameras=["front"]), svc_bus)
+    svc.start()
+    try:
+        fields = Rec()
+        user.subscribe(keys.scene_field("panda"), scene_field_pb2.SceneField, fields)
+        state_pub = user.publisher(keys.joint_state("panda"), sensors_pb2.JointState)
+        rgbd_pub = user.publisher(keys.rgbd("panda", "front"), sensors_pb2.RgbdFrame)
+        time.sleep(0.3)
+        state_pub.put(_state(PANDA.home_q, 0))
+        assert _wait(lambda: svc.q is not None)
+        # a camera at x = 1.2 m looking back along -x at a wall 0.6 m away (the plane x = 0.6)
+        T = np.eye(4)
+        T[:3, :3] = np.array([[0, 0, -1], [1, 0, 0], [0, -1, 0]], dtype=float)
+        T[:3, 3] = [1.2, 0.0, 0.4]
+        depth = np.full((48, 64), 0.6, dtype=np.float32)
+        color = np.zeros((48, 64, 3), dtype=np.uint8)
+        intr = sensors_pb2.CameraIntrinsics(fx=50, fy=50, cx=32, cy=24, width=64, height=48)
+        msg = frames.rgbd_message(color, depth, camera="front", intrinsics=intr, camera_pose=T, sim_time=0.1, seq=0,
+                                  depth_encoding=common_pb2.DEPTH_F32_M)
+        rgbd_pub.put(msg, blobs=frames.rgbd_blobs(color, depth))
+        assert _wait(lambda: fields.last() is not None, 10.0)
+        field = SceneField.from_proto(fields.last())
+        assert field.n_points > 0 and fields.last().robot == "panda"
+        assert abs(field.distance(np.array([0.45, 0.0, 0.4])) - 0.15) < 0.02
+        assert svc.ctl.scene is None
+        svc.tick()
+        assert svc.ctl.scene is not None and svc.counts["scene_fields"] >= 1
+    finally:
+        svc.stop()
