@@ -29,7 +29,7 @@ T = TypeVar("T")
 EXTRA_ENV = frozenset({
     "RESEM3D_CONFIG", "RESEM3D_LOG_LEVEL", "RESEM3D_RECORDING_ID", "RESEM3D_RUNS_DIR", "RESEM3D_RERUN",
     "RESEM3D_RERUN_URL", "RESEM3D_VULKAN_ICD", "RESEM3D_VULKAN_DIR", "RESEM3D_ASSET_CACHE",
-    "RESEM3D_TRAINER_CACHE", "RESEM3D_PROMPT_PNG",
+    "RESEM3D_TRAINER_CACHE", "RESEM3D_PROMPT_PNG", "RESEM3D_READY_TIMEOUT_S",
 })
 # The sections of the configuration (a service's name is its section).
 SECTIONS = ("bus", "router", "templates", "simulator", "perception", "controller", "reasoner", "reconstruction",

@@ -17,6 +17,7 @@ layout (`resem3d.viz.blueprint`) into the recording, saved as ``launcher.rrd``.
 from __future__ import annotations
 
 import ctypes
+import math
 import os
 import socket
 import shutil
@@ -33,7 +34,10 @@ from resem3d.bus import DEFAULT_ROUTER, Bus, BusConfig
 from resem3d.proto import keys
 from resem3d.services import ROUTER, SERVICES, ServiceSpec, by_name
 
-READY_TIMEOUT_S = 60.0
+# A service that exits is noticed at once (wait_ready returns), so this only bounds a slow start:
+# the seven services on a loaded 2-core machine took over 60 s (SAPIEN's first render, torch and
+# the language model loading); RESEM3D_READY_TIMEOUT_S overrides it.
+READY_TIMEOUT_S = 180.0
 STOP_GRACE_S = 3.0
 # A service stopped while it is still starting exits when its start() returns (SAPIEN's first render,
 # model loading): it gets this long before SIGKILL, so that it closes its rerun recording (a killed
@@ -139,8 +143,9 @@ class Stack:
             child.start(env | spec.env)
             self.children.append(child)
 
-    def wait_ready(self, timeout_s: float = READY_TIMEOUT_S) -> list[str]:
+    def wait_ready(self, timeout_s: float | None = None) -> list[str]:
         """Block until every service announced itself; return those that did not."""
+        timeout_s = ready_timeout_s() if timeout_s is None else timeout_s
         wanted = {"router", *(s.name for s in self.services)}
         deadline = time.monotonic() + timeout_s
         with Bus(BusConfig(connect=[self.router_endpoint])) as bus:
@@ -260,6 +265,20 @@ def _port(preferred: int, avoid: int = 0) -> int:
         return sock.getsockname()[1]
 
 
+def ready_timeout_s() -> float:
+    """How long a stack may take to start: READY_TIMEOUT_S, or $RESEM3D_READY_TIMEOUT_S (seconds > 0)."""
+    raw = os.environ.get("RESEM3D_READY_TIMEOUT_S")
+    if raw is None:
+        return READY_TIMEOUT_S
+    try:
+        value = float(raw)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0):
+        raise cfg.ConfigError(f"RESEM3D_READY_TIMEOUT_S={raw!r}: expected seconds > 0")
+    return value
+
+
 def _wait_port(port: int, timeout_s: float) -> bool:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
@@ -317,6 +336,7 @@ def check_configuration(service_names: list[str]) -> None:
     toml = cfg.read_toml(os.environ.get("RESEM3D_CONFIG"))
     cfg.check_environment(sections=(*cfg.SECTIONS, *service_names))
     cfg.load(BusConfig, "bus", toml=toml)
+    ready_timeout_s()
 
 
 def up(only: list[str] | None = None, *, viewer: bool = False, duration_s: float | None = None,
@@ -351,7 +371,8 @@ def up(only: list[str] | None = None, *, viewer: bool = False, duration_s: float
         if missing:
             dead = stack.first_exited()
             culprit = dead.name if dead else missing[0]
-            print(f"resem3d up: {', '.join(missing)} did not start", file=sys.stderr)
+            print(f"resem3d up: {', '.join(missing)} did not start"
+              + ("" if stack.first_exited() else f" within {ready_timeout_s():g} s"), file=sys.stderr)
             if dead:
                 print(f"resem3d up: {dead.name} exited with status {dead.exited} before it was ready",
                       file=sys.stderr)

@@ -110,3 +110,19 @@ def test_the_router_port_taken_is_a_clear_error(test_env, endpoint):
         proc = subprocess.run([sys.executable, "-m", "resem3d.router", "--set", f"listen={endpoint}"],
                               capture_output=True, text=True, timeout=60)
     assert proc.returncode == 3 and "cannot open the Zenoh session" in proc.stderr
+
+
+def test_ready_timeout_from_the_environment(monkeypatch):
+    from resem3d import config as cfg
+    from resem3d.launcher import READY_TIMEOUT_S, ready_timeout_s, up
+
+    monkeypatch.delenv("RESEM3D_READY_TIMEOUT_S", raising=False)
+    assert ready_timeout_s() == READY_TIMEOUT_S
+    monkeypatch.setenv("RESEM3D_READY_TIMEOUT_S", "300")
+    assert ready_timeout_s() == 300.0
+    cfg.check_environment(sections=cfg.SECTIONS)        # a known variable, not a misspelling
+    for bad in ("-1", "nan", "soon"):
+        monkeypatch.setenv("RESEM3D_READY_TIMEOUT_S", bad)
+        with pytest.raises(cfg.ConfigError, match="RESEM3D_READY_TIMEOUT_S"):
+            ready_timeout_s()
+    assert up(duration_s=0.1) == 2   # refused before anything starts
