@@ -1,6 +1,5 @@
 """Tracker: accuracy on sequences with known motion, occlusion and loss, bad input."""
 
-import time
 
 import cv2
 import numpy as np
@@ -31,16 +30,13 @@ def test_textured_translation_sub_pixel():
     pts = {f"p{k}": (100.0 + 100 * k, 150.0 + 40 * k) for k in range(5)}
     tr = LKTracker()
     tr.reset(frames[0], pts, depth, intr)
-    errs, times = [], []
+    errs = []   # accuracy only: the tracker's speed is measured by `resem3d bench perception`, not here
     for k in range(1, len(frames)):
-        t = time.perf_counter()
         out = tr.update(frames[k], depth, intr)
-        times.append(time.perf_counter() - t)
         for tp, p0 in zip(out, pts.values()):
             errs.append(np.linalg.norm(tp.uv - (np.array(p0) + shifts[k] - shifts[0])))
             assert tp.state == TrackState.TRACKED
     assert np.median(errs) < 0.2
-    assert np.median(times) < 0.05          # lenient here (shared 2-core machine); the bench reports Hz
 
 
 def moving_scene(dx, dy, occluder_x=None):
