@@ -55,3 +55,38 @@ def test_every_compose_build_uses_the_dockerfile():
     for name, entry in doc["services"].items():
         if "build" in entry:
             assert (compose.COMPOSE_PATH.parent / entry["build"]["context"] / entry["build"]["dockerfile"]).is_file()
+
+
+def test_ports_are_published_on_loopback_unless_configured():
+    assert compose.ENV_PATH.read_text() == compose.generate_env(), "run `resem3d compose --write`"
+    assert "COMPOSE_PROJECT_NAME=resem3d" in compose.ENV_PATH.read_text()
+    doc = yaml.safe_load(compose.COMPOSE_PATH.read_text())
+    assert "name" not in doc               # docker-compose 1.x refuses it; the name is in docker/.env
+    ports = [p for entry in doc["services"].values() for p in entry.get("ports", [])]
+    assert ports and all(p.startswith("${RESEM3D_PUBLISH_HOST:-127.0.0.1}:") for p in ports), ports
+
+
+def _compose_config(env_extra):
+    import os
+    import shutil
+    import subprocess
+
+    exe = shutil.which("docker-compose")
+    if exe is None:
+        import pytest
+
+        pytest.skip("no docker-compose here (Debian: apt-get install docker-compose)")
+    env = {k: v for k, v in os.environ.items() if k != "RESEM3D_PUBLISH_HOST"} | env_extra
+    proc = subprocess.run([exe, "-f", str(compose.COMPOSE_PATH), "config"], capture_output=True, text=True,
+                          env=env, timeout=60, cwd=ROOT)
+    assert proc.returncode == 0, proc.stderr
+    return yaml.safe_load(proc.stdout)
+
+
+def test_a_real_compose_implementation_accepts_the_file():
+    doc = _compose_config({})
+    assert set(doc["services"]) == {"zenohd", "viewer", *(s.name for s in SERVICES)}
+    published = [p for entry in doc["services"].values() for p in entry.get("ports", [])]
+    assert published and all(str(p).startswith("127.0.0.1:") for p in published), published
+    wide = _compose_config({"RESEM3D_PUBLISH_HOST": "0.0.0.0"})
+    assert all(str(p).startswith("0.0.0.0:") for e in wide["services"].values() for p in e.get("ports", []))
