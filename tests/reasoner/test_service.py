@@ -3,6 +3,8 @@ from simulator messages, and a whole task over a private Zenoh session pair
 against a fake robot, perception and simulator."""
 
 import socket
+import subprocess
+import sys
 import threading
 import time
 
@@ -321,15 +323,28 @@ def test_a_lost_service_fails_the_task_and_a_restarted_one_runs_the_next(fakes):
         b.announce(keys.health("controller"))
         return b
 
+    def announce_process():
+        """A process holding the controller's token, to be killed with SIGKILL."""
+        code = ("import sys, time; from resem3d.bus import Bus, BusConfig; from resem3d.proto import keys; "
+                f"b = Bus(BusConfig(connect=['tcp/127.0.0.1:{port}'], listen=[])); "
+                "b.announce(keys.health('controller')); print('ready', flush=True); time.sleep(600)")
+        proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE)
+        assert proc.stdout.readline().strip() == b"ready"
+        return proc
+
     def wait(pred, timeout):
         end = time.monotonic() + timeout
         while time.monotonic() < end and not pred():
             time.sleep(0.02)
         return pred()
 
+    process = announce_process()
     controller = announce()
     try:
         assert wait(lambda: "controller" in svc._alive, 5)
+        controller.close()                                   # the process's token stays
+        time.sleep(0.5)
+        assert "controller" in svc._alive
         reply = other.request(keys.REASONER_TASK, tasks_pb2.TaskRequest(task_id="k1", instruction="Push the toaster "
                               "lever down."), tasks_pb2.TaskStatus, timeout_s=5.0)
         assert reply.state == tasks_pb2.PENDING
@@ -338,7 +353,8 @@ def test_a_lost_service_fails_the_task_and_a_restarted_one_runs_the_next(fakes):
         assert again.task_id == "k1" and again.state != tasks_pb2.FAILED     # a retry is not a second task
         assert wait(lambda: any(s.stage == "execution" for s in statuses), 60)
         t0 = time.monotonic()
-        controller.close()                                   # its token disappears, as at a kill
+        process.kill()                                       # kill -9: its token disappears with it
+        process.wait(5)
         assert wait(lambda: statuses and statuses[-1].state == tasks_pb2.FAILED, 5)
         took = time.monotonic() - t0
         last = statuses[-1]
@@ -360,6 +376,8 @@ def test_a_lost_service_fails_the_task_and_a_restarted_one_runs_the_next(fakes):
         assert statuses[-1].state == tasks_pb2.SUCCEEDED, statuses[-1]
         print(f"\nSERVICE_LOST after {took:.3f} s")
     finally:
+        if process.poll() is None:
+            process.kill()
         stack.stop.set()
         stack.thread.join(2)
         svc.stop()
