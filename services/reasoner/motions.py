@@ -1,0 +1,296 @@
+"""Motion helpers of the template planner: the plan's pieces (`ConstraintSpec`, `SubtaskSpec`,
+`TaskTemplate`) and `Builder`, whose motion templates the intent templates
+(`resem3d.reasoner.templates`) put together: approach (top-down), descend, close, lift, turn a
+tool's end down, carry a point above a target, lower, release, retreat, circle (stir, grind).
+
+Programs use only the primitive API and pass the sandbox; every number comes from the
+`TemplateParams` the builder is given.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from typing import TYPE_CHECKING, Any, Literal
+
+from resem3d.reasoner.instructions import Intent
+from resem3d.reasoner.vocabulary import OBJECTS, PartRef, constraint_id
+
+if TYPE_CHECKING:
+    from resem3d.reasoner.templates.params import TemplateParams
+
+Action = Literal["move", "open_gripper", "close_gripper", "home"]
+
+
+@dataclass
+class ConstraintSpec:
+    id: str
+    object: str
+    part: str
+    region: str
+    mode: str
+    description: str
+    subtasks: list[int] = field(default_factory=list)
+
+
+@dataclass
+class SubtaskSpec:
+    description: str
+    action: Action
+    precondition: str
+    postcondition: str
+    cost: str = ""
+    execution: str = ""
+    timeout_s: float = 20.0
+    constraints: list[str] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        if not self.execution:
+            self.execution = {"move": "ret_val = execute_motion()", "open_gripper": "ret_val = open_gripper()",
+                              "close_gripper": "ret_val = close_gripper()", "home": "ret_val = go_home()"}[self.action]
+
+
+@dataclass
+class TaskTemplate:
+    instruction: str
+    intent: Intent
+    constraints: list[ConstraintSpec]
+    subtasks: list[SubtaskSpec]
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"instruction": self.instruction, "intent": self.intent.kind,
+                "constraints": [asdict(c) for c in self.constraints],
+                "subtasks": [asdict(s) for s in self.subtasks]}
+
+
+def _v(x: float) -> str:
+    return repr(round(float(x), 5))
+
+
+DOWN = "[0.0, 0.0, -1.0]"
+
+
+class Builder:
+    """Collects a plan's constraints and subtasks; its methods are the motion templates."""
+
+    def __init__(self, p: TemplateParams) -> None:
+        self.p = p
+        self.subtasks: list[SubtaskSpec] = []
+        self.constraints: dict[str, ConstraintSpec] = {}
+        self.below: dict[str, float] = {}    # grip constraint -> how far under it the tool holds it
+
+    def ref(self, obj: str, ref: PartRef) -> str:
+        cid = constraint_id(obj, ref)
+        if cid not in self.constraints:
+            self.constraints[cid] = ConstraintSpec(cid, obj, ref.part, ref.region, ref.mode, ref.describe(obj))
+        return cid
+
+    def along_of(self, obj: str, ref: PartRef) -> str | None:
+        """A second point of the object that fixes the finger direction of a top grasp."""
+        oinfo = OBJECTS[obj]
+        if ref != PartRef():
+            return self.ref(obj, PartRef())
+        return self.ref(obj, oinfo.tool_end) if oinfo.tool_end else None
+
+    def add(self, s: SubtaskSpec) -> None:
+        for cid in s.constraints:
+            self.constraints[cid].subtasks.append(len(self.subtasks))
+        self.subtasks.append(s)
+
+    # orientation pieces ---------------------------------------------------------
+    def _orient(self, cid: str, along: str | None = None,
+                across: str | None = None) -> tuple[str, str, str, str]:
+        """(setup code, cost term, extra cost lines, check) for a grasp from above: tool z down;
+        with `along` (a second point of the object: the mug's body for its handle, a tool's end
+        for its body) the fingers close across the horizontal line through the two points (tool y
+        perpendicular to it), as for a handle or a lying pen; `across` instead gives that line as
+        code setting `a` (a drawer's front normal)."""
+        p = self.p
+        if along is None and across is None:
+            return ("", f"{_v(p.axis_w)} * axis_cost('z', {DOWN})", "",
+                    f"compute_vector_diff(get_ee_axis('z'), {DOWN}, {_v(p.axis_tol_deg)})")
+        # `across`: code setting `a`, the horizontal line to close the fingers across
+        setup = across if across is not None else (f"a = get_constraint('{cid}') - get_constraint('{along}')\n"
+                                                   "a = np.array([a[0], a[1], 0.0])\n")
+        extra = f"if np.linalg.norm(a) > 0.01:\n    ret_val = ret_val + {_v(p.axis_w)} * axis_cost('y', a, 90)\n"
+        check = (f"compute_vector_diff(get_ee_axis('z'), {DOWN}, {_v(p.axis_tol_deg)}) and "
+                 f"(np.linalg.norm(a) <= 0.01 or compute_vector_diff(get_ee_axis('y'), a, {_v(1.5 * p.axis_tol_deg)}, 90))")
+        return (setup, f"{_v(p.axis_w)} * axis_cost('z', {DOWN})", extra, check)
+
+    # motion templates -----------------------------------------------------------
+    def open_gripper(self, why: str = "") -> None:
+        self.add(SubtaskSpec(f"open the gripper{why}", "open_gripper", "ret_val = True",
+                             "ret_val = not is_gripper_closed()", timeout_s=self.p.gripper_timeout_s))
+
+    def close_gripper_empty(self) -> None:
+        self.add(SubtaskSpec("close the gripper", "close_gripper", "ret_val = True",
+                             "ret_val = is_gripper_closed()", timeout_s=self.p.gripper_timeout_s))
+
+    def _grasp_point(self, cid: str, below: float = 0.0) -> str:
+        """Code that sets `g`, where the tool centre goes to grasp `cid` from above.
+
+        `below` > 0: that far under the point. Otherwise a low part (within `low_part_m` of the
+        table: a tool lying on it) is grasped at the middle of its height, no lower than
+        `min_grasp_height_m` over the table: the grounded point is on the part's top surface, and
+        fingers closing on a lying cylinder's upper half squeeze it out (measured: the pestle
+        slipped out on every lift). Higher parts are grasped at the point."""
+        p = self.p
+        code = f"g = get_constraint('{cid}')\n"
+        if below:
+            return code + f"g = g - np.array([0.0, 0.0, {_v(below)}])\n"
+        return code + (f"h = g[2] - table_height()\n"
+                       f"if h < {_v(p.low_part_m)}:\n"
+                       f"    g = g - np.array([0.0, 0.0, max(0.0, min(0.5 * h, h - {_v(p.min_grasp_height_m)}))])\n")
+
+    def pick(self, obj: str, grasp: PartRef, lift: float | None = None, along: str | None = None,
+             across: str | None = None, also: tuple[str, ...] = (), below: float = 0.0) -> str:
+        """Open, approach, descend, close, lift, from above; `along`/`across` fix the finger
+        direction (see _orient); `also`: further constraints the approach reads; `below`: grasp that far
+        under the point (a container held from above around its rim)."""
+        p = self.p
+        cid = self.ref(obj, grasp)
+        desc = grasp.describe(obj)
+        setup, orient_cost, extra, orient_ok = self._orient(cid, along, across)
+        extra_ids = ([along] if along else []) + list(also)
+        gp = self._grasp_point(cid, below)
+        if below:
+            self.below[cid] = below
+        # the descent comes straight down: the goal is a point a little below the tool on the vertical
+        # line through the grasp point (aimed at the point itself, the sampled path bent 2 cm sideways
+        # at a beaker's rim and a finger tipped it, measured)
+        carrot = f"g = np.array([g[0], g[1], max(g[2], get_ee_pos()[2] - {_v(p.descent_step_m)})])\n"
+        off = f"np.array([0.0, 0.0, {_v(p.approach_m)}])"
+        self.open_gripper()
+        self.add(SubtaskSpec(
+            f"move the gripper to the approach pose of {desc}", "move",
+            f"ret_val = constraint_tracked('{cid}')",
+            f"{setup}{gp}target = g + {off}\n"
+            f"ret_val = compute_pos_diff(get_ee_pos(), target, {_v(1.5 * p.pos_tol_m)}) and {orient_ok}",
+            cost=f"{setup}{gp}target = g + {off}\n"
+                 f"ret_val = {_v(p.reach_w)} * reach_cost(target) + {orient_cost}\n{extra}",
+            timeout_s=p.move_timeout_s, constraints=[cid] + extra_ids))
+        self.add(SubtaskSpec(
+            f"move the gripper to {desc}", "move",
+            f"ret_val = constraint_tracked('{cid}') and not is_gripper_closed()",
+            f"{gp}d_grasp = np.linalg.norm(get_ee_pos() - g)\n"
+            f"stalled = elapsed() > 2.0 and holds_for('stall', ee_speed() < 0.004) > 0.5\n"
+            f"ret_val = d_grasp < {_v(0.8 * p.pos_tol_m)} or (stalled and d_grasp < {_v(0.9 * p.grasp_tol_m)})",
+            cost=f"{setup}{gp}{carrot}ret_val = {_v(p.reach_w)} * reach_cost(g) + {orient_cost}\n{extra}",
+            timeout_s=p.move_timeout_s, constraints=[cid] + extra_ids))
+        self.add(SubtaskSpec(
+            f"close the gripper to grasp {desc}", "close_gripper",
+            f"{gp}ret_val = compute_pos_diff(get_ee_pos(), g, {_v(p.grasp_tol_m)})",
+            f"{gp}ret_val = is_object_grasped(g, {_v(1.5 * p.grasp_tol_m)})",
+            timeout_s=p.gripper_timeout_s, constraints=[cid]))
+        up = p.lift_m if lift is None else lift
+        self.add(SubtaskSpec(
+            f"lift the {obj.replace('_', ' ')}", "move",
+            f"ret_val = {self._held(cid)}",
+            f"target = start_ee_pos() + np.array([0.0, 0.0, {_v(up)}])\n"
+            f"ret_val = compute_pos_diff(get_ee_pos(), target, {_v(2 * p.pos_tol_m)})",
+            cost=f"target = start_ee_pos() + np.array([0.0, 0.0, {_v(up)}])\n"
+                 f"ret_val = {_v(p.reach_w)} * reach_cost(target) + {_v(p.quat_w)} * orientation_cost(start_ee_quat())",
+            timeout_s=p.move_timeout_s, constraints=[cid]))
+        return cid
+
+    def _held(self, grip: str) -> str:
+        # the grip point may be held some way off the tool (a rim grasped under it)
+        return f"is_object_grasped(get_constraint('{grip}'), {_v(2.5 * self.p.grasp_tol_m + self.below.get(grip, 0.0))})"
+
+    def point_down(self, obj: str, grip: str, end: str) -> None:
+        p = self.p
+        self.add(SubtaskSpec(
+            f"turn the {obj.replace('_', ' ')} so that its end points down", "move",
+            f"ret_val = {self._held(grip)}",
+            f"v = get_constraint('{end}') - get_ee_pos()\n"
+            f"ret_val = np.linalg.norm(v) < 0.02 or compute_vector_diff(v, {DOWN}, {_v(1.5 * p.axis_tol_deg)})",
+            cost=f"u = point_in_ee_frame(get_constraint('{end}'))\n"
+                 f"ret_val = {_v(p.reach_w)} * reach_cost(start_ee_pos())\n"
+                 f"if np.linalg.norm(u) > 0.02:\n"
+                 f"    ret_val = ret_val + {_v(p.axis_w)} * axis_cost(u, {DOWN})",
+            timeout_s=p.move_timeout_s, constraints=[grip, end]))
+
+    def _keep_orientation(self, point: str, keep_down: bool) -> str:
+        """Cost lines that keep a carried tool's `point` below the gripper, or the grasp orientation."""
+        p = self.p
+        if keep_down:
+            return (f"u = point_in_ee_frame(get_constraint('{point}'))\n"
+                    f"if np.linalg.norm(u) > 0.02:\n"
+                    f"    ret_val = ret_val + {_v(p.axis_w)} * axis_cost(u, {DOWN})\n")
+        return f"ret_val = ret_val + {_v(p.quat_w)} * orientation_cost(grasp_ee_quat())\n"
+
+    @staticmethod
+    def _carried_point(point: str, axis: bool) -> str:
+        """Code setting `q`, the carried `point`; with `axis`, moved onto a lying tool's axis.
+
+        A point grounded on a tool lying on the table is on its top surface, half the tool's
+        height above its axis; carried upright, that offset is sideways and puts a test tube's
+        bottom 8 mm off a hole that leaves it 4 mm (measured, seed 0). The offset is the world's
+        down at the grasp, carried with the tool, times half the point's height over the table
+        (only for points under 2 cm: a lying tool)."""
+        code = f"q = get_constraint('{point}')\n"
+        if not axis:
+            return code
+        return code + (f"r = 0.5 * (get_constraint_init('{point}')[2] - table_height())\n"
+                       "if 0.0 < r < 0.02:\n"
+                       "    q = q + r * ee_vector_in_world(vector_in_ee_frame([0.0, 0.0, -1.0], grasp_ee_quat()))\n")
+
+    def carry(self, what: str, grip: str, point: str, target: str, dz: float, tol: float, zband: tuple[float, float],
+              keep_down: bool, timeout: float | None = None, axis: bool = False) -> None:
+        """Move the carried `point` to `target` + dz (compensating the point's offset from the tool)."""
+        p = self.p
+        keep = self._keep_orientation(point, keep_down)
+        qc = self._carried_point(point, axis)
+        self.add(SubtaskSpec(
+            what, "move", f"ret_val = {self._held(grip)}",
+            f"{qc}t = get_constraint('{target}')\n"
+            f"ret_val = horizontal_distance(q, t) < {_v(tol)} and {_v(zband[0])} < q[2] - t[2] < {_v(zband[1])}",
+            cost=f"{qc}goal = get_constraint('{target}') + np.array([0.0, 0.0, {_v(dz)}])\n"
+                 f"ee_goal = goal + (get_ee_pos() - q)\n"
+                 f"ret_val = {_v(p.reach_w)} * reach_cost(ee_goal)\n" + keep,
+            timeout_s=timeout or p.move_timeout_s, constraints=[grip, point, target]))
+
+    def lower_into(self, what: str, grip: str, point: str, target: str, depth: float, keep_down: bool,
+                   axis: bool = False) -> None:
+        p = self.p
+        keep = self._keep_orientation(point, keep_down)
+        qc = self._carried_point(point, axis)
+        self.add(SubtaskSpec(
+            what, "move", f"ret_val = {self._held(grip)}",
+            f"{qc}t = get_constraint('{target}')\n"
+            f"deep = q[2] < t[2] - {_v(0.6 * depth)}\n"
+            f"stalled = elapsed() > 2.0 and holds_for('stall', ee_speed() < 0.004) > 0.5\n"
+            f"ret_val = horizontal_distance(q, t) < {_v(1.5 * p.pos_tol_m)} and (deep or stalled)",
+            cost=f"{qc}goal = get_constraint('{target}') - np.array([0.0, 0.0, {_v(depth)}])\n"
+                 f"ee_goal = goal + (get_ee_pos() - q)\n"
+                 f"ret_val = {_v(p.reach_w)} * reach_cost(ee_goal)\n" + keep,
+            timeout_s=p.move_timeout_s, constraints=[grip, point, target]))
+
+    def release_and_retreat(self, obj: str, up: float = 0.10) -> None:
+        p = self.p
+        self.open_gripper(f" to release the {obj.replace('_', ' ')}")
+        self.add(SubtaskSpec(
+            "move the gripper up and away", "move", "ret_val = True",
+            f"target = start_ee_pos() + np.array([0.0, 0.0, {_v(up)}])\n"
+            f"ret_val = compute_pos_diff(get_ee_pos(), target, {_v(2 * p.pos_tol_m)})",
+            cost=f"target = start_ee_pos() + np.array([0.0, 0.0, {_v(up)}])\n"
+                 f"ret_val = {_v(p.reach_w)} * reach_cost(target) + {_v(p.quat_w)} * orientation_cost(start_ee_quat())",
+            timeout_s=p.move_timeout_s))
+
+    def circle(self, what: str, grip: str, point: str, center: str, depth: float, radius: float,
+               degrees: float, rad_s: float | None = None) -> None:
+        p = self.p
+        rad_s = p.circle_rad_s if rad_s is None else rad_s
+        self.add(SubtaskSpec(
+            what, "move", f"ret_val = {self._held(grip)}",
+            f"c = get_constraint('{center}')\nq = get_constraint('{point}')\n"
+            f"ret_val = q[2] < c[2] and swept_angle('{point}', c) >= {_v(degrees)}",
+            cost=f"c = get_constraint('{center}')\na = elapsed() * {_v(rad_s)}\n"
+                 f"goal = c + np.array([{_v(radius)} * np.cos(a), {_v(radius)} * np.sin(a), -{_v(depth)}])\n"
+                 f"ee_goal = goal + (get_ee_pos() - get_constraint('{point}'))\n"
+                 f"ret_val = {_v(p.reach_w)} * reach_cost(ee_goal)\n"
+                 f"u = point_in_ee_frame(get_constraint('{point}'))\n"
+                 f"if np.linalg.norm(u) > 0.02:\n"
+                 f"    ret_val = ret_val + {_v(p.axis_w)} * axis_cost(u, {DOWN})",
+            timeout_s=p.circle_timeout_s, constraints=[grip, point, center]))
+
+

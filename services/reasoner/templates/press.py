@@ -1,0 +1,48 @@
+"""press: push the toaster's lever down with the closed fingers."""
+
+from __future__ import annotations
+
+from resem3d.reasoner.instructions import Intent
+from resem3d.reasoner.motions import Builder, SubtaskSpec, _v
+from resem3d.reasoner.templates.registry import register
+from resem3d.reasoner.vocabulary import OBJECTS, PartRef
+
+
+@register("press")
+def press(b: Builder, intent: Intent) -> None:
+    p = b.p
+    info = OBJECTS[intent.obj]
+    # The closed fingers press the lever's outer part (1.2 cm out from its top's centre), the
+    # hand's long side along the toaster's face, as the scripted expert does: across it, the hand
+    # reached over the toaster and the press landed beside the lever or lifted it back. The face's
+    # normal is the toaster's label normal (its front, within 1 deg on seeds 0-3).
+    lever = intent.target_part or info.parts["lever"]
+    cid = b.ref("toaster", lever)
+    body = b.ref("toaster", PartRef())
+    desc = lever.describe("toaster")
+    face = (f"n = get_constraint_normal('{body}')\n"
+            "n = np.array([n[0], n[1], 0.0])\nn = n / np.linalg.norm(n)\n")
+    setup, orient_cost, extra, orient_ok = b._orient(cid, across=face + "a = n\n")
+    b.close_gripper_empty()
+    b.add(SubtaskSpec(
+        f"move the gripper above {desc}", "move", f"ret_val = constraint_tracked('{cid}')",
+        f"{setup}target = get_constraint('{cid}') + {_v(p.press_out_m)} * n + np.array([0.0, 0.0, {_v(0.6 * p.approach_m)}])\n"
+        f"ret_val = compute_pos_diff(get_ee_pos(), target, {_v(1.5 * p.pos_tol_m)}) and {orient_ok}",
+        cost=f"{setup}target = get_constraint('{cid}') + {_v(p.press_out_m)} * n + np.array([0.0, 0.0, {_v(0.6 * p.approach_m)}])\n"
+             f"ret_val = {_v(p.reach_w)} * reach_cost(target) + {orient_cost}\n{extra}",
+        timeout_s=p.move_timeout_s, constraints=[cid, body]))
+    b.add(SubtaskSpec(
+        f"push {desc} down", "move", "ret_val = is_gripper_closed()",
+        f"low = get_constraint_init('{cid}')[2] - get_ee_pos()[2]\n"
+        f"stalled = elapsed() > 2.0 and holds_for('stall', ee_speed() < 0.004) > 0.5\n"
+        f"ret_val = low > {_v(p.press_m - p.pos_tol_m)} or (stalled and low > 0.02)",
+        cost=f"{setup}goal = get_constraint_init('{cid}') + {_v(p.press_out_m)} * n - np.array([0.0, 0.0, {_v(p.press_m)}])\n"
+             f"ret_val = {_v(p.reach_w)} * reach_cost(goal) + {orient_cost}\n{extra}",
+        timeout_s=p.move_timeout_s, constraints=[cid]))
+    b.add(SubtaskSpec(
+        "move the gripper up from the lever", "move", "ret_val = True",
+        f"{setup}target = get_constraint_init('{cid}') + {_v(p.press_out_m)} * n + np.array([0.0, 0.0, {_v(p.approach_m)}])\n"
+        f"ret_val = compute_pos_diff(get_ee_pos(), target, {_v(2 * p.pos_tol_m)})",
+        cost=f"{setup}target = get_constraint_init('{cid}') + {_v(p.press_out_m)} * n + np.array([0.0, 0.0, {_v(p.approach_m)}])\n"
+             f"ret_val = {_v(p.reach_w)} * reach_cost(target) + {orient_cost}\n{extra}",
+        timeout_s=p.move_timeout_s, constraints=[cid]))
