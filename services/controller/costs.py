@@ -323,19 +323,33 @@ class SceneCollisionCost:
         self.margin = float(margin)
         self.exempt_radius = float(exempt_radius)
         self.reach = radii.to(field.volume.dtype) + self.margin          # (S,)
+        grow = float(self.reach.max()) + 2.0 * field.voxel if self.reach.numel() else 0.0
+        self.box_lo = torch.tensor(field.occupied_lo - grow, dtype=field.volume.dtype)
+        self.box_hi = torch.tensor(field.occupied_hi + grow, dtype=field.volume.dtype)
 
     def __call__(self, centres: torch.Tensor, exempt: torch.Tensor | None = None) -> torch.Tensor:
         N, S, _ = centres.shape
         flat = centres.reshape(-1, 3)
-        dist = self.field(centres)                                        # one batched trilinear lookup
-        pen = torch.relu(self.reach - dist)
+        # broad phase (exact): a sphere centre outside the occupied voxels' box grown by the largest r + m (and
+        # two voxels for the field's half-voxel offset and the interpolation) has no cost
+        inside = ((flat >= self.box_lo) & (flat <= self.box_hi)).all(-1)
+        hit = inside.nonzero().squeeze(1)
+        pen = flat.new_zeros(N * S)
+        if hit.numel():
+            sub = flat.index_select(0, hit)
+            p = torch.relu(self.reach[hit % S] - self.field(sub))            # one batched trilinear lookup
+            if exempt is not None and self.exempt_radius > 0:
+                p = p * (((sub - exempt) ** 2).sum(-1) >= self.exempt_radius ** 2)
+            pen.index_copy_(0, hit, p)
+        return self.weight * pen.view(N, S).sum(-1)
+
+    def brute_force(self, centres: torch.Tensor, exempt: torch.Tensor | None = None) -> torch.Tensor:
+        """The same cost with every centre looked up (no broad phase): the reference of `__call__`."""
+        flat = centres.reshape(-1, 3)
+        pen = torch.relu(self.reach.repeat(centres.shape[0]) - self.field(flat))
         if exempt is not None and self.exempt_radius > 0:
-            # only spheres with a cost can be exempt: test those (few) against the exemption ball
-            hit = pen.view(-1).nonzero().squeeze(1)
-            if hit.numel():
-                near = ((flat.index_select(0, hit) - exempt) ** 2).sum(-1) < self.exempt_radius ** 2
-                pen.view(-1).index_fill_(0, hit[near], 0.0)
-        return self.weight * pen.sum(-1)
+            pen = pen * (((flat - exempt) ** 2).sum(-1) >= self.exempt_radius ** 2)
+        return self.weight * pen.view(centres.shape[:2]).sum(-1)
 
     def clearance(self, centres: torch.Tensor) -> torch.Tensor:
         """min_s d(c_s) − r_s per configuration (N,): the field's clearance of the arm (m)."""

@@ -243,6 +243,14 @@ class TorchSceneField:
         scale = 2.0 / size
         self.g_scale = torch.tensor(scale, dtype=dtype, device=device)
         self.g_offset = torch.tensor(-np.asarray(field.lo, dtype=float) * scale - 1.0, dtype=dtype, device=device)
+        # bounding box of the occupied voxels' centres (distance 0); empty (lo > hi) when there is none
+        occ = np.argwhere(d <= 0.0)
+        if len(occ):
+            self.occupied_lo = np.asarray(field.lo) + occ.min(0) * field.voxel
+            self.occupied_hi = np.asarray(field.lo) + occ.max(0) * field.voxel
+        else:
+            self.occupied_lo, self.occupied_hi = np.full(3, np.inf), np.full(3, -np.inf)
+        self.voxel = field.voxel
 
     def __call__(self, x: torch.Tensor) -> torch.Tensor:
         """Trilinear distances (...,) at points x (..., 3), in one batched call of torch's grid_sample.

@@ -164,3 +164,18 @@ def test_collision_spheres_subset(panda):
             d = (res.spheres[:, [s]] - res.cspheres).norm(dim=-1).amax(0)
             k = int(d.argmin())
             assert float(d[k]) < 1e-5 and float(fk.collision_radii[k]) >= float(fk.sphere_radii[s])
+
+
+def test_broad_phase_gives_the_brute_force_cost(panda):
+    arm, fk = panda
+    field = SceneField.from_points(box_surface(BOX_LO, BOX_HI, 0.01)).to_torch()
+    cost = SceneCollisionCost(field, fk.collision_radii, weight=100.0, margin=0.03, exempt_radius=0.08)
+    rng = np.random.default_rng(7)
+    q = torch.tensor(rng.uniform(arm.spec.lower, arm.spec.upper, (400, 7)), dtype=torch.float32)
+    c = fk.forward(q, collision=True).cspheres
+    for exempt in (None, torch.tensor([0.45, 0.0, 0.25])):
+        fast, ref = cost(c, exempt), cost.brute_force(c, exempt)
+        assert (ref > 0).sum() >= 20                      # the random arms do touch the box
+        torch.testing.assert_close(fast, ref, rtol=1e-5, atol=1e-5)
+    empty = SceneCollisionCost(SceneField.from_points(np.zeros((0, 3))).to_torch(), fk.collision_radii, weight=1.0)
+    assert float(empty(c).abs().max()) == 0.0
