@@ -16,6 +16,7 @@ import logging
 import threading
 import time
 from collections import Counter
+from pathlib import Path
 from dataclasses import dataclass, field
 from typing import Callable, Generic, Literal, TypeVar
 
@@ -51,6 +52,14 @@ class BusConfig:
     listen: list[str] = field(default_factory=lambda: ["tcp/127.0.0.1:0"])
     multicast_scouting: bool = False
     shared_memory: bool = True
+    # Authentication (Zenoh usrpwd): this session's user name, and a file whose first line is its password.
+    user: str = ""
+    password_file: str = ""
+    # A router only: the users it accepts ("user:password" lines; set: every session must authenticate),
+    # and whether it enforces ACCESS_RULES (who may publish what). Peers reach each other directly,
+    # past the router: with access control on, the services must be clients (mode = "client").
+    users_file: str = ""
+    access_control: bool = False
 
     def __post_init__(self) -> None:
         for endpoint in [*self.connect, *self.listen]:
@@ -60,6 +69,13 @@ class BusConfig:
                       "an endpoint such as tcp/127.0.0.1:7447")
         cfg.check(self.mode != "client" or bool(self.connect), "bus", "connect", self.connect,
                   "at least one router endpoint in client mode")
+        cfg.check(bool(self.user) == bool(self.password_file), "bus", "user/password_file",
+                  (self.user, self.password_file), "both or neither")
+        for name in ("password_file", "users_file"):
+            path = getattr(self, name)
+            cfg.check(not path or Path(path).is_file(), "bus", name, path, "a readable file")
+        cfg.check(not self.access_control or (self.mode == "router" and bool(self.users_file)), "bus",
+                  "access_control", self.access_control, "only on a router with a users_file")
 
     def to_zenoh(self) -> zenoh.Config:
         import json
@@ -73,7 +89,55 @@ class BusConfig:
         conf.insert_json5("listen/endpoints", json.dumps(listen))
         conf.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast_scouting))
         conf.insert_json5("transport/shared_memory/enabled", json.dumps(self.shared_memory))
+        auth = {}
+        if self.user:
+            auth.update(user=self.user, password=_first_line(self.password_file))
+        if self.users_file:
+            auth["dictionary_file"] = str(Path(self.users_file).resolve())
+        if auth:
+            conf.insert_json5("transport/auth/usrpwd", json.dumps(auth))
+        if self.access_control:
+            conf.insert_json5("access_control", json.dumps(access_control(read_users(self.users_file))))
         return conf
+
+
+# Who may publish on the keys that move the arm or set the time (resem3d.proto.keys); every
+# other key is open to every authenticated user.
+ACCESS_RULES: dict[str, tuple[str, ...]] = {
+    "resem3d/*/cmd/joint_velocity": ("controller",),
+    "resem3d/*/joint_state": ("simulator",),
+    "resem3d/sim/clock": ("simulator",),
+}
+
+
+def _first_line(path: str) -> str:
+    return Path(path).read_text().splitlines()[0].strip() if path else ""
+
+
+def read_users(path: str) -> list[str]:
+    """The user names of a Zenoh usrpwd dictionary file ("user:password" lines)."""
+    names = []
+    for line in Path(path).read_text().splitlines():
+        name, sep, _ = line.strip().partition(":")
+        if sep and name:
+            names.append(name)
+    return names
+
+
+def access_control(users: list[str], rules: dict[str, tuple[str, ...]] | None = None) -> dict:
+    """Zenoh's access_control section for a router: on each key of `rules`, puts coming in from a
+    user not named for it are denied; everything else is allowed."""
+    rules = ACCESS_RULES if rules is None else rules
+    acl: dict = {"enabled": True, "default_permission": "allow", "rules": [], "subjects": [], "policies": []}
+    for subject in sorted(set(users)):
+        acl["subjects"].append({"id": f"user_{subject}", "usernames": [subject]})
+    for k, (key, allowed) in enumerate(sorted(rules.items())):
+        acl["rules"].append({"id": f"deny_{k}", "messages": ["put", "delete"], "flows": ["ingress"],
+                             "permission": "deny", "key_exprs": [key]})
+        denied = [f"user_{u}" for u in sorted(set(users)) if u not in allowed]
+        if denied:
+            acl["policies"].append({"rules": [f"deny_{k}"], "subjects": denied})
+    return acl
 
 
 def free_loopback_endpoint() -> str:

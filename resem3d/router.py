@@ -16,10 +16,18 @@ from resem3d.runtime import Service, run
 
 @dataclass(kw_only=True)
 class RouterConfig:
+    """``users_file`` ("user:password" lines, Zenoh usrpwd): every session must log in as one of
+    them; ``access_control`` (needs users_file): only the controller may publish joint commands,
+    only the simulator joint states and the clock (resem3d.bus.ACCESS_RULES)."""
+
     listen: list[str] = field(default_factory=lambda: [DEFAULT_ROUTER])
+    users_file: str = ""
+    access_control: bool = False
 
     def __post_init__(self) -> None:
         cfg.check(bool(self.listen), "router", "listen", self.listen, "at least one endpoint")
+        cfg.check(not self.access_control or bool(self.users_file), "router", "access_control",
+                  self.access_control, "only with a users_file")
 
 
 class Router(Service):
@@ -30,7 +38,9 @@ class Router(Service):
     @classmethod
     def bus_config(cls, config: RouterConfig, bus: BusConfig) -> BusConfig:
         return BusConfig(mode="router", connect=[], listen=list(config.listen),
-                         multicast_scouting=bus.multicast_scouting, shared_memory=bus.shared_memory)
+                         multicast_scouting=bus.multicast_scouting, shared_memory=bus.shared_memory,
+                         user=bus.user, password_file=bus.password_file, users_file=config.users_file,
+                         access_control=config.access_control)
 
 
 def main(argv: list[str] | None = None) -> int:
