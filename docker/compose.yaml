@@ -2,6 +2,13 @@
 services:
   zenohd:
     image: eclipse/zenoh:1.10.2
+    command:
+    - -c
+    - /etc/zenohd/zenohd.json5
+    volumes:
+    - ./zenohd.json5:/etc/zenohd/zenohd.json5:ro
+    secrets:
+    - bus_users
     ports:
     - ${RESEM3D_PUBLISH_HOST:-127.0.0.1}:7447:7447
     restart: unless-stopped
@@ -43,11 +50,15 @@ services:
       RESEM3D_BUS_CONNECT: tcp/zenohd:7447
       RESEM3D_RERUN_URL: rerun+http://viewer:9876/proxy
       RESEM3D_RECORDING_ID: ${RESEM3D_RECORDING_ID:-compose}
+      RESEM3D_BUS_USER: simulator
+      RESEM3D_BUS_PASSWORD_FILE: /run/secrets/bus_simulator
     depends_on:
     - zenohd
     - viewer
     volumes:
     - ../runs:/app/runs
+    secrets:
+    - bus_simulator
     restart: unless-stopped
   perception:
     build:
@@ -66,11 +77,15 @@ services:
       RESEM3D_BUS_CONNECT: tcp/zenohd:7447
       RESEM3D_RERUN_URL: rerun+http://viewer:9876/proxy
       RESEM3D_RECORDING_ID: ${RESEM3D_RECORDING_ID:-compose}
+      RESEM3D_BUS_USER: perception
+      RESEM3D_BUS_PASSWORD_FILE: /run/secrets/bus_perception
     depends_on:
     - zenohd
     - viewer
     volumes:
     - ../runs:/app/runs
+    secrets:
+    - bus_perception
     restart: unless-stopped
   controller:
     build:
@@ -89,11 +104,15 @@ services:
       RESEM3D_BUS_CONNECT: tcp/zenohd:7447
       RESEM3D_RERUN_URL: rerun+http://viewer:9876/proxy
       RESEM3D_RECORDING_ID: ${RESEM3D_RECORDING_ID:-compose}
+      RESEM3D_BUS_USER: controller
+      RESEM3D_BUS_PASSWORD_FILE: /run/secrets/bus_controller
     depends_on:
     - zenohd
     - viewer
     volumes:
     - ../runs:/app/runs
+    secrets:
+    - bus_controller
     restart: unless-stopped
   reasoner:
     build:
@@ -112,11 +131,15 @@ services:
       RESEM3D_BUS_CONNECT: tcp/zenohd:7447
       RESEM3D_RERUN_URL: rerun+http://viewer:9876/proxy
       RESEM3D_RECORDING_ID: ${RESEM3D_RECORDING_ID:-compose}
+      RESEM3D_BUS_USER: reasoner
+      RESEM3D_BUS_PASSWORD_FILE: /run/secrets/bus_reasoner
     depends_on:
     - zenohd
     - viewer
     volumes:
     - ../runs:/app/runs
+    secrets:
+    - bus_reasoner
     restart: unless-stopped
   reconstruction:
     build:
@@ -135,6 +158,8 @@ services:
       RESEM3D_BUS_CONNECT: tcp/zenohd:7447
       RESEM3D_RERUN_URL: rerun+http://viewer:9876/proxy
       RESEM3D_RECORDING_ID: ${RESEM3D_RECORDING_ID:-compose}
+      RESEM3D_BUS_USER: reconstruction
+      RESEM3D_BUS_PASSWORD_FILE: /run/secrets/bus_reconstruction
       RESEM3D_RECONSTRUCTION_HOST: 0.0.0.0
       RESEM3D_RECONSTRUCTION_DATA_DIR: /app/data/reconstruction
     depends_on:
@@ -143,6 +168,8 @@ services:
     volumes:
     - ../runs:/app/runs
     - ../data:/app/data
+    secrets:
+    - bus_reconstruction
     restart: unless-stopped
     ports:
     - ${RESEM3D_PUBLISH_HOST:-127.0.0.1}:8101:8101
@@ -163,6 +190,8 @@ services:
       RESEM3D_BUS_CONNECT: tcp/zenohd:7447
       RESEM3D_RERUN_URL: rerun+http://viewer:9876/proxy
       RESEM3D_RECORDING_ID: ${RESEM3D_RECORDING_ID:-compose}
+      RESEM3D_BUS_USER: trainer
+      RESEM3D_BUS_PASSWORD_FILE: /run/secrets/bus_trainer
       RESEM3D_TRAINER_HOST: 0.0.0.0
       RESEM3D_TRAINER_DATA_DIR: /app/data/trainer
     depends_on:
@@ -171,6 +200,23 @@ services:
     volumes:
     - ../runs:/app/runs
     - ../data:/app/data
+    secrets:
+    - bus_trainer
     restart: unless-stopped
     ports:
     - ${RESEM3D_PUBLISH_HOST:-127.0.0.1}:8102:8102
+secrets:
+  bus_users:
+    file: ./secrets/users.txt
+  bus_simulator:
+    file: ./secrets/simulator.password
+  bus_perception:
+    file: ./secrets/perception.password
+  bus_controller:
+    file: ./secrets/controller.password
+  bus_reasoner:
+    file: ./secrets/reasoner.password
+  bus_reconstruction:
+    file: ./secrets/reconstruction.password
+  bus_trainer:
+    file: ./secrets/trainer.password

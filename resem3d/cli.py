@@ -4,7 +4,7 @@
     resem3d run SERVICE [--set KEY=VALUE ...]            one service in the foreground
     resem3d status [--connect EP]                        the live services
     resem3d monitor [--seconds S] [--connect EP]         the rate of every key on the bus
-    resem3d compose [--check | --write]                  docker/compose.yaml from the service list
+    resem3d compose [--check | --write | --secrets]      docker/compose.yaml from the service list
     resem3d bench NAME [--quick] [--out PATH]            a benchmark (JSON)
     resem3d demo                                         the main job (offline)
     resem3d recon submit RGB [--wait] | status | list     reconstruction jobs (HTTP, port 8101)
@@ -101,6 +101,7 @@ def _main(argv: list[str] | None = None) -> int:
     mode = p_comp.add_mutually_exclusive_group()
     mode.add_argument("--check", action="store_true")
     mode.add_argument("--write", action="store_true")
+    mode.add_argument("--secrets", action="store_true", help="make docker/secrets/ (bus passwords) if missing")
     sub.add_parser("run", help="run one service in the foreground")
     sub.add_parser("bench", help="run a benchmark")
     for name in DELEGATED:
@@ -123,7 +124,7 @@ def _main(argv: list[str] | None = None) -> int:
     if args.command == "compose":
         from resem3d.compose import main as compose_main
 
-        return compose_main(check=args.check, write=args.write)
+        return compose_main(check=args.check, write=args.write, make_secrets=args.secrets)
     parser.error(f"unknown command {args.command}")
     return 2
 

@@ -11,10 +11,20 @@ authentication): ``${RESEM3D_PUBLISH_HOST:-127.0.0.1}:PORT:PORT``; set
 interface. The project name comes from ``docker/.env`` (COMPOSE_PROJECT_NAME,
 also generated) rather than a top-level ``name:``, which docker-compose 1.x
 does not know.
+
+Authentication and access control are on (the services may run on several
+hosts): the router (``docker/zenohd.json5``, generated) accepts only the users
+of the secret ``docker/secrets/users.txt`` and applies resem3d.bus.ACCESS_RULES
+(only the controller publishes joint commands, only the simulator joint states
+and the clock); each service logs in as its own name with the password in
+``docker/secrets/<service>.password``. ``resem3d compose --secrets`` makes those
+files (random passwords, kept out of git by docker/secrets/.gitignore).
 """
 
 from __future__ import annotations
 
+import json
+import secrets as _secrets
 import sys
 from pathlib import Path
 
@@ -25,6 +35,8 @@ from resem3d.services import SERVICES, ServiceSpec
 
 COMPOSE_PATH = Path(__file__).resolve().parent.parent / "docker" / "compose.yaml"
 ENV_PATH = COMPOSE_PATH.parent / ".env"
+ZENOHD_PATH = COMPOSE_PATH.parent / "zenohd.json5"
+SECRETS_DIR = COMPOSE_PATH.parent / "secrets"
 PROJECT = "resem3d"
 PUBLISH_HOST = "${RESEM3D_PUBLISH_HOST:-127.0.0.1}"
 ZENOH_IMAGE = "eclipse/zenoh:1.10.2"
@@ -41,6 +53,8 @@ def _service(spec: ServiceSpec) -> dict:
         "RESEM3D_BUS_CONNECT": "tcp/zenohd:7447",
         "RESEM3D_RERUN_URL": f"rerun+http://viewer:{VIEWER_GRPC_PORT}/proxy",
         "RESEM3D_RECORDING_ID": "${RESEM3D_RECORDING_ID:-compose}",
+        "RESEM3D_BUS_USER": spec.name,
+        "RESEM3D_BUS_PASSWORD_FILE": f"/run/secrets/bus_{spec.name}",
         **spec.env,
     }
     entry: dict = {
@@ -51,6 +65,7 @@ def _service(spec: ServiceSpec) -> dict:
         "environment": env,
         "depends_on": ["zenohd", "viewer"],
         "volumes": ["../runs:/app/runs"],
+        "secrets": [f"bus_{spec.name}"],
         "restart": "unless-stopped",
     }
     if spec.http_port:
@@ -63,7 +78,9 @@ def _service(spec: ServiceSpec) -> dict:
 
 def generate() -> str:
     services: dict = {
-        "zenohd": {"image": ZENOH_IMAGE, "ports": [_port(7447)], "restart": "unless-stopped"},
+        "zenohd": {"image": ZENOH_IMAGE, "command": ["-c", "/etc/zenohd/zenohd.json5"],
+                   "volumes": ["./zenohd.json5:/etc/zenohd/zenohd.json5:ro"], "secrets": ["bus_users"],
+                   "ports": [_port(7447)], "restart": "unless-stopped"},
         "viewer": {
             "build": {"context": "..", "dockerfile": "docker/Dockerfile", "args": {"EXTRA": "", "VULKAN": "0"}},
             "image": "resem3d/viewer:latest",
@@ -75,7 +92,41 @@ def generate() -> str:
     }
     for spec in SERVICES:
         services[spec.name] = _service(spec)
-    return HEADER + yaml.safe_dump({"services": services}, sort_keys=False)
+    secret_files = {"bus_users": {"file": "./secrets/users.txt"}}
+    secret_files.update({f"bus_{s.name}": {"file": f"./secrets/{s.name}.password"} for s in SERVICES})
+    return HEADER + yaml.safe_dump({"services": services, "secrets": secret_files}, sort_keys=False)
+
+
+def generate_zenohd() -> str:
+    """The router's configuration: every session authenticates, ACCESS_RULES apply."""
+    from resem3d.bus import access_control
+
+    conf = {"mode": "router", "listen": {"endpoints": ["tcp/0.0.0.0:7447"]},
+            "scouting": {"multicast": {"enabled": False}},
+            "transport": {"auth": {"usrpwd": {"dictionary_file": "/run/secrets/bus_users"}}},
+            "access_control": access_control([s.name for s in SERVICES])}
+    return "// " + HEADER[2:] + json.dumps(conf, indent=2) + "\n"
+
+
+def write_secrets(folder: Path = SECRETS_DIR) -> list[Path]:
+    """A random password per service and the router's users file; existing files are kept."""
+    folder.mkdir(parents=True, exist_ok=True)
+    made = []
+    passwords = {}
+    for spec in SERVICES:
+        path = folder / f"{spec.name}.password"
+        if not path.exists():
+            path.write_text(_secrets.token_urlsafe(24) + "\n")
+            path.chmod(0o600)
+            made.append(path)
+        passwords[spec.name] = path.read_text().splitlines()[0].strip()
+    users = folder / "users.txt"
+    text = "".join(f"{name}:{pw}\n" for name, pw in passwords.items())
+    if not users.exists() or users.read_text() != text:
+        users.write_text(text)
+        users.chmod(0o600)
+        made.append(users)
+    return made
 
 
 def generate_env() -> str:
@@ -83,14 +134,19 @@ def generate_env() -> str:
     return HEADER + f"COMPOSE_PROJECT_NAME={PROJECT}\nRESEM3D_PUBLISH_HOST=127.0.0.1\n"
 
 
-def main(*, check: bool = False, write: bool = False) -> int:
-    text = generate()
-    if write:
-        COMPOSE_PATH.write_text(text)
-        ENV_PATH.write_text(generate_env())
-        print(f"wrote {COMPOSE_PATH} and {ENV_PATH}")
+def main(*, check: bool = False, write: bool = False, make_secrets: bool = False) -> int:
+    if make_secrets:
+        made = write_secrets()
+        print(f"secrets in {SECRETS_DIR}: {', '.join(p.name for p in made) or 'all there already'}")
         return 0
-    for path, want in ((COMPOSE_PATH, text), (ENV_PATH, generate_env())):
+    text = generate()
+    files = ((COMPOSE_PATH, text), (ENV_PATH, generate_env()), (ZENOHD_PATH, generate_zenohd()))
+    if write:
+        for path, want in files:
+            path.write_text(want)
+        print(f"wrote {', '.join(str(p) for p, _ in files)}")
+        return 0
+    for path, want in files:
         current = path.read_text() if path.exists() else ""
         if current != want:
             print(f"{path} is stale: run `resem3d compose --write`", file=sys.stderr)

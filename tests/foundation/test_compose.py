@@ -90,3 +90,50 @@ def test_a_real_compose_implementation_accepts_the_file():
     assert published and all(str(p).startswith("127.0.0.1:") for p in published), published
     wide = _compose_config({"RESEM3D_PUBLISH_HOST": "0.0.0.0"})
     assert all(str(p).startswith("0.0.0.0:") for e in wide["services"].values() for p in e.get("ports", []))
+
+
+def test_the_compose_router_authenticates_and_applies_the_access_rules(tmp_path):
+    """docker/zenohd.json5, as zenohd would read it (with the secrets `compose --secrets` makes),
+    on a free loopback port: the controller's command passes, another service's is dropped."""
+    import json
+    import time
+
+    import zenoh
+
+    from resem3d.bus import Bus, BusConfig, free_loopback_endpoint
+    from resem3d.proto import control_pb2, keys
+
+    assert compose.ZENOHD_PATH.read_text() == compose.generate_zenohd(), "run `resem3d compose --write`"
+    made = compose.write_secrets(tmp_path)
+    assert {p.name for p in made} == {"users.txt", *(f"{s.name}.password" for s in SERVICES)}
+    assert compose.write_secrets(tmp_path) == []              # kept as they are
+    doc = yaml.safe_load(compose.COMPOSE_PATH.read_text())
+    for spec in SERVICES:
+        env = doc["services"][spec.name]["environment"]
+        assert env["RESEM3D_BUS_USER"] == spec.name and doc["services"][spec.name]["secrets"] == [f"bus_{spec.name}"]
+    text = compose.ZENOHD_PATH.read_text()
+    conf = json.loads(text[text.index("{"):])
+    endpoint = free_loopback_endpoint()
+    conf["listen"]["endpoints"] = [endpoint]
+    conf["transport"]["auth"]["usrpwd"]["dictionary_file"] = str(tmp_path / "users.txt")
+    router = zenoh.open(zenoh.Config.from_json5(json.dumps(conf)))
+    buses = []
+    try:
+        def login(name):
+            bus = Bus(BusConfig(mode="client", connect=[endpoint], listen=[], user=name,
+                                password_file=str(tmp_path / f"{name}.password")))
+            buses.append(bus)
+            return bus
+
+        sim, ctl, reasoner = login("simulator"), login("controller"), login("reasoner")
+        got = []
+        sim.subscribe(keys.cmd_joint_velocity("panda"), control_pb2.JointVelocityCommand, got.append)
+        time.sleep(0.5)
+        reasoner.put(keys.cmd_joint_velocity("panda"), control_pb2.JointVelocityCommand(robot="reasoner"))
+        ctl.put(keys.cmd_joint_velocity("panda"), control_pb2.JointVelocityCommand(robot="controller"))
+        time.sleep(0.5)
+        assert [m.robot for m in got] == ["controller"]
+    finally:
+        for b in buses:
+            b.close()
+        router.close()
