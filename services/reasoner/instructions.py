@@ -20,7 +20,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from resem3d.reasoner.vocabulary import OBJECTS, PREPOSITIONS, VERBS, PartRef, singular, tokens
+from resem3d.reasoner.vocabulary import (FILLERS, OBJECTS, PREPOSITIONS, SPLIT_VERBS, VERBS, PartRef, singular,
+                                         tokens)
 
 class PlanningError(ValueError):
     """The instruction cannot be turned into a plan."""
@@ -47,8 +48,42 @@ class Intent:
     mentions: list[Mention] = field(default_factory=list)
 
 
+def gerund(verb: str) -> str:
+    """The -ing form of a verb ("pour" -> "pouring", "place" -> "placing", "put" -> "putting")."""
+    if verb.endswith("e") and not verb.endswith("ee") and len(verb) > 2:
+        return verb[:-1] + "ing"
+    if (3 <= len(verb) <= 4 and verb[-1] not in "aeiouwxy" and verb[-2] in "aeiou" and verb[-3] not in "aeiou"
+            and (len(verb) == 3 or verb[-4] not in "aeiou")):       # put, stir, grab (not open)
+        return verb + verb[-1] + "ing"
+    return verb + "ing"
+
+
+def _part_words() -> frozenset[str]:
+    return frozenset(w for info in OBJECTS.values() for w in info.parts)
+
+
+def _verb_table() -> list[tuple[tuple[str, ...], str]]:
+    """Every verb phrase, singular-folded, and its -ing form (not where that is a part word:
+    "opening")."""
+    parts = _part_words()
+    table = []
+    for v, ps in VERBS.items():
+        for p in ps:
+            words = tuple(singular(w) for w in tokens(p))
+            table.append((words, v))
+            ing = gerund(words[0])
+            if ing not in parts:
+                table.append(((ing,) + words[1:], v))
+    return table
+
+
 def _phrases(words: list[str]) -> list[tuple[int, int, str, str]]:
-    """(start, end, kind, value) of every object phrase, verb and preposition."""
+    """(start, end, kind, value) of every object phrase, verb and preposition.
+
+    Objects first, longest first (they take their words); then verbs (they do not take words:
+    "push down" is both "push" and "push down") and prepositions (they take theirs). A phrasal
+    verb split by its object ("pick the mug up") counts where its verb is, and "to" right before
+    a verb is the infinitive's ("use the rod to stir"), not a preposition."""
     found: list[tuple[int, int, str, str]] = []
     # objects, longest first
     table = sorted(((tuple(singular(w) for w in tokens(s)), name) for name, info in OBJECTS.items()
@@ -61,7 +96,7 @@ def _phrases(words: list[str]) -> list[tuple[int, int, str, str]]:
                 found.append((i, i + n, "object", name))
                 for k in range(i, i + n):
                     taken[k] = True
-    for kind, table2 in (("verb", [(tuple(tokens(p)), v) for v, ps in VERBS.items() for p in ps]),
+    for kind, table2 in (("verb", _verb_table()),
                          ("prep", [(tuple(tokens(p)), r) for p, r in PREPOSITIONS.items()])):
         for phrase, value in sorted(table2, key=lambda x: -len(x[0])):
             n = len(phrase)
@@ -71,15 +106,52 @@ def _phrases(words: list[str]) -> list[tuple[int, int, str, str]]:
                     if kind == "prep":
                         for k in range(i, i + n):
                             taken[k] = True
-    return sorted(found)
+    verb_starts = {s for s, e, k, v in found if k == "verb"}
+    found = [f for f in found if not (f[2] == "prep" and words[f[0]:f[1]] == ["to"] and f[1] in verb_starts)]
+    # split phrasal verbs: the particle a few words on, not a preposition's word, before "and"/"then"
+    for i, w in enumerate(words):
+        for (verb, particle), value in SPLIT_VERBS.items():
+            if w not in (verb, gerund(verb)):
+                continue
+            for j in range(i + 2, min(len(words), i + 7)):
+                if words[j] in ("and", "then"):
+                    break
+                last = j + 1 == len(words) or words[j + 1] in ("and", "then", "please")
+                if words[j] == particle and (not taken[j] or last):    # "turn the toaster on"
+                    found.append((i, i + 1, "verb", value))
+                    break
+    return sorted(set(found))
+
+
+def _unknown(raw: list[str], words: list[str], found: list[tuple[int, int, str, str]]) -> list[str]:
+    """The words of the instruction that are no object, part, verb, preposition or filler."""
+    covered = [False] * len(words)
+    for s, e, _, _ in found:
+        for k in range(s, e):
+            covered[k] = True
+    parts = _part_words()
+    out: list[str] = []
+    for i, w in enumerate(words):
+        if not covered[i] and w not in parts and w not in FILLERS and raw[i] not in FILLERS and raw[i] not in out:
+            out.append(raw[i])
+    return out
 
 
 def parse(instruction: str) -> Intent:
+    """The intent of `instruction`; PlanningError at once, naming the words not understood,
+    when a word is unknown or no intent fits."""
     raw = tokens(instruction)
     if not raw:
         raise PlanningError("the instruction is empty")
     words = [singular(w) for w in raw]
     found = _phrases(words)
+    unknown = _unknown(raw, words, found)
+    if unknown:
+        raise PlanningError(
+            f"cannot understand {instruction!r}: the planner does not know the word"
+            f"{'s' if len(unknown) > 1 else ''} {', '.join(repr(w) for w in unknown)} (it knows the objects "
+            f"{', '.join(sorted(OBJECTS))} and the verbs for {', '.join(sorted(VERBS))}: see "
+            "resem3d.reasoner.vocabulary)")
     mentions = [Mention(v, s, e) for s, e, k, v in found if k == "object"]
     verbs = {v for s, e, k, v in found if k == "verb"}
     preps = [(s, e, v) for s, e, k, v in found if k == "prep"]
@@ -110,9 +182,11 @@ def parse(instruction: str) -> Intent:
         return first(lambda m: m.role in roles)
 
     intent: Intent | None = None
-    if "pour" in verbs or ("liquid" in words and "transfer" in words):
+    if "pour" in verbs or "fill" in verbs or ("liquid" in words and "transfer" in words):
         dst = dest(("in", "over", "on", "to"))
-        src = first(lambda m: m.role == "from") or first(lambda m: m is not dst)
+        if dst is None and "fill" in verbs:      # "fill the flask from the beaker": the object is the destination
+            dst = first(lambda m: m.role == "" and OBJECTS[m.obj].opening is not None)
+        src = first(lambda m: m.role in ("from", "with") and m is not dst) or first(lambda m: m is not dst)
         src_name = src.obj if src else "beaker"
         if dst is None:
             raise PlanningError("pour: no destination container found (say 'into the <container>')")
@@ -143,8 +217,12 @@ def parse(instruction: str) -> Intent:
                 intent = Intent("insert", obj=m.obj, dst=d.obj)
             elif dinfo.support is not None or dinfo.opening is not None:
                 intent = Intent("place", obj=m.obj, dst=d.obj)
-        elif m is not None and (verbs & {"pick", "place"}):
+        elif m is not None and "pick" in verbs:
             intent = Intent("pick", obj=m.obj)
+        elif m is not None and verbs & {"place", "insert"}:
+            raise PlanningError(f"cannot understand {instruction!r}: where should the "
+                                f"{m.obj.replace('_', ' ')} go? (no destination: say 'on the <object>' or "
+                                "'into the <object>')")
     if intent is None:
         known = ", ".join(sorted(OBJECTS))
         raise PlanningError(f"cannot understand {instruction!r}: found objects {objs or 'none'} and verbs "
