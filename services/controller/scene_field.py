@@ -192,10 +192,17 @@ class SceneFieldBuilder:
     spheres (+ `robot_pad`) and, when `holding`, those within `held_radius` of
     the tool (the held object), then builds one `SceneField` from what is left
     of all cameras.
+
+    Defaults for a live camera (a table fills the view): 3 cm voxels, 15 cm of
+    padding (the cost needs distances up to the largest r + m, 11 cm for the
+    Panda) and nothing below z = -5 cm in the base frame (the table top is at
+    0 in the simulator's workcell, the floor under it is left out): a table-wide
+    field is then ~40k voxels and builds in ~50 ms at load 19 here, against
+    ~0.4 s for 2 cm voxels over the default box of `SceneField.from_points`.
     """
 
-    def __init__(self, fk, base, *, voxel: float = 0.02, pad: float = 0.3, lo=(-1.0, -1.0, -0.3),
-                 hi=(1.0, 1.0, 1.4), robot_pad: float = 0.03, held_radius: float = 0.08) -> None:
+    def __init__(self, fk, base, *, voxel: float = 0.03, pad: float = 0.15, lo=(-1.0, -1.0, -0.05),
+                 hi=(1.0, 1.0, 1.2), robot_pad: float = 0.03, held_radius: float = 0.08) -> None:
         self.fk, self.base = fk, base
         self.voxel, self.pad, self.lo, self.hi = voxel, pad, lo, hi
         self.robot_pad, self.held_radius = robot_pad, held_radius

@@ -120,9 +120,9 @@ class ControllerConfig:
     scene_margin: float = 0.03         # ... its margin (m) ...
     scene_exempt_radius: float = 0.08  # ... and the exemption ball around the position target (m)
     scene_cameras: list[str] = field(default_factory=lambda: ["front"])   # depth for the field ([] = none)
-    scene_rate_hz: float = 15.0        # most field rebuilds per second
+    scene_rate_hz: float = 10.0        # most field rebuilds per second (the fixed camera's 640x480 rate)
     scene_stride: int = 4              # every n-th depth pixel
-    scene_voxel: float = 0.02          # m
+    scene_voxel: float = 0.03          # m (see scene_field.SceneFieldBuilder)
     scene_held_radius: float = 0.08    # m around the tool left out while the gripper holds something
     watchdog_s: float = 0.1
     deadline_s: float = 0.12           # the simulator refuses more than its command_max_horizon_s (0.13)
