@@ -19,6 +19,7 @@ is not used).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 from resem3d.reasoner.vocabulary import (FILLERS, OBJECTS, PREPOSITIONS, SPLIT_VERBS, VERBS, PartRef, singular,
                                          tokens)
@@ -58,10 +59,19 @@ def gerund(verb: str) -> str:
     return verb + "ing"
 
 
+@lru_cache(maxsize=1)
 def _part_words() -> frozenset[str]:
     return frozenset(w for info in OBJECTS.values() for w in info.parts)
 
 
+@lru_cache(maxsize=1)
+def _object_table() -> list[tuple[tuple[str, ...], str]]:
+    """Every object phrase, singular-folded, longest first."""
+    return sorted(((tuple(singular(w) for w in tokens(s)), name) for name, info in OBJECTS.items()
+                   for s in info.synonyms), key=lambda x: -len(x[0]))
+
+
+@lru_cache(maxsize=1)
 def _verb_table() -> list[tuple[tuple[str, ...], str]]:
     """Every verb phrase, singular-folded, and its -ing form (not where that is a part word:
     "opening")."""
@@ -74,7 +84,12 @@ def _verb_table() -> list[tuple[tuple[str, ...], str]]:
             ing = gerund(words[0])
             if ing not in parts:
                 table.append(((ing,) + words[1:], v))
-    return table
+    return sorted(table, key=lambda x: -len(x[0]))
+
+
+@lru_cache(maxsize=1)
+def _prep_table() -> list[tuple[tuple[str, ...], str]]:
+    return sorted(((tuple(tokens(p)), r) for p, r in PREPOSITIONS.items()), key=lambda x: -len(x[0]))
 
 
 def _phrases(words: list[str]) -> list[tuple[int, int, str, str]]:
@@ -86,19 +101,22 @@ def _phrases(words: list[str]) -> list[tuple[int, int, str, str]]:
     a verb is the infinitive's ("use the rod to stir"), not a preposition."""
     found: list[tuple[int, int, str, str]] = []
     # objects, longest first
-    table = sorted(((tuple(singular(w) for w in tokens(s)), name) for name, info in OBJECTS.items()
-                    for s in info.synonyms), key=lambda x: -len(x[0]))
+    table = _object_table()
     taken = [False] * len(words)
     for phrase, name in table:
+        if phrase[0] not in words:
+            continue
         n = len(phrase)
         for i in range(len(words) - n + 1):
             if tuple(words[i:i + n]) == phrase and not any(taken[i:i + n]):
                 found.append((i, i + n, "object", name))
                 for k in range(i, i + n):
                     taken[k] = True
-    for kind, table2 in (("verb", _verb_table()),
-                         ("prep", [(tuple(tokens(p)), r) for p, r in PREPOSITIONS.items()])):
-        for phrase, value in sorted(table2, key=lambda x: -len(x[0])):
+    present = set(words)
+    for kind, table2 in (("verb", _verb_table()), ("prep", _prep_table())):
+        for phrase, value in table2:
+            if phrase[0] not in present:
+                continue
             n = len(phrase)
             for i in range(len(words) - n + 1):
                 if tuple(words[i:i + n]) == phrase and not any(taken[i:i + n]):

@@ -91,6 +91,12 @@ class Builder:
             return self.ref(obj, PartRef())
         return self.ref(obj, oinfo.tool_end) if oinfo.tool_end else None
 
+    def stall_code(self) -> str:
+        """Code setting `stalled`: the arm has been still for a while (pressed against something)."""
+        p = self.p
+        return (f"stalled = elapsed() > {_v(p.stall_after_s)} and holds_for('stall', ee_speed() < "
+                f"{_v(p.stall_speed_m_s)}) > {_v(p.stall_hold_s)}\n")
+
     def add(self, s: SubtaskSpec) -> None:
         for cid in s.constraints:
             self.constraints[cid].subtasks.append(len(self.subtasks))
@@ -111,9 +117,9 @@ class Builder:
         # `across`: code setting `a`, the horizontal line to close the fingers across
         setup = across if across is not None else (f"a = get_constraint('{cid}') - get_constraint('{along}')\n"
                                                    "a = np.array([a[0], a[1], 0.0])\n")
-        extra = f"if np.linalg.norm(a) > 0.01:\n    ret_val = ret_val + {_v(p.axis_w)} * axis_cost('y', a, 90)\n"
+        extra = f"if np.linalg.norm(a) > {_v(p.finger_line_min_m)}:\n    ret_val = ret_val + {_v(p.axis_w)} * axis_cost('y', a, 90)\n"
         check = (f"compute_vector_diff(get_ee_axis('z'), {DOWN}, {_v(p.axis_tol_deg)}) and "
-                 f"(np.linalg.norm(a) <= 0.01 or compute_vector_diff(get_ee_axis('y'), a, {_v(1.5 * p.axis_tol_deg)}, 90))")
+                 f"(np.linalg.norm(a) <= {_v(p.finger_line_min_m)} or compute_vector_diff(get_ee_axis('y'), a, {_v(1.5 * p.axis_tol_deg)}, 90))")
         return (setup, f"{_v(p.axis_w)} * axis_cost('z', {DOWN})", extra, check)
 
     # motion templates -----------------------------------------------------------
@@ -172,7 +178,7 @@ class Builder:
             f"move the gripper to {desc}", "move",
             f"ret_val = constraint_tracked('{cid}') and not is_gripper_closed()",
             f"{gp}d_grasp = np.linalg.norm(get_ee_pos() - g)\n"
-            f"stalled = elapsed() > 2.0 and holds_for('stall', ee_speed() < 0.004) > 0.5\n"
+            f"{self.stall_code()}"
             f"ret_val = d_grasp < {_v(0.8 * p.pos_tol_m)} or (stalled and d_grasp < {_v(0.9 * p.grasp_tol_m)})",
             cost=f"{setup}{gp}{carrot}ret_val = {_v(p.reach_w)} * reach_cost(g) + {orient_cost}\n{extra}",
             timeout_s=p.move_timeout_s, constraints=[cid] + extra_ids))
@@ -202,10 +208,10 @@ class Builder:
             f"turn the {obj.replace('_', ' ')} so that its end points down", "move",
             f"ret_val = {self._held(grip)}",
             f"v = get_constraint('{end}') - get_ee_pos()\n"
-            f"ret_val = np.linalg.norm(v) < 0.02 or compute_vector_diff(v, {DOWN}, {_v(1.5 * p.axis_tol_deg)})",
+            f"ret_val = np.linalg.norm(v) < {_v(p.tool_end_min_m)} or compute_vector_diff(v, {DOWN}, {_v(1.5 * p.axis_tol_deg)})",
             cost=f"u = point_in_ee_frame(get_constraint('{end}'))\n"
                  f"ret_val = {_v(p.reach_w)} * reach_cost(start_ee_pos())\n"
-                 f"if np.linalg.norm(u) > 0.02:\n"
+                 f"if np.linalg.norm(u) > {_v(p.tool_end_min_m)}:\n"
                  f"    ret_val = ret_val + {_v(p.axis_w)} * axis_cost(u, {DOWN})",
             timeout_s=p.move_timeout_s, constraints=[grip, end]))
 
@@ -214,24 +220,23 @@ class Builder:
         p = self.p
         if keep_down:
             return (f"u = point_in_ee_frame(get_constraint('{point}'))\n"
-                    f"if np.linalg.norm(u) > 0.02:\n"
+                    f"if np.linalg.norm(u) > {_v(p.tool_end_min_m)}:\n"
                     f"    ret_val = ret_val + {_v(p.axis_w)} * axis_cost(u, {DOWN})\n")
         return f"ret_val = ret_val + {_v(p.quat_w)} * orientation_cost(grasp_ee_quat())\n"
 
-    @staticmethod
-    def _carried_point(point: str, axis: bool) -> str:
+    def _carried_point(self, point: str, axis: bool) -> str:
         """Code setting `q`, the carried `point`; with `axis`, moved onto a lying tool's axis.
 
         A point grounded on a tool lying on the table is on its top surface, half the tool's
         height above its axis; carried upright, that offset is sideways and puts a test tube's
         bottom 8 mm off a hole that leaves it 4 mm (measured, seed 0). The offset is the world's
         down at the grasp, carried with the tool, times half the point's height over the table
-        (only for points under 2 cm: a lying tool)."""
+        (only for points under `lying_axis_max_m`: a lying tool)."""
         code = f"q = get_constraint('{point}')\n"
         if not axis:
             return code
         return code + (f"r = 0.5 * (get_constraint_init('{point}')[2] - table_height())\n"
-                       "if 0.0 < r < 0.02:\n"
+                       f"if 0.0 < r < {_v(self.p.lying_axis_max_m)}:\n"
                        "    q = q + r * ee_vector_in_world(vector_in_ee_frame([0.0, 0.0, -1.0], grasp_ee_quat()))\n")
 
     def carry(self, what: str, grip: str, point: str, target: str, dz: float, tol: float, zband: tuple[float, float],
@@ -258,15 +263,16 @@ class Builder:
             what, "move", f"ret_val = {self._held(grip)}",
             f"{qc}t = get_constraint('{target}')\n"
             f"deep = q[2] < t[2] - {_v(0.6 * depth)}\n"
-            f"stalled = elapsed() > 2.0 and holds_for('stall', ee_speed() < 0.004) > 0.5\n"
+            f"{self.stall_code()}"
             f"ret_val = horizontal_distance(q, t) < {_v(1.5 * p.pos_tol_m)} and (deep or stalled)",
             cost=f"{qc}goal = get_constraint('{target}') - np.array([0.0, 0.0, {_v(depth)}])\n"
                  f"ee_goal = goal + (get_ee_pos() - q)\n"
                  f"ret_val = {_v(p.reach_w)} * reach_cost(ee_goal)\n" + keep,
             timeout_s=p.move_timeout_s, constraints=[grip, point, target]))
 
-    def release_and_retreat(self, obj: str, up: float = 0.10) -> None:
+    def release_and_retreat(self, obj: str, up: float | None = None) -> None:
         p = self.p
+        up = p.retreat_m if up is None else up
         self.open_gripper(f" to release the {obj.replace('_', ' ')}")
         self.add(SubtaskSpec(
             "move the gripper up and away", "move", "ret_val = True",
@@ -289,7 +295,7 @@ class Builder:
                  f"ee_goal = goal + (get_ee_pos() - get_constraint('{point}'))\n"
                  f"ret_val = {_v(p.reach_w)} * reach_cost(ee_goal)\n"
                  f"u = point_in_ee_frame(get_constraint('{point}'))\n"
-                 f"if np.linalg.norm(u) > 0.02:\n"
+                 f"if np.linalg.norm(u) > {_v(p.tool_end_min_m)}:\n"
                  f"    ret_val = ret_val + {_v(p.axis_w)} * axis_cost(u, {DOWN})",
             timeout_s=p.circle_timeout_s, constraints=[grip, point, center]))
 

@@ -27,7 +27,7 @@ def open_drawer(b: Builder, intent: Intent) -> None:
     b.add(SubtaskSpec(
         "pull the drawer open", "move", f"ret_val = {b._held(cid)}",
         f"{setup}pulled = np.dot(get_constraint('{cid}') - get_constraint_init('{cid}'), d)\n"
-        f"stalled = elapsed() > 2.0 and holds_for('stall', ee_speed() < 0.004) > 0.5\n"
+        f"{b.stall_code()}"
         f"ret_val = pulled > {_v(0.8 * p.pull_m)} or (stalled and pulled > {_v(0.7 * p.pull_m)})",
         cost=f"{setup}goal = get_constraint_init('{cid}') + {_v(p.pull_m)} * d\n"
              f"ee_goal = goal + (get_ee_pos() - get_constraint('{cid}'))\n"

@@ -36,10 +36,10 @@ def place(b: Builder, intent: Intent) -> None:
         f"lower the {name} onto {dname}", "move", f"ret_val = {b._held(grip)}",
         f"q = get_constraint('{anchor}')\nt = get_constraint('{target}')\n"
         f"h = get_constraint_init('{anchor}')[2] - table_height() + {_v(p.place_clearance_m)}\n"
-        f"stalled = elapsed() > 2.0 and holds_for('stall', ee_speed() < 0.004) > 0.5\n"
+        f"{b.stall_code()}"
         f"ret_val = horizontal_distance(q, t) < {_v(2 * p.pos_tol_m)} and (q[2] - t[2] < h or stalled)",
         cost=f"h = get_constraint_init('{anchor}')[2] - table_height() + {_v(p.place_clearance_m)}\n"
-             f"goal = get_constraint('{target}') + np.array([0.0, 0.0, h - 0.02])\n"
+             f"goal = get_constraint('{target}') + np.array([0.0, 0.0, h - {_v(p.place_press_m)}])\n"
              f"ee_goal = goal + (get_ee_pos() - get_constraint('{anchor}'))\n"
              f"ret_val = {_v(p.reach_w)} * reach_cost(ee_goal) + {_v(p.quat_w)} * orientation_cost(grasp_ee_quat())",
         timeout_s=p.move_timeout_s, constraints=[grip, anchor, target]))

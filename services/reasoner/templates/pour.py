@@ -28,7 +28,7 @@ def pour(b: Builder, intent: Intent) -> None:
     towards = (f"d = get_constraint_init('{target}') - get_constraint_init('{mouth}')\n"
                "d = np.array([d[0], d[1], 0.0])\nd = d / np.linalg.norm(d)\n")
     radius = (f"r = horizontal_distance(get_constraint_init('{mouth}'), get_constraint_init('{side}'))\n"
-              "r = min(max(r, 0.01), 0.08)\n")
+              f"r = min(max(r, {_v(p.container_radius_min_m)}), {_v(p.container_radius_max_m)})\n")
     grip = b.pick(intent.obj, mouth_ref, across=towards + "a = d\n", also=(target,),
                   below=p.rim_grasp_m)
     dname = target_ref.describe(intent.dst)
@@ -36,8 +36,8 @@ def pour(b: Builder, intent: Intent) -> None:
     b.add(SubtaskSpec(
         f"move the {name} above {dname}", "move", f"ret_val = {b._held(grip)}",
         f"{towards}{radius}lip = get_constraint('{mouth}') + r * d\nt = get_constraint('{target}')\n"
-        f"ret_val = horizontal_distance(lip, t) < {_v(1.5 * p.pos_tol_m)} and 0.08 < lip[2] - t[2] < 0.14",
-        cost=f"{towards}{radius}goal = get_constraint('{target}') + {_v(p.pour_lip_m)} * {z} - (r + 0.01) * d\n"
+        f"ret_val = horizontal_distance(lip, t) < {_v(1.5 * p.pos_tol_m)} and {_v(p.pour_lip_min_m)} < lip[2] - t[2] < {_v(p.pour_lip_max_m)}",
+        cost=f"{towards}{radius}goal = get_constraint('{target}') + {_v(p.pour_lip_m)} * {z} - (r + {_v(p.pour_short_m)}) * d\n"
              f"ee_goal = goal + (get_ee_pos() - get_constraint('{mouth}'))\n"
              f"ret_val = {_v(p.reach_w)} * reach_cost(ee_goal) + {_v(p.quat_w)} * orientation_cost(grasp_ee_quat())",
         timeout_s=p.move_timeout_s, constraints=[grip, side, target]))
@@ -46,27 +46,27 @@ def pour(b: Builder, intent: Intent) -> None:
         f"tilt the {name} to pour into the {intent.dst.replace('_', ' ')}", "move",
         f"ret_val = {b._held(grip)}",
         f"{up}cur = vector_angle(ee_vector_in_world(up), [0.0, 0.0, 1.0])\n"
-        f"ret_val = holds_for('tilted', cur > {_v(p.tilt_deg - 10)}) > {_v(p.pour_s)}",
+        f"ret_val = holds_for('tilted', cur > {_v(p.tilt_deg - p.tilt_done_margin_deg)}) > {_v(p.pour_s)}",
         # the tilt goes on only while the lip is where the current tilt wants it (a lagging
         # arm spilled a time-driven pour beside the flask: 0-10 of 30 particles in, measured)
         cost=f"{towards}{radius}{up}"
-             f"now = np.radians(max(20.0, vector_angle(ee_vector_in_world(up), {z})))\n"
+             f"now = np.radians(max({_v(p.tilt_min_deg)}, vector_angle(ee_vector_in_world(up), {z})))\n"
              f"lip = get_constraint('{mouth}') + r * (np.cos(now) * d - np.sin(now) * {z})\n"
-             f"h = max(0.012, {_v(p.pour_lip_m)} - 0.105 * now / np.radians(90.0))\n"
-             f"on_track = np.linalg.norm(lip - (get_constraint('{target}') - 0.01 * d + h * {z})) < "
+             f"h = max({_v(p.pour_lip_low_m)}, {_v(p.pour_lip_m)} - {_v(p.pour_lip_drop_m)} * now / np.radians(90.0))\n"
+             f"on_track = np.linalg.norm(lip - (get_constraint('{target}') - {_v(p.pour_short_m)} * d + h * {z})) < "
              f"{_v(p.pour_track_m)}\n"
              f"th = min(np.radians({_v(p.tilt_deg)}), now + np.radians({_v(p.tilt_step_deg)} if on_track else "
              f"{_v(p.tilt_creep_deg)}))\n"
              f"axis = np.cos(th) * {z} + np.sin(th) * d\n"
              f"lipdir = np.cos(th) * d - np.sin(th) * {z}\n"
-             f"h = max(0.012, {_v(p.pour_lip_m)} - 0.105 * th / np.radians(90.0))\n"
-             f"lip_goal = get_constraint('{target}') - 0.01 * d + h * {z}\n"
+             f"h = max({_v(p.pour_lip_low_m)}, {_v(p.pour_lip_m)} - {_v(p.pour_lip_drop_m)} * th / np.radians(90.0))\n"
+             f"lip_goal = get_constraint('{target}') - {_v(p.pour_short_m)} * d + h * {z}\n"
              f"ee_goal = lip_goal - r * lipdir + (get_ee_pos() - get_constraint('{mouth}'))\n"
              f"ret_val = {_v(p.pour_reach_w)} * reach_cost(ee_goal) + {_v(p.tilt_w)} * axis_cost(up, axis)",
         timeout_s=p.move_timeout_s + p.pour_s, constraints=[grip, side, target]))
     b.add(SubtaskSpec(
         f"turn the {name} upright again", "move", f"ret_val = {b._held(grip)}",
-        f"ret_val = compute_orientation_diff(get_ee_quat(), grasp_ee_quat(), 0.15)",
-        cost=f"ret_val = {_v(p.reach_w)} * reach_cost(start_ee_pos() + np.array([0.0, 0.0, 0.05])) + "
+        f"ret_val = compute_orientation_diff(get_ee_quat(), grasp_ee_quat(), {_v(p.upright_tol_rad)})",
+        cost=f"ret_val = {_v(p.reach_w)} * reach_cost(start_ee_pos() + np.array([0.0, 0.0, {_v(p.upright_lift_m)}])) + "
              f"{_v(p.quat_w)} * orientation_cost(grasp_ee_quat())",
         timeout_s=p.move_timeout_s, constraints=[grip]))

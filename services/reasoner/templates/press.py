@@ -34,8 +34,8 @@ def press(b: Builder, intent: Intent) -> None:
     b.add(SubtaskSpec(
         f"push {desc} down", "move", "ret_val = is_gripper_closed()",
         f"low = get_constraint_init('{cid}')[2] - get_ee_pos()[2]\n"
-        f"stalled = elapsed() > 2.0 and holds_for('stall', ee_speed() < 0.004) > 0.5\n"
-        f"ret_val = low > {_v(p.press_m - p.pos_tol_m)} or (stalled and low > 0.02)",
+        f"{b.stall_code()}"
+        f"ret_val = low > {_v(p.press_m - p.pos_tol_m)} or (stalled and low > {_v(p.press_min_m)})",
         cost=f"{setup}goal = get_constraint_init('{cid}') + {_v(p.press_out_m)} * n - np.array([0.0, 0.0, {_v(p.press_m)}])\n"
              f"ret_val = {_v(p.reach_w)} * reach_cost(goal) + {orient_cost}\n{extra}",
         timeout_s=p.move_timeout_s, constraints=[cid]))

@@ -16,12 +16,13 @@ def circle_in(b: Builder, intent: Intent, kind: str) -> None:
     name = intent.obj.replace("_", " ")
     grasp = intent.grasp or info.grasp
     dinfo = OBJECTS[intent.dst]
-    grip = b.pick(intent.obj, grasp, lift=0.20, along=b.along_of(intent.obj, grasp))
+    grip = b.pick(intent.obj, grasp, lift=p.tool_lift_m, along=b.along_of(intent.obj, grasp))
     end = b.ref(intent.obj, info.tool_end or PartRef())
     center = b.ref(intent.dst, dinfo.opening or PartRef())
     dname = (dinfo.opening or PartRef()).describe(intent.dst)
     b.point_down(intent.obj, grip, end)
-    b.carry(f"move the end of the {name} above {dname}", grip, end, center, 0.06, p.pos_tol_m, (0.03, 0.11),
+    b.carry(f"move the end of the {name} above {dname}", grip, end, center, p.circle_above_m, p.pos_tol_m,
+            (p.circle_above_min_m, p.circle_above_max_m),
             keep_down=True)
     # how far the tool's end goes below the opening: a pestle's head point (its lying top
     # surface, now its side) is ~1.6 cm over its bottom; 2 cm below a mortar's rim keeps the head
