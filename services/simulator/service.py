@@ -119,12 +119,17 @@ class SimulatorConfig(EngineConfig):
 
 def command_horizon_problem(msg: control_pb2.JointVelocityCommand, now: float, max_horizon_s: float) -> str:
     """Why a command's deadline is refused ('' when it is fine): a non-finite stamp or
-    deadline, or a deadline more than `max_horizon_s` after the stamp or after `now`."""
+    deadline, a stamp after `now` + `max_horizon_s` (from the future), a deadline before its
+    stamp, or a deadline more than `max_horizon_s` after the stamp or after `now`."""
     stamp, deadline = msg.header.sim_time, msg.deadline_sim_time
     if not finite(stamp, deadline):
         return f"non-finite stamp {stamp!r} or deadline {deadline!r}"
+    if stamp > now + max_horizon_s + 1e-9:
+        return f"stamp {stamp:.3f} s lies after the simulator's time {now:.3f} s"
     if deadline == 0:
         return ""                                   # no deadline: command_timeout_s from its arrival
+    if deadline < stamp:
+        return f"deadline {deadline:.3f} s lies before the command's stamp {stamp:.3f} s"
     if deadline - stamp > max_horizon_s + 1e-9:
         return (f"deadline {deadline:.3f} s is {deadline - stamp:.3f} s after the command's stamp "
                 f"{stamp:.3f} s (at most {max_horizon_s:g} s)")
@@ -182,6 +187,7 @@ class SimulatorService(Service):
         self.command: control_pb2.JointVelocityCommand | None = None
         self.command_received_sim = 0.0
         self._brake_next = False           # brake at the next step (controller lost, emergency stop)
+        self._warned: dict[str, tuple[float, int]] = {}
         self.estop = False
         self.pending_gripper: bool | None = None
         self.stats = {"commands_in": 0, "commands_clamped": 0, "commands_expired": 0, "commands_rejected": 0,
@@ -261,9 +267,19 @@ class SimulatorService(Service):
         return run
 
     # -- intake ----------------------------------------------------------------
+    def _warn(self, what: str, text: str, *args) -> None:
+        """A warning at most once a second per kind (a flood of bad messages must not flood the log)."""
+        now = time.monotonic()
+        last, skipped = self._warned.get(what, (-1e9, 0))
+        if now - last >= 1.0:
+            self._warned[what] = (now, 0)
+            self.log.warning(text + (f" (and {skipped} more like it)" if skipped else ""), *args)
+        else:
+            self._warned[what] = (last, skipped + 1)
+
     def _reject(self, reason: str) -> None:
         self.stats["commands_rejected"] += 1
-        self.log.warning("rejected a joint velocity command: %s", reason)
+        self._warn("reject", "rejected a joint velocity command: %s", reason)
 
     def _on_velocity(self, msg: control_pb2.JointVelocityCommand) -> None:
         with self.cond:
@@ -290,7 +306,7 @@ class SimulatorService(Service):
             if msg.robot and msg.robot != self.robot_name:
                 return
             if self.estop:
-                self.log.warning("gripper command ignored: emergency stop engaged")
+                self._warn("gripper", "gripper command ignored: emergency stop engaged")
                 return
             if msg.action == control_pb2.GRIPPER_CLOSE:
                 self.pending_gripper = True
@@ -302,7 +318,7 @@ class SimulatorService(Service):
         with self.cond:
             if not action:
                 self.stats["estop_refused"] += 1
-                self.log.warning("refused an emergency stop message: %s", why)
+                self._warn("estop", "refused an emergency stop message: %s", why)
                 return
             engaged = action == estop_rules.ENGAGE
             if engaged and not self.estop:
