@@ -1,5 +1,7 @@
-"""Object nouns, their parts and the refinement each part needs, and the verb
-synonyms the offline planner understands.
+"""Object nouns, their parts and the refinement each part needs, and the verbs,
+phrasal verbs, prepositions and filler words the offline planner's parser
+(`resem3d.reasoner.instructions`) understands; a word in none of them fails the
+instruction.
 
 Names here are the reasoner's; `canonical()` maps synonyms (and the
 simulator's names, where they differ, via `NAME_ALIASES`) onto them. A part
