@@ -171,3 +171,39 @@ def test_gerunds():
         ["pouring", "placing", "putting", "stirring", "mixing", "taking", "opening"]
     # "opening" stays the part word: the dropper task's own instruction ends with it
     assert asdict(parse(DEFAULTS["dropper_over_tube"]))["kind"] == "hold"
+
+
+def test_random_word_salad_either_parses_or_fails_with_a_planning_error():
+    """Sentences drawn from the planner's own vocabulary and a few foreign words: parse never
+    fails in any other way, and every failure names what it did not understand."""
+    import random
+
+    from resem3d.reasoner.vocabulary import FILLERS, PREPOSITIONS, VERBS
+
+    vocab = ([p for ps in VERBS.values() for p in ps] + list(PREPOSITIONS) + sorted(FILLERS)
+             + [s for o in OBJECTS.values() for s in o.synonyms] + ["zebra", "42", "é", "'s", "-", "..."])
+    rng = random.Random(0)
+    parsed = 0
+    for _ in range(400):
+        text = " ".join(rng.choice(vocab) for _ in range(rng.randint(1, 12)))
+        try:
+            intent = parse(text)
+        except PlanningError as exc:
+            assert "cannot understand" in str(exc) or "no destination" in str(exc) or "empty" in str(exc), text
+            continue
+        parsed += 1
+        assert intent.kind in TEMPLATES and intent.obj in OBJECTS and (not intent.dst or intent.dst in OBJECTS)
+        build(text)                     # and every parsed intent builds
+    assert parsed > 20
+
+
+def test_the_template_backend_refuses_at_the_first_module_naming_the_words():
+    from resem3d.reasoner.mllm.base import MLLMError, Request
+    from resem3d.reasoner.modules import TaskModules
+    from resem3d.reasoner.planner import TemplateBackend
+
+    with pytest.raises(Exception, match=r"does not know the word 'beside'"):
+        TaskModules(TemplateBackend()).plan("Put the mug beside the plate.")
+    with pytest.raises(MLLMError, match="template planner: cannot understand"):
+        TemplateBackend().ask(Request(kind="task_planner", prompt="", schema={},
+                                      inputs={"instruction": "Put the mug beside the plate."}))
