@@ -34,6 +34,10 @@ from resem3d.reasoner.vocabulary import (FILLERS, OBJECTS, PREPOSITIONS, SPLIT_V
                                          tokens)
 
 
+DETERMINERS = frozenset({"a", "an", "the", "one", "each", "this", "that", "its", "their", "every", "another"})
+LIQUIDS = frozenset({"liquid", "solution", "content", "water", "mixture", "reagent"})
+
+
 class PlanningError(ValueError):
     """The instruction cannot be turned into a plan."""
 
@@ -134,6 +138,8 @@ def _phrases(words: list[str]) -> list[tuple[int, int, str, str]]:
                     if kind == "prep":
                         for k in range(i, i + n):
                             taken[k] = True
+    # a verb word right after a determiner is a noun ("a slot of the rack", "the stand"): not a verb
+    found = [f for f in found if not (f[2] == "verb" and f[0] > 0 and words[f[0] - 1] in DETERMINERS)]
     verb_starts = {s for s, e, k, v in found if k == "verb"}
     found = [f for f in found if not (f[2] == "prep" and words[f[0]:f[1]] == ["to"] and f[1] in verb_starts)]
     # split phrasal verbs: the particle a few words on, not a preposition's word, before "and"/"then"
@@ -210,8 +216,16 @@ def parse(instruction: str) -> Intent:
         return first(lambda m: m.role in roles)
 
     intent: Intent | None = None
-    if "pour" in verbs or "fill" in verbs or ("liquid" in words and "transfer" in words):
-        dst = dest(("in", "over", "on", "to"))
+    def pourable(m: Mention | None) -> bool:
+        return m is not None and OBJECTS[m.obj].opening is not None and OBJECTS[m.obj].tool_end is None
+
+    dests = [m for m in mentions if m.role in ("in", "over", "on", "to")]
+    # "transfer / put the beaker's solution into the flask": a liquid moved between two containers
+    liquid_moved = (bool(LIQUIDS & set(words)) and bool(verbs & {"place", "insert"}) and pourable(mover())
+                    and bool(dests) and pourable(dests[-1]) and dests[-1] is not mover())
+    if "pour" in verbs or "fill" in verbs or ("liquid" in words and "transfer" in words) or liquid_moved:
+        # the last destination: "empty the liquid in the beaker into the flask"
+        dst = dests[-1] if dests else None
         if dst is None and "fill" in verbs:      # "fill the flask from the beaker": the object is the destination
             dst = first(lambda m: m.role == "" and OBJECTS[m.obj].opening is not None)
         src = first(lambda m: m.role in ("from", "with") and m is not dst) or first(lambda m: m is not dst)

@@ -146,7 +146,7 @@ VERBS: dict[str, tuple[str, ...]] = {
              "slide open", "draw open", "pull", "yank", "unclose"),
     "press": ("press", "push down", "push", "depress", "lower the lever", "pull down", "switch on",
               "turn on", "start the toaster", "activate", "press down", "push down on", "flip down", "toast",
-              "engage", "hit", "start toasting", "trigger"),
+              "engage", "hit", "start toasting", "trigger", "start"),
     "hold": ("hold", "position", "hover", "keep", "bring", "place the tip", "put the tip", "move the tip",
              "suspend", "align", "hold up"),
     "insert": ("insert", "slide", "stick", "slot", "plug", "dip", "stand", "drop", "put in", "slide in", "sink",
@@ -184,7 +184,7 @@ content contents liquid solution water sample powder substance chemical mixture 
 bean spice bread slice toast coffee tea milk juice little bit bit slightly side top bottom center centre
 middle edge surface body part table tabletop desk counter workspace bench scene for way thing item object
 entire whole keeping holding making using end tip head neck handle lever knob button rim mouth of with to
-opening hole lip front ok okay hey thanks thank
+opening hole lip front ok okay hey thanks thank d ll m re ve circle circular motion slot
 """.split())
 
 PREPOSITIONS: dict[str, str] = {

@@ -35,6 +35,7 @@ REWORDED = {
         "Could you carefully move the mug from the table onto the plate?",
         "Lift the cup up and lay it down on the dinner plate.",
         "Taking the mug by its handle, put it on the plate.",                 # -ing form
+        "I'd like the mug on the plate.",
     ],
     "open_drawer": [
         "Take out the drawer.",                                               # take out
@@ -60,6 +61,7 @@ REWORDED = {
         "Turn the toaster on.",                                               # split, particle at the end
         "Switch on the toaster.",
         "Lower the lever on the toaster.",
+        "Start the toaster.",
         "Pull the toaster's handle down.",
     ],
     "pour_beaker_into_flask": [
@@ -70,6 +72,9 @@ REWORDED = {
         "Fill up the flask with the contents of the beaker.",
         "Tip out the liquid from the beaker into the round bottom flask.",
         "Decant the beaker's contents into the flask.",
+        "Empty the liquid in the beaker into the flask.",                     # the last destination
+        "Transfer the beaker's solution into the flask.",                     # a liquid moved: a pour
+        "Put the beaker's contents into the flask.",
     ],
     "tube_into_rack": [
         "Test tube into the rack.",
@@ -78,6 +83,7 @@ REWORDED = {
         "Lower the test tube into the rack.",
         "Put the test tube in to the rack.",
         "Pick up the tube and stand it in the rack.",
+        "Insert the tube into a slot of the rack.",                           # "a slot": a noun here
     ],
     "stir_beaker": [
         "Use the glass rod to stir the solution in the beaker.",              # use X to ...
@@ -86,6 +92,7 @@ REWORDED = {
         "Stir up the beaker with the glass stirrer.",
         "Swirl the glass rod around in the beaker.",
         "Agitate the beaker's contents using the stir rod.",
+        "Stir the beaker's contents in circles with the rod.",
     ],
     "grind_in_mortar": [
         "Use the pestle to grind the sample in the mortar.",                  # use X to ...
@@ -122,6 +129,7 @@ NOT_UNDERSTOOD = [
     ("Don't pour the beaker into the flask.", r"does not know the words 'don', 't'"),
     ("Put the mug on the chair.", r"does not know the word 'chair'"),
     ("Put the pen.", r"where should the pen go\? \(no destination"),
+    ("Put the pen in the stand.", r"does not know the word 'stand'"),
     ("Open the beaker.", r"cannot understand 'Open the beaker.': found objects \['beaker'\]"),
     ("Pour the beaker.", r"pour: no destination container"),
     ("", r"the instruction is empty"),
