@@ -15,7 +15,13 @@ Subscribes (robot = `robot_id`, default the robot's name):
   the tool left out, makes the scene distance field (`scene_field`); a
   background thread rebuilds it at up to `scene_rate_hz` and publishes it on
   ``resem3d/<robot>/scene/field`` (SceneField); the control loop takes the
-  newest one for its collision term (on by default for every goal).
+  newest one for its collision term (on by default for every goal). Points
+  below `scene_min_z` (base frame; the workcell's table top is z = 0) are
+  left out: the table itself would put every sphere of an arm working near it
+  into the field's broad phase (a 231 ms step at load 19 in a task run,
+  against the 15 Hz loop) and make low goals stall (the `plane` term,
+  `floor_z`, is the way to keep the arm off the table); what stands on it is
+  the field's business.
 
 Publishes at `rate_hz` (default 15; `trigger = "rate"`), or once per new joint
 state (`trigger = "state"`, for the simulator's lockstep mode: the simulator
@@ -123,6 +129,7 @@ class ControllerConfig:
     scene_rate_hz: float = 10.0        # most field rebuilds per second (the fixed camera's 640x480 rate)
     scene_stride: int = 4              # every n-th depth pixel
     scene_voxel: float = 0.03          # m (see scene_field.SceneFieldBuilder)
+    scene_min_z: float = 0.01          # m, base frame: lower points are the table top (left out, see below)
     scene_held_radius: float = 0.08    # m around the tool left out while the gripper holds something
     watchdog_s: float = 0.1
     deadline_s: float = 0.12           # the simulator refuses more than its command_max_horizon_s (0.13)
@@ -161,6 +168,7 @@ class ControllerConfig:
         cfg.check(self.scene_rate_hz > 0, s, "scene_rate_hz", self.scene_rate_hz, "a rate > 0")
         cfg.check(self.scene_stride >= 1, s, "scene_stride", self.scene_stride, "an integer >= 1")
         cfg.check(self.scene_voxel >= 0.005, s, "scene_voxel", self.scene_voxel, "metres >= 0.005")
+        cfg.check(math.isfinite(self.scene_min_z), s, "scene_min_z", self.scene_min_z, "a finite height (m)")
         for name in ("scene_weight", "scene_margin", "scene_exempt_radius", "scene_held_radius"):
             v = getattr(self, name)
             cfg.check(v >= 0 and math.isfinite(v), s, name, v, "a finite number >= 0")
@@ -283,7 +291,7 @@ class ControllerService(Service):
 
         from .scene_field import SceneFieldBuilder
 
-        self.scene_builder = SceneFieldBuilder(self.ctl.fk, base, voxel=c.scene_voxel,
+        self.scene_builder = SceneFieldBuilder(self.ctl.fk, base, voxel=c.scene_voxel, lo=(-1.0, -1.0, c.scene_min_z),
                                                held_radius=c.scene_held_radius)
         self.field_pub = self.bus.publisher(keys.scene_field(self.robot), scene_field_pb2.SceneField,
                                             drop_when_congested=True)
