@@ -215,7 +215,13 @@ def parse(instruction: str) -> Intent:
     def dest(roles: tuple[str, ...]) -> Mention | None:
         return first(lambda m: m.role in roles)
 
+    # one task at a time: "stir the beaker and pour it into the flask" is two
+    tasks = [g for g in (("pour", "fill"), ("stir",), ("grind",)) if verbs & set(g)]
+    if len(tasks) > 1:
+        raise PlanningError(f"cannot understand {instruction!r}: it asks for more than one task "
+                            f"({', '.join(g[0] for g in tasks)}); give one at a time")
     intent: Intent | None = None
+    others: list[str] = []          # objects an open / press would ignore
     def pourable(m: Mention | None) -> bool:
         return m is not None and OBJECTS[m.obj].opening is not None and OBJECTS[m.obj].tool_end is None
 
@@ -244,9 +250,11 @@ def parse(instruction: str) -> Intent:
         intent = Intent("grind", obj=tool.obj if tool else "pestle", dst=container.obj if container else "mortar")
     elif "open" in verbs and ("drawer" in objs or not objs):
         intent = Intent("open", obj="drawer")
+        others = sorted({o for o in objs if o != "drawer"})
     elif ("press" in verbs or ("lever" in words and ("down" in words or "lower" in words))) and (
             "toaster" in objs or "lever" in words):
         intent = Intent("press", obj="toaster")
+        others = sorted({o for o in objs if o != "toaster"})
     elif dest(("over",)) is not None and first(lambda m: OBJECTS[m.obj].tool_end is not None
                                                  and m.role != "over") is not None:
         tool = first(lambda m: OBJECTS[m.obj].tool_end is not None and m.role != "over")
@@ -265,6 +273,10 @@ def parse(instruction: str) -> Intent:
             raise PlanningError(f"cannot understand {instruction!r}: where should the "
                                 f"{m.obj.replace('_', ' ')} go? (no destination: say 'on the <object>' or "
                                 "'into the <object>')")
+    if intent is not None and intent.kind in ("open", "press") and others:
+        # "open the drawer and put the pen in it": the other objects would be ignored
+        raise PlanningError(f"cannot understand {instruction!r}: to {intent.kind} the {intent.obj} the planner "
+                            f"needs no {', '.join(o.replace('_', ' ') for o in others)}; give one task at a time")
     if intent is None:
         known = ", ".join(sorted(OBJECTS))
         raise PlanningError(f"cannot understand {instruction!r}: found objects {objs or 'none'} and verbs "

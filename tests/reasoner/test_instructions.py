@@ -132,6 +132,9 @@ NOT_UNDERSTOOD = [
     ("Put the pen in the stand.", r"does not know the word 'stand'"),
     ("Open the beaker.", r"cannot understand 'Open the beaker.': found objects \['beaker'\]"),
     ("Pour the beaker.", r"pour: no destination container"),
+    ("Stir the beaker with the rod and pour it into the flask.", r"more than one task \(pour, stir\)"),
+    ("Open the drawer and put the pen in it.", r"to open the drawer the planner needs no pen"),
+    ("Press the toaster lever with the pen.", r"to press the toaster the planner needs no pen"),
     ("", r"the instruction is empty"),
 ]
 
