@@ -21,6 +21,8 @@ is not used).
    verb without a destination fails ("where should the pen go?"). Missing roles fall back to the
    intent's usual objects (stir: glass rod + beaker; grind: pestle + mortar; pour: beaker as the
    source).
+   One task at a time: two of pour / stir / grind, or an open / press that mentions other
+   objects ("open the drawer and put the pen in it"), fail rather than do one of them.
 5. Part words that belong to a mentioned object ("handle", "neck", "tip", "lever") choose its
    grasp or working part.
 """
