@@ -311,7 +311,8 @@ class BusWorld:
         self._cv = threading.Condition()
         self._state: sensors_pb2.JointState | None = None
         self.clock = SimClock(config.clock_max_jump_s, config.clock_sync_count)
-        self._episode = -1
+        self._episode_key: tuple[int, int] | None = None   # (episode, start_wall_ns) of the known episode
+        self.episodes_refused = 0
         self._clock_logged = 0.0
         self._constraints: dict[str, ConstraintObservation] = {}
         self._task_sub = None
@@ -343,7 +344,7 @@ class BusWorld:
         with self._cv:
             self.clock.restart(float(sim_time))
             if episode is not None:
-                self._episode = max(self._episode, int(episode))
+                self._episode_key = (int(episode), int(not_before_ns))
             self.not_before_ns = int(not_before_ns)
             self._state = None
             self._constraints = {}
@@ -375,16 +376,22 @@ class BusWorld:
                             msg.sim_time, why, before, self.clock.rejected)
 
     def _on_episode(self, msg: episode_pb2.Episode) -> None:
-        """A reset this reasoner did not ask for: the clock restarts (unsynced) in the new episode."""
+        """A reset this reasoner did not ask for: the clock restarts (unsynced) in the new episode.
+        An episode is new when it started after the one known (``start_wall_ns``), and not in the
+        future; the first one seen is the episode running when we joined (no restart)."""
+        start = int(msg.start_wall_ns)
         with self._cv:
-            if int(msg.episode) <= self._episode:
+            key = (int(msg.episode), start)
+            if key == self._episode_key:
                 return
-            first = self._episode < 0
-            self._episode = int(msg.episode)
-            if first:
-                return                    # the episode running when we joined: the clock syncs as it is
-            if msg.start_wall_ns:
-                self.not_before_ns = max(self.not_before_ns, int(msg.start_wall_ns))
+            if self._episode_key is None:
+                self._episode_key = key
+                return
+            if start <= self._episode_key[1] or start > time.time_ns():
+                self.episodes_refused += 1
+                return
+            self._episode_key = key
+            self.not_before_ns = max(self.not_before_ns, start)
             self.clock.restart(None)
             self._state = None
             self._cv.notify_all()
@@ -393,6 +400,7 @@ class BusWorld:
         with self._cv:
             out = {f"clock_rejected_{k}": float(v) for k, v in self.clock.rejected.items()}
             out["clock_restarts"] = float(self.clock.resyncs)
+            out["episodes_refused"] = float(self.episodes_refused)
             out["clock_sim_time"] = float(self.clock.now)
             return out
 

@@ -11,6 +11,7 @@ import time
 
 import numpy as np
 import pytest
+import zenoh
 
 pytest.importorskip("sapien")
 
@@ -70,7 +71,7 @@ def test_the_simulator_survives_a_fuzzed_bus():
         def put_all(key, msg_type, payloads):
             enc = encoding_of(msg_type)
             for p in payloads:
-                client.session.put(key, p, encoding=enc)
+                client.session.put(key, p, encoding=enc, congestion_control=zenoh.CongestionControl.BLOCK)
 
         # joint commands: forged deadlines and stamps (each must be refused) ...
         t = states[-1].header.sim_time
