@@ -198,7 +198,7 @@ class GroundTruthRequest(_message.Message):
     def __init__(self, camera: _Optional[str] = ..., segmentation: _Optional[bool] = ...) -> None: ...
 
 class GroundTruth(_message.Message):
-    __slots__ = ("header", "scene", "camera", "segmentation", "intrinsics", "camera_pose", "held", "held_object")
+    __slots__ = ("header", "scene", "camera", "segmentation", "intrinsics", "camera_pose", "held", "held_object", "error")
     HEADER_FIELD_NUMBER: _ClassVar[int]
     SCENE_FIELD_NUMBER: _ClassVar[int]
     CAMERA_FIELD_NUMBER: _ClassVar[int]
@@ -207,6 +207,7 @@ class GroundTruth(_message.Message):
     CAMERA_POSE_FIELD_NUMBER: _ClassVar[int]
     HELD_FIELD_NUMBER: _ClassVar[int]
     HELD_OBJECT_FIELD_NUMBER: _ClassVar[int]
+    ERROR_FIELD_NUMBER: _ClassVar[int]
     header: _common_pb2.Header
     scene: SceneDescription
     camera: str
@@ -215,4 +216,5 @@ class GroundTruth(_message.Message):
     camera_pose: _common_pb2.Pose
     held: bool
     held_object: str
-    def __init__(self, header: _Optional[_Union[_common_pb2.Header, _Mapping]] = ..., scene: _Optional[_Union[SceneDescription, _Mapping]] = ..., camera: _Optional[str] = ..., segmentation: _Optional[_Union[_common_pb2.Image, _Mapping]] = ..., intrinsics: _Optional[_Union[_sensors_pb2.CameraIntrinsics, _Mapping]] = ..., camera_pose: _Optional[_Union[_common_pb2.Pose, _Mapping]] = ..., held: _Optional[bool] = ..., held_object: _Optional[str] = ...) -> None: ...
+    error: str
+    def __init__(self, header: _Optional[_Union[_common_pb2.Header, _Mapping]] = ..., scene: _Optional[_Union[SceneDescription, _Mapping]] = ..., camera: _Optional[str] = ..., segmentation: _Optional[_Union[_common_pb2.Image, _Mapping]] = ..., intrinsics: _Optional[_Union[_sensors_pb2.CameraIntrinsics, _Mapping]] = ..., camera_pose: _Optional[_Union[_common_pb2.Pose, _Mapping]] = ..., held: _Optional[bool] = ..., held_object: _Optional[str] = ..., error: _Optional[str] = ...) -> None: ...

@@ -628,6 +628,8 @@ class SimGroundTruth:
             gt = self.bus.request(keys.sim("ground_truth"),
                                   sim_pb2.GroundTruthRequest(camera=self.config.camera, segmentation=True),
                                   sim_pb2.GroundTruth, timeout_s=self.config.request_timeout_s)
+            if gt.error:
+                raise RuntimeError(f"simulator ground_truth: {gt.error}")
             img = gt.segmentation
             seg = np.frombuffer(img.data, dtype="<u4")
             seg = seg.reshape(img.height, img.step // 4)[:, :img.width] if img.step else seg.reshape(img.height, img.width)

@@ -234,7 +234,7 @@ class SimulatorService(Service):
     def _error_reply(reply_type):
         def make(text: str):
             if reply_type is sim_pb2.GroundTruth:
-                return sim_pb2.GroundTruth()   # has no error field: an empty scene says it failed
+                return sim_pb2.GroundTruth(error=text)   # no ok field: a set error (and an empty scene)
             return reply_type(ok=False, error=text)
         return make
 

@@ -291,3 +291,12 @@ def test_kill_9_of_the_controller_process_brakes_the_arm(tmp_path):
                 except subprocess.TimeoutExpired:
                     p.kill()
         hub.close()
+
+
+def test_a_refused_ground_truth_request_says_why(realtime):
+    svc, client, _ = realtime
+    gt = client.request(keys.sim("ground_truth"), sim_pb2.GroundTruthRequest(camera="nope", segmentation=True),
+                        sim_pb2.GroundTruth)
+    assert error_kind(gt.error) == "bad_request" and "no camera" in gt.error
+    ok = client.request(keys.sim("ground_truth"), sim_pb2.GroundTruthRequest(), sim_pb2.GroundTruth)
+    assert not ok.error and ok.scene.task
