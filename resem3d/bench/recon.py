@@ -33,8 +33,12 @@ Figures per method (definitions: `reconstruction.metrics` for the physical ones,
   label, i.e. maximal mask overlap), otherwise by the Hungarian assignment on centres;
 - `b_iou_by_place`: the matched objects' box IoU pooled by where the GT object lies
   (`floor`: on the support surface, `stacked`: on another object, `inside`: in a container);
+- `objects_per_gt_object`: reconstructed objects / GT objects (1 with the GT segmenter;
+  above 1 when a segmenter over-splits objects, below when it merges or loses them);
 - `seconds_p50`: median wall time of `reconstruct`; `by_objects` / `by_support`: the same
-  figures per object count / per support (table, floor).
+  figures per object count / per support (table, floor). `params.scenes` keeps every
+  scene's record: per method its object count, stability, collision, the names of the
+  objects that moved in the settle (`unstable`) and its seconds.
 Beside them: `seconds_per_scene_p50` (of `full`, else of the last method run),
 `seconds_by_objects` (object count -> median seconds of `full`), `seconds_fit` (least
 squares seconds = a + b * objects, with R^2), and `ground_truth`: the physical metrics of
@@ -152,6 +156,7 @@ def run_scene(scene, methods, options: dict, workdir: Path) -> dict:
         row["cem_s"] = res.info.get("timings", {}).get("optimise")
         row["seconds"] = seconds
         row["n_objects_rec"] = len(res.objects)
+        row["unstable"] = sorted(k for k, v in (res.metrics.get("per_object") or {}).items() if not v["stable"])
         rows[m] = row
     return rows
 
@@ -186,6 +191,9 @@ def aggregate(rows: list[dict]) -> dict:
         "seconds_p50": common.percentile([r["seconds"] for r in rows], 50),
         "scenes": len(rows),
         "objects": int(sum(r["n_movable"] for r in rows)),
+        # segmentation's share: reconstructed objects per GT object (> 1: over-split, < 1: merged or lost)
+        "objects_per_gt_object": (float(sum(r["n_objects_rec"] for r in rows) / sum(r["n"] for r in rows))
+                                  if all("n_objects_rec" in r and r.get("n") for r in rows) else None),
     }
 
 
@@ -288,7 +296,11 @@ def main(argv: list[str] | None = None) -> int:
                 for m, r in rows.items():
                     per_method[m].append(r | {"n": n, "seed": seed, "floor": floor})
                 scenes_meta.append({"n": n, "seed": seed, "floor": floor, "attempts": scene.attempts,
-                                    "scene_s": round(t_scene, 2)})
+                                    "scene_s": round(t_scene, 2),
+                                    # per method: objects reconstructed, stability, the objects that moved
+                                    "methods": {m: {"objects": r["n_objects_rec"], "stability": r["stability_rate"],
+                                                    "collision": r["collision"], "unstable": r["unstable"],
+                                                    "seconds": round(r["seconds"], 2)} for m, r in rows.items()}})
                 print(f"n={n:2d} seed={seed} {'floor' if floor else 'table'}: " + "; ".join(
                     f"{m} coll {r['collision']:.0f} stab {r['stability_rate']:.2f} drift {r['drift']:.3f} "
                     f"CD {r['chamfer_m']:.3f} F {r['fscore']:.2f} B-IoU {r['b_iou']:.2f} {r['seconds']:.1f}s"

@@ -77,6 +77,44 @@ def amodal_hull(points: np.ndarray, support_z: float = 0.0, *, max_points: int =
     return hull
 
 
+def top_plane_height(z: np.ndarray, *, bin_m: float = 0.001, bandwidth: float = 0.004) -> float:
+    """The height of an object's flat top face from its visible points' heights `z`.
+
+    A horizontal top face seen under depth noise is a Gaussian bump in the heights at its
+    true height; the side faces spread evenly over the object's height below it. The top
+    is therefore the densest height (1 mm histogram smoothed by a Gaussian of
+    `bandwidth`) among the points above their median. The hull of the points, in
+    contrast, reaches the noise's upper tail (about +2σ, 1-1.5 cm on the D435-like frames)
+    and is domed: a child placed on its highest vertex rests on a peak and tips."""
+    z = np.asarray(z, float)
+    z = z[np.isfinite(z)]
+    if len(z) < 10:
+        return float(z.max()) if len(z) else 0.0
+    up = z[z >= np.median(z)]
+    lo, hi = float(up.min()), float(up.max())
+    if hi - lo < 2 * bin_m:
+        return float(np.median(up))
+    edges = np.arange(lo, hi + bin_m, bin_m)
+    hist, edges = np.histogram(up, edges)
+    k = max(1, int(round(3 * bandwidth / bin_m)))
+    g = np.exp(-0.5 * (np.arange(-k, k + 1) * bin_m / bandwidth) ** 2)
+    dens = np.convolve(hist.astype(float), g, mode="same")
+    i = int(np.argmax(dens))
+    return float((edges[i] + edges[i + 1]) / 2)
+
+
+def flatten_top(mesh: trimesh.Trimesh, height: float, *, min_thickness: float = 0.005) -> trimesh.Trimesh:
+    """The convex hull of `mesh`'s vertices with z clamped to `height`: a flat top face at
+    `height` (never below the mesh's bottom + `min_thickness`; a mesh already lower is
+    returned as it is)."""
+    v = np.asarray(mesh.vertices, float).copy()
+    h = max(float(height), float(v[:, 2].min()) + min_thickness)
+    if v[:, 2].max() <= h:
+        return mesh
+    v[:, 2] = np.minimum(v[:, 2], h)
+    return trimesh.convex.convex_hull(v)
+
+
 def _inside_convex(poly: np.ndarray, xy: np.ndarray) -> np.ndarray:
     """Points xy (N x 2) inside the counter-clockwise convex polygon."""
     a = poly

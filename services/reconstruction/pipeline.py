@@ -7,7 +7,7 @@ Stages and their progress names, in order: "segment" (masks), "lift" (points), "
 inferred from the visible points' robust heights and footprints, or by the VLM backend),
 "mesh" (amodal meshes completed down to the support the tree gives: a parent's top, a
 container's inner floor, or the floor; then, unless raw, each object's most vertical
-axis onto z), "canonicalise" (supports, unless raw), "optimise_local" / "optimise_joint" (CEM, full
+axis onto z, and each solid support's top cut flat at its top face's height), "canonicalise" (supports, unless raw), "optimise_local" / "optimise_joint" (CEM, full
 only), "metrics", "export". `progress(stage, fraction, **data)` is called at every
 stage's start and end (fraction 0 and 1) and after every CEM iteration with `iteration`
 and `energy` (the best energy so far); an exception raised by the callback propagates
@@ -15,7 +15,7 @@ and `energy` (the best energy so far); an exception raised by the callback propa
 
 Methods: "raw" = the lifted meshes (amodal hulls in the scene frame) as they are, with
 no per-object alignment, canonicalisation or optimisation; "canonicalized" = + per-object
-gravity alignment + support canonicalisation; "full" = + the two CEM stages.
+gravity alignment + flat support tops (`flat_tops`) + support canonicalisation; "full" = + the two CEM stages.
 
 Every method's poses are in the same scene frame (z up, support plane at z = 0; with a
 camera pose and a level floor at world z = 0 this is the world frame): the transform
@@ -39,7 +39,8 @@ from resem3d.reconstruction.collision import hull_vertices
 from resem3d.reconstruction.executors import EXECUTORS, default_population, make_executor
 from resem3d.reconstruction.export import export_scene
 from resem3d.reconstruction.lifting import ReconInputs
-from resem3d.reconstruction.meshes import DEPTH_BACKENDS, MESH_BACKENDS, make_depth_backend, make_mesh_backend
+from resem3d.reconstruction.meshes import (DEPTH_BACKENDS, MESH_BACKENDS, flatten_top, make_depth_backend,
+                                          make_mesh_backend, top_plane_height)
 from resem3d.reconstruction.metrics import physical_metrics
 from resem3d.reconstruction.physics import PhysicsParams
 from resem3d.reconstruction.scene_tree import TREE_BACKENDS, SceneTree, infer_tree, make_tree_backend
@@ -64,6 +65,10 @@ class ReconOptions:
     "Verification"; default 0 = off / off). joint_steps: > 0 = the joint stage's energy
     settles this many steps instead of the official 60 (cem.py, "Joint settle"; default
     120, chosen by measurement on tuning seeds; 0 = the official 60).
+    flat_tops (default on; canonicalized and full): every solid object that something stands
+    on gets a flat top at its top face's height (`meshes.top_plane_height`: the densest
+    height of its upper visible points) instead of its hull's noisy, domed top
+    (`meshes.flatten_top`), before canonicalisation puts its children on it.
     executor: "process" (CPU default, `workers` processes), "inline", "gpu", "ray"
     (`ray_address`). segmenter: "embedded" or "ground_truth" (inputs.labels).
     tree_backend: "geometric" | "vlm"; mesh_backend: "embedded" | "image_to_3d";
@@ -95,6 +100,7 @@ class ReconOptions:
     verify_pool: int = 0
     final_settle: bool = False
     joint_steps: int = 120
+    flat_tops: bool = True
     seed: int = 0
     gravity: str = "ransac"
     max_objects: int = 30
@@ -128,6 +134,7 @@ class ReconOptions:
         c(isinstance(self.joint_steps, int) and self.joint_steps >= 0, s, "joint_steps", self.joint_steps,
           "an integer >= 0 (0 = the official 60-step settle)")
         c(isinstance(self.final_settle, bool), s, "final_settle", self.final_settle, "true or false")
+        c(isinstance(self.flat_tops, bool), s, "flat_tops", self.flat_tops, "true or false")
         c(self.population is None or self.min_elites <= self.population, s, "min_elites", self.min_elites,
           "at most population")
         c(self.gravity in ("ransac", "pose"), s, "gravity", self.gravity, "'ransac' or 'pose'")
@@ -295,10 +302,17 @@ def reconstruct(inputs: ReconInputs, options: ReconOptions, out_dir: Path,
         else:
             world_meshes[name] = backend.mesh(b.points, support, rgb=inputs.rgb, mask=b.mask)
     if o.method != "raw":        # fine gravity alignment: each object's most vertical axis onto z
+        up_T: dict[str, np.ndarray] = {}
         for n, m in world_meshes.items():
             if n in world_parts:     # containers are built upright
                 continue
-            m.apply_transform(gravity.object_up_rotation(m.vertices))
+            up_T[n] = gravity.object_up_rotation(m.vertices)
+            m.apply_transform(up_T[n])
+        if o.flat_tops:              # a support's top is a plane at its top face's height, not the noise's peak
+            supports = {e.parent for e in tree.edges if e.relation in ("on", "on-attach")} - set(world_parts)
+            for n in sorted(supports & set(world_meshes)):
+                z = gravity.transform_points(up_T.get(n, np.eye(4)), by_name[n].points)[:, 2]
+                world_meshes[n] = flatten_top(world_meshes[n], top_plane_height(z))
     _call(progress, "mesh", 1.0)
     done("mesh")
     # -- objects in their own frames

@@ -61,3 +61,11 @@ def test_tiny_run_writes_every_figure(tmp_path, capsys):
         assert all(v is None or 0 <= v <= 1 for v in by_place.values())
     assert set(res["seconds_by_objects"]) == {"3"} and res["seconds_per_scene_p50"] > 0
     assert "ground_truth" in res and "raw" in capsys.readouterr().out
+
+
+def test_objects_per_gt_object_shows_over_splitting():
+    base = dict(collision=0.0, pair_collision_rate=0.0, stability_rate=1.0, drift=0.0, linear_velocity=0.0,
+                angular_velocity=0.0, chamfer_m=0.01, fscore=1.0, b_iou=0.5, tree_accuracy=1.0, seconds=1.0)
+    rows = [base | dict(n_movable=6, n=3, n_objects_rec=6), base | dict(n_movable=5, n=5, n_objects_rec=5)]
+    assert recon.aggregate(rows)["objects_per_gt_object"] == pytest.approx(11 / 8)
+    assert recon.aggregate([base | dict(n_movable=1)])["objects_per_gt_object"] is None

@@ -181,3 +181,36 @@ def test_container_shell_is_open_and_the_collision_test_sees_its_inside():
     solid = scene_tree.Proxy.of("box", np.vstack([np.c_[xy, np.full(1000, 0.03)], np.c_[wall_xy, rng.uniform(0, 0.03, 1500)]]),
                                 robust=True)
     assert proxy.hollow and not solid.hollow
+
+
+def _noisy_box_points(rng, top=0.10, half=0.04, sigma=0.007):
+    """Visible points of a box standing on z = 0 seen from above and one side, with vertical noise."""
+    t = np.c_[rng.uniform(-half, half, (600, 2)), np.full(600, top)]
+    s = np.c_[rng.uniform(-half, half, 400), np.full(400, -half), rng.uniform(0, top, 400)]
+    p = np.vstack([t, s])
+    p[:, 2] += rng.normal(0, sigma, len(p))
+    return p
+
+
+def test_top_plane_height_finds_the_top_face_not_the_noise_peak():
+    rng = np.random.default_rng(3)
+    p = _noisy_box_points(rng)
+    h = meshes.top_plane_height(p[:, 2])
+    assert abs(h - 0.10) < 0.003
+    assert np.percentile(p[:, 2], 98.5) > 0.11          # where a hull of the trimmed points reaches
+    assert meshes.top_plane_height(np.full(30, 0.2)) == pytest.approx(0.2)
+
+
+def test_flatten_top_gives_a_support_a_flat_top_at_that_height():
+    rng = np.random.default_rng(3)
+    p = _noisy_box_points(rng)
+    dome = meshes.amodal_hull(p, 0.0, trim=1.5)
+    top_faces = lambda m: sum(a for a, nz, cz in zip(m.area_faces, m.face_normals[:, 2], m.triangles_center[:, 2])
+                              if nz > 0.999 and cz > m.bounds[1, 2] - 1e-6)
+    assert top_faces(dome) < 0.1 * 0.08 * 0.08           # the noisy hull has (almost) no flat top
+    flat = meshes.flatten_top(dome, 0.10)
+    assert flat.is_volume and flat.bounds[1, 2] == pytest.approx(0.10)
+    assert top_faces(flat) > 0.6 * 0.08 * 0.08            # a top face about the box's size
+    assert flat.bounds[0, 2] == pytest.approx(dome.bounds[0, 2])
+    assert meshes.flatten_top(flat, 0.2) is flat          # never raised
+    assert meshes.flatten_top(flat, -1.0).bounds[1, 2] == pytest.approx(flat.bounds[0, 2] + 0.005)
