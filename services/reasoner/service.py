@@ -2,10 +2,12 @@
 
 | key (resem3d.proto.keys) | message | direction |
 |---|---|---|
-| REASONER_TASK | TaskRequest -> TaskStatus | queryable: start a task (answers at once; one task at a time); options: setting, object_scale, refine, closed_loop, cancel |
+| REASONER_TASK | TaskRequest -> TaskStatus | queryable: start a task (answers at once; one task at a time); options: setting, object_scale, refine, closed_loop, cancel (only cancels) |
 | task_status(<robot>) | TaskStatus | out: every change of the task's state, stage or subtasks |
 | joint_state(<robot>) | JointState | in: tool pose, gripper, sim time |
-| SIM_CLOCK | Header | in: sim time |
+| SIM_CLOCK | Header | in: sim time, the only source of it (SimClock) |
+| SIM_EPISODE | Episode | in: a reset someone else asked for restarts the clock |
+| HEALTH_ALL | liveliness | in: a watched service (watch_services) that disappears fails the running task |
 | constraints(<robot>, <task>) | ConstraintSet | in: tracked constraint points |
 | controller_cost(<robot>) | CostSpec (controller.proto) | out: the goal of the current motion subtask |
 | cmd_gripper(<robot>) | GripperCommand | out |
@@ -17,6 +19,13 @@ Backends (`planner`, `vision`): ``template`` (offline planner; planning only),
 templates), ``openai`` (an OpenAI-compatible endpoint: `openai_base_url`,
 `openai_model`, key in `$OPENAI_API_KEY`); with `replay_dir` set, every
 backend is wrapped in a `ReplayBackend` in `replay_mode`.
+
+Reliability: a request is checked before anything starts (`check_request`: not empty,
+an instruction of at most `max_instruction_chars`, a task id and env that fit a key);
+refusals are FAILED statuses with ``"<kind>: <why>"`` messages (resem3d.replies). When
+the controller, perception or simulator disappears (its liveliness token is gone, e.g.
+after kill -9), the running task fails at once with ``SERVICE_LOST: <name>``, and new
+tasks are refused until it is back.
 
 Grasp state: the simulator's JointState says whether the last gripper command
 was close and the finger opening; closed with the fingers apart by more than
