@@ -14,6 +14,13 @@
   the logit is ⟨q, m_p⟩/8 + b with q the expression's query vector (its mean word feature, which
   attends once to the fused point tokens), a MaskFormer/3D-STMN-style dynamic mask head: language and
   geometry meet multiplicatively, which learns much faster than an MLP on concatenated features.
+  A direct path is added to that logit: ⟨q_d, f_d(p)⟩/8 with q_d an MLP of the mean word feature
+  (no attention) and f_d an MLP of the point's own (centred xyz, rgb − 0.5). Without it the
+  contextual bilinear product collapsed to a constant in the first ~20 steps (logit std 0.14 →
+  0.008: the random variation costs BCE, and shrinking it is the fastest descent) and stayed on that
+  plateau for hundreds of steps: a run on 1340 labelled expressions and 240 steps never predicted a
+  positive point (the benchmark's 0.0 mIoU at 10 %), and even "the red object" → its red points took
+  ~160 steps; with the direct path it is learnt in ~60 (tests/trainer/test_train.py).
 
 The query points may be more than the backbone points (all points of a 50k-point cloud while the
 backbone sees `num_points` of them), which is how prediction covers every point. Coordinates are
@@ -165,6 +172,9 @@ class RefSegModel(nn.Module):
         self.query_in = nn.Linear(d, d)
         self.query_attn = nn.MultiheadAttention(d, cfg.heads, batch_first=True)
         self.query_out = nn.Sequential(nn.LayerNorm(d), nn.Linear(d, 64))
+        # the direct path: the pooled expression against each point's own features (colour, height)
+        self.direct_q = nn.Sequential(nn.Linear(cfg.text_dim, 64), nn.GELU(), nn.Linear(64, 64))
+        self.direct_f = nn.Sequential(nn.Linear(6, 64), nn.GELU(), nn.Linear(64, 64))
         # start at the prior of a target point (~10 % of a room), not at 50 %: the all-negative
         # plateau of BCE + Dice is left sooner
         self.bias = nn.Parameter(torch.tensor(-2.0))
@@ -201,4 +211,7 @@ class RefSegModel(nn.Module):
         q = self.query_out(q)                                              # (B, 1, 64)
         up = interpolate(qxyz, c1, h)
         feats = self.head(torch.cat([up, qf], -1))                         # (B, Q, 64)
-        return (feats * q).sum(-1) / 8.0 + self.bias
+        qrgb = rgb if query_rgb is None else query_rgb
+        qd = self.direct_q((words * wm).sum(1, keepdim=True) / wm.sum(1, keepdim=True).clamp(min=1))
+        fd = self.direct_f(torch.cat([qxyz, qrgb - 0.5], -1))
+        return ((feats * q).sum(-1) + (fd * qd).sum(-1)) / 8.0 + self.bias
