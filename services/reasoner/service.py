@@ -857,7 +857,11 @@ class ReasonerService(Service):
                 idle.message = "nothing to cancel: no task is running"
                 return idle
             if running and req.task_id and req.task_id == current:
-                return self._last                 # the same request again (a retry after a lost reply)
+                # the same request again (a retry after a lost reply): where that task is, not a new one
+                if self._last.task_id == current:
+                    return self._last
+                return tasks_pb2.TaskStatus(task_id=current, instruction=self._program.status.instruction,
+                                            state=tasks_pb2.PENDING)
             if running and current not in self._lost:
                 self.refused += 1
                 return self._refusal(req, "busy", f"busy with task {current!r}")
