@@ -15,7 +15,15 @@ Subscribes (robot = `robot_id`, default the robot's name):
   the tool left out, makes the scene distance field (`scene_field`); a
   background thread rebuilds it at up to `scene_rate_hz` and publishes it on
   ``resem3d/<robot>/scene/field`` (SceneField); the control loop takes the
-  newest one for its collision term (on by default for every goal). Points
+  newest one for its collision term, for every goal. Off by default
+  (`scene_weight = 0`; 100 is the benchmark's value): with it on, the task
+  `pen_into_holder` seed 0 failed 3 of 3 runs here (the approach above the pen
+  reported no progress; load average 14-20, simulator at 0.2-0.26 of real
+  time, 70 % of the controller's ticks without a fresh joint state, MPPI step
+  200-300 ms), and succeeded with it off in the same conditions; replaying the
+  recorded field and goal offline, the controller converges in 45 steps with
+  the term on (steps 2.5-3x slower), so the live failure is the step time, not
+  the cost. Points
   below `scene_min_z` (base frame; the workcell's table top is z = 0) are
   left out: the table itself would put every sphere of an arm working near it
   into the field's broad phase (a 231 ms step at load 19 in a task run,
@@ -122,7 +130,7 @@ class ControllerConfig:
     joint_limit_margin: float = 0.02   # ... with this margin, rad
     floor_z: float | None = None       # world z of the table the arm must stay above (None = no floor term) ...
     floor_weight: float = 20.0         # ... its weight (targets within ~6 cm of the plane may stall, see core)
-    scene_weight: float = 100.0        # scene collision term against the scene distance field (0 = off) ...
+    scene_weight: float = 0.0          # scene collision term against the scene distance field (0 = off; 100 tuned) ...
     scene_margin: float = 0.03         # ... its margin (m) ...
     scene_exempt_radius: float = 0.08  # ... and the exemption ball around the position target (m)
     scene_cameras: list[str] = field(default_factory=lambda: ["front"])   # depth for the field ([] = none)

@@ -258,7 +258,8 @@ def test_scene_field_from_depth_frames(buses):
     from resem3d.proto import scene_field_pb2
 
     user, svc_bus = buses
-    svc = ControllerService(ControllerConfig(samples=32, horizon=8, threads=1, scene_cameras=["front"]), svc_bus)
+    svc = ControllerService(ControllerConfig(samples=32, horizon=8, threads=1, scene_cameras=["front"],
+                                           scene_weight=100.0), svc_bus)
     svc.start()
     try:
         fields = Rec()
