@@ -185,3 +185,23 @@ def test_torchrun_two_processes(tiny_params, tmp_path):
     m = json.loads((tmp_path / "metrics.json").read_text())
     assert m["world_size"] == 2 and m["test"]["overall"]["n"] > 0
     assert [e["epoch"] for e in m["history"]] == [0, 1]
+
+
+def test_logit_keeps_a_direct_colour_path_when_the_context_head_collapses():
+    # The contextual bilinear head alone collapsed to a constant logit within ~20 steps (std 0.14 ->
+    # 0.008) and stayed there: the 10 % benchmark run never predicted a positive point (0.0 mIoU).
+    # The direct path (pooled expression · the point's own xyz/rgb features) keeps the logit a
+    # function of each point's colour in that state, with a gradient to leave it.
+    torch.manual_seed(0)
+    m = RefSegModel(ModelConfig(d_model=16, centers1=8, centers2=4, knn=4, fusion_layers=1, heads=4))
+    with torch.no_grad():
+        m.head[-1].weight.zero_()
+        m.head[-1].bias.zero_()  # the collapsed state: the contextual product is 0 for every point
+    xyz, rgb = torch.rand(1, 32, 3), torch.rand(1, 32, 3)
+    words, wmask = torch.randn(1, 5, 384), torch.ones(1, 5, dtype=torch.bool)
+    qx = torch.tensor([[[0.5, 0.5, 0.5], [0.5, 0.5, 0.5]]])
+    qc = torch.tensor([[[1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]])  # the same place, red vs blue
+    out = m(xyz, rgb, words, wmask, qx, qc)
+    assert abs(float(out[0, 0].detach() - out[0, 1].detach())) > 1e-4
+    (out[0, 0] - out[0, 1]).backward()
+    assert float(sum(p.grad.abs().sum() for p in m.direct_q.parameters())) > 0
