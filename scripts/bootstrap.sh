@@ -22,6 +22,8 @@ if [ -f scripts/setup_vulkan.sh ]; then
 fi
 # PostgreSQL's binaries, for the job store's tests against a real server.
 bash scripts/setup_postgres.sh
+# docker-compose and iproute2, for the compose and network-namespace tests.
+bash scripts/setup_tools.sh
 
 # 2. The virtual environment. The stamp holds a hash of what the install depends on.
 stamp_src=$(cat pyproject.toml scripts/bootstrap.sh | sha256sum | cut -c1-16)
