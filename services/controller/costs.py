@@ -30,9 +30,12 @@ Scene collision (`SceneCollisionCost`, not a spec term: the controller adds it
 to every goal while it has a scene distance field, see `core`):
 w·Σ_s relu(r_s + m − d(c_s)) over the reduced sphere set of `TorchFK`
 (`cspheres`), d the trilinear lookup of the field (`scene_field`), all K×H×S
-centres in one batched call (torch grid_sample); spheres whose centre lies within `exempt_radius`
-of the exemption centre (the goal's position target: the object being grasped)
-do not count, so the gripper may touch what it is meant to touch.
+centres in one batched call (torch grid_sample); spheres that reach into the
+ball of `exempt_radius` about the exemption centre (the goal's position
+target: the object being grasped), |c − e| < exempt_radius + r, do not count,
+so the gripper may touch what it is meant to touch (with the centre alone
+inside the ball, the Panda hand's side spheres, 9.6 cm from the TCP, kept the
+gripper off a pen it was sent to grasp in a task run).
 
 `validate_spec` rejects unknown kinds, missing or non-finite parameters and
 negative weights with a `CostSpecError` that names the term and the field.
@@ -323,6 +326,8 @@ class SceneCollisionCost:
         self.margin = float(margin)
         self.exempt_radius = float(exempt_radius)
         self.reach = radii.to(field.volume.dtype) + self.margin          # (S,)
+        # a sphere is exempt when it reaches into the exemption ball: |c - e| < exempt_radius + r
+        self.exempt_sq = (self.exempt_radius + radii.to(field.volume.dtype)) ** 2
         grow = float(self.reach.max()) + 2.0 * field.voxel if self.reach.numel() else 0.0
         self.box_lo = torch.tensor(field.occupied_lo - grow, dtype=field.volume.dtype)
         self.box_hi = torch.tensor(field.occupied_hi + grow, dtype=field.volume.dtype)
@@ -339,7 +344,7 @@ class SceneCollisionCost:
             sub = flat.index_select(0, hit)
             p = torch.relu(self.reach[hit % S] - self.field(sub))            # one batched trilinear lookup
             if exempt is not None and self.exempt_radius > 0:
-                p = p * (((sub - exempt) ** 2).sum(-1) >= self.exempt_radius ** 2)
+                p = p * (((sub - exempt) ** 2).sum(-1) >= self.exempt_sq[hit % S])
             pen.index_copy_(0, hit, p)
         return self.weight * pen.view(N, S).sum(-1)
 
@@ -348,7 +353,7 @@ class SceneCollisionCost:
         flat = centres.reshape(-1, 3)
         pen = torch.relu(self.reach.repeat(centres.shape[0]) - self.field(flat))
         if exempt is not None and self.exempt_radius > 0:
-            pen = pen * (((flat - exempt) ** 2).sum(-1) >= self.exempt_radius ** 2)
+            pen = pen * (((flat - exempt) ** 2).sum(-1) >= self.exempt_sq.repeat(centres.shape[0]))
         return self.weight * pen.view(centres.shape[:2]).sum(-1)
 
     def clearance(self, centres: torch.Tensor) -> torch.Tensor:

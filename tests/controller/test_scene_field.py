@@ -142,6 +142,10 @@ def test_collision_cost_hand_made_case():
     np.testing.assert_allclose(got.numpy(), [0.0, 0.0, 0.0], atol=1e-6)
     got = cost(centres, torch.tensor([0.03, 0.7, 0.5]))                  # 0.2 away: no exemption
     np.testing.assert_allclose(got.numpy(), [0.4, 0.2, 0.0], atol=1e-5)
+    # a sphere is exempt when it reaches into the ball: |c - e| < 0.1 + r. Sample 1's sphere 1 (r 0.1) is 0.189
+    # from (0, 0.5, 0.66): exempt; sample 0's sphere 0 (r 0.05) is 0.163 away: not
+    got = cost(centres, torch.tensor([0.0, 0.5, 0.66]))
+    np.testing.assert_allclose(got.numpy(), [0.4, 0.0, 0.0], atol=1e-5)
     np.testing.assert_allclose(cost.clearance(centres).numpy(), [-0.02, 0.0, 0.205], atol=1e-5)
     with pytest.raises(ValueError, match="margin"):
         SceneCollisionCost(field, radii, weight=1.0, margin=-1.0)
