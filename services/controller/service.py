@@ -22,8 +22,11 @@ Subscribes (robot = `robot_id`, default the robot's name):
   time, 70 % of the controller's ticks without a fresh joint state, MPPI step
   200-300 ms), and succeeded with it off in the same conditions; replaying the
   recorded field and goal offline, the controller converges in 45 steps with
-  the term on (steps 2.5-3x slower), so the live failure is the step time, not
-  the cost. Points
+  the term on (steps 2.5-3x slower), so that failure is the step time. At load
+  9 the approach passed and the grasp stalled (the hand's side spheres on the
+  pen: fixed by exempting spheres that reach into the ball); after that fix the
+  task succeeded with the term on (RESEM3D_CONTROLLER_SCENE_WEIGHT=100, load
+  average 5-9, 57 s of sim time). Points
   below `scene_min_z` (base frame; the workcell's table top is z = 0) are
   left out: the table itself would put every sphere of an arm working near it
   into the field's broad phase (a 231 ms step at load 19 in a task run,
