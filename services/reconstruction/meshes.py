@@ -98,7 +98,7 @@ def top_plane_height(z: np.ndarray, *, bin_m: float = 0.001, bandwidth: float = 
     hist, edges = np.histogram(up, edges)
     k = max(1, int(round(3 * bandwidth / bin_m)))
     g = np.exp(-0.5 * (np.arange(-k, k + 1) * bin_m / bandwidth) ** 2)
-    dens = np.convolve(hist.astype(float), g, mode="same")
+    dens = np.convolve(hist.astype(float), g, mode="full")[k:k + len(hist)]    # centred, len(hist) even when shorter than g
     i = int(np.argmax(dens))
     return float((edges[i] + edges[i + 1]) / 2)
 

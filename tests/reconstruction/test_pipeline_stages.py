@@ -199,6 +199,8 @@ def test_top_plane_height_finds_the_top_face_not_the_noise_peak():
     assert abs(h - 0.10) < 0.003
     assert np.percentile(p[:, 2], 98.5) > 0.11          # where a hull of the trimmed points reaches
     assert meshes.top_plane_height(np.full(30, 0.2)) == pytest.approx(0.2)
+    short = np.r_[np.linspace(0.0, 0.05, 100), np.full(300, 0.047)]     # upper heights span fewer bins than the kernel
+    assert meshes.top_plane_height(short) == pytest.approx(0.047, abs=0.001)
 
 
 def test_flatten_top_gives_a_support_a_flat_top_at_that_height():
