@@ -121,6 +121,39 @@ class _TooLarge(Exception):
     pass
 
 
+class StatusFastPath:
+    """ASGI middleware: ``GET /v1/jobs/{id}``, the path clients poll, answered before FastAPI's
+    routing and middleware stack.
+
+    Measured with py-spy while 50 clients polled: the endpoint itself (one indexed read and the
+    JSON) was under 40% of the server's time per request; FastAPI's routing, its request and
+    response wrappers and the exception middleware took the rest. The route stays declared in
+    the app, with the same `answer`, so /docs describes it and anything this path does not take
+    (another method, a query string, an error while reading) goes the normal way.
+    """
+
+    def __init__(self, app, answer: Callable[[str], tuple[int, dict]]) -> None:
+        self.app = app
+        self.answer = answer
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] == "http" and scope["method"] == "GET" and not scope.get("query_string"):
+            path = scope["path"]
+            job_id = path[len("/v1/jobs/"):] if path.startswith("/v1/jobs/") else ""
+            if job_id and "/" not in job_id:
+                try:
+                    status, body = self.answer(job_id)
+                    data = json.dumps(body, ensure_ascii=False, allow_nan=False, separators=(",", ":")).encode()
+                except Exception:  # the normal path reports it, in the one error shape
+                    return await self.app(scope, receive, send)
+                await send({"type": "http.response.start", "status": status,
+                            "headers": [(b"content-type", b"application/json"),
+                                        (b"content-length", str(len(data)).encode())]})
+                await send({"type": "http.response.body", "body": data})
+                return
+        await self.app(scope, receive, send)
+
+
 async def _plain(send, status: int, detail: str) -> None:
     body = json.dumps({"detail": detail}).encode()
     await send({"type": "http.response.start", "status": status,
@@ -181,10 +214,17 @@ def create_app(*, service: str, store: JobStore, data_dir: Path, parse_submissio
         return JSONResponse({"id": job.id, "status": job.status, "status_url": view["status_url"]},
                             status_code=202, headers={"Location": view["status_url"]})
 
+    def status_answer(job_id: str) -> tuple[int, dict]:
+        try:
+            return 200, job_view(_get(job_id))
+        except HTTPException as exc:
+            return exc.status_code, {"detail": exc.detail}
+
     @app.get("/v1/jobs/{job_id}", summary="A job's status")
     async def status(job_id: str):
-        # The hot path (clients poll it): one indexed read, no thread hop, no re-encoding of the view.
-        return JSONResponse(job_view(_get(job_id)))
+        # The hot path (clients poll it), served by StatusFastPath; this route is its schema and fallback.
+        code, body = status_answer(job_id)
+        return JSONResponse(body, status_code=code)
 
     @app.get("/v1/jobs/{job_id}/events", summary="A job's progress events")
     def events(job_id: str, after: int = Query(0, ge=0), limit: int = Query(1000, ge=1, le=10000)):
@@ -241,4 +281,5 @@ def create_app(*, service: str, store: JobStore, data_dir: Path, parse_submissio
         return body
 
     app.add_middleware(UploadLimit, limit=max_upload_bytes)
+    app.add_middleware(StatusFastPath, answer=status_answer)
     return app

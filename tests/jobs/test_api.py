@@ -119,3 +119,30 @@ def test_list_paging_filter_and_cancel(api):
     assert r.status_code in (200, 202, 409)
     assert client.get("/docs").status_code == 200
     assert "/v1/jobs" in client.get("/openapi.json").json()["paths"]
+
+
+def test_the_status_fast_path_answers_as_the_route_does(tmp_path):
+    """GET /v1/jobs/{id} is served before FastAPI's routing (StatusFastPath); a query string takes
+    the declared route. Both give the same body, status and error shape; a read that fails goes
+    the normal way."""
+    store = JobStore(sqlite_url(tmp_path))
+    app = create_app(service="svc", store=store, data_dir=tmp_path, parse_submission=parse)
+    job = store.submit("svc", {"text": "é", "n": 3})
+    other = store.submit("another-service", {})
+    with TestClient(app) as client:
+        fast, routed = client.get(f"/v1/jobs/{job.id}"), client.get(f"/v1/jobs/{job.id}?via=route")
+        assert fast.status_code == routed.status_code == 200
+        assert fast.json() == routed.json() and fast.json()["params"] == {"text": "é", "n": 3}
+        assert fast.headers["content-type"] == "application/json"
+        for missing in ("nope", other.id):   # unknown, and another service's job
+            a, b = client.get(f"/v1/jobs/{missing}"), client.get(f"/v1/jobs/{missing}?via=route")
+            assert a.status_code == b.status_code == 404 and a.json() == b.json() == {"detail": f"no job {missing!r}"}
+        original = store.get                     # the store fails: the normal path answers (a 500)
+        store.get = lambda job_id: (_ for _ in ()).throw(RuntimeError("database is gone"))
+        try:
+            with TestClient(app, raise_server_exceptions=False) as broken:
+                r = broken.get(f"/v1/jobs/{job.id}")
+                assert r.status_code == 500
+        finally:
+            store.get = original
+    store.close()
