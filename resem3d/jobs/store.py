@@ -98,7 +98,10 @@ class Job:
 
     @classmethod
     def from_row(cls, row) -> "Job":
-        m = row._mapping
+        return cls.from_mapping(row._mapping)
+
+    @classmethod
+    def from_mapping(cls, m) -> "Job":
         return cls(id=m["id"], service=m["service"], kind=m["kind"], status=m["status"], stage=m["stage"],
                    progress=float(m["progress"]), message=m["message"], params=json.loads(m["params"] or "{}"),
                    result=json.loads(m["result"]) if m["result"] else None, error=m["error"],
@@ -190,6 +193,13 @@ class JobStore:
         self.url = url
         self.engine = _engine(url)
         metadata.create_all(self.engine)
+        # The status read, compiled once for this database's driver (qmark for SQLite,
+        # pyformat for psycopg) and run on the driver's cursor: SQLAlchemy's statement
+        # execution and result objects were ~60% of its time (0.34 of 0.5 ms, measured).
+        compiled = _GET_JOB.compile(dialect=self.engine.dialect)
+        self._get_sql = str(compiled)
+        self._get_positional = bool(compiled.positional)
+        self._columns = [c.name for c in jobs_table.columns]
 
     def close(self) -> None:
         self.engine.dispose()
@@ -209,11 +219,18 @@ class JobStore:
         return self.get(job_id)
 
     def get(self, job_id: str) -> Job:
-        with self.engine.connect() as conn:
-            row = conn.execute(_GET_JOB, {"job_id": job_id}).first()
+        raw = self.engine.raw_connection()
+        try:
+            cursor = raw.cursor()
+            cursor.execute(self._get_sql, (job_id,) if self._get_positional else {"job_id": job_id})
+            row = cursor.fetchone()
+            cursor.close()
+            raw.commit()   # ends the read transaction (PostgreSQL) before the connection goes back
+        finally:
+            raw.close()
         if row is None:
             raise JobNotFound(job_id)
-        return Job.from_row(row)
+        return Job.from_mapping(dict(zip(self._columns, row)))
 
     def list(self, service: str | None = None, *, status: str | None = None, offset: int = 0,
              limit: int = 50) -> tuple[list[Job], int]:
