@@ -37,11 +37,9 @@ What a scene is (every choice below is fixed; only the seed varies a scene):
   times). The GT poses are the settled ones.
 - Camera: one fixed pinhole camera, the project's D435i-like intrinsics
   (``simulator.camera``, 42 deg vertical field of view, principal point at
-  the centre: cx = W/2 - 0.5, cy = H/2 - 0.5 in the convention of
+  the centre: cx = (W - 1)/2, cy = (H - 1)/2 in OpenCV's convention, that of
   ``resem3d.vision.geometry.backproject``, where pixel (u, v) is the ray
-  through the pixel's centre at index u: SAPIEN's pixel centres are at
-  u + 0.5 from the image edge, and with cx = W/2 the back-projected table top
-  is off by half a pixel, 2.5 mm at 160x120), eye (-0.62, 0, 0.72) looking at (0.04, 0, 0): 0.98 m from the
+  through the pixel's centre at index u; the simulator reports it so), eye (-0.62, 0, 0.72) looking at (0.04, 0, 0): 0.98 m from the
   centre of the layout, 47 deg down. Rendering: shader ``minimal`` on the
   software Vulkan; depth noise ``simulator.camera.apply_depth_noise`` with
   its defaults (sigma = 0.01 z^2, 1 mm quantisation, holes at depth edges) is
@@ -534,8 +532,7 @@ def make_scene(n_objects: int, seed: int, *, floor: bool = False, noise: bool = 
             parent = "floor" if p.parent < 0 else placed[p.parent].name
             objects.append(GTObject(p.name, i + 1, p.shape.kind, p.shape.mesh, T, parent, p.relation,
                                     int(counts[i]), _spec_parts(p.shape.spec)))
-        intr = dict(frame.intrinsics)
-        intr["cx"], intr["cy"] = width / 2 - 0.5, height / 2 - 0.5   # pixel-index convention (docstring)
+        intr = dict(frame.intrinsics)   # cx = (W - 1) / 2: OpenCV's (index) convention, see the docstring
         return SyntheticScene(n, int(seed), bool(floor), bool(noise), frame.rgb, depth.astype(np.float32), labels,
                               intr, cam_pose, objects, 0.0, attempt + 1,
                               {"rejected": reasons})

@@ -48,7 +48,11 @@ class CameraSpec:
         return (self.height / 2) / math.tan(math.radians(self.vfov_deg) / 2)
 
     def intrinsics(self) -> dict[str, float]:
-        return {"fx": self.fy, "fy": self.fy, "cx": self.width / 2, "cy": self.height / 2,
+        """Pinhole intrinsics in OpenCV's convention, as a RealSense reports them: the centre of
+        pixel index u is at u, so the image centre is at (W - 1) / 2. SAPIEN's pixel centres lie at
+        u + 0.5 from the image edge; cx = W / 2 in the index-based back-projection
+        (`resem3d.vision.geometry`) put every point half a pixel off (2.5 mm at 160x120)."""
+        return {"fx": self.fy, "fy": self.fy, "cx": (self.width - 1) / 2, "cy": (self.height - 1) / 2,
                 "width": self.width, "height": self.height}
 
 

@@ -32,7 +32,7 @@ def test_frame_depth_and_parts(sim):
     v, u = np.argwhere(f.ids == mug_id).mean(0).round().astype(int)
     z = f.depth[v, u]
     k = f.intrinsics
-    p_cam = np.array([(u + 0.5 - k["cx"]) / k["fx"] * z, (v + 0.5 - k["cy"]) / k["fy"] * z, z])
+    p_cam = np.array([(u - k["cx"]) / k["fx"] * z, (v - k["cy"]) / k["fy"] * z, z])   # OpenCV convention
     p_world = f.rotation @ p_cam + f.position
     mug = sim.task.position("mug")
     assert np.linalg.norm(p_world[:2] - mug[:2]) < 0.05 and -0.01 < p_world[2] - mug[2] < 0.10
@@ -61,7 +61,7 @@ def test_cli_writes_three_pngs_and_the_intrinsics(tmp_path, capsys):
         assert (tmp_path / name).stat().st_size > 100
     assert "flask/neck" in capsys.readouterr().out
     k = json.loads((tmp_path / "f_intrinsics.json").read_text())
-    assert (k["width"], k["height"], k["cx"], k["cy"]) == (160, 120, 80.0, 60.0) and k["fx"] == k["fy"] > 0
+    assert (k["width"], k["height"], k["cx"], k["cy"]) == (160, 120, 79.5, 59.5) and k["fx"] == k["fy"] > 0
     pose = np.asarray(k["camera_pose"])
     assert pose.shape == (4, 4) and np.allclose(pose[:3, :3] @ pose[:3, :3].T, np.eye(3), atol=1e-6)
 
