@@ -10,28 +10,12 @@ import pytest
 import zenoh
 
 from resem3d.bus import Bus, BusConfig, encoding_of, free_loopback_endpoint
+from resem3d.fuzz import mutations
 from resem3d.proto import common_pb2, constraints_pb2, controller_pb2, episode_pb2, keys, sensors_pb2
 from resem3d.reasoner.service import BusController, BusWorld, ReasonerConfig
 
 N = 10_000
 FORGED_TIMES = [math.inf, -math.inf, math.nan, 1e12, -5.0, 1e308, 0.0]
-
-
-def mutations(rng, good, n):
-    out = []
-    for k in range(n):
-        src = good[int(rng.integers(len(good)))]
-        if k % 3 == 0:
-            out.append(rng.bytes(int(rng.integers(0, 64))))
-        elif k % 3 == 1:
-            out.append(src[:int(rng.integers(0, len(src) + 1))])
-        else:
-            b = bytearray(src or rng.bytes(1))
-            for _ in range(int(rng.integers(1, 4))):
-                i = int(rng.integers(len(b)))
-                b[i] ^= 1 << int(rng.integers(8))
-            out.append(bytes(b))
-    return out
 
 
 @pytest.mark.slow

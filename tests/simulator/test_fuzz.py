@@ -17,30 +17,12 @@ pytest.importorskip("sapien")
 
 from resem3d import estop  # noqa: E402
 from resem3d.bus import Bus, BusConfig, encoding_of, free_loopback_endpoint  # noqa: E402
+from resem3d.fuzz import mutations  # noqa: E402
 from resem3d.proto import common_pb2, control_pb2, keys, sensors_pb2  # noqa: E402
 from resem3d.simulator.service import SimulatorConfig, SimulatorService  # noqa: E402
 
 N = 10_000
 FORGED = [math.nan, math.inf, -math.inf, 1e12, -1.0, 1e308]
-
-
-def mutations(rng, good: list[bytes], n: int):
-    """n payloads: random bytes, truncations and bit flips of `good`."""
-    out = []
-    for k in range(n):
-        kind = k % 3
-        src = good[int(rng.integers(len(good)))]
-        if kind == 0:
-            out.append(rng.bytes(int(rng.integers(0, 64))))
-        elif kind == 1:
-            out.append(src[:int(rng.integers(0, len(src) + 1))])
-        else:
-            b = bytearray(src or rng.bytes(1))
-            for _ in range(int(rng.integers(1, 4))):
-                i = int(rng.integers(len(b)))
-                b[i] ^= 1 << int(rng.integers(8))
-            out.append(bytes(b))
-    return out
 
 
 @pytest.mark.slow
