@@ -46,6 +46,11 @@ class Submission:
 Parser = Callable[[Request], Awaitable[Submission]]
 
 
+# The largest offset or event number a request may give: a bigger one overflowed the
+# databases' 64-bit integers (a 500, found by schemathesis).
+MAX_INDEX = 2**53
+
+
 class BadRequest(ValueError):
     """A request the service refuses; `status` is the HTTP status (4xx)."""
 
@@ -171,8 +176,12 @@ def _validation_message(exc: RequestValidationError) -> str:
 
 def create_app(*, service: str, store: JobStore, data_dir: Path, parse_submission: Parser,
                max_upload_bytes: int = 64 * 2**20, title: str | None = None, description: str = "",
-               health: Callable[[], dict] | None = None) -> FastAPI:
-    """The job API of `service` over `store`; jobs' folders live under `data_dir`/jobs."""
+               health: Callable[[], dict] | None = None, submit_body: dict | None = None) -> FastAPI:
+    """The job API of `service` over `store`; jobs' folders live under `data_dir`/jobs.
+
+    `submit_body` is the OpenAPI ``requestBody`` of ``POST /v1/jobs`` (the service's parser reads
+    the raw request, so FastAPI cannot infer it): it documents the body in /docs, and schema-driven
+    tests (schemathesis) generate bodies from it."""
     app = FastAPI(title=title or f"resem3d {service}", description=description, version="1")
     data_dir = Path(data_dir)
 
@@ -195,7 +204,8 @@ def create_app(*, service: str, store: JobStore, data_dir: Path, parse_submissio
 
     @app.post("/v1/jobs", status_code=202, summary="Submit a job",
               responses={202: {"description": "accepted: the job is queued"}, 413: {"description": "too large"},
-                         422: {"description": "the request does not validate"}})
+                         422: {"description": "the request does not validate"}},
+              openapi_extra={"requestBody": submit_body} if submit_body else None)
     async def submit(request: Request):
         try:
             sub = await parse_submission(request)
@@ -227,14 +237,14 @@ def create_app(*, service: str, store: JobStore, data_dir: Path, parse_submissio
         return JSONResponse(body, status_code=code)
 
     @app.get("/v1/jobs/{job_id}/events", summary="A job's progress events")
-    def events(job_id: str, after: int = Query(0, ge=0), limit: int = Query(1000, ge=1, le=10000)):
+    def events(job_id: str, after: int = Query(0, ge=0, le=MAX_INDEX), limit: int = Query(1000, ge=1, le=10000)):
         _get(job_id)
         return {"events": [{"seq": e.seq, "time": iso(e.t), "stage": e.stage, "progress": e.progress,
                             "data": e.data} for e in store.events(job_id, after=after, limit=limit)]}
 
     @app.get("/v1/jobs", summary="The jobs, newest first")
     def list_jobs(status: str | None = Query(None, description=f"one of {', '.join(STATUSES)}"),
-                  offset: int = Query(0, ge=0), limit: int = Query(50, ge=1, le=500)):
+                  offset: int = Query(0, ge=0, le=MAX_INDEX), limit: int = Query(50, ge=1, le=500)):
         if status is not None and status not in STATUSES:
             raise BadRequest(f"status {status!r} is not one of {', '.join(STATUSES)}")
         items, total = store.list(service, status=status, offset=offset, limit=limit)

@@ -87,6 +87,7 @@ class JobService(Service, metaclass=abc.ABCMeta):
     Config: ClassVar[type] = JobServiceConfig
     handler: ClassVar[str]
     description: ClassVar[str] = ""
+    submit_body: ClassVar[dict | None] = None   # the OpenAPI requestBody of POST /v1/jobs
 
     @abc.abstractmethod
     async def parse_submission(self, request) -> Submission:
@@ -112,7 +113,8 @@ class JobService(Service, metaclass=abc.ABCMeta):
         conf = self.config
         app = create_app(service=self.name, store=self.store, data_dir=conf.data_dir,
                          parse_submission=self.parse_submission, max_upload_bytes=int(conf.max_upload_mb * 2**20),
-                         description=self.description, health=self.health_extra)
+                         description=self.description, health=self.health_extra,
+                         submit_body=self.submit_body)
         self.extra_routes(app)
         return app
 

@@ -37,6 +37,16 @@ class ReconstructionService(JobService):
                    "intrinsics (JSON fx, fy, cx, cy [, width, height, camera_pose]), labels (optional), "
                    "options (JSON of ReconOptions).")
 
+    submit_body = {"required": True, "content": {"multipart/form-data": {"schema": {
+        "type": "object", "required": ["rgb", "intrinsics"],
+        "properties": {
+            "rgb": {"type": "string", "format": "binary", "description": "PNG or JPEG"},
+            "depth": {"type": "string", "format": "binary", "description": "16-bit PNG in mm or .npy in metres"},
+            "intrinsics": {"type": "string", "format": "binary",
+                           "description": "JSON: fx, fy, cx, cy [, width, height, camera_pose]"},
+            "labels": {"type": "string", "format": "binary", "description": "optional instance label PNG/.npy"},
+            "options": {"type": "string", "description": "JSON object of ReconOptions"}}}}}}
+
     async def parse_submission(self, request) -> Submission:
         return await parse_reconstruction(request)
 

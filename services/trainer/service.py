@@ -160,6 +160,16 @@ class TrainerService(JobService):
         except Exception as exc:  # prediction reports the real error when it is asked for
             self.log.warning("text encoder warm-up failed: %s", exc)
 
+    submit_body = {"required": True, "content": {"application/json": {"schema": {
+        "type": "object",
+        "properties": {
+            "kind": {"type": "string", "enum": ["train", "evaluate"]},
+            "dataset": {"type": "string"}, "label_fraction": {"type": "number"},
+            "method": {"type": "string", "enum": ["supervised", "semi"]}, "epochs": {"type": "integer"},
+            "seed": {"type": "integer"}, "checkpoint": {"type": "string"},
+            "split": {"type": "string", "enum": ["train", "val", "test"]}},
+        "description": "kind train: TrainParams fields; kind evaluate: checkpoint, dataset, split"}}}}
+
     async def parse_submission(self, request) -> Submission:
         if not request.headers.get("content-type", "").startswith("application/json"):
             raise BadRequest("send the job as JSON (content-type: application/json)", status=415)
@@ -187,7 +197,13 @@ class TrainerService(JobService):
             return predictor
 
     def extra_routes(self, app) -> None:
-        @app.post("/v1/predict", summary="The mask of the object an expression refers to")
+        @app.post("/v1/predict", summary="The mask of the object an expression refers to",
+                  openapi_extra={"requestBody": {"required": True, "content": {"multipart/form-data": {"schema": {
+                      "type": "object", "required": ["points", "expression", "checkpoint"],
+                      "properties": {"points": {"type": "string", "format": "binary",
+                                                "description": ".npy N x 3 or N x 6 (xyz, rgb 0-1)"},
+                                     "expression": {"type": "string"},
+                                     "checkpoint": {"type": "string", "description": "a training job's id"}}}}}}})
         async def predict(request: Request):
             content_type = request.headers.get("content-type", "")
             if content_type.startswith("multipart/form-data"):
