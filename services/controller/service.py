@@ -369,6 +369,9 @@ class ControllerService(Service):
         if msg.robot and msg.robot != self.robot:
             self._reject_state(f"joint state for robot {msg.robot!r}, this controller drives {self.robot!r}")
             return
+        if not math.isfinite(msg.header.sim_time):   # it would stamp (and date) every command after it
+            self._reject_state(f"non-finite sim_time {msg.header.sim_time!r}")
+            return
         try:
             q = joint_positions(msg, self.spec.arm_joint_names)
         except ValueError as exc:
