@@ -159,6 +159,7 @@ def frame_from_view(view: frames.RgbdView, expected: tuple[int, int] = (0, 0)) -
 
 
 MAX_TRACK_POINTS = 256
+MAX_GT_LABELS = 512          # ids in a ground-truth segmentation (one mask each; the simulator's have < 100)
 MAX_LABELS = 1024
 REFINE_METHODS = ("", "faithful", "circle", "hole")
 
@@ -206,6 +207,7 @@ class PerceptionService(Service):
         self.frame_error = ""
         self.frames_in = 0
         self.frames_rejected = 0
+        self.rejected: dict[str, int] = {}   # bad input messages refused, by input (see _refusing)
         self.extractions: OrderedDict[int, Extraction] = OrderedDict()
         self._next_id = 1
         self.task_id = ""
@@ -229,7 +231,8 @@ class PerceptionService(Service):
         self.bus.subscribe(keys.rgbd(c.robot, c.camera), sensors_pb2.RgbdFrame, self._on_frame,
                            blobs=frames.RGBD_BLOBS)
         if c.segmenter == "ground_truth" and sim_pb2 is not None:
-            self.bus.subscribe(keys.ground_truth(c.robot, c.camera), sim_pb2.GroundTruth, self._on_ground_truth)
+            self.bus.subscribe(keys.ground_truth(c.robot, c.camera), sim_pb2.GroundTruth,
+                               self._refusing("ground_truth", self._on_ground_truth))
         self.bus.queryable(keys.perception("extract"), perception_pb2.ExtractRequest, perception_pb2.ExtractReply,
                            self._guard(self.extract, perception_pb2.ExtractReply),
                            on_error=lambda t: perception_pb2.ExtractReply(ok=False, error=error_text("bad_request", t)))
@@ -247,7 +250,23 @@ class PerceptionService(Service):
         out = super().counters()
         out.update(frames_in=self.frames_in, frames_rejected=self.frames_rejected,
                    tracking=len(self.track_meta), extractions=len(self.extractions), regrounded=self.regrounded)
+        out.update({f"{what}_rejected": n for what, n in self.rejected.items()})
         return out
+
+    def _refusing(self, what: str, fn):
+        """A subscription callback that refuses bad content instead of failing: a ValueError
+        (frames.BadImage is one) from `fn` is counted in ``rejected[what]`` (the Health counter
+        ``<what>_rejected``) and logged at the 1st, 10th, 100th and every 1000th; the message is
+        dropped and what was kept from earlier ones stays. Other exceptions are bugs: they
+        still reach the bus's ``callback_errors``."""
+        def callback(*args):
+            try:
+                fn(*args)
+            except ValueError as exc:
+                n = self.rejected[what] = self.rejected.get(what, 0) + 1
+                if n in (1, 10, 100) or n % 1000 == 0:
+                    self.log.warning("%s message refused (%d so far): %s", what, n, exc)
+        return callback
 
     def _guard(self, fn, reply_type):
         """Answer bad input with ok=false and its reason (logged), not an exception; the error
@@ -317,6 +336,12 @@ class PerceptionService(Service):
         if not msg.HasField("segmentation"):
             return
         labels = frames.image_array(msg.segmentation)
+        if labels.ndim != 2 or labels.dtype.kind not in "ui":
+            raise frames.BadImage(f"segmentation is {common_pb2.ImageEncoding.Name(msg.segmentation.encoding)}, "
+                                  "expected a label image (LABEL_U32)")
+        n = len(np.unique(labels))
+        if n > MAX_GT_LABELS:
+            raise frames.BadImage(f"segmentation has {n} ids: at most {MAX_GT_LABELS}")
         self.segmenter.update(masks_from_labels(np.array(labels)))
 
     def latest_frame(self, not_before_ns: int = 0, timeout_s: float | None = None) -> Frame:
@@ -338,8 +363,15 @@ class PerceptionService(Service):
 
     # -- extract ----------------------------------------------------------------------
     def extract(self, req: perception_pb2.ExtractRequest) -> perception_pb2.ExtractReply:
-        # header.wall_time_ns > 0: only a frame stamped at or after it (the reasoner sends its task's reset time)
-        frame = self.latest_frame(int(req.header.wall_time_ns))
+        # header.wall_time_ns > 0: only a frame stamped at or after it (the reasoner sends its task's reset time).
+        # A stamp further ahead of this clock than the wait is refused at once: no frame stamped then can
+        # come within the wait, and each such request would hold one of the bus's callback threads for all of
+        # it (found by fuzzing: bit flips of the stamp held the extract queryable for 10 s a request).
+        not_before = int(req.header.wall_time_ns)
+        if not_before > time.time_ns() + int(self.fresh_frame_timeout_s * 1e9):
+            raise PerceptionError(f"header.wall_time_ns {not_before} is more than {self.fresh_frame_timeout_s:g} s "
+                                  "after this clock: no frame stamped then can come within the wait")
+        frame = self.latest_frame(not_before)
         if not valid_depth(frame.depth).any():
             raise PerceptionError(f"frame {frame.header.seq} has no valid depth (all NaN or 0): cannot lift labels")
         with self._extract_lock:
