@@ -65,7 +65,7 @@ def sim_frames(seeds, quick, camera="front"):
     """(name, rgb, depth, intr, T, regions {name: (centre, R, half)}, gt ids→part) from the simulator."""
     from resem3d.simulator.engine import EngineConfig, SimEngine
 
-    eng = SimEngine(EngineConfig(robot_visuals="none", depth_noise=True, cameras=[camera]))
+    eng = SimEngine(EngineConfig(cameras=[camera]))   # realistic: arm drawn, depth noise, distractors
     out = []
     targets = {"mug_to_plate": [("mug", "handle", "geometric"), ("mug", "opening", "positional")],
                "flask_onto_stirrer": [("flask", "opening", "positional"), ("flask", "neck", "positional")]}
@@ -122,7 +122,7 @@ def sim_scale_study(seeds, scales, seg, params, stages, camera="front"):
             todo[kind] = (task, obj, regions, mode)
     if not todo:
         return {}
-    eng = SimEngine(EngineConfig(robot_visuals="none", depth_noise=True, cameras=[camera]))
+    eng = SimEngine(EngineConfig(cameras=[camera]))   # realistic: arm drawn, depth noise, distractors
     out: dict = {}
     for kind, (task, obj, regions, mode) in todo.items():
         for scale in scales:

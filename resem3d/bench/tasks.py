@@ -146,7 +146,7 @@ def run_params(record: dict) -> dict:
         "robot_visuals": visuals,
         "depth_noise": sim.get("depth_noise"),
         "glass_holes": sim.get("glass_holes"),
-        # the simulator has no distractor setting (yet): None says so; its value once it has one
+        # [min, max] per scene (seeded); None: a record from before the simulator had the setting
         "distractors": sim.get("distractors"),
         "grasp": sim.get("grasp"),
         "planner": rsn.get("planner"),
@@ -661,23 +661,31 @@ def episode_env() -> dict:
     return env
 
 
+# The old kind scene, an explicit option (`--kind-scene`), never the default: the arm not drawn, no
+# depth noise, no distractors. The realistic simulator defaults run otherwise.
+KIND_SCENE = ("robot_visuals=none", "depth_noise=false", "distractors=0,0")
+
+
 def episode_command(variant: str, setting: str, task: str, seed: int, limit_s: float, mode: str,
-                    robot: str, snapshot_dir: Path | None = None) -> list[str]:
+                    robot: str, snapshot_dir: Path | None = None, sim: tuple[str, ...] = ()) -> list[str]:
     head = ([sys.executable, "-c", _BOOT, str(snapshot_dir)] if snapshot_dir is not None
             else [sys.executable, "-m", "resem3d.reasoner.episode"])
     cmd = [*head, task, "--seed", str(seed), "--limit", str(limit_s),
            "--mode", mode, "--robot", robot, "--option", f"setting={setting}"]
     for k, v in VARIANTS[variant].options:
         cmd += ["--option", f"{k}={v}"]
+    for pair in sim:
+        cmd += ["--sim", pair]
     return cmd
 
 
 def run_one(variant: str, setting: str, task: str, seed: int, *, limit_s: float, mode: str = "realtime",
-            robot: str = "panda", commit: str = "", code: str = "", snapshot_dir: Path | None = None) -> dict:
+            robot: str = "panda", commit: str = "", code: str = "", snapshot_dir: Path | None = None,
+            sim: tuple[str, ...] = ()) -> dict:
     """One episode in its own process; its record (what the episode printed as JSON on its last
     line, or a CRASHED / TIMEOUT record) with the key, the harness's settings and the load."""
     load_before = os.getloadavg()[0]
-    cmd = episode_command(variant, setting, task, seed, limit_s, mode, robot, snapshot_dir)
+    cmd = episode_command(variant, setting, task, seed, limit_s, mode, robot, snapshot_dir, sim)
     t0 = time.monotonic()
     base = {"variant": variant, "setting": setting, "task": task, "seed": seed, "robot": robot, "mode": mode,
             "limit_s": limit_s, "commit": commit, "code": code, "cpus": os.cpu_count(),
@@ -707,7 +715,7 @@ def run_one(variant: str, setting: str, task: str, seed: int, *, limit_s: float,
 
 def run_plan(todo: list[tuple[str, str, str, int]], existing: list[dict], writer: RecordWriter, *, limit_s: float,
              mode: str, robot: str, commit: str, code: str = "", snapshot_dir: Path | None = None,
-             jobs: int = 1, runner=None, progress=True) -> list[dict]:
+             jobs: int = 1, runner=None, progress=True, sim: tuple[str, ...] = ()) -> list[dict]:
     """Run `todo`, appending each record as it ends; a record whose fingerprint differs from the
     file's stops the run (MergeRefused) without being written. Returns every record."""
     from tqdm import tqdm
@@ -743,6 +751,8 @@ def run_plan(todo: list[tuple[str, str, str, int]], existing: list[dict], writer
     kwargs = dict(limit_s=limit_s, mode=mode, robot=robot, commit=commit, code=code)
     if snapshot_dir is not None:
         kwargs["snapshot_dir"] = snapshot_dir
+    if sim:
+        kwargs["sim"] = tuple(sim)
     try:
         if jobs <= 1:
             for key in todo:
@@ -781,6 +791,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--live", action="store_true",
                         help="run the working tree as it is instead (uncommitted changes count in the code digest)")
     parser.add_argument("--no-plot", action="store_true")
+    parser.add_argument("--kind-scene", action="store_true",
+                        help="the old kind scene (arm not drawn, no depth noise, no distractors); an explicit "
+                             "option, recorded in params, never the default")
     parser.add_argument("--out", default=str(common.RESULTS_DIR / "tasks.json"))
     args = parser.parse_args(argv)
     out = Path(args.out)
@@ -845,7 +858,8 @@ def main(argv: list[str] | None = None) -> int:
         signal.signal(signal.SIGTERM, _interrupt)
     try:
         records = run_plan(todo, existing, RecordWriter(rec_path), limit_s=args.limit, mode=args.mode,
-                           robot=args.robot, commit=commit, code=code, snapshot_dir=snap, jobs=args.jobs)
+                           robot=args.robot, commit=commit, code=code, snapshot_dir=snap, jobs=args.jobs,
+                           sim=KIND_SCENE if args.kind_scene else ())
     except MergeRefused as exc:
         print(f"stopped: {exc}", file=sys.stderr)
         records = load_records(rec_path)

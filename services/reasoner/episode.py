@@ -30,12 +30,14 @@ def _free_port() -> int:
 
 def run_episode(task: str, seed: int = 0, *, limit_s: float = 180.0, reasoner_overrides: dict | None = None,
                 options: dict[str, str] | None = None, verbose: bool = False, printer=print,
-                mode: str = "realtime", robot: str = "panda") -> dict:
+                mode: str = "realtime", robot: str = "panda", sim_overrides: dict | None = None) -> dict:
     """Run one episode; return its final status as a dict (state, failure, success, message, ...).
     `options` go into TaskRequest.options (setting, object_scale, refine, closed_loop).
     `mode`: the simulator's clock, "realtime" or "lockstep" (the controller then answers every
     joint state, its rollout step the simulator's control period). `robot`: the arm of all four
-    services.
+    services. `sim_overrides`: simulator settings over its realistic defaults (the arm drawn, depth
+    noise, 2-5 distractors); the old kind scene is
+    ``{"robot_visuals": "none", "depth_noise": "false", "distractors": "0,0"}``.
 
     The dict also holds the episode's record for the task benchmark (resem3d.bench.tasks):
     `config` (the resolved settings of the four services, as they ran), `groundings` (every
@@ -79,13 +81,15 @@ def run_episode(task: str, seed: int = 0, *, limit_s: float = 180.0, reasoner_ov
     t0 = time.monotonic()
     final: dict = {}
     try:
-        sim = start(SimulatorService(SimulatorConfig(task=task, seed=seed, robot_visuals="none", mode=mode,
-                                               robot=robot), buses[0]))
+        from resem3d import config as cfg
+
+        sim_config = cfg.build(SimulatorConfig, "simulator",
+                               {**(sim_overrides or {}), "task": task, "seed": seed, "mode": mode, "robot": robot})
+        sim = start(SimulatorService(sim_config, buses[0]))
         perception = start(PerceptionService(PerceptionConfig(robot=robot), peer()))
         controller_config = (ControllerConfig(robot=robot, trigger="state", dt=sim.engine.control_dt)
                              if mode == "lockstep" else ControllerConfig(robot=robot))
         controller = start(ControllerService(controller_config, peer()))
-        from resem3d import config as cfg
 
         overrides = {"table_height": 0.0, "request_timeout_s": 60.0, "robot": robot, **(reasoner_overrides or {})}
         reasoner = start(ReasonerService(cfg.build(ReasonerConfig, "reasoner", overrides), peer()))
@@ -221,6 +225,8 @@ class _Recorder:
             except Exception as exc:
                 details = {"error": f"{type(exc).__name__}: {exc}"}
             disturbance = engine.disturbance
+            clutter = {"distractors": list(getattr(engine, "clutter", [])),
+                       "arm_contacts": dict(getattr(engine, "clutter_contacts", {}))}
             regions = {}
             for g in (program.store.all() if program is not None else []):
                 if g.object in engine.objects and g.object not in regions:
@@ -233,6 +239,7 @@ class _Recorder:
             final.append({"id": g.id, "object": g.object, "part": g.part, "region": g.region, "kind": g.kind,
                           "position": believed, "regions": regions.get(g.object)})
         return {"groundings": self.groundings, "final": {"constraints": final, "held": held or "", "check": details},
+                "clutter": clutter,
                 "disturbance": json.loads(json.dumps(disturbance, default=float)) if disturbance else None}
 
 
@@ -246,6 +253,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--mode", default="realtime", choices=("realtime", "lockstep"),
                         help="the simulator's clock (lockstep: the simulator waits for each command)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="a reasoner setting")
+    parser.add_argument("--sim", action="append", default=[], metavar="KEY=VALUE",
+                        help="a simulator setting, e.g. robot_visuals=none, depth_noise=false, distractors=0,0 "
+                             "(the kind scene; the defaults are realistic)")
     parser.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
                         help="a TaskRequest option: setting, object_scale, refine, closed_loop")
     args = parser.parse_args(argv)
@@ -257,7 +267,7 @@ def main(argv: list[str] | None = None) -> int:
     overrides = cfg.parse_overrides(args.set)
     result = run_episode(args.task, args.seed, limit_s=args.limit, reasoner_overrides=overrides,
                          options=cfg.parse_overrides(args.option), verbose=args.verbose, mode=args.mode,
-                         robot=args.robot)
+                         robot=args.robot, sim_overrides=cfg.parse_overrides(args.sim))
     print(json.dumps(result))
     return 0 if result.get("success") else 1
 

@@ -56,6 +56,13 @@ class EngineConfig:
     robot_visuals: 'full' loads the URDF's visual meshes, 'simple' renders
     its collision meshes instead (coarser, faster), 'none' renders the robot
     invisible (fastest; its links still collide).
+
+    Realism is the default (benchmarks.md; the realistic-conditions issue):
+    the arm drawn with its full meshes, the D435i-like depth noise on and
+    2-5 seeded distractors from the asset library (``clutter.py``).
+    ``robot_visuals="none"``, ``depth_noise=False``, ``distractors=[0, 0]`` is
+    the old kind scene, an explicit option.
+    distractors: [min, max], inclusive; the count of an episode is drawn from its seed.
     """
 
     robot: str = "panda"
@@ -67,8 +74,9 @@ class EngineConfig:
     height: int = 480
     grasp: Literal["assisted", "physical"] = "assisted"
     robot_visuals: Literal["full", "simple", "none"] = "full"
-    depth_noise: bool = False
+    depth_noise: bool = True
     glass_holes: bool = False
+    distractors: list[int] = field(default_factory=lambda: [2, 5])
 
     def __post_init__(self) -> None:
         s = "simulator"
@@ -86,6 +94,10 @@ class EngineConfig:
         cfg.check(self.grasp in ("assisted", "physical"), s, "grasp", self.grasp, "'assisted' or 'physical'")
         cfg.check(self.robot_visuals in ("full", "simple", "none"), s, "robot_visuals", self.robot_visuals,
                   "'full', 'simple' or 'none'")
+        d = list(self.distractors)
+        cfg.check(len(d) == 2 and all(isinstance(v, int) for v in d) and 0 <= d[0] <= d[1] <= 8, s,
+                  "distractors", self.distractors, "[min, max] with 0 <= min <= max <= 8")
+        self.distractors = d
 
 
 @dataclass
@@ -155,6 +167,15 @@ class SimEngine:
             spec = spec.scaled(self.object_scale) if self.task.scalable(spec.name) else spec
             self.objects[spec.name] = build_object(self.scene, spec, visuals=self.config.render)
         self.task.randomize(self.rng)
+        self.clutter: list[str] = []
+        self.clutter_contacts: dict[str, int] = {}
+        self._clutter_touching: set[str] = set()
+        self._clutter_ids = None
+        if self.task.clutter:
+            from .clutter import add_clutter
+
+            self.clutter = add_clutter(self, np.random.default_rng([self.seed, 4, zlib.crc32(task.encode())]),
+                                       tuple(self.config.distractors))
         if self.config.render:
             self.scene.set_ambient_light([0.45, 0.45, 0.45])
             self.scene.add_directional_light([0.3, 0.6, -1.0], [0.8, 0.8, 0.8])
@@ -226,17 +247,43 @@ class SimEngine:
         if v is None:
             raise ValueError(f"command rejected: {reason}")
         self.robot.set_velocity(v)
+        touching: set[str] = set()
         for _ in range(self.substeps):
             self.robot.before_physics_step()
             self.scene.step()
+            if self.clutter:
+                touching |= self._arm_clutter_contacts()
         self.tick += 1
         self.sim_time = self.tick * self.control_dt
+        if self.clutter:
+            for name in touching - self._clutter_touching:
+                self.clutter_contacts[name] = self.clutter_contacts.get(name, 0) + 1
+            self._clutter_touching = touching
         self._update_grasp()
         self.task.on_step()
         if self.setting == "disturbance" and not self.disturbed:
             target = self.task.disturb_point()
             if target is not None and np.linalg.norm(self.tcp_position() - target) < 0.15:
                 self.disturb()
+
+    def _arm_clutter_contacts(self) -> set[str]:
+        """The distractors an arm link touches after this physics step, from PhysX's contact report
+        (read every physics step: a knock can last less than a control period). `step()` counts a
+        touch once however many periods it lasts: `clutter_contacts` {distractor: touches}. A
+        contact is a pair with an impulse or a separation under 2 mm, as for the fingers; the held
+        object touching a distractor does not count (it is not the arm)."""
+        if self._clutter_ids is None:
+            self._clutter_ids = ({id(link) for link in self.robot.articulation.links},
+                                 {id(comp): name for name in self.clutter for comp in self.objects[name].links.values()})
+        arm, bodies = self._clutter_ids
+        now: set[str] = set()
+        for c in self.scene.get_contacts():
+            b0, b1 = c.bodies
+            for a, b in ((b0, b1), (b1, b0)):
+                if id(a) in arm and id(b) in bodies:
+                    if any(np.linalg.norm(p.impulse) > 0 or p.separation < 0.002 for p in c.points):
+                        now.add(bodies[id(b)])
+        return now
 
     def brake(self) -> None:
         """Stop the arm now (Robot.brake); the next non-zero command releases it."""

@@ -74,6 +74,9 @@ def test_episode_command_carries_the_ablation_switches():
     assert opts == ["setting=disturbance", "closed_loop=false"]
     cmd = T.episode_command("no-refine", "static", "stir_beaker", 4, 200.0, "realtime", "panda")
     assert [cmd[i + 1] for i, a in enumerate(cmd) if a == "--option"] == ["setting=static", "refine=false"]
+    assert "--sim" not in cmd                      # realistic simulator defaults unless asked
+    cmd = T.episode_command("full", "static", "stir_beaker", 4, 200.0, "realtime", "panda", sim=T.KIND_SCENE)
+    assert [cmd[i + 1] for i, a in enumerate(cmd) if a == "--sim"] == list(T.KIND_SCENE)
 
 
 def test_a_crashed_episode_process_gives_a_crashed_record(monkeypatch):

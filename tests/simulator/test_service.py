@@ -60,7 +60,8 @@ def test_lockstep_commands_and_queries(running):
     reply = client.request(keys.sim("reset"), sim_pb2.ResetRequest(task="mug_to_plate", seed=1), sim_pb2.ResetReply)
     assert reply.ok and reply.scene.task == "mug_to_plate"
     names = {o.name for o in reply.scene.objects}
-    assert names == {"mug", "plate"}
+    clutter = {n for n in names if n.startswith("clutter")}
+    assert names - clutter == {"mug", "plate"} and 2 <= len(clutter) <= 5   # realistic by default
     mug = next(o for o in reply.scene.objects if o.name == "mug")
     assert "handle" in mug.parts and any(r.name == "handle" for r in mug.regions)
 

@@ -51,6 +51,7 @@ class Task(abc.ABC):
     instruction: ClassVar[str]
     target: ClassVar[str]             # the object the disturbance moves
     fixtures: ClassVar[tuple[str, ...]] = ()   # objects not scaled by object_scale
+    clutter: ClassVar[bool] = True             # distractors may be added (clutter.py)
 
     def __init__(self, sim, options: dict) -> None:
         self.sim = sim
