@@ -434,6 +434,10 @@ def slim(record: dict, cause: str | None, rule: str) -> dict:
     keep = ("variant", "setting", "task", "seed", "success", "state", "failure", "wall_s", "process_wall_s",
             "sim_time", "attempts", "disturbance", "load_1min", "date")
     out = {k: record.get(k) for k in keep if k in record}
+    clutter = record.get("clutter")
+    if clutter is not None:                      # distractors and the arm's touches of each
+        out["distractors"] = list(clutter.get("distractors", []))
+        out["arm_contacts"] = dict(clutter.get("arm_contacts", {}))
     out["message"] = str(record.get("message", ""))[:300]
     out["cause"], out["cause_rule"] = cause, rule
     return out
@@ -482,8 +486,21 @@ def aggregate(records: list[dict]) -> dict:
         "unnoticed_failures": sum(r.get("state") == "SUCCEEDED" and not r.get("success") for r in records),
         "unclaimed_successes": sum(r.get("state") != "SUCCEEDED" and bool(r.get("success")) for r in records),
         "episode_wall_s_p50": _p50(r.get("process_wall_s", r.get("wall_s")) for r in records),
+        **contact_figures(records),
         "runs": runs,
     }
+
+
+def contact_figures(records: list[dict]) -> dict:
+    """Arm-distractor contacts (the simulator's contact report, counted per touch): the fraction of
+    the episodes with distractors in which the arm touched none, and the touches in all. Episodes
+    recorded without distractors (a kind scene, an older record) are not counted: None when none had any."""
+    with_clutter = [r for r in records if (r.get("clutter") or {}).get("distractors")]
+    if not with_clutter:
+        return {"contact_free_rate": None, "arm_contacts_total": None, "episodes_with_distractors": 0}
+    touches = [sum((r["clutter"].get("arm_contacts") or {}).values()) for r in with_clutter]
+    return {"contact_free_rate": round(sum(t == 0 for t in touches) / len(touches), 4),
+            "arm_contacts_total": int(sum(touches)), "episodes_with_distractors": len(with_clutter)}
 
 
 def failure_total(causes: dict) -> dict:
@@ -905,7 +922,8 @@ def _report(result: dict, out: Path) -> None:
             counts = result["failure_causes"][v][s]
             rows.append((f"{v} / {s} failures", ", ".join(f"{k} {n}" for k, n in counts.items() if n) or "none"))
     rows += [("episodes", result.get("episodes")), ("verdict_agreement", result.get("verdict_agreement")),
-             ("episode_wall_s_p50", result.get("episode_wall_s_p50"))]
+             ("episode_wall_s_p50", result.get("episode_wall_s_p50")),
+             ("contact_free_rate (arm-distractor)", result.get("contact_free_rate"))]
     if rows:
         common.print_table(rows)
     p50 = result.get("episode_wall_s_p50")

@@ -297,6 +297,20 @@ def test_aggregate_rates_causes_and_verdicts():
     assert res["episode_wall_s_p50"] == 40.0
     assert all(r["cause"] for r in res["runs"] if not r["success"]) and len(res["runs"]) == 6
     assert not any("groundings" in r for r in res["runs"])
+    assert res["contact_free_rate"] is None and res["episodes_with_distractors"] == 0   # none had any
+
+
+def test_arm_distractor_contacts_are_counted_over_episodes_with_distractors():
+    rs = [rec("mug_to_plate", 0, clutter={"distractors": ["clutter0_vase"], "arm_contacts": {}}),
+          rec("mug_to_plate", 1, clutter={"distractors": ["clutter0_vase", "clutter1_mug"],
+                                          "arm_contacts": {"clutter1_mug": 2, "clutter0_vase": 1}}),
+          rec("stir_beaker", 0, clutter={"distractors": [], "arm_contacts": {}}),      # a kind scene
+          rec("stir_beaker", 1)]                                                         # an older record
+    res = T.build_result(rs)
+    assert res["contact_free_rate"] == 0.5 and res["arm_contacts_total"] == 3
+    assert res["episodes_with_distractors"] == 2
+    run = next(r for r in res["runs"] if r["task"] == "mug_to_plate" and r["seed"] == 1)
+    assert run["arm_contacts"] == {"clutter1_mug": 2, "clutter0_vase": 1} and len(run["distractors"]) == 2
 
 
 def test_params_come_from_the_resolved_configuration():
@@ -305,7 +319,7 @@ def test_params_come_from_the_resolved_configuration():
     assert p["arm_visible"] is True and p["depth_noise"] is True and p["lockstep"] is True
     assert p["robot"] == "panda" and p["planner"] == "template" and p["vision"] == "oracle"
     assert p["segmenter"] == "embedded" and p["grasp"] == "assisted" and p["seeds"] == [1, 3]
-    assert p["distractors"] is None                  # the simulator has no such setting: not made up
+    assert p["distractors"] is None                  # a record without the setting: not made up
     assert p["machine_load"]["cpus"] == 2 and p["limit_s"] == 200.0
     p = T.build_result([rec(config=config(distractors=3))])["params"]
     assert p["distractors"] == 3
