@@ -285,6 +285,8 @@ class SimulatorService(Service):
         with self.cond:
             self.stats["commands_in"] += 1
             robot = self.engine.robot
+            if robot is None:                  # between scenes, or after stop: nothing to drive
+                return self._reject("no scene is loaded")
             if msg.robot and msg.robot != self.robot_name:
                 return self._reject(f"robot {msg.robot!r} is not {self.robot_name!r}")
             if msg.names and list(msg.names) != list(robot.desc.arm_joints):

@@ -113,3 +113,18 @@ def test_lockstep_commands_and_queries(running):
     assert gt.scene.task == "mug_to_plate" and not gt.held
     bad = client.request(keys.sim("reset"), sim_pb2.ResetRequest(task="nope"), sim_pb2.ResetReply)
     assert not bad.ok and "unknown task" in bad.error
+
+
+def test_a_command_after_stop_is_refused_not_raised():
+    """Commands still in flight when the service stops (its scene closed) are refused and counted:
+    seen in every in-process episode's teardown as an AttributeError in the callback."""
+    bus = Bus(BusConfig(connect=[], listen=[f"tcp/127.0.0.1:{free_port()}"]))
+    try:
+        svc = SimulatorService(SimulatorConfig(render=False, mode="lockstep", task="mug_to_plate"), bus)
+        svc.start()
+        svc.stop()
+        before = svc.stats["commands_rejected"]
+        svc._on_velocity(control_pb2.JointVelocityCommand(robot="panda", velocity=[0.0] * 7))
+        assert svc.stats["commands_rejected"] == before + 1
+    finally:
+        bus.close()
