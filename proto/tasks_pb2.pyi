@@ -29,6 +29,7 @@ class FailureCause(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     PRECONDITION: _ClassVar[FailureCause]
     RETRY_BUDGET: _ClassVar[FailureCause]
     SERVICE_LOST: _ClassVar[FailureCause]
+    END_STATE: _ClassVar[FailureCause]
 RUN_STATE_UNSPECIFIED: RunState
 PENDING: RunState
 RUNNING: RunState
@@ -45,6 +46,7 @@ OTHER: FailureCause
 PRECONDITION: FailureCause
 RETRY_BUDGET: FailureCause
 SERVICE_LOST: FailureCause
+END_STATE: FailureCause
 
 class TaskRequest(_message.Message):
     __slots__ = ("task_id", "instruction", "env", "seed", "options")

@@ -366,7 +366,9 @@ def final_drift(record: dict) -> tuple[str, float] | None:
 PROGRAM_CAUSE = {"SEGMENTATION": "segmentation", "EXTRACTION": "extraction", "REFINEMENT": "refinement",
                  "CONTROLLER": "controller", "TRACKING": "tracking", "OTHER": "other",
                  # a precondition false for its patience: the object is not where the hand holds it (slip, drop)
-                 "PRECONDITION": "other"}
+                 "PRECONDITION": "other",
+                 # every subtask succeeded, a fresh view showed the end state not reached (tipped, slid off)
+                 "END_STATE": "other"}
 _LAST = re.compile(r"last failure: subtask \d+: ([A-Z_]+):")
 
 

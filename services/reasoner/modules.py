@@ -31,8 +31,11 @@ from resem3d.reasoner.vocabulary import PartRef, canonical, constraint_id
 MODULES = ("task_planner", "constraint_extraction", "constraint_refinement", "preconditions_building",
            "cost_function_building", "subtask_execution", "postconditions_building")
 PROMPT_VERSION = "v1"
-CONSTRAINT_FUNCTIONS = ("get_constraint", "get_constraint_init", "get_constraint_normal", "constraint_tracked",
-                        "swept_angle")
+CONSTRAINT_FUNCTIONS = ("get_constraint", "get_constraint_init", "get_constraint_first", "get_constraint_normal",
+                        "constraint_tracked", "swept_angle")
+# The pseudo-subtask PostconditionsBuilding is asked about for the task's end state.
+GOAL_SUBTASK = ("the end state the whole instruction asks for, checked from a fresh view after the last subtask "
+                "(for example: the object rests upright on the target)")
 ACTION_OF = {"execute_motion": "move", "open_gripper": "open_gripper", "close_gripper": "close_gripper",
              "go_home": "home"}
 
@@ -85,11 +88,12 @@ class TaskPlan:
     subtasks: list[SubtaskPlan]
     constraints: list[ConstraintQuery]
     backend: str = ""
+    goal: str = ""                # condition code: the end state the instruction asks for ("" = none)
 
     def to_dict(self) -> dict[str, Any]:
         return {"instruction": self.instruction, "backend": self.backend,
                 "constraints": [asdict(c) for c in self.constraints],
-                "subtasks": [asdict(s) for s in self.subtasks]}
+                "subtasks": [asdict(s) for s in self.subtasks], "goal": self.goal}
 
     def constraint(self, cid: str) -> ConstraintQuery:
         for c in self.constraints:
@@ -230,13 +234,23 @@ class TaskModules:
                                 queries: list[ConstraintQuery]) -> str:
         return self._code("postconditions_building", "condition", instruction, subtasks, index, queries)["code"]
 
+    def goal_building(self, instruction: str, subtasks: list[str], queries: list[ConstraintQuery]) -> str:
+        """The task's end state as condition code: PostconditionsBuilding asked once more, for the
+        pseudo-subtask GOAL_SUBTASK after the last one. The program checks it on a fresh grounding
+        once every subtask has succeeded. An empty answer ("" or "ret_val = True") means the
+        backend knows no end state it can see (a temporal one such as a stirred beaker)."""
+        code = self._code("postconditions_building", "condition", instruction, [*subtasks, GOAL_SUBTASK],
+                          len(subtasks), queries)["code"]
+        return "" if code.strip() in ("", "ret_val = True") else code
+
     # -- everything ---------------------------------------------------------------
     def plan(self, instruction: str) -> TaskPlan:
         subtasks = self.task_planner(instruction)
         queries = self.constraint_extraction(instruction, subtasks)
         queries = self.constraint_refinement(instruction, queries)
         plans = [self.build_subtask(instruction, subtasks, i, queries) for i in range(len(subtasks))]
-        return TaskPlan(instruction, plans, queries, backend=getattr(self.backend, "name", ""))
+        goal = self.goal_building(instruction, subtasks, queries)
+        return TaskPlan(instruction, plans, queries, backend=getattr(self.backend, "name", ""), goal=goal)
 
     def build_subtask(self, instruction: str, subtasks: list[str], i: int,
                       queries: list[ConstraintQuery]) -> SubtaskPlan:

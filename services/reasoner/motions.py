@@ -55,11 +55,12 @@ class TaskTemplate:
     intent: Intent
     constraints: list[ConstraintSpec]
     subtasks: list[SubtaskSpec]
+    goal: str = ""            # the end state, checked on a fresh grounding after the last subtask
 
     def to_dict(self) -> dict[str, Any]:
         return {"instruction": self.instruction, "intent": self.intent.kind,
                 "constraints": [asdict(c) for c in self.constraints],
-                "subtasks": [asdict(s) for s in self.subtasks]}
+                "subtasks": [asdict(s) for s in self.subtasks], "goal": self.goal}
 
 
 def _v(x: float) -> str:
@@ -74,6 +75,7 @@ class Builder:
 
     def __init__(self, p: TemplateParams) -> None:
         self.p = p
+        self.goal = ""
         self.subtasks: list[SubtaskSpec] = []
         self.constraints: dict[str, ConstraintSpec] = {}
         self.below: dict[str, float] = {}    # grip constraint -> how far under it the tool holds it
@@ -269,6 +271,37 @@ class Builder:
                  f"ee_goal = goal + (get_ee_pos() - q)\n"
                  f"ret_val = {_v(p.reach_w)} * reach_cost(ee_goal)\n" + keep,
             timeout_s=p.move_timeout_s, constraints=[grip, point, target]))
+
+    # end states (the task's goal, checked on a fresh grounding) ---------------------------------
+    def keeps_upright(self, points: list[str]) -> str:
+        """Condition code: the vertical offsets between an object's points are those of its first
+        grounding, within `goal_upright_m` (it stands as it stood: a mug on its side moves its
+        handle and body centroids apart vertically)."""
+        pts = list(dict.fromkeys(points))
+        terms = [f"abs((get_constraint('{a}')[2] - get_constraint('{b}')[2]) - "
+                 f"(get_constraint_first('{a}')[2] - get_constraint_first('{b}')[2])) < {_v(self.p.goal_upright_m)}"
+                 for i, a in enumerate(pts) for b in pts[i + 1:]]
+        return " and ".join(terms) or "True"
+
+    def goal_on(self, obj_points: list[str], anchor: str, target: str) -> None:
+        """The object rests on the target: its anchor over the target (within `goal_xy_m`), at the
+        height above it that it had above the table (goal_rest_below_m under to goal_rest_above_m over), and
+        upright (keeps_upright)."""
+        p = self.p
+        self.goal = (f"q = get_constraint('{anchor}')\nt = get_constraint('{target}')\n"
+                     f"h = get_constraint_first('{anchor}')[2] - table_height()\n"
+                     f"rest = (q[2] - t[2]) - h\n"
+                     f"ret_val = horizontal_distance(q, t) < {_v(p.goal_xy_m)} and "
+                     f"{_v(-p.goal_rest_below_m)} < rest < {_v(p.goal_rest_above_m)} and "
+                     f"{self.keeps_upright(obj_points)}")
+
+    def goal_standing_in(self, grip: str, target: str) -> None:
+        """The object stands in the target's opening: its (visible) grip point within `goal_xy_m` of
+        the opening horizontally and above it. Its end, inside, is hidden from every view, so the
+        grip point is what a fresh view can check; a tube or pen that fell over lies off the opening."""
+        p = self.p
+        self.goal = (f"q = get_constraint('{grip}')\nt = get_constraint('{target}')\n"
+                     f"ret_val = horizontal_distance(q, t) < {_v(p.goal_xy_m)} and q[2] > t[2]")
 
     def release_and_retreat(self, obj: str, up: float | None = None) -> None:
         p = self.p

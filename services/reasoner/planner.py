@@ -26,6 +26,7 @@ from typing import Any
 
 from resem3d.reasoner.instructions import Intent, Mention, PlanningError, parse
 from resem3d.reasoner.mllm.base import MLLMError, Request, check_answer
+from resem3d.reasoner.modules import GOAL_SUBTASK
 from resem3d.reasoner.motions import DOWN, Action, Builder, ConstraintSpec, SubtaskSpec, TaskTemplate
 from resem3d.reasoner.templates import TEMPLATES, build
 from resem3d.reasoner.templates.params import TemplateParams, load_params
@@ -77,6 +78,9 @@ class TemplateBackend:
                                        "subtasks": c.subtasks} for c in t.constraints]}
         elif kind == "constraint_refinement":
             answer = {"refinements": [{"id": c.id, "mode": c.mode, "region": c.region} for c in t.constraints]}
+        elif (kind == "postconditions_building" and int(inputs.get("subtask_index", -1)) == len(t.subtasks)
+              and inputs.get("subtask") == GOAL_SUBTASK):
+            answer = {"code": t.goal or "ret_val = True"}
         else:
             i = int(inputs.get("subtask_index", -1))
             if not 0 <= i < len(t.subtasks) or inputs.get("subtask") != t.subtasks[i].description:

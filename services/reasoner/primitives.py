@@ -25,6 +25,7 @@ Queries (positions in metres, world frame; quaternions w, x, y, z):
 | point_in_ee_frame(p) | p in the current tool frame (the reference's get_constr_to_ee) |
 | get_constraint(cid) | tracked position of constraint "object/name" (grounded position when not tracked) |
 | get_constraint_init(cid) | its position when it was grounded |
+| get_constraint_first(cid) | its position when the task first grounded it (before any re-grounding) |
 | get_constraint_normal(cid) | unit normal of its part's surface when grounded (plane fit, towards the camera) |
 | constraint_tracked(cid) | the tracker has not lost it (a point within occlusion_radius_m of the tool or of a carried point, or carried, counts as tracked: the gripper or the tool hides it) |
 | is_gripper_closed() | the last gripper command was close |
@@ -62,7 +63,7 @@ ProgramKind = Literal["condition", "cost", "action"]
 QUERY_NAMES = (
     "get_ee_pose", "get_ee_pos", "get_ee_quat", "get_ee_axis", "start_ee_pos", "start_ee_quat",
     "vector_in_ee_frame", "ee_vector_in_world", "point_in_ee_frame", "get_constraint", "get_constraint_init",
-    "constraint_tracked", "is_gripper_closed", "is_object_grasped", "compute_pos_diff",
+    "get_constraint_first", "constraint_tracked", "is_gripper_closed", "is_object_grasped", "compute_pos_diff",
     "compute_orientation_diff", "compute_vector_diff", "horizontal_distance", "vector_angle",
     "quat_angle", "quat_from_euler", "rotate_quat", "robot_base", "elapsed", "swept_angle", "holds_for",
     "ee_speed", "grasp_ee_pos", "grasp_ee_quat", "table_height", "get_constraint_normal",
@@ -92,9 +93,11 @@ class ConstraintStore:
 
     def __init__(self) -> None:
         self.items: dict[str, GroundedConstraint] = {}
+        self.first: dict[str, np.ndarray] = {}     # cid -> position at its first grounding
 
     def put(self, constraint: GroundedConstraint) -> None:
         self.items[constraint.id] = constraint
+        self.first.setdefault(constraint.id, np.asarray(constraint.position, dtype=float).copy())
 
     def get(self, cid: str) -> GroundedConstraint:
         try:
@@ -138,6 +141,7 @@ class Primitives:
         self.closed_loop = closed_loop
         self.attach_distance_m = attach_distance_m
         self.fusion_gate_m = fusion_gate_m
+        self.grounded_view: set[str] = set()       # ids read at their (fresh) grounded position
         self.occlusion_radius_m = occlusion_radius_m
         self.attached: dict[str, np.ndarray] = {}    # cid -> point in the tool frame at the grasp
         self.released: dict[str, np.ndarray] = {}    # cid -> where a carried point was let go (open loop)
@@ -261,6 +265,8 @@ class Primitives:
         centre followed the grinding pestle by 3 cm, measured).
         Open loop: the grounded position, moved rigidly with the tool while carried."""
         grounded = self.store.get(cid)
+        if cid in self.grounded_view:                # the program's verification: the fresh grounding
+            return np.asarray(grounded.position, dtype=float).copy()
         if not self.closed_loop:
             if cid in self.attached:
                 return self._carried(cid)
@@ -281,6 +287,10 @@ class Primitives:
 
     def get_constraint_init(self, cid: str) -> np.ndarray:
         return np.asarray(self.store.get(cid).position, dtype=float).copy()
+
+    def get_constraint_first(self, cid: str) -> np.ndarray:
+        self.store.get(cid)
+        return self.store.first[cid].copy()
 
     def get_constraint_normal(self, cid: str) -> np.ndarray:
         c = self.store.get(cid)

@@ -36,6 +36,14 @@ part-level points only (CoPa-like); ``closed_loop=False`` freezes constraints at
 extraction, moves carried points with the tool, never tracks and never grounds
 again (ReKep-like without re-perception).
 
+Verification: when every subtask has succeeded and the plan has a goal (the end state the
+instruction asks for, from PostconditionsBuilding), the program holds the arm, grounds every
+constraint of the task's objects again on a fresh frame (not the one in the hand: its carried
+points stand), and checks the goal on those fresh positions; a point the fresh view cannot ground
+keeps its tracked position (said in the message). False: FAILED with cause END_STATE. Open loop
+(`closed_loop=False`) grounds nothing again: the goal is checked on its frozen beliefs. The
+simulator's own check stays separate and final; the program never reads it.
+
 Progress goes to `on_event(Event)`; `status` is a snapshot in the shape of
 `TaskStatus` (proto/tasks.proto), with the enum names as strings.
 """
@@ -298,7 +306,36 @@ class TaskProgram:
                     self.gripper("open")
                 i = max(0, i - 1)
         self.controller.hold()
-        return self._finish("SUCCEEDED")
+        return self._verify(plan)
+
+    def _verify(self, plan: TaskPlan) -> Status:
+        """Check the plan's goal on a fresh grounding (see the module's docstring)."""
+        if not plan.goal:
+            return self._finish("SUCCEEDED", "", "every subtask succeeded (no end state to check from a view)")
+        self._stage("verification")
+        note = ""
+        fresh: list[str] = []
+        if self.config.closed_loop:
+            held = ({c.object for c in plan.constraints if c.id in self.prims.attached}
+                    if self.world.grasped() else set())
+            fresh = [c.id for c in plan.constraints if c.object not in held]
+            error = self._ground(fresh, self.config.grounding_attempts) if fresh else None
+            if error is not None:
+                fresh, note = [], f"; the fresh view could not ground the objects ({error}): checked on the tracked points"
+        self.prims.grounded_view = set(fresh)
+        try:
+            ok = _truthy(sandbox.Program(plan.goal, self.prims.api("condition"),
+                                         max_steps=self.config.condition_max_steps,
+                                         timeout_s=self.config.condition_timeout_s).run().value)
+        except sandbox.SandboxError as exc:
+            return self._finish("FAILED", "OTHER", f"verification: the end-state check failed to run: {exc}")
+        finally:
+            self.prims.grounded_view = set()
+        seen = "from a fresh view" if fresh else "on the tracked points"
+        if ok:
+            return self._finish("SUCCEEDED", "", f"verified {seen}: the end state is reached{note}")
+        return self._finish("FAILED", "END_STATE", f"verification {seen}: every subtask succeeded but the end "
+                                                   f"state the instruction asks for is not reached{note}")
 
     def _self_correct(self, step: SubtaskPlan, outcome: Outcome) -> None:
         ids = outcome.lost or step.constraints

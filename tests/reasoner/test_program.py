@@ -87,14 +87,14 @@ def test_benchmark_tasks_succeed_on_the_fake(fakes, task):
 def test_refined_points_are_used_and_handed_to_the_tracker(fakes):
     env = fakes.make("mug_to_plate")
     prog, status, events = run(env)
-    handle = prog.store.get("mug/handle")
-    body = prog.store.get("mug/body")
+    first = {c.id: c for c in next(e for e in events if e.kind == "constraints").constraints}
+    handle, body = first["mug/handle"], first["mug/body"]
     assert handle.kind == "region" and handle.grid_labels == (1,)
     assert np.allclose(handle.position, fakes.SCENES["mug_to_plate"][1]["mug/handle"])      # refined
     assert np.allclose(body.position - fakes.SCENES["mug_to_plate"][1]["mug/body"], fakes.PART_OFFSET)  # part level
     assert sorted(env.perception.track_calls[0]) == ["mug/body", "mug/handle", "plate/body"]
     kinds = [r.kind for r in env.vision.requests]
-    assert kinds.count("extract") == 1 and kinds.count("refine") == 1
+    assert kinds.count("extract") == 2 and kinds.count("refine") == 2      # the task's, the verification's
     for m in ("task_planner", "constraint_extraction", "constraint_refinement", "preconditions_building",
               "cost_function_building", "subtask_execution", "postconditions_building"):
         assert m in kinds
@@ -117,7 +117,7 @@ def test_a_failed_grasp_re_grounds_and_goes_back(fakes):
     env.scene.fail_grasps = 1
     prog, status, events = run(env)
     assert status.state == "SUCCEEDED"
-    assert env.perception.extractions == 2
+    assert env.perception.extractions == 3                    # the task's, the re-grounding's, the verification's
     failed = [e for e in events if e.kind == "subtask" and e.state == "FAILED"]
     assert failed[0].description.startswith("close the gripper") and failed[0].cause == "OTHER"
     assert any(e.kind == "stage" and e.stage == "regrounding" for e in events)
@@ -128,7 +128,7 @@ def test_a_lost_constraint_is_re_grounded(fakes):
     env.scene.lose_at = (0.3, "mug/handle")
     prog, status, events = run(env)
     assert status.state == "SUCCEEDED"
-    assert env.perception.extractions == 2
+    assert env.perception.extractions == 3                    # the task's, the re-grounding's, the verification's
     lost = [e for e in events if e.kind == "subtask" and e.cause == "TRACKING"]
     assert lost and "mug/handle" in lost[0].message
     regrounded = [e for e in events if e.kind == "constraints" and e.stage == "regrounding"]
@@ -213,7 +213,7 @@ def test_open_loop_ablation_succeeds_on_a_static_scene(fakes):
 def test_no_refine_ablation_uses_part_level_points(fakes):
     env = fakes.make("mug_to_plate")
     prog, status, events = run(env, config=ProgramConfig(refine=False))
-    handle = prog.store.get("mug/handle")
+    handle = next(c for c in next(e for e in events if e.kind == "constraints").constraints if c.id == "mug/handle")
     assert handle.kind == "part"
     assert np.allclose(handle.position - fakes.SCENES["mug_to_plate"][1]["mug/handle"], fakes.PART_OFFSET)
     assert not [r for r in env.vision.requests if r.kind == "refine"]
@@ -276,7 +276,7 @@ def test_a_point_hidden_by_the_arriving_gripper_is_not_re_grounded(fakes):
     env.scene.constraint = constraint
     prog, status, events = run(env)
     assert status.state == "SUCCEEDED"
-    assert env.perception.extractions == 1
+    assert env.perception.extractions == 2                    # the task's and the verification's
     assert not [e for e in events if e.cause == "TRACKING"]
 
 
@@ -312,7 +312,50 @@ def test_a_failure_while_carrying_re_grounds_the_target_not_the_object_in_the_ha
     env.scene._step = step
     prog, status, events = run(env, params=TemplateParams(move_timeout_s=3.0))
     assert stuck and status.state == "SUCCEEDED", status.message
-    later = [e for e in events if e.kind == "constraints"][1:]
+    later = [e for e in events if e.kind == "constraints" and e.stage != "verification"][1:]
     assert later, "the failure re-grounded nothing"
     assert all(not c.id.startswith("pen/") for e in later for c in e.constraints), \
         [[c.id for c in e.constraints] for e in later]
+
+
+# -- verification: the end state from a fresh view -------------------------------------------------
+def test_a_task_is_verified_from_a_fresh_view(fakes):
+    env = fakes.make("mug_to_plate")
+    prog, status, events = run(env)
+    assert status.state == "SUCCEEDED" and "verified from a fresh view" in status.message
+    fresh = [e for e in events if e.kind == "constraints" and e.stage == "verification"]
+    assert len(fresh) == 1 and sorted(c.id for c in fresh[0].constraints) == ["mug/body", "mug/handle", "plate/body"]
+
+
+def test_an_end_state_not_reached_fails_the_task(fakes):
+    """Every subtask succeeds, then the mug tips over on the plate (its handle drops 5 cm beside
+    the body): the fresh view sees it and the task ends FAILED, END_STATE."""
+    env = fakes.make("mug_to_plate")
+    orig_verify = TaskProgram._verify
+
+    def tip_then_verify(self, plan):
+        env.scene.points["mug/handle"] = env.scene.points["mug/handle"] + np.array([0.0, 0.0, -0.05])
+        return orig_verify(self, plan)
+
+    TaskProgram._verify = tip_then_verify
+    try:
+        prog, status, events = run(env)
+    finally:
+        TaskProgram._verify = orig_verify
+    assert all(s.state == "SUCCEEDED" for s in status.subtasks)
+    assert status.state == "FAILED" and status.failure == "END_STATE", status.message
+    assert "not reached" in status.message
+
+
+def test_open_loop_checks_the_end_state_on_its_beliefs(fakes):
+    env = fakes.make("mug_to_plate")
+    prog, status, events = run(env, config=ProgramConfig(closed_loop=False))
+    assert status.state == "SUCCEEDED" and "on the tracked points" in status.message
+    assert not [e for e in events if e.kind == "constraints" and e.stage == "verification"]
+
+
+def test_a_plan_without_an_end_state_is_not_verified(fakes):
+    env = fakes.make("stir_beaker")
+    prog, status, events = run(env)
+    assert status.state == "SUCCEEDED" and "no end state" in status.message
+    assert not [e for e in events if e.stage == "verification"]

@@ -22,4 +22,4 @@ def build(instruction: str, params: TemplateParams | None = None) -> TaskTemplat
     intent = parse(instruction)
     b = Builder(params or TemplateParams())
     template_for(intent.kind)(b, intent)
-    return TaskTemplate(instruction, intent, list(b.constraints.values()), b.subtasks)
+    return TaskTemplate(instruction, intent, list(b.constraints.values()), b.subtasks, b.goal)

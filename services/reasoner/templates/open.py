@@ -42,3 +42,6 @@ def open_drawer(b: Builder, intent: Intent) -> None:
         cost=f"ret_val = {_v(p.reach_w)} * reach_cost(start_ee_pos() + np.array([0.0, 0.0, {_v(p.approach_m)}])) + "
              f"{_v(p.quat_w)} * orientation_cost(start_ee_quat())",
         timeout_s=p.move_timeout_s))
+    # the end state: the handle, seen again, lies out along the front's normal from where it was first
+    b.goal = (f"{setup}pulled = np.dot(get_constraint('{cid}') - get_constraint_first('{cid}'), d)\n"
+              f"ret_val = pulled > {_v(p.goal_open_fraction * p.pull_m)}")
