@@ -142,6 +142,7 @@ class Primitives:
         self.attach_distance_m = attach_distance_m
         self.fusion_gate_m = fusion_gate_m
         self.grounded_view: set[str] = set()       # ids read at their (fresh) grounded position
+        self.handled: set[str] = set()             # objects the gripper closed on during the task
         self.occlusion_radius_m = occlusion_radius_m
         self.attached: dict[str, np.ndarray] = {}    # cid -> point in the tool frame at the grasp
         self.released: dict[str, np.ndarray] = {}    # cid -> where a carried point was let go (open loop)
@@ -183,6 +184,7 @@ class Primitives:
                 best, best_d = c, d
         self.attached = {}
         if best is not None:
+            self.handled.add(best.object)
             for c in self.store.all():
                 if c.object == best.object and c.id in snap:
                     self.attached[c.id] = r.T @ (snap[c.id] - pose.position)

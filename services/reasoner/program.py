@@ -37,10 +37,13 @@ extraction, moves carried points with the tool, never tracks and never grounds
 again (ReKep-like without re-perception).
 
 Verification: when every subtask has succeeded and the plan has a goal (the end state the
-instruction asks for, from PostconditionsBuilding), the program holds the arm, grounds every
-constraint of the task's objects again on a fresh frame (not the one in the hand: its carried
-points stand), and checks the goal on those fresh positions; a point the fresh view cannot ground
-keeps its tracked position (said in the message). False: FAILED with cause END_STATE. Open loop
+instruction asks for, from PostconditionsBuilding), the program holds the arm, grounds the
+constraints of the objects the gripper handled again on a fresh frame (not the one still in the
+hand: its carried points stand), and checks the goal on those fresh positions with the tracked
+ones of the rest. The rest are not grounded again: a support under the placed object is partly
+hidden by it, which moves its part's centroid (a plate's by 4 cm, seed 100), while its tracked
+point was grounded in full view. A point the fresh view cannot ground keeps its tracked position
+(said in the message). False: FAILED with cause END_STATE. Open loop
 (`closed_loop=False`) grounds nothing again: the goal is checked on its frozen beliefs. The
 simulator's own check stays separate and final; the program never reads it.
 
@@ -318,7 +321,8 @@ class TaskProgram:
         if self.config.closed_loop:
             held = ({c.object for c in plan.constraints if c.id in self.prims.attached}
                     if self.world.grasped() else set())
-            fresh = [c.id for c in plan.constraints if c.object not in held]
+            moved = self.prims.handled - held
+            fresh = [c.id for c in plan.constraints if c.object in moved]
             error = self._ground(fresh, self.config.grounding_attempts) if fresh else None
             if error is not None:
                 fresh, note = [], f"; the fresh view could not ground the objects ({error}): checked on the tracked points"

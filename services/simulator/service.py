@@ -404,6 +404,8 @@ class SimulatorService(Service):
 
     def _step(self) -> None:
         e = self.engine
+        if e.robot is None:                  # the scene is closed (stopping): nothing to step
+            return
         if self.pending_gripper is not None:
             e.set_gripper(self.pending_gripper)
             self.pending_gripper = None

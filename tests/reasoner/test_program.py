@@ -324,7 +324,8 @@ def test_a_task_is_verified_from_a_fresh_view(fakes):
     prog, status, events = run(env)
     assert status.state == "SUCCEEDED" and "verified from a fresh view" in status.message
     fresh = [e for e in events if e.kind == "constraints" and e.stage == "verification"]
-    assert len(fresh) == 1 and sorted(c.id for c in fresh[0].constraints) == ["mug/body", "mug/handle", "plate/body"]
+    # the mug, which the gripper handled, is seen again; the plate keeps its tracked point
+    assert len(fresh) == 1 and sorted(c.id for c in fresh[0].constraints) == ["mug/body", "mug/handle"]
 
 
 def test_an_end_state_not_reached_fails_the_task(fakes):
