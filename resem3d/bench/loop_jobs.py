@@ -20,7 +20,9 @@ folders, their jobs at the services' `job_nice`) and one real job submitted to e
 synthetic scene of `--objects` objects; a training run of many epochs, cancelled at the
 end), from the moment both jobs are running. ``during.both_running`` says whether both
 were still running when the window ended (else the window is cut where one ended and
-``during.window_s`` says how long it was).
+``during.window_s`` says how long it was). A third window (``after``), with the jobs
+cancelled and their services stopped, brackets it: on a machine shared with others, a
+change seen in both ``during`` and ``after`` is the machine's, not the jobs'.
 
 Targets (`targets` in the JSON; `held` per rate): the controller at least 15 Hz (its
 configured `rate_hz`: a rate-driven loop cannot exceed it, so the target is taken as held
@@ -134,7 +136,8 @@ def _stop(proc: subprocess.Popen | None) -> None:
         proc.wait(5)
 
 
-def measure(*, window_s: float, switch_s: float, objects: int, seed: int, work: Path, printer=print) -> dict:
+def measure(*, window_s: float, switch_s: float, objects: int, seed: int, work: Path, after_s: float = 0.0,
+            printer=print) -> dict:
     """Run the whole measurement (see the module's docstring); the figures as a dict."""
     import httpx
 
@@ -248,6 +251,15 @@ def measure(*, window_s: float, switch_s: float, objects: int, seed: int, work: 
             for name in jobs:
                 if out["jobs"][name] in ("queued", "running"):
                     httpx.delete(f"{base[name]}/v1/jobs/{jobs[name]['id']}", timeout=30)
+            if after_s > 0:   # the job services gone again: how much of a change was the machine's own
+                _stop(recon)
+                _stop(trainer)
+                time.sleep(3.0)
+                t0 = time.monotonic()
+                time.sleep(after_s)
+                out["after"] = rates.window(t0, time.monotonic())
+                out["after"]["load_avg_1m"] = os.getloadavg()[0]
+                printer(f"[bench loop_jobs] after: {out['after']}")
         finally:
             stop_goals.set()
             if goals is not None:
@@ -280,7 +292,7 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory(prefix="resem3d-bench-loop-jobs-") as tmp:
         try:
             figures = measure(window_s=window, switch_s=args.switch, objects=args.objects, seed=args.seed,
-                              work=Path(tmp))
+                              work=Path(tmp), after_s=window)
         except RuntimeError as exc:
             print(f"resem3d bench loop_jobs: {exc}", file=sys.stderr)
             return 1
@@ -290,7 +302,7 @@ def main(argv: list[str] | None = None) -> int:
               "load_avg_1m_end": os.getloadavg()[0]}
     result = common.result("loop_jobs", params, figures)
     path_out = common.write(result, args.out)
-    rows = [(f"{phase}.{k}", figures[phase][k]) for phase in ("before", "during")
+    rows = [(f"{phase}.{k}", figures[phase][k]) for phase in ("before", "during", "after")
             for k in ("camera_hz", "tracker_hz", "constraints_hz", "controller_hz", "window_s")]
     rows += [("during.both_running", figures["during"]["both_running"]), ("held.during", figures["held"]["during"])]
     common.print_table(rows)
