@@ -273,27 +273,28 @@ class Builder:
             timeout_s=p.move_timeout_s, constraints=[grip, point, target]))
 
     # end states (the task's goal, checked on a fresh grounding) ---------------------------------
-    def keeps_upright(self, points: list[str]) -> str:
-        """Condition code: the vertical offsets between an object's points are those of its first
-        grounding, within `goal_upright_m` (it stands as it stood: a mug on its side moves its
-        handle and body centroids apart vertically)."""
-        pts = list(dict.fromkeys(points))
-        terms = [f"abs((get_constraint('{a}')[2] - get_constraint('{b}')[2]) - "
-                 f"(get_constraint_first('{a}')[2] - get_constraint_first('{b}')[2])) < {_v(self.p.goal_upright_m)}"
-                 for i, a in enumerate(pts) for b in pts[i + 1:]]
+    def stands_on(self, points: list[str], target: str) -> str:
+        """Condition code: the object stands on the target: each of its points that stood at least
+        `goal_upright_m` over the table at the first grounding stands over the target's point by
+        at least half that height (a flask on its side brings its neck down to the support). Part
+        centroids move with the view by some centimetres (a flask's body centroid on the stirrer
+        rose 4 cm more than its neck, seed 101), so only half the height is trusted."""
+        terms = []
+        for a in dict.fromkeys(points):
+            first = f"(get_constraint_first('{a}')[2] - table_height())"
+            terms.append(f"({first} < {_v(self.p.goal_upright_m)} or "
+                         f"get_constraint('{a}')[2] - get_constraint('{target}')[2] > 0.5 * {first})")
         return " and ".join(terms) or "True"
 
     def goal_on(self, obj_points: list[str], anchor: str, target: str) -> None:
-        """The object rests on the target: its anchor over the target (within `goal_xy_m`), at the
-        height above it that it had above the table (goal_rest_below_m under to goal_rest_above_m over), and
-        upright (keeps_upright)."""
+        """The object stands on the target: its anchor over the target's point (within `goal_xy_m`
+        horizontally, and above it) and upright (stands_on). A resting object is not told from a
+        hovering one: a part's centroid moves with the view by more than that, and the gripper has
+        let go and gone home by then."""
         p = self.p
         self.goal = (f"q = get_constraint('{anchor}')\nt = get_constraint('{target}')\n"
-                     f"h = get_constraint_first('{anchor}')[2] - table_height()\n"
-                     f"rest = (q[2] - t[2]) - h\n"
-                     f"ret_val = horizontal_distance(q, t) < {_v(p.goal_xy_m)} and "
-                     f"{_v(-p.goal_rest_below_m)} < rest < {_v(p.goal_rest_above_m)} and "
-                     f"{self.keeps_upright(obj_points)}")
+                     f"ret_val = horizontal_distance(q, t) < {_v(p.goal_xy_m)} and q[2] > t[2] and "
+                     f"{self.stands_on(obj_points, target)}")
 
     def goal_standing_in(self, grip: str, target: str) -> None:
         """The object stands in the target's opening: its (visible) grip point within `goal_xy_m` of

@@ -37,7 +37,8 @@ extraction, moves carried points with the tool, never tracks and never grounds
 again (ReKep-like without re-perception).
 
 Verification: when every subtask has succeeded and the plan has a goal (the end state the
-instruction asks for, from PostconditionsBuilding), the program holds the arm, grounds the
+instruction asks for, from PostconditionsBuilding), the program moves the arm home (out of the
+cameras' view; `verify_home_timeout_s`, unless an object is still in the hand), grounds the
 constraints of the objects the gripper handled again on a fresh frame (not the one still in the
 hand: its carried points stand), and checks the goal on those fresh positions with the tracked
 ones of the rest. The rest are not grounded again: a support under the placed object is partly
@@ -94,6 +95,8 @@ class ProgramConfig:
                                          # carried points moved with the tool, no tracking, no re-grounding)
     condition_max_steps: int = 200_000
     condition_timeout_s: float = 0.5
+    verify_home_timeout_s: float = 10.0  # the verification moves the arm home first, out of the cameras'
+                                         # view (0: it stays where the last subtask left it)
 
     def __post_init__(self) -> None:
         from resem3d.config import check
@@ -106,6 +109,8 @@ class ProgramConfig:
         check(self.grounding_attempts >= 1, "reasoner", "grounding_attempts", self.grounding_attempts,
               "an integer >= 1")
         check(self.control_period_s > 0, "reasoner", "control_period_s", self.control_period_s, "seconds > 0")
+        check(self.verify_home_timeout_s >= 0, "reasoner", "verify_home_timeout_s", self.verify_home_timeout_s,
+              "seconds >= 0")
 
 
 @dataclass
@@ -323,9 +328,14 @@ class TaskProgram:
                     if self.world.grasped() else set())
             moved = self.prims.handled - held
             fresh = [c.id for c in plan.constraints if c.object in moved]
+            if fresh and not held and self.config.verify_home_timeout_s > 0:
+                # out of the view first: a hand just above the placed object hides it and its depth
+                # lifts the part's points onto the gripper (a flask's body 4 cm high, seed 101)
+                if not self.controller.home(self.config.verify_home_timeout_s):
+                    note = "; home not reached before the fresh view"
             error = self._ground(fresh, self.config.grounding_attempts) if fresh else None
             if error is not None:
-                fresh, note = [], f"; the fresh view could not ground the objects ({error}): checked on the tracked points"
+                fresh, note = [], note + f"; the fresh view could not ground the objects ({error}): checked on the tracked points"
         self.prims.grounded_view = set(fresh)
         try:
             ok = _truthy(sandbox.Program(plan.goal, self.prims.api("condition"),

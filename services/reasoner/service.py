@@ -84,6 +84,7 @@ class ReasonerConfig:
     control_period_s: float = 0.1
     max_attempts_per_subtask: int = 4
     max_regrounds: int = 3
+    verify_home_timeout_s: float = 10.0      # the verification's move home, out of the cameras' view (0: stay)
     gripper_timeout_s: float = 3.0
     empty_grasp_opening_m: float = 0.003
     no_progress_s: float = 6.0               # the controller says NO_PROGRESS after this long: the subtask ends
@@ -879,7 +880,8 @@ class ReasonerService(Service):
             pc = ProgramConfig(max_attempts_per_subtask=self.config.max_attempts_per_subtask,
                                max_regrounds=self.config.max_regrounds, control_period_s=self.config.control_period_s,
                                gripper_timeout_s=self.config.gripper_timeout_s, refine=opts["refine"],
-                               closed_loop=opts["closed_loop"])
+                               closed_loop=opts["closed_loop"],
+                               verify_home_timeout_s=self.config.verify_home_timeout_s)
             holder: dict[str, TaskProgram] = {}
 
             evaluating = bool(req.env and self.config.evaluate)

@@ -328,24 +328,48 @@ def test_a_task_is_verified_from_a_fresh_view(fakes):
     assert len(fresh) == 1 and sorted(c.id for c in fresh[0].constraints) == ["mug/body", "mug/handle"]
 
 
-def test_an_end_state_not_reached_fails_the_task(fakes):
-    """Every subtask succeeds, then the mug tips over on the plate (its handle drops 5 cm beside
-    the body): the fresh view sees it and the task ends FAILED, END_STATE."""
-    env = fakes.make("mug_to_plate")
-    orig_verify = TaskProgram._verify
+def _after_the_subtasks(change):
+    """Run `change(scene)` when every subtask has succeeded, before the verification."""
+    orig = TaskProgram._verify
 
-    def tip_then_verify(self, plan):
-        env.scene.points["mug/handle"] = env.scene.points["mug/handle"] + np.array([0.0, 0.0, -0.05])
-        return orig_verify(self, plan)
+    def verify(self, plan):
+        change(self.world)
+        return orig(self, plan)
+    return orig, verify
 
-    TaskProgram._verify = tip_then_verify
+
+@pytest.mark.parametrize("case", ["slid_off", "fell_over"])
+def test_an_end_state_not_reached_fails_the_task(fakes, case):
+    """Every subtask succeeds, then the object slides off its support (the mug, 10 cm) or falls
+    on its side (the flask: its neck comes level with its body): the fresh view sees it and the
+    task ends FAILED, END_STATE. Unchanged, the same episode is verified (the test just above)."""
+    if case == "slid_off":
+        env = fakes.make("mug_to_plate")
+
+        def change(scene):
+            for cid in ("mug/handle", "mug/body"):
+                scene.points[cid] = scene.points[cid] + np.array([0.10, 0.0, 0.0])
+    else:
+        env = fakes.make("flask_onto_stirrer")
+
+        def change(scene):
+            body = scene.points["erlenmeyer_flask/body"]
+            scene.points["erlenmeyer_flask/neck"] = body + np.array([0.08, 0.0, 0.005])
+    orig, verify = _after_the_subtasks(change)
+    TaskProgram._verify = verify
     try:
         prog, status, events = run(env)
     finally:
-        TaskProgram._verify = orig_verify
+        TaskProgram._verify = orig
     assert all(s.state == "SUCCEEDED" for s in status.subtasks)
     assert status.state == "FAILED" and status.failure == "END_STATE", status.message
     assert "not reached" in status.message
+
+
+def test_a_placed_flask_is_verified(fakes):
+    env = fakes.make("flask_onto_stirrer")
+    prog, status, events = run(env)
+    assert status.state == "SUCCEEDED" and "verified from a fresh view" in status.message, status.message
 
 
 def test_open_loop_checks_the_end_state_on_its_beliefs(fakes):

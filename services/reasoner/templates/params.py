@@ -118,13 +118,10 @@ class TemplateParams:
     upright_lift_m: float = 0.05      # m: rising this far while turning it upright
     # -- end states (the task's goal, checked on a fresh grounding after the last subtask) ----------
     # From the geometry, not from seeds: an anchor within 5 cm of a support's grounded centre is
-    # on a plate (9 cm) or a stirrer's top (7 cm); resting puts it 0-2.5 cm above the height it had
-    # over the table (the support's grounded point lies under its top), held up 4 cm or more;
-    # a mug or flask on its side moves its points' vertical offsets by 3 cm or more.
+    # on a plate (9 cm) or a stirrer's top (7 cm); a point 3 cm or more over the table comes down to
+    # the support when its object falls on its side.
     goal_xy_m: float = 0.05           # m: horizontal distance of the object's point from the target's
-    goal_rest_below_m: float = 0.025  # m: the anchor's rest height over the target may be this much under ...
-    goal_rest_above_m: float = 0.04   # m: ... or this much over its height over the table
-    goal_upright_m: float = 0.025     # m: change of the vertical offset between two of the object's points
+    goal_upright_m: float = 0.03      # m: a point this high over the table says whether its object stands
     goal_open_fraction: float = 0.5   # of pull_m: the handle's displacement along the front's normal
     # -- timeouts ---------------------------------------------------------------------------------
     move_timeout_s: float = 20.0      # s: a motion subtask's timeout (pour and hover add their hold times)
