@@ -276,9 +276,10 @@ class Builder:
     def stands_on(self, points: list[str], target: str) -> str:
         """Condition code: the object stands on the target: each of its points that stood at least
         `goal_upright_m` over the table at the first grounding stands over the target's point by
-        at least half that height (a flask on its side brings its neck down to the support). Part
-        centroids move with the view by some centimetres (a flask's body centroid on the stirrer
-        rose 4 cm more than its neck, seed 101), so only half the height is trusted."""
+        at least half that height (a flask on its side brings its neck down to the support). Pass
+        refined points: part centroids move with the view by 3-4 cm (a flask's body centroid on the
+        stirrer rose 4 cm more than its neck on seed 101 and sank 2 cm on seed 0), and even for
+        those only half the height is trusted."""
         terms = []
         for a in dict.fromkeys(points):
             first = f"(get_constraint_first('{a}')[2] - table_height())"

@@ -44,4 +44,5 @@ def place(b: Builder, intent: Intent) -> None:
              f"ret_val = {_v(p.reach_w)} * reach_cost(ee_goal) + {_v(p.quat_w)} * orientation_cost(grasp_ee_quat())",
         timeout_s=p.move_timeout_s, constraints=[grip, anchor, target]))
     b.release_and_retreat(intent.obj)
-    b.goal_on([grip, anchor], anchor, target)
+    # upright from the grip point: refined, it holds still; a part centroid moved 3-4 cm with the view
+    b.goal_on([grip], anchor, target)
