@@ -6,10 +6,12 @@ before, then over a window while a reconstruction job and a training job both ru
 services started as processes, the jobs at the services' job_nice). See
 resem3d/bench/loop_jobs.py for what each rate counts.
 
-Asserted, for each of the camera, tracker and controller rates: the rate while the jobs run
-is at least 0.97 of its target (controller 15 Hz, camera and tracker the configured
-camera_hz), or, on a machine too loaded to reach the target even without the jobs, at least
-0.85 of what the same loop reached in the window just before. Both jobs must have run
+A third window follows with the jobs cancelled and their services stopped. Asserted, for
+each of the camera, tracker and controller rates: the rate while the jobs run is at least
+0.97 of its target (controller 15 Hz, camera and tracker the configured camera_hz), or, on a
+machine too loaded to reach the target even without the jobs, at least 0.85 of the mean of
+the windows before and after (the bracket: on this shared machine others' load moves the
+rates by more than that within a minute, in either direction). Both jobs must have run
 through the whole window.
 """
 
@@ -24,17 +26,19 @@ from resem3d.bench.loop_jobs import HELD, measure  # noqa: E402
 
 pytestmark = pytest.mark.slow
 
-BEFORE_FRACTION = 0.85
+BRACKET_FRACTION = 0.85
 
 
 @pytest.mark.timeout(900)
 def test_the_loop_keeps_its_rates_while_two_jobs_run(tmp_path):
-    out = measure(window_s=10.0, switch_s=3.0, objects=20, seed=0, work=tmp_path)
-    before, during, targets = out["before"], out["during"], out["targets"]
-    print(f"\nbefore (load {before['load_avg_1m']:.1f}): {before}\nduring (load {during['load_avg_1m']:.1f}): "
-          f"{during}\njobs {out['jobs']}")
+    out = measure(window_s=10.0, switch_s=3.0, objects=20, seed=0, work=tmp_path, after_s=10.0)
+    before, during, after, targets = out["before"], out["during"], out["after"], out["targets"]
+    for name, w in (("before", before), ("during", during), ("after", after)):
+        print(f"\n{name} (load {w['load_avg_1m']:.1f}): {w}", end="")
+    print(f"\njobs {out['jobs']}")
     assert during["both_running"] and during["window_s"] >= 9.5, out
     for rate, target in targets.items():
-        floor = min(HELD * target, BEFORE_FRACTION * before[rate])
-        assert during[rate] >= floor, (rate, during[rate], target, before[rate])
+        bracket = (before[rate] + after[rate]) / 2
+        floor = min(HELD * target, BRACKET_FRACTION * bracket)
+        assert during[rate] >= floor, (rate, during[rate], target, before[rate], after[rate])
     assert during["constraints_hz"] >= during["tracker_hz"]     # a set per tracked frame at least
