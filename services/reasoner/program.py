@@ -40,11 +40,11 @@ Verification: when every subtask has succeeded and the plan has a goal (the end 
 instruction asks for, from PostconditionsBuilding), the program moves the arm home (out of the
 cameras' view; `verify_home_timeout_s`, unless an object is still in the hand), grounds the
 constraints of the objects the gripper handled again on a fresh frame (not the one still in the
-hand: its carried points stand), and checks the goal on those fresh positions with the tracked
-ones of the rest. The rest are not grounded again: a support under the placed object is partly
-hidden by it, which moves its part's centroid (a plate's by 4 cm, seed 100), while its tracked
-point was grounded in full view. A point the fresh view cannot ground keeps its tracked position
-(said in the message). False: FAILED with cause END_STATE. Open loop
+hand: its carried points stand), and checks the goal on those fresh positions with the rest at
+their last grounding. The rest are neither grounded again nor tracked: a support under the
+placed object is partly hidden by it, which moves its part's centroid (a plate's by 4 cm, seed
+100) and pulls the tracker's feature onto the object, while its last grounding saw it in full
+view. A point the fresh view cannot ground keeps its last grounding (said in the message). False: FAILED with cause END_STATE. Open loop
 (`closed_loop=False`) grounds nothing again: the goal is checked on its frozen beliefs. The
 simulator's own check stays separate and final; the program never reads it.
 
@@ -335,8 +335,11 @@ class TaskProgram:
                     note = "; home not reached before the fresh view"
             error = self._ground(fresh, self.config.grounding_attempts) if fresh else None
             if error is not None:
-                fresh, note = [], note + f"; the fresh view could not ground the objects ({error}): checked on the tracked points"
-        self.prims.grounded_view = set(fresh)
+                fresh, note = [], note + f"; the fresh view could not ground the objects ({error}): checked on their last grounding"
+        # the rest at their last grounding, not tracked: the placed object covers its support's point,
+        # and the tracker's feature there moves onto the object (the stirrer's, demo seed 0)
+        self.prims.grounded_view = ({c.id for c in plan.constraints if c.id not in self.prims.attached}
+                                    if self.config.closed_loop else set())
         try:
             ok = _truthy(sandbox.Program(plan.goal, self.prims.api("condition"),
                                          max_steps=self.config.condition_max_steps,
@@ -345,7 +348,8 @@ class TaskProgram:
             return self._finish("FAILED", "OTHER", f"verification: the end-state check failed to run: {exc}")
         finally:
             self.prims.grounded_view = set()
-        seen = "from a fresh view" if fresh else "on the tracked points"
+        seen = ("from a fresh view" if fresh else "on the last groundings") if self.config.closed_loop else \
+            "on the open loop's beliefs"
         if ok:
             return self._finish("SUCCEEDED", "", f"verified {seen}: the end state is reached{note}")
         return self._finish("FAILED", "END_STATE", f"verification {seen}: every subtask succeeded but the end "

@@ -375,7 +375,7 @@ def test_a_placed_flask_is_verified(fakes):
 def test_open_loop_checks_the_end_state_on_its_beliefs(fakes):
     env = fakes.make("mug_to_plate")
     prog, status, events = run(env, config=ProgramConfig(closed_loop=False))
-    assert status.state == "SUCCEEDED" and "on the tracked points" in status.message
+    assert status.state == "SUCCEEDED" and "on the open loop's beliefs" in status.message
     assert not [e for e in events if e.kind == "constraints" and e.stage == "verification"]
 
 
@@ -384,3 +384,20 @@ def test_a_plan_without_an_end_state_is_not_verified(fakes):
     prog, status, events = run(env)
     assert status.state == "SUCCEEDED" and "no end state" in status.message
     assert not [e for e in events if e.stage == "verification"]
+
+
+def test_the_support_is_checked_at_its_last_grounding_not_its_tracked_point(fakes):
+    """The placed mug covers the plate's tracked point and the tracker's feature moves onto the mug
+    (10 cm up): the verification takes the plate where it was last grounded, and passes."""
+    env = fakes.make("mug_to_plate")
+    orig = env.scene.constraint
+
+    def constraint(cid):
+        obs = orig(cid)
+        if obs is not None and cid == "plate/body" and env.scene.attached is None and env.scene.t > 3.0:
+            return type(obs)(cid, np.asarray(obs.position) + np.array([0.0, 0.0, 0.10]), obs.state)
+        return obs
+
+    env.scene.constraint = constraint
+    prog, status, events = run(env)
+    assert status.state == "SUCCEEDED" and "verified from a fresh view" in status.message, status.message
