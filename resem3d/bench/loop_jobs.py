@@ -11,7 +11,8 @@ wall seconds, from a client on the bus:
 - ``camera_hz``: RGB-D frames on the simulator's camera key;
 - ``tracker_hz``: distinct frames the tracker reported on (ConstraintSets of a new frame's
   sim_time), and ``constraints_hz``: ConstraintSets published;
-- ``controller_hz``: joint velocity commands.
+- ``controller_hz``: joint velocity commands, and ``controller_step_ms_p50`` / ``_p90``: its
+  MPPI step as its ControllerStatus reports it (above 1000/15 = 67 ms a tick overruns).
 
 The same window is measured twice: first with the job services not running
 (``before``), then with the reconstruction service and the trainer service started as
@@ -61,7 +62,7 @@ class Rates:
     """Counts of the loop's messages on the bus, by wall-clock time of arrival."""
 
     def __init__(self, bus, robot: str, camera: str, task: str):
-        from resem3d.proto import constraints_pb2, keys
+        from resem3d.proto import constraints_pb2, controller_pb2, keys
 
         self.lock = threading.Lock()
         self.frames: list[float] = []
@@ -72,7 +73,9 @@ class Rates:
             ss.declare_subscriber(keys.rgbd(robot, camera), lambda _s: self._add(self.frames)),
             ss.declare_subscriber(keys.cmd_joint_velocity(robot), lambda _s: self._add(self.commands)),
         ]
+        self.steps: list[tuple[float, float]] = []       # (arrival, the controller's MPPI step in ms)
         bus.subscribe(keys.constraints(robot, task), constraints_pb2.ConstraintSet, self._on_set)
+        bus.subscribe(keys.controller_status(robot), controller_pb2.ControllerStatus, self._on_status)
 
     def _add(self, where: list) -> None:
         t = time.monotonic()
@@ -84,15 +87,25 @@ class Rates:
         with self.lock:
             self.sets.append((t, m.header.sim_time))
 
+    def _on_status(self, m) -> None:
+        t = time.monotonic()
+        if m.step_ms > 0:
+            with self.lock:
+                self.steps.append((t, m.step_ms))
+
     def window(self, t0: float, t1: float) -> dict:
         with self.lock:
             frames = sum(t0 <= t < t1 for t in self.frames)
             commands = sum(t0 <= t < t1 for t in self.commands)
             sets = [(t, s) for t, s in self.sets if t0 <= t < t1]
+            steps = [ms for t, ms in self.steps if t0 <= t < t1]
         tracked = len({s for _, s in sets})
         dt = t1 - t0
+        p50, p90 = common.percentile(steps, 50), common.percentile(steps, 90)
         return {"window_s": round(dt, 2), "camera_hz": round(frames / dt, 2), "tracker_hz": round(tracked / dt, 2),
-                "constraints_hz": round(len(sets) / dt, 2), "controller_hz": round(commands / dt, 2)}
+                "constraints_hz": round(len(sets) / dt, 2), "controller_hz": round(commands / dt, 2),
+                "controller_step_ms_p50": None if p50 is None else round(p50, 1),
+                "controller_step_ms_p90": None if p90 is None else round(p90, 1)}
 
 
 def _setting(section: str, name: str, default):
@@ -303,7 +316,8 @@ def main(argv: list[str] | None = None) -> int:
     result = common.result("loop_jobs", params, figures)
     path_out = common.write(result, args.out)
     rows = [(f"{phase}.{k}", figures[phase][k]) for phase in ("before", "during", "after")
-            for k in ("camera_hz", "tracker_hz", "constraints_hz", "controller_hz", "window_s")]
+            for k in ("camera_hz", "tracker_hz", "constraints_hz", "controller_hz", "controller_step_ms_p50",
+                      "controller_step_ms_p90", "window_s")]
     rows += [("during.both_running", figures["during"]["both_running"]), ("held.during", figures["held"]["during"])]
     common.print_table(rows)
     print(f"wrote {path_out}")
