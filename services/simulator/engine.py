@@ -235,11 +235,13 @@ class SimEngine:
         self.table = b.build(name="table")
 
     # -- stepping --------------------------------------------------------------
-    def step(self, velocity: np.ndarray | None = None) -> None:
+    def step(self, velocity: np.ndarray | None = None, brake_now=None) -> None:
         """Advance one control period with `velocity` (arm joints, rad/s; None = 0).
 
         The velocity passes the robot's safety check (clamped to limits);
         a NaN or wrong-length command raises ValueError and nothing moves.
+        `brake_now`: polled between physics substeps; true brakes the arm there, within the
+        period (a dead controller noticed mid-step brakes up to a period sooner).
         """
         if velocity is None:
             velocity = np.zeros(len(self.robot.arm_idx))
@@ -249,6 +251,8 @@ class SimEngine:
         self.robot.set_velocity(v)
         touching: set[str] = set()
         for _ in range(self.substeps):
+            if brake_now is not None and not self.robot.braking and brake_now():
+                self.robot.brake()
             self.robot.before_physics_step()
             self.scene.step()
             if self.clutter:

@@ -187,6 +187,9 @@ class SimulatorService(Service):
         self.command: control_pb2.JointVelocityCommand | None = None
         self.command_received_sim = 0.0
         self._brake_next = False           # brake at the next step (controller lost, emergency stop)
+        # ... and within the step under way: set without the lock (a step holds it for its whole
+        # period), read by the engine between physics substeps
+        self._brake_now = threading.Event()
         self._warned: dict[str, tuple[float, int]] = {}
         self.estop = False
         self.pending_gripper: bool | None = None
@@ -337,6 +340,8 @@ class SimulatorService(Service):
             self.cond.notify_all()
 
     def _on_controller_liveliness(self, key: str, alive: bool) -> None:
+        if not alive and self.controller_alive:
+            self._brake_now.set()              # before waiting for the lock: the step under way brakes
         with self.cond:
             if alive:
                 self.controller_alive = True
@@ -356,6 +361,7 @@ class SimulatorService(Service):
         cmd = self.command
         if self._brake_next:
             self._brake_next = False
+            self._brake_now.clear()
             self.stats["brakes"] += 1
             self.engine.brake()
         if self.estop or cmd is None:
@@ -410,7 +416,7 @@ class SimulatorService(Service):
             e.set_gripper(self.pending_gripper)
             self.pending_gripper = None
         v = self._velocity_now()
-        e.step(v)
+        e.step(v, brake_now=self._brake_now.is_set)
         self.tick_count += 1
         self._publish_state()
         if self.pub_rgbd and self.config.mode == "lockstep" and e.tick % self.camera_every == 0:

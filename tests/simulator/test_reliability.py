@@ -107,6 +107,27 @@ def test_the_brake_stops_the_arm_within_one_control_period():
         assert np.abs(sim.robot.dq).max() > 0.1 and not sim.robot.braking
 
 
+def test_a_brake_asked_for_mid_step_acts_within_that_step():
+    """The controller's death noticed while a step runs brakes at the next physics substep, not
+    a control period later: the arm is already slower at the end of that step."""
+    sim = SimEngine(EngineConfig(render=False, distractors=[0, 0]))
+    ends = {}
+    for case in ("none", "mid-step"):
+        sim.reset("mug_to_plate", seed=100)
+        for _ in range(10):
+            sim.step(MOVING)
+        calls = []
+
+        def brake_now():
+            calls.append(1)
+            return case == "mid-step" and len(calls) > sim.substeps // 2
+
+        sim.step(MOVING, brake_now=brake_now)
+        ends[case] = float(np.abs(sim.robot.dq).max())
+        assert bool(sim.robot.braking) == (case == "mid-step") and len(calls) >= sim.substeps // 2
+    assert ends["none"] > 0.5 and ends["mid-step"] < 0.5 * ends["none"], ends
+
+
 @pytest.fixture
 def realtime():
     endpoint = free_loopback_endpoint()
