@@ -15,7 +15,11 @@ steps, data and seed), so they are computed once: the semi-supervised runs start
 supervised run's `burn_in.pt` (`TrainParams.burn_in_from`); their step counts still include them.
 
 With `--jobs N` up to N runs of a phase (first the supervised runs, then the others) train at
-once in their own processes (`--threads` torch threads each).
+once in their own processes (`--threads` torch threads each). With `--overlap` (and jobs >= the
+number of runs) all runs start at once and each semi-supervised run waits for its supervised run's
+`burn_in.pt` (written at the end of the burn-in, after `burn_in_best.pt`), so the semi-supervised
+runs train while the supervised run finishes its epochs after the burn-in; the results are the same
+as without it (the same checkpoint is continued), only the wall time differs.
 
 Also written: `wall_s` (the whole benchmark), `jobs`, each run's wall time and
 per-epoch history, the machine's load average before and after (the machine is shared), and a PNG
@@ -64,11 +68,22 @@ def plan(methods: list[str], fractions: list[float]) -> list[tuple[float, str]]:
     return out
 
 
-def _run_one(job: tuple[str, dict, str]) -> tuple[str, dict]:
-    """One training run (also in a worker process): its test figures in percent, history and wall time."""
+def _run_one(job: tuple) -> tuple[str, dict]:
+    """One training run (also in a worker process): its test figures in percent, history and wall time.
+
+    A job may carry a fourth element, (burn-in path, supervised run's folder): the run first waits
+    until that burn-in exists (or fails when the supervised run ended without writing it).
+    """
     from resem3d.trainer.train import TrainParams, train
 
-    key, d, out = job
+    key, d, out = job[:3]
+    if len(job) > 3:
+        burn_in, sup_dir = Path(job[3][0]), Path(job[3][1])
+        while not burn_in.is_file():
+            if (sup_dir / "metrics.json").is_file():
+                raise RuntimeError(f"{key}: the supervised run ended without writing {burn_in}")
+            time.sleep(2.0)
+        d = dict(d, burn_in_from=str(burn_in))
     print(f"[bench train] {key} ...", flush=True)
     t_run = time.perf_counter()
     r = train(TrainParams.from_dict(d), Path(out), resume=False)
@@ -115,6 +130,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--threads", type=int, default=1, help="torch threads per run")
     parser.add_argument("--jobs", type=int, default=1,
                         help="runs at once (processes); the semi-supervised runs are independent of each other")
+    parser.add_argument("--overlap", action="store_true",
+                        help="start the semi-supervised runs with the supervised ones; each waits for its burn-in")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--test-expressions", type=int, default=400,
                         help="a fixed seeded subset of the test split, the same for every run (0 = all)")
@@ -150,6 +167,25 @@ def main(argv: list[str] | None = None) -> int:
     # Phase 1: the supervised runs (they write the burn-in the others continue); phase 2: the rest.
     phases = [[(f, m) for f, m in todo if m == "supervised"], [(f, m) for f, m in todo if m != "supervised"]]
     runs: dict[str, dict] = {}
+    if args.overlap and "supervised" in methods and args.jobs >= len(todo) > 1:
+        import multiprocessing as mp
+
+        jobs = []
+        for fraction, method in todo:
+            d = run_params(method, fraction, base)
+            key = f"{method}@{fraction:g}"
+            job = (key, d, str(work / key.replace("@", "_")))
+            if method != "supervised" and d.get("burn_in_epochs", TrainParams.burn_in_epochs) > 0:
+                sup_dir = work / f"supervised_{fraction:g}"
+                shared = sup_dir / "checkpoints" / "burn_in.pt"
+                for stale in (sup_dir / "metrics.json", shared, shared.with_name("burn_in_best.pt")):
+                    stale.unlink(missing_ok=True)  # another run's files must not be taken for this one's
+                job = job + ((str(shared), str(sup_dir)),)
+            jobs.append(job)
+        with mp.get_context("spawn").Pool(len(jobs)) as pool:
+            done = pool.map(_run_one, jobs, chunksize=1)
+        runs.update(dict(done))
+        phases = []
     for phase in phases:
         jobs = []
         for fraction, method in phase:

@@ -21,6 +21,12 @@
   plateau for hundreds of steps: a run on 1340 labelled expressions and 240 steps never predicted a
   positive point (the benchmark's 0.0 mIoU at 10 %), and even "the red object" → its red points took
   ~160 steps; with the direct path it is learnt in ~60 (tests/trainer/test_train.py).
+- `mask_head="cosine"` (a choice of ours; "dot" is the product above and the default of old
+  checkpoints): the contextual term is s·cos(q, m_p) with a learnt scale s (starting at 5) instead
+  of ⟨q, m_p⟩/8. A product of two small vectors has small gradients in both (the collapse above is
+  that saddle); normalised, the term cannot shrink to 0 and only the directions are learnt. On the
+  held-out synthetic set (seed 100, 10 % labels, 600 steps, lr 5e-3) it reached a training loss of
+  0.97 vs 1.03 and a test mIoU of 13.7 vs 12.1 (200 expressions, load ~12).
 
 The query points may be more than the backbone points (all points of a 50k-point cloud while the
 backbone sees `num_points` of them), which is how prediction covers every point. Coordinates are
@@ -50,7 +56,7 @@ class ModelConfig:
     heads: int = 4
     text_dim: int = 384
     sampling: str = "random"
-
+    mask_head: str = "dot"      # "dot": ⟨q, m_p⟩/8; "cosine": scale·cos(q, m_p) (see the module docstring)
 
     def __post_init__(self) -> None:
         s = "model"
@@ -59,6 +65,7 @@ class ModelConfig:
         check(self.knn >= 1, s, "knn", self.knn, ">= 1")
         check(self.fusion_layers >= 1, s, "fusion_layers", self.fusion_layers, ">= 1")
         check(self.sampling in ("random", "fps"), s, "sampling", self.sampling, "'random' or 'fps'")
+        check(self.mask_head in ("dot", "cosine"), s, "mask_head", self.mask_head, "'dot' or 'cosine'")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -178,6 +185,8 @@ class RefSegModel(nn.Module):
         # start at the prior of a target point (~10 % of a room), not at 50 %: the all-negative
         # plateau of BCE + Dice is left sooner
         self.bias = nn.Parameter(torch.tensor(-2.0))
+        if cfg.mask_head == "cosine":  # log of the cosine's scale, learnt (starts at 5)
+            self.log_scale = nn.Parameter(torch.tensor(5.0).log())
 
     @staticmethod
     def _origin(xyz: torch.Tensor) -> torch.Tensor:
@@ -214,4 +223,8 @@ class RefSegModel(nn.Module):
         qrgb = rgb if query_rgb is None else query_rgb
         qd = self.direct_q((words * wm).sum(1, keepdim=True) / wm.sum(1, keepdim=True).clamp(min=1))
         fd = self.direct_f(torch.cat([qxyz, qrgb - 0.5], -1))
-        return ((feats * q).sum(-1) + (fd * qd).sum(-1)) / 8.0 + self.bias
+        if self.cfg.mask_head == "cosine":
+            ctx = self.log_scale.exp() * (F.normalize(feats, dim=-1) * F.normalize(q, dim=-1)).sum(-1)
+        else:
+            ctx = (feats * q).sum(-1) / 8.0
+        return ctx + (fd * qd).sum(-1) / 8.0 + self.bias

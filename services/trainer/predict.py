@@ -1,7 +1,8 @@
 """Prediction with a trained checkpoint: a point cloud and an expression -> the referred object's points.
 
-`Predictor(checkpoint_path, device="cpu")` loads the checkpoint's student (`weights="teacher"` takes
-the EMA teacher of a semi-supervised run when it has one). `predict(points, colors, expression)`
+`Predictor(checkpoint_path, device="cpu")` loads the model the checkpoint was validated and tested
+with (its `eval_model`: the student, or the EMA teacher of a semi-supervised run trained with
+`eval_model="teacher"`); `weights="student"` / `"teacher"` picks one explicitly. `predict(points, colors, expression)`
 draws `head_points` (4096) points of the cloud at random (a fixed seed, so the answer is
 repeatable); the backbone runs on the first `num_points` of them, the mask head on all of them (the
 fused features interpolated to each, as in training), and every other point takes the logit of its
@@ -23,15 +24,15 @@ import numpy as np
 import torch
 
 from resem3d.trainer.text import encode
-from resem3d.trainer.train import _pick, load_checkpoint, model_from_checkpoint
+from resem3d.trainer.train import _eval_weights, _pick, load_checkpoint, model_from_checkpoint
 
 MIN_POINTS = 32
 
 
 class Predictor:
-    def __init__(self, checkpoint_path: str | Path, device: str = "cpu", weights: str = "student",
+    def __init__(self, checkpoint_path: str | Path, device: str = "cpu", weights: str | None = None,
                  head_points: int = 4096, threads: int = 1) -> None:
-        if weights not in ("student", "teacher"):
+        if weights not in (None, "student", "teacher"):
             raise ValueError(f"weights {weights!r} is not 'student' or 'teacher'")
         if head_points < 64:
             raise ValueError(f"head_points {head_points} is below 64")
@@ -40,7 +41,7 @@ class Predictor:
             torch.set_num_threads(int(threads))
         ck = load_checkpoint(checkpoint_path)
         self.device = torch.device(device)
-        self.model = model_from_checkpoint(ck, weights).to(self.device).eval()
+        self.model = model_from_checkpoint(ck, weights or _eval_weights(ck)).to(self.device).eval()
         self.num_points = int(ck["params"]["num_points"])
         self.seed = int(ck["params"]["seed"])
 

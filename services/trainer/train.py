@@ -20,6 +20,25 @@ Schedule (choices the paper leaves open; each is a parameter):
   point; L = L_s + λ_u·L_u with L_u = mean_j w_j·(BCE + Dice)_j; the teacher follows
   θ_t ← m·θ_t + (1 − m)·θ_s after each step.
 - QDW (`qdw`): w_j = IoU([σ(student_j) ≥ 0.5], Ŷ_j), detached; off: w_j = 1.
+- Confidence (`pseudo_conf` = τ, a choice the paper leaves open; 0.5 = off, the spec's plain
+  Ŷ = [σ ≥ 0.5] on every point): L_u's BCE and Dice of sample j run only over the points where the
+  teacher's max(σ, 1 − σ) ≥ τ (losses.confident_points); the pseudo-label of the others is not
+  trusted either way. QDW's IoU and TSCS still use every point.
+- `eval_model` (a choice the paper leaves open): which model of a semi-supervised run is validated,
+  kept as `best.pt`'s model and tested: "student" or "teacher" (the EMA teacher, the usual choice
+  of mean-teacher methods: an average of the student over the last ~1/(1 − m) steps). During
+  burn-in there is no teacher and the student is validated. Prediction (predict.py) uses the same.
+- Defaults (chosen on the held-out synthetic set, synthetic_seed 100 and seed 100, at 1 % labels;
+  every figure there is on 100 validation / 200-300 test expressions, so ±2-3 mIoU is noise):
+  24 epochs of 20 steps, burn-in 10 epochs; the supervised run at 1 % peaks at ~300-400 steps (its
+  training loss keeps falling, 0.33 at 600 steps, while validation stays at ~11-14 %: it memorises
+  the 134 labelled expressions), so longer runs buy nothing. TSCS threshold 0.95 (the paper's
+  example): at 0.9 the promoted masks had a ground-truth IoU of 0.00-0.25 (history's
+  `tscs_promoted_gt_iou`). `pseudo_conf` stays 0.5 (the spec's rule): τ = 0.7 with λ_u = 2 was no
+  better there (val 9.3 vs 11.0 mIoU at epoch 17), nor λ_u = 4 with m = 0.995 (9.6).
+- Diagnostics only (history; no loss or decision reads them): `pseudo_gt_iou`, the mean IoU of
+  the teacher's pseudo-labels against the unlabelled samples' ground truth, `confident_frac`, the
+  fraction of points L_u counts, and `tscs_promoted_gt_iou`, the promoted masks' IoU against theirs.
 - TSCS (`tscs`): every `tscs_every` epochs after burn-in, on `tscs_pool` unlabelled samples not yet
   promoted, teacher (weak view) and student (strong view) predict on all the scene's points; a
   sample whose IoU between the two is > `tscs_threshold` joins the labelled set with the teacher's
@@ -66,7 +85,7 @@ import torch.distributed as dist
 from resem3d.config import ConfigError, build, check
 from resem3d.trainer import metrics
 from resem3d.trainer.data import RefDataset, load_dataset
-from resem3d.trainer.losses import hard_iou, seg_loss, weighted_loss
+from resem3d.trainer.losses import confident_points, hard_iou, seg_loss, weighted_loss
 from resem3d.trainer.model import ModelConfig, RefSegModel
 from resem3d.trainer.synthetic import SyntheticParams, default_cache_root, ensure_synthetic
 from resem3d.trainer.text import TextFeatures
@@ -75,7 +94,7 @@ SECTION = "trainer.train"
 # Settings that decide the burn-in (epochs 0 .. burn_in_epochs − 1): a run may take its burn-in from another's.
 SHARED_BURN_IN = ("dataset", "synthetic_scenes", "synthetic_seed", "label_fraction", "epochs", "iters_per_epoch",
                   "batch_size", "lr", "weight_decay", "warmup_steps", "grad_clip", "num_points", "seed", "d_model",
-                  "centers1", "centers2", "knn", "fusion_layers", "burn_in_epochs", "sup_augment", "weak_rot_deg",
+                  "centers1", "centers2", "knn", "fusion_layers", "mask_head", "burn_in_epochs", "sup_augment", "weak_rot_deg",
                   "weak_scale", "weak_jitter", "eval_every", "val_max_expressions", "max_train_expressions")
 Progress = Callable[..., None]
 
@@ -88,7 +107,7 @@ class TrainParams:
     cache_dir: str = ""                 # synthetic sets and text features; "" = ~/.cache/resem3d/trainer
     label_fraction: float = 0.01
     method: str = "semi"
-    epochs: int = 12
+    epochs: int = 24
     iters_per_epoch: int = 20
     batch_size: int = 8
     unlabelled_batch_size: int = 8
@@ -106,14 +125,16 @@ class TrainParams:
     centers2: int = 16
     knn: int = 16
     fusion_layers: int = 2
+    mask_head: str = "cosine"           # model.ModelConfig.mask_head: "dot" or "cosine"
     # semi-supervised
-    burn_in_epochs: int = 5
+    burn_in_epochs: int = 10
     ema_momentum: float = 0.99
     lambda_u: float = 1.0
+    pseudo_conf: float = 0.5            # L_u counts a point only where the teacher's max(σ, 1 − σ) >= this
     tscs: bool = True
-    tscs_threshold: float = 0.9
-    tscs_every: int = 2
-    tscs_pool: int = 192
+    tscs_threshold: float = 0.95
+    tscs_every: int = 3
+    tscs_pool: int = 64
     qdw: bool = True
     # augmentation
     sup_augment: str = "weak"
@@ -128,7 +149,8 @@ class TrainParams:
     # evaluation
     eval_every: int = 2
     val_max_expressions: int = 60
-    eval_teacher: bool = False          # also evaluate the teacher on validation (history's teacher_miou)
+    eval_teacher: bool = False          # also evaluate the other model on validation (teacher_/student_miou)
+    eval_model: str = "teacher"         # semi: the model validated, kept as best and tested ("student"/"teacher")
     test_checkpoint: str = "best"
     test_max_expressions: int = 0       # 0 = the whole test split; else a fixed seeded subset of that size
     max_train_expressions: int = 0      # 0 = all (small runs and tests)
@@ -162,10 +184,12 @@ class TrainParams:
               "centers2 <= centers1 <= num_points")
         check(1 <= self.knn <= 64, s, "knn", self.knn, "1..64")
         check(1 <= self.fusion_layers <= 8, s, "fusion_layers", self.fusion_layers, "1..8")
+        check(self.mask_head in ("dot", "cosine"), s, "mask_head", self.mask_head, "'dot' or 'cosine'")
         check(self.burn_in_epochs >= 0 and (self.burn_in_epochs < self.epochs or self.method == "supervised"), s,
               "burn_in_epochs", self.burn_in_epochs, "0 <= burn_in_epochs < epochs (method 'semi')")
         check(0 <= self.ema_momentum < 1, s, "ema_momentum", self.ema_momentum, "0 <= m < 1")
         check(self.lambda_u >= 0, s, "lambda_u", self.lambda_u, ">= 0")
+        check(0.5 <= self.pseudo_conf < 1, s, "pseudo_conf", self.pseudo_conf, "in [0.5, 1)")
         check(0 <= self.tscs_threshold <= 1, s, "tscs_threshold", self.tscs_threshold, "in [0, 1]")
         check(self.tscs_every >= 1, s, "tscs_every", self.tscs_every, ">= 1")
         check(self.tscs_pool >= 1, s, "tscs_pool", self.tscs_pool, ">= 1")
@@ -180,6 +204,8 @@ class TrainParams:
         check(0 <= self.strong_drop <= 0.8, s, "strong_drop", self.strong_drop, "0..0.8")
         check(self.eval_every >= 1, s, "eval_every", self.eval_every, ">= 1")
         check(self.val_max_expressions >= 1, s, "val_max_expressions", self.val_max_expressions, ">= 1")
+        check(self.eval_model in ("student", "teacher"), s, "eval_model", self.eval_model,
+              "'student' or 'teacher'")
         check(self.test_checkpoint in ("best", "last"), s, "test_checkpoint", self.test_checkpoint,
               "'best' or 'last'")
         check(self.test_max_expressions >= 0, s, "test_max_expressions", self.test_max_expressions, ">= 0")
@@ -198,7 +224,7 @@ class TrainParams:
 
     def model_config(self) -> ModelConfig:
         return ModelConfig(d_model=self.d_model, centers1=self.centers1, centers2=self.centers2, knn=self.knn,
-                           fusion_layers=self.fusion_layers)
+                           fusion_layers=self.fusion_layers, mask_head=self.mask_head)
 
     def cache_root(self) -> Path:
         return Path(self.cache_dir) if self.cache_dir else default_cache_root()
@@ -424,6 +450,11 @@ def load_checkpoint(path: str | Path) -> dict:
         raise ValueError(f"checkpoint {path} is not readable: {exc}") from None
 
 
+def _eval_weights(ck: dict) -> str:
+    """The model a checkpoint is validated and tested with: its `eval_model` when it holds a teacher."""
+    return "teacher" if ck.get("teacher") is not None and ck["params"].get("eval_model") == "teacher" else "student"
+
+
 def model_from_checkpoint(ck: dict, which: str = "student") -> RefSegModel:
     model = RefSegModel(ModelConfig(**ck["model_config"]))
     state = ck[which] if ck.get(which) is not None else ck["student"]
@@ -580,7 +611,7 @@ def train(params: TrainParams, out_dir: Path, progress: Progress | None = None, 
         pool = [i for i in unlabelled if i not in promoted]
         lab_stream = Stream(len(lab_items), world, rank, params.seed, epoch)
         unl_stream = Stream(len(pool), world, rank, params.seed + 1, epoch) if semi_phase and pool else None
-        sums = {"loss": 0.0, "loss_s": 0.0, "loss_u": 0.0, "weight": 0.0}
+        sums = {"loss": 0.0, "loss_s": 0.0, "loss_u": 0.0, "weight": 0.0, "pseudo_gt_iou": 0.0, "conf_frac": 0.0}
         student.train()
         for it in range(params.iters_per_epoch):
             step = epoch * params.iters_per_epoch + it
@@ -597,14 +628,18 @@ def train(params: TrainParams, out_dir: Path, progress: Progress | None = None, 
                 loss = loss_s
                 w_mean = 0.0
             else:
+                # the unlabelled samples' ground truth comes along only for a diagnostic (the pseudo-labels'
+                # IoU against it, `pseudo_gt_iou` in the history); no loss and no decision reads it
                 ub = make_batch([Item(train_ds.scenes[train_ds.samples[pool[i]].scene_id],
-                                      train_ds.samples[pool[i]].description, None)
+                                      train_ds.samples[pool[i]].description, train_ds.target(pool[i]))
                                  for i in unl_stream.take(params.unlabelled_batch_size)],
                                 params.num_points, rng, text, device)
+                gt_u = ub.pop("target")
                 teacher.eval()
                 with torch.no_grad():
                     tx, tc, _ = augment(ub["xyz"], ub["rgb"], params, "weak", g)
-                    pseudo = teacher(tx, tc, ub["words"], ub["wmask"]) >= 0
+                    t_logits = teacher(tx, tc, ub["words"], ub["wmask"])
+                    pseudo = t_logits >= 0
                 lx, lc, lkeep = augment(lb["xyz"], lb["rgb"], params, "strong", g)
                 sx, sc, skeep = augment(ub["xyz"], ub["rgb"], params, "strong", g)
                 B = lx.shape[0]
@@ -616,10 +651,13 @@ def train(params: TrainParams, out_dir: Path, progress: Progress | None = None, 
                 logits = ddp_student(torch.cat([lx, sx]), torch.cat([lc, sc]), words, wmask)
                 loss_s = seg_loss(logits[:B], _take(lb["target"], lkeep)).mean()
                 target_u = _take(pseudo, skeep)
+                conf = confident_points(_take(t_logits, skeep), params.pseudo_conf)
                 w = hard_iou(logits[B:].detach(), target_u) if params.qdw else None
-                loss_u = weighted_loss(logits[B:], target_u, w)
+                loss_u = weighted_loss(logits[B:], target_u, w, conf)
                 loss = loss_s + params.lambda_u * loss_u
                 w_mean = float(w.mean()) if w is not None else 1.0
+                sums["pseudo_gt_iou"] += float(hard_iou(t_logits, gt_u).mean())
+                sums["conf_frac"] += 1.0 if conf is None else float(conf.float().mean())
             opt.zero_grad(set_to_none=True)
             loss.backward()
             torch.nn.utils.clip_grad_norm_(student.parameters(), params.grad_clip)
@@ -632,24 +670,32 @@ def train(params: TrainParams, out_dir: Path, progress: Progress | None = None, 
             sums["weight"] += w_mean
             report("train", (step + 1) / total_steps, epoch=epoch, iteration=it, loss=float(loss.detach()))
         k = params.iters_per_epoch
-        ep_loss, ep_s, ep_u, ep_w = _mean_across([sums["loss"] / k, sums["loss_s"] / k, sums["loss_u"] / k,
-                                                 sums["weight"] / k], world)
+        ep_loss, ep_s, ep_u, ep_w, ep_pg, ep_cf = _mean_across(
+            [sums[n] / k for n in ("loss", "loss_s", "loss_u", "weight", "pseudo_gt_iou", "conf_frac")], world)
         entry = {"epoch": epoch, "phase": "semi" if semi_phase else ("burn_in" if semi else "supervised"),
                  "loss": ep_loss, "loss_s": ep_s, "loss_u": ep_u, "mean_weight": ep_w if semi_phase else None,
+                 "pseudo_gt_iou": ep_pg if semi_phase else None, "confident_frac": ep_cf if semi_phase else None,
                  "labelled": len(lab_items), "lr": _lr_at(params, (epoch + 1) * k - 1, total_steps)}
         if semi_phase and params.tscs and (epoch - params.burn_in_epochs + 1) % params.tscs_every == 0 and pool:
             new, ious = _tscs(student, teacher, train_ds, pool, params, text, device, params.seed, epoch)
             promoted.update(new)
+            # diagnostic only: how good the promoted pseudo-labels are against the ground truth
+            gt_iou = [metrics.mask_iou(m, train_ds.target(i)) for i, m in new.items()]
             entry.update(tscs_promoted=len(new), tscs_checked=len(ious),
-                         tscs_mean_iou=float(np.mean(ious)) if ious else None)
+                         tscs_mean_iou=float(np.mean(ious)) if ious else None,
+                         tscs_promoted_gt_iou=float(np.mean(gt_iou)) if gt_iou else None)
         entry["promoted_total"] = len(promoted)
         entry.update(miou=None, acc25=None, acc50=None)  # validation figures, on evaluated epochs only
         if main and ((epoch + 1) % params.eval_every == 0 or epoch == params.epochs - 1):
-            val = evaluate_model(student, val_ds, params, text, device, params.val_max_expressions)
-            entry.update(miou=val["overall"]["miou"], acc25=val["overall"]["acc25"], acc50=val["overall"]["acc50"])
+            use_teacher = teacher is not None and params.eval_model == "teacher"
+            val = evaluate_model(teacher if use_teacher else student, val_ds, params, text, device,
+                                 params.val_max_expressions)
+            entry.update(miou=val["overall"]["miou"], acc25=val["overall"]["acc25"], acc50=val["overall"]["acc50"],
+                         eval_model="teacher" if use_teacher else "student")
             if teacher is not None and params.eval_teacher:
-                tval = evaluate_model(teacher, val_ds, params, text, device, params.val_max_expressions)
-                entry["teacher_miou"] = tval["overall"]["miou"]
+                other = student if use_teacher else teacher
+                oval = evaluate_model(other, val_ds, params, text, device, params.val_max_expressions)
+                entry["student_miou" if use_teacher else "teacher_miou"] = oval["overall"]["miou"]
         entry["epoch_s"] = time.perf_counter() - t_ep
         history.append(entry)
         if main:
@@ -663,9 +709,10 @@ def train(params: TrainParams, out_dir: Path, progress: Progress | None = None, 
                 _save(best_p, ck)
             _save(last_p, ck)
             if epoch == params.burn_in_epochs - 1:
-                _save(ck_dir / "burn_in.pt", ck)
+                # burn_in_best.pt first: a run waiting for burn_in.pt (bench train) then finds both
                 if best_p.is_file():
                     _save(ck_dir / "burn_in_best.pt", load_checkpoint(best_p))
+                _save(ck_dir / "burn_in.pt", ck)
             (out_dir / "history.json").write_text(json.dumps(history, indent=1))
             _log(f"epoch {epoch}: " + ", ".join(f"{k}={v:.4f}" if isinstance(v, float) else f"{k}={v}"
                                                for k, v in entry.items()))
@@ -675,7 +722,7 @@ def train(params: TrainParams, out_dir: Path, progress: Progress | None = None, 
     result = {}
     if main:
         ck = load_checkpoint(best_p if params.test_checkpoint == "best" and best_p.is_file() else last_p)
-        model = model_from_checkpoint(ck).to(device)
+        model = model_from_checkpoint(ck, _eval_weights(ck)).to(device)
         report("test", 0.0)
         test = evaluate_model(model, test_ds, params, text, device, params.test_max_expressions or None)
         per = test.pop("per_expression_iou")
@@ -703,7 +750,7 @@ def evaluate(checkpoint_path: str | Path, dataset: str | Path, split: str = "tes
     root = params.dataset_root() if str(dataset) == "synthetic" else Path(dataset)
     ds = load_dataset(root, split)
     text = TextFeatures.build([s.description for s in ds.samples], params.cache_root() / "text")
-    model = model_from_checkpoint(ck)
+    model = model_from_checkpoint(ck, _eval_weights(ck))
     return evaluate_model(model, ds, params, text, torch.device("cpu"))
 
 

@@ -15,3 +15,17 @@ def test_run_params_switch_one_part_each():
     assert run_params("semi-no-tscs", 0.01, base)["tscs"] is False
     q = run_params("semi-no-qdw", 0.01, base)
     assert q["qdw"] is False and q["method"] == "semi" and "tscs" not in q
+
+
+def test_a_waiting_semi_run_fails_when_its_supervised_run_ended_without_a_burn_in(tmp_path):
+    import pytest
+
+    from resem3d.bench.train import _run_one
+
+    sup = tmp_path / "supervised_0.01"
+    sup.mkdir()
+    (sup / "metrics.json").write_text("{}")  # the supervised run is over, and wrote no burn_in.pt
+    job = ("semi@0.01", {"method": "semi"}, str(tmp_path / "semi"),
+           (str(sup / "checkpoints" / "burn_in.pt"), str(sup)))
+    with pytest.raises(RuntimeError, match="without writing"):
+        _run_one(job)

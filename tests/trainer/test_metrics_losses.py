@@ -59,3 +59,28 @@ def test_weighted_loss_and_hard_iou():
     # [σ ≥ 0.5] = [1, 1] vs [1, 0] -> 1/2; [1, 0] vs [1, 0] -> 1
     iou = hard_iou(logits, target.bool())
     assert iou[0].item() == pytest.approx(1 / (2 + 1e-6)) and iou[1].item() == pytest.approx(1 / (1 + 1e-6))
+
+
+def test_confidence_mask_leaves_out_unsure_points():
+    from resem3d.trainer.losses import confident_points
+
+    # teacher probabilities 0.95, 0.6, 0.4, 0.02: with tau 0.9 only the first and the last count
+    t = torch.logit(torch.tensor([[0.95, 0.6, 0.4, 0.02]]))
+    assert confident_points(t, 0.5) is None  # off: every point
+    m = confident_points(t, 0.9)
+    assert m.tolist() == [[True, False, False, True]]
+    pseudo = t >= 0                          # [1, 1, 0, 0]
+    # the student is wrong exactly on the two unsure points: the masked loss does not see them
+    student = torch.tensor([[4.0, -4.0, 4.0, -4.0]])
+    masked = seg_loss(student, pseudo, m)
+    kept = seg_loss(student[:, [0, 3]], pseudo[:, [0, 3]])
+    assert masked.item() == pytest.approx(kept.item(), rel=1e-6)
+    assert seg_loss(student, pseudo).item() > masked.item() + 0.5
+    # by hand: BCE over the kept points = softplus(-4), Dice = 1 − (2σ(4) + 1)/(σ(4) + σ(-4) + 1 + 1)
+    s4 = 1 / (1 + math.exp(-4))
+    bce = math.log1p(math.exp(-4))
+    dice = 1 - (2 * s4 + 1) / (s4 + (1 - s4) + 1 + 1)
+    assert masked.item() == pytest.approx(bce + dice, rel=1e-6)
+    # a sample with no confident point adds nothing
+    none = confident_points(torch.zeros(1, 4), 0.9)
+    assert weighted_loss(student, pseudo, None, none).item() == 0.0

@@ -28,8 +28,8 @@ def test_params_validation_and_unknown_keys():
         TrainParams(dataset="/no/such/folder")
     with pytest.raises(ConfigError, match=r"\['bogus', 'lr_typo'\]"):
         TrainParams.from_dict({"bogus": 1, "lr_typo": 2, "epochs": 3})
-    p = TrainParams.from_dict({"epochs": "8", "qdw": "false"})
-    assert p.epochs == 8 and p.qdw is False
+    p = TrainParams.from_dict({"epochs": "14", "qdw": "false"})  # > the burn-in (10)
+    assert p.epochs == 14 and p.qdw is False
     with pytest.raises(TypeError):
         TrainParams(0.01)  # keyword-only
 
@@ -205,3 +205,31 @@ def test_logit_keeps_a_direct_colour_path_when_the_context_head_collapses():
     assert abs(float(out[0, 0].detach() - out[0, 1].detach())) > 1e-4
     (out[0, 0] - out[0, 1]).backward()
     assert float(sum(p.grad.abs().sum() for p in m.direct_q.parameters())) > 0
+
+
+def test_eval_model_teacher_validates_tests_and_predicts_with_the_teacher(tiny_params, tmp_path):
+    from resem3d.trainer.predict import Predictor
+    from resem3d.trainer.train import _eval_weights, model_from_checkpoint
+
+    p = tiny_params(epochs=3, eval_model="teacher", eval_teacher=True, pseudo_conf=0.8)
+    r = train(p, tmp_path)
+    h = r["history"]
+    assert [e["eval_model"] for e in h] == ["student", "teacher", "teacher"]  # no teacher during burn-in
+    assert all("student_miou" in e for e in h[1:])
+    semi = [e for e in h if e["phase"] == "semi"]
+    assert all(0.0 <= e["confident_frac"] <= 1.0 and 0.0 <= e["pseudo_gt_iou"] <= 1.0 for e in semi)
+    last = load_checkpoint(tmp_path / "checkpoints" / "last.pt")
+    assert _eval_weights(last) == "teacher"
+    # the teacher differs from the student, and the predictor loads the teacher unless told otherwise
+    t, s = model_from_checkpoint(last, "teacher"), model_from_checkpoint(last, "student")
+    assert any(not torch.equal(a, b) for a, b in zip(t.state_dict().values(), s.state_dict().values()))
+    pred = Predictor(tmp_path / "checkpoints" / "last.pt")
+    assert all(torch.equal(a, b) for a, b in zip(pred.model.state_dict().values(), t.state_dict().values()))
+    pred_s = Predictor(tmp_path / "checkpoints" / "last.pt", weights="student")
+    assert all(torch.equal(a, b) for a, b in zip(pred_s.model.state_dict().values(), s.state_dict().values()))
+    # a student-evaluated run keeps the student
+    assert _eval_weights({**last, "params": {**last["params"], "eval_model": "student"}}) == "student"
+    with pytest.raises(ConfigError, match="eval_model"):
+        tiny_params(eval_model="ema")
+    with pytest.raises(ConfigError, match="pseudo_conf"):
+        tiny_params(pseudo_conf=0.3)
