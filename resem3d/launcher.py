@@ -209,13 +209,17 @@ class Stack:
 
         try:
             with Bus(BusConfig(connect=[self.router_endpoint], listen=[])) as bus:
-                pub = bus.publisher(keys.cmd_joint_velocity(_robot()), control_pb2.JointVelocityCommand)
+                from resem3d.robots import get_robot
+
+                robot = _robot()
+                joints = get_robot(robot).dof
+                pub = bus.publisher(keys.cmd_joint_velocity(robot), control_pb2.JointVelocityCommand)
                 deadline = time.monotonic() + timeout_s
                 while not pub.has_subscribers and time.monotonic() < deadline:
                     time.sleep(0.02)
                 for _ in range(3):
                     pub.put(control_pb2.JointVelocityCommand(
-                        header=common_pb2.Header(wall_time_ns=time.time_ns()), robot=_robot(), velocity=[0.0] * 7))
+                        header=common_pb2.Header(wall_time_ns=time.time_ns()), robot=robot, velocity=[0.0] * joints))
                     time.sleep(0.02)
                 return pub.has_subscribers
         except Exception as exc:  # a stop goes on regardless
@@ -291,12 +295,13 @@ def _wait_port(port: int, timeout_s: float) -> bool:
 
 
 def _robot() -> str:
-    """The simulator's robot from $RESEM3D_CONFIG ([simulator] robot), else the default."""
+    """The simulator's robot: RESEM3D_SIMULATOR_ROBOT, else $RESEM3D_CONFIG's [simulator] robot, else
+    the default (the order of precedence of the configuration)."""
     try:
         from resem3d import config as cfg
 
         robot = cfg.read_toml(os.environ.get("RESEM3D_CONFIG")).get("simulator", {}).get("robot")
-        return str(robot or os.environ.get("RESEM3D_SIMULATOR_ROBOT") or "panda")
+        return str(os.environ.get("RESEM3D_SIMULATOR_ROBOT") or robot or "panda")
     except Exception:
         return "panda"
 

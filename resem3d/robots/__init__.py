@@ -55,6 +55,15 @@ class RobotSpec:
     gripper_closed: float
     link_radii: tuple[float, ...] = field(default=())
     tool_spheres: tuple[tuple[float, float, float, float], ...] = field(default=())
+    # the workcell's mounting: the base turned about z by this, so that the home posture faces +x
+    # (UR's base frame x points away from the tool at home); the simulator places the robot so and
+    # the controller's base frame defaults to it
+    mount_yaw: float = 0.0
+
+    @property
+    def mount_quat(self) -> list[float]:
+        """The mounting rotation as a quaternion w, x, y, z."""
+        return [float(np.cos(self.mount_yaw / 2)), 0.0, 0.0, float(np.sin(self.mount_yaw / 2))]
 
     @property
     def dof(self) -> int:
@@ -137,5 +146,6 @@ def get_robot(name: str) -> RobotSpec:
             tool_frame="tcp", flange_frame="tool0", gripper_open=0.04, gripper_closed=0.0,
             link_radii=(0.07, 0.06, 0.05, 0.045, 0.045, 0.04),
             tool_spheres=((0.0, 0.0, -0.065, 0.045), (0.0, 0.045, -0.065, 0.03), (0.0, -0.045, -0.065, 0.03),
-                          (0.0, 0.02, -0.02, 0.015), (0.0, -0.02, -0.02, 0.015)))
+                          (0.0, 0.02, -0.02, 0.015), (0.0, -0.02, -0.02, 0.015)),
+            mount_yaw=float(np.pi))
     raise ValueError(f"unknown robot {name!r}: expected one of {list(ROBOTS)}")

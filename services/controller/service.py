@@ -149,7 +149,8 @@ class ControllerConfig:
     threads: int = 1                   # torch threads; 1 keeps the tail short on a shared 2-core machine
     seed: int = 0
     base_position: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
-    base_orientation: list[float] = field(default_factory=lambda: [1.0, 0.0, 0.0, 0.0])  # w, x, y, z
+    # w, x, y, z; [] = the workcell's mounting of the robot (resem3d.robots: the UR5e's base is turned by pi)
+    base_orientation: list[float] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         s = "controller"
@@ -190,9 +191,10 @@ class ControllerConfig:
         cfg.check(self.threads >= 1, s, "threads", self.threads, "an integer >= 1")
         cfg.check(len(self.base_position) == 3 and all(map(math.isfinite, self.base_position)), s,
                   "base_position", self.base_position, "3 finite numbers (m)")
-        cfg.check(len(self.base_orientation) == 4 and all(map(math.isfinite, self.base_orientation))
-                  and np.linalg.norm(self.base_orientation) > 1e-6, s, "base_orientation",
-                  self.base_orientation, "a quaternion w, x, y, z")
+        cfg.check(not self.base_orientation
+                  or (len(self.base_orientation) == 4 and all(map(math.isfinite, self.base_orientation))
+                      and np.linalg.norm(self.base_orientation) > 1e-6), s, "base_orientation",
+                  self.base_orientation, "a quaternion w, x, y, z, or [] for the robot's mounting")
         if self.robot_id:
             try:
                 keys.joint_state(self.robot_id)
@@ -251,7 +253,8 @@ class ControllerService(Service):
         c: ControllerConfig = self.config
         torch.set_num_threads(c.threads)
         self.spec = get_robot(c.robot)
-        base = BaseFrame(np.asarray(c.base_position, dtype=float), quat_to_matrix(c.base_orientation))
+        base = BaseFrame(np.asarray(c.base_position, dtype=float),
+                         quat_to_matrix(c.base_orientation or self.spec.mount_quat))
         self.ctl = ArmController(self.spec, core_config(c), base)
         self.robot = c.bus_robot
         self.lock = threading.Lock()

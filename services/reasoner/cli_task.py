@@ -85,6 +85,7 @@ def _start_stack_if_needed(bus, args):
     bus.close()
     print("no reasoner on the bus: starting the stack locally", flush=True)
     os.environ.setdefault("RESEM3D_CONFIG", str(DEMO_CONFIG))
+    args.robot = _select_robot(args.robot)
     endpoint = free_loopback_endpoint()
     stack = launcher.Stack(list(SERVICES), router_endpoint=endpoint)
     stack.start()
@@ -106,6 +107,42 @@ def _start_stack_if_needed(bus, args):
     return client, stack
 
 
+SERVICES_WITH_A_ROBOT = ("simulator", "perception", "controller", "reasoner")
+KNOWN_ROBOTS = ("panda", "ur5e")
+
+
+def _select_robot(robot: str | None) -> str:
+    """The robot of the stack this command starts: `--robot`, else the configuration's
+    ([simulator] robot), else the Panda. Every service runs it (RESEM3D_<SERVICE>_ROBOT); an
+    environment variable that names another robot for one of them is an error, at once."""
+    import os
+
+    from resem3d import launcher
+
+    robot = robot or launcher._robot()
+    if robot not in KNOWN_ROBOTS:
+        raise RuntimeError(f"--robot {robot!r} is not valid: expected one of {list(KNOWN_ROBOTS)}")
+    for svc in SERVICES_WITH_A_ROBOT:
+        env = f"RESEM3D_{svc.upper()}_ROBOT"
+        if os.environ.get(env, robot) != robot:
+            raise RuntimeError(f"--robot {robot} but {env}={os.environ[env]}: the stack would run two robots")
+        os.environ[env] = robot
+    return robot
+
+
+def _stack_robot(bus, timeout_s: float = 3.0) -> str | None:
+    """The robot whose joint states the running stack publishes (None: none within `timeout_s`)."""
+    from resem3d.proto import sensors_pb2
+
+    seen: list[str] = []
+    for name in KNOWN_ROBOTS:
+        bus.subscribe(keys.joint_state(name), sensors_pb2.JointState, lambda _m, n=name: seen.append(n))
+    deadline = time.monotonic() + timeout_s
+    while not seen and time.monotonic() < deadline:
+        time.sleep(0.05)
+    return seen[0] if seen else None
+
+
 def _run(args) -> int:
     bus = _open(args.connect)
     if bus is None:
@@ -121,7 +158,15 @@ def _run(args) -> int:
         done = threading.Event()
         last: dict = {}
         task_id = args.id or f"cli-{int(time.time())}"
+        if args.robot is None:        # a stack already running: the robot it drives
+            args.robot = _stack_robot(bus) or "panda"
         robot = args.robot
+        if args.env:                  # a simulator task: the stack must drive this robot, or say so now
+            running = _stack_robot(bus)
+            if running is not None and running != robot:
+                print(f"resem3d task: the running stack drives the {running}, not the {robot} (--robot); "
+                      f"stop it, or run with --robot {running}", file=sys.stderr)
+                return 2
 
         def on_status(m: tasks_pb2.TaskStatus) -> None:
             if m.task_id != task_id:
@@ -205,7 +250,8 @@ def main(argv: list[str] | None = None) -> int:
     run.add_argument("--env", default="", help="simulator task to reset to first")
     run.add_argument("--seed", type=int, default=0)
     run.add_argument("--id", default="")
-    run.add_argument("--robot", default="panda")
+    run.add_argument("--robot", choices=KNOWN_ROBOTS, default=None,
+                     help="the arm (default: the running stack's, else the configuration's, else panda)")
     run.add_argument("--timeout", type=float, default=600.0, help="seconds to wait for the end")
     run.add_argument("--no-wait", action="store_true")
     run.add_argument("--no-start", action="store_true",

@@ -90,7 +90,7 @@ class ReasonerConfig:
     no_progress_s: float = 6.0               # the controller says NO_PROGRESS after this long: the subtask ends
     base_position: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
     table_height: float = float("nan")       # NaN: unknown (the lowest grounded point is used)
-    home_joints: list[float] = field(default_factory=lambda: [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
+    home_joints: list[float] = field(default_factory=list)   # [] = the robot's home (its SRDF "default")
     evaluate: bool = True                    # ask the simulator for its verdict after an env task
     settle_s: float = 1.5                    # sim seconds to let objects come to rest before the verdict
     # Positional refinement asked of perception. "circle" by default: the official ("faithful") rim height
@@ -538,7 +538,12 @@ class BusController:
         self._n += 1
         spec_id = f"reasoner-home-{self._n}"
         msg = controller_pb2.CostSpec(id=spec_id, timeout_s=timeout_s)
-        msg.terms.add(kind="joint_position", weight=1.0, joint_target=list(self.config.home_joints))
+        home = list(self.config.home_joints)
+        if not home:
+            from resem3d.robots import get_robot
+
+            home = [float(v) for v in get_robot(self.config.robot).home_q]
+        msg.terms.add(kind="joint_position", weight=1.0, joint_target=home)
         self.cost_pub.put(msg)
         deadline = time.monotonic() + timeout_s
         with self._cv:

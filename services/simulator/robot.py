@@ -119,7 +119,7 @@ def _from_robots_package(name: str) -> RobotDescription | None:
         finger_links=_finger_links(Path(spec.urdf_path), fingers), home=home,
         velocity_limits=[float(v) for v in spec.velocity_limit],
         finger_open=float(spec.gripper_open), finger_closed=float(spec.gripper_closed),
-        base_yaw=(np.pi if name == "ur5e" else 0.0))  # UR's base frame x points away from the tool at home
+        base_yaw=float(spec.mount_yaw))  # the workcell's mounting (resem3d.robots): home faces +x
 
 
 def describe(name: str) -> RobotDescription:

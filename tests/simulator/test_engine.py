@@ -15,7 +15,9 @@ IMPLEMENTED = task_names()
 
 @pytest.fixture(scope="module")
 def sim():
-    return SimEngine(EngineConfig(render=False))
+    # no distractors here: the scripted experts check the tasks' success conditions from ground
+    # truth and do not steer around clutter (test_clutter.py covers scenes with distractors)
+    return SimEngine(EngineConfig(render=False, distractors=[0, 0]))
 
 
 @pytest.mark.parametrize("task", IMPLEMENTED)
