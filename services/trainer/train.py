@@ -32,10 +32,14 @@ Schedule (choices the paper leaves open; each is a parameter):
   every figure there is on 100 validation / 200-300 test expressions, so ±2-3 mIoU is noise):
   24 epochs of 20 steps, burn-in 10 epochs; the supervised run at 1 % peaks at ~300-400 steps (its
   training loss keeps falling, 0.33 at 600 steps, while validation stays at ~11-14 %: it memorises
-  the 134 labelled expressions), so longer runs buy nothing. TSCS threshold 0.95 (the paper's
+  the 133 labelled expressions), so longer runs buy nothing. TSCS threshold 0.95 (the paper's
   example): at 0.9 the promoted masks had a ground-truth IoU of 0.00-0.25 (history's
   `tscs_promoted_gt_iou`). `pseudo_conf` stays 0.5 (the spec's rule): τ = 0.7 with λ_u = 2 was no
-  better there (val 9.3 vs 11.0 mIoU at epoch 17), nor λ_u = 4 with m = 0.995 (9.6).
+  better there (val 9.3 vs 11.0 mIoU at epoch 17), nor λ_u = 4 with m = 0.995 (9.6). With these
+  defaults the held-out set gave (400 test expressions): supervised 9.41, semi 9.82; semi with
+  m = 0.999 and λ_u = 0.5 9.37, with m = 0.999 and τ = 0.9 9.05. The teacher's pseudo-labels
+  have a ground-truth IoU of ~0.1-0.18 (`pseudo_gt_iou`), and the few masks TSCS promotes are mostly wrong (`tscs_promoted_gt_iou`
+  0.0-0.6): with a 1 % teacher this weak, the semi-supervised phase does not beat the burn-in.
 - Diagnostics only (history; no loss or decision reads them): `pseudo_gt_iou`, the mean IoU of
   the teacher's pseudo-labels against the unlabelled samples' ground truth, `confident_frac`, the
   fraction of points L_u counts, and `tscs_promoted_gt_iou`, the promoted masks' IoU against theirs.
