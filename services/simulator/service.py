@@ -186,6 +186,7 @@ class SimulatorService(Service):
         self.frame_seq = 0
         self.command: control_pb2.JointVelocityCommand | None = None
         self.command_received_sim = 0.0
+        self._cmd_lock = threading.Lock()  # command and its arrival time, set by the command callback
         self._brake_next = False           # brake at the next step (controller lost, emergency stop)
         # ... and within the step under way: set without the lock (a step holds it for its whole
         # period), read by the engine between physics substeps
@@ -285,26 +286,32 @@ class SimulatorService(Service):
         self._warn("reject", "rejected a joint velocity command: %s", reason)
 
     def _on_velocity(self, msg: control_pb2.JointVelocityCommand) -> None:
-        with self.cond:
-            self.stats["commands_in"] += 1
-            robot = self.engine.robot
-            if robot is None:                  # between scenes, or after stop: nothing to drive
-                return self._reject("no scene is loaded")
-            if msg.robot and msg.robot != self.robot_name:
-                return self._reject(f"robot {msg.robot!r} is not {self.robot_name!r}")
-            if msg.names and list(msg.names) != list(robot.desc.arm_joints):
-                return self._reject(f"joint names {list(msg.names)} are not {robot.desc.arm_joints}")
-            v = np.asarray(msg.velocity, float)
-            if v.shape[0] != len(robot.arm_idx):
-                return self._reject(f"expected {len(robot.arm_idx)} joint velocities, got {v.shape[0]}")
-            if not np.all(np.isfinite(v)):
-                return self._reject("command contains NaN or infinite values")
-            why = command_horizon_problem(msg, self.engine.sim_time, self.config.command_max_horizon_s)
-            if why:
-                return self._reject(why)
+        """Checked and kept without waiting for the step under way: the callback runs on Zenoh's
+        thread for the router link, and blocked there it delayed the controller's liveliness
+        loss behind it (the brake after a kill -9 came 0.14 s late at load 6)."""
+        self.stats["commands_in"] += 1
+        robot = self.engine.robot
+        if robot is None:                  # between scenes, or after stop: nothing to drive
+            return self._reject("no scene is loaded")
+        if msg.robot and msg.robot != self.robot_name:
+            return self._reject(f"robot {msg.robot!r} is not {self.robot_name!r}")
+        if msg.names and list(msg.names) != list(robot.desc.arm_joints):
+            return self._reject(f"joint names {list(msg.names)} are not {robot.desc.arm_joints}")
+        v = np.asarray(msg.velocity, float)
+        if v.shape[0] != len(robot.arm_idx):
+            return self._reject(f"expected {len(robot.arm_idx)} joint velocities, got {v.shape[0]}")
+        if not np.all(np.isfinite(v)):
+            return self._reject("command contains NaN or infinite values")
+        now = self.engine.sim_time
+        why = command_horizon_problem(msg, now, self.config.command_max_horizon_s)
+        if why:
+            return self._reject(why)
+        with self._cmd_lock:
             self.command = msg
-            self.command_received_sim = self.engine.sim_time
-            self.cond.notify_all()
+            self.command_received_sim = now
+        if self.config.mode == "lockstep":      # the tick waits for it (with the lock released)
+            with self.cond:
+                self.cond.notify_all()
 
     def _on_gripper(self, msg: control_pb2.GripperCommand) -> None:
         with self.lock:
@@ -358,7 +365,8 @@ class SimulatorService(Service):
 
     def _velocity_now(self) -> np.ndarray:
         n = len(self.engine.robot.arm_idx)
-        cmd = self.command
+        with self._cmd_lock:
+            cmd, received = self.command, self.command_received_sim
         if self._brake_next:
             self._brake_next = False
             self._brake_now.clear()
@@ -368,10 +376,12 @@ class SimulatorService(Service):
             return np.zeros(n)
         now = self.engine.sim_time
         deadline = cmd.deadline_sim_time if cmd.deadline_sim_time > 0 else \
-            self.command_received_sim + self.config.command_timeout_s
+            received + self.config.command_timeout_s
         if now > deadline + 1e-9:
             self.stats["commands_expired"] += 1
-            self.command = None
+            with self._cmd_lock:
+                if self.command is cmd:          # not one that came in meanwhile
+                    self.command = None
             self.stats["brakes"] += 1
             self.engine.brake()
             return np.zeros(n)
