@@ -102,6 +102,18 @@ class TaskPlan:
         raise KeyError(cid)
 
 
+def first_grounding_refs(source: str) -> list[str]:
+    """Constraint ids a program reads with get_constraint_first: points it compares with where
+    they were first grounded, i.e. points the task is meant to have moved."""
+    out: list[str] = []
+    for node in ast.walk(ast.parse(source)):
+        if (isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id == "get_constraint_first"
+                and node.args and isinstance(node.args[0], ast.Constant) and isinstance(node.args[0].value, str)):
+            if node.args[0].value not in out:
+                out.append(node.args[0].value)
+    return out
+
+
 def constraint_refs(source: str) -> list[str]:
     """Constraint ids a program names (constant first arguments of the lookups)."""
     out: list[str] = []

@@ -39,8 +39,9 @@ again (ReKep-like without re-perception).
 Verification: when every subtask has succeeded and the plan has a goal (the end state the
 instruction asks for, from PostconditionsBuilding), the program moves the arm home (out of the
 cameras' view; `verify_home_timeout_s`, unless an object is still in the hand), grounds the
-constraints of the objects the gripper handled again on a fresh frame (not the one still in the
-hand: its carried points stand), and checks the goal on those fresh positions with the rest at
+constraints of the objects the task moved again on a fresh frame (those the gripper closed on and
+those whose points the goal compares with their first grounding; not the one still in the hand:
+its carried points stand), and checks the goal on those fresh positions with the rest at
 their last grounding. The rest are neither grounded again nor tracked: a support under the
 placed object is partly hidden by it, which moves its part's centroid (a plate's by 4 cm, seed
 100) and pulls the tracker's feature onto the object, while its last grounding saw it in full
@@ -67,7 +68,8 @@ from resem3d.reasoner.costs import CostSpec
 from resem3d.reasoner.grounding import Grounder, GroundingError
 from resem3d.reasoner.interfaces import ControllerClient, GroundedConstraint, PerceptionClient, WorldView
 from resem3d.reasoner.mllm.base import MLLM
-from resem3d.reasoner.modules import ModuleError, SubtaskPlan, TaskModules, TaskPlan, constraint_refs
+from resem3d.reasoner.modules import (ModuleError, SubtaskPlan, TaskModules, TaskPlan, constraint_refs,
+                                      first_grounding_refs)
 from resem3d.reasoner.primitives import ConstraintStore, Primitives
 
 log = logging.getLogger("resem3d.reasoner.program")
@@ -326,7 +328,10 @@ class TaskProgram:
         if self.config.closed_loop:
             held = ({c.object for c in plan.constraints if c.id in self.prims.attached}
                     if self.world.grasped() else set())
-            moved = self.prims.handled - held
+            # what the task moved: the objects the gripper closed on, and those whose points the goal
+            # compares with their first grounding (a pressed lever, a pulled drawer)
+            compared = {c.object for c in plan.constraints if c.id in first_grounding_refs(plan.goal)}
+            moved = (self.prims.handled | compared) - held
             fresh = [c.id for c in plan.constraints if c.object in moved]
             if fresh and not held and self.config.verify_home_timeout_s > 0:
                 # out of the view first: a hand just above the placed object hides it and its depth

@@ -120,6 +120,10 @@ class FakeScene:
                 if c < best_cost:
                     best, best_cost = cand, c
         self.quat = best
+        lever = self.points.get("toaster/lever_top")
+        if (lever is not None and self.closed and not self.attached and self.ee[2] < lever[2]
+                and np.hypot(*(self.ee[:2] - lever[:2])) < 0.03):
+            self.points["toaster/lever_top"] = np.array([lever[0], lever[1], self.ee[2]])   # pressed; it latches
         if self.attached:
             r = quat_to_matrix(self.quat) @ quat_to_matrix(old_q).T
             for k in self.points:

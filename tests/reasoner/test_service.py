@@ -177,8 +177,9 @@ class FakeStack:
         body.position.x, body.position.y, body.position.z = 0.4, 0.0, 0.1
         body.normal.x, body.has_normal = -1.0, True           # its front faces the robot
         body.mask.CopyFrom(png(self.seg == 1))
+        now = self.scene.points["toaster/lever_top"]          # where the lever is (pressed: lower)
         lever = r.labels.add(number=2, u=project(self.lever)[0], v=project(self.lever)[1] + 3, has_position=True)
-        lever.position.x, lever.position.y, lever.position.z = self.lever + [0.0, 0.0, -0.02]
+        lever.position.x, lever.position.y, lever.position.z = now + [0.0, 0.0, -0.02]
         lever.mask.CopyFrom(png(self.seg == 2))
         return r
 
@@ -191,7 +192,7 @@ class FakeStack:
         if req.grid_labels:
             assert list(req.grid_labels) == [1], "the oracle should pick the cell over the lever top"
             p = r.points.add(id="r", kind=constraints_pb2.REGION)
-            p.position.x, p.position.y, p.position.z = self.lever
+            p.position.x, p.position.y, p.position.z = self.scene.points["toaster/lever_top"]
         return r
 
     def track(self, req):
@@ -228,7 +229,8 @@ def test_a_task_over_the_bus(fakes):
     other = Bus(BusConfig(connect=[f"tcp/127.0.0.1:{port}"], listen=[]))
     env = fakes.make("press_toaster_lever")
     stack = FakeStack(other, env)
-    svc = ReasonerService(ReasonerConfig(vision="oracle", planner="template", request_timeout_s=5.0), svc_bus)
+    svc = ReasonerService(ReasonerConfig(vision="oracle", planner="template", request_timeout_s=5.0,
+                                         verify_home_timeout_s=0.0), svc_bus)   # the fake has no joints to home
     svc.start()
     statuses = []
     other.subscribe(keys.task_status("panda"), tasks_pb2.TaskStatus, statuses.append)
@@ -313,7 +315,8 @@ def test_a_lost_service_fails_the_task_and_a_restarted_one_runs_the_next(fakes):
     other = Bus(BusConfig(connect=[f"tcp/127.0.0.1:{port}"], listen=[]))
     env = fakes.make("press_toaster_lever", speed=0.02)     # slow: the task is still running when we kill
     stack = FakeStack(other, env)
-    svc = ReasonerService(ReasonerConfig(vision="oracle", planner="template", request_timeout_s=5.0), svc_bus)
+    svc = ReasonerService(ReasonerConfig(vision="oracle", planner="template", request_timeout_s=5.0,
+                                         verify_home_timeout_s=0.0), svc_bus)   # the fake has no joints to home
     svc.start()
     statuses = []
     other.subscribe(keys.task_status("panda"), tasks_pb2.TaskStatus, statuses.append)
@@ -390,7 +393,8 @@ def test_task_requests_are_checked_and_cancel_only_cancels():
     port = free_port()
     svc_bus = Bus(BusConfig(connect=[], listen=[f"tcp/127.0.0.1:{port}"]))
     other = Bus(BusConfig(connect=[f"tcp/127.0.0.1:{port}"], listen=[]))
-    svc = ReasonerService(ReasonerConfig(vision="oracle", planner="template", request_timeout_s=1.0), svc_bus)
+    svc = ReasonerService(ReasonerConfig(vision="oracle", planner="template", request_timeout_s=1.0,
+                                         verify_home_timeout_s=0.0), svc_bus)   # the fake has no joints to home
     svc.start()
     try:
         time.sleep(0.3)
