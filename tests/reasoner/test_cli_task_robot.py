@@ -7,8 +7,11 @@ from resem3d.reasoner import cli_task
 
 @pytest.fixture
 def clean_env(monkeypatch, tmp_path):
+    # setenv first, so that monkeypatch restores the variables' absence after the test: the code
+    # under test sets them in os.environ (they leaked into the later demo test, which ran the UR5e)
     for svc in cli_task.SERVICES_WITH_A_ROBOT:
-        monkeypatch.delenv(f"RESEM3D_{svc.upper()}_ROBOT", raising=False)
+        monkeypatch.setenv(f"RESEM3D_{svc.upper()}_ROBOT", "unset")
+        monkeypatch.delenv(f"RESEM3D_{svc.upper()}_ROBOT")
     cfg = tmp_path / "c.toml"
     cfg.write_text('[simulator]\nrobot = "panda"\n')
     monkeypatch.setenv("RESEM3D_CONFIG", str(cfg))
@@ -36,3 +39,9 @@ def test_two_robots_are_refused_at_once(clean_env):
         cli_task._select_robot("ur5e")
     with pytest.raises(RuntimeError, match="not valid"):
         cli_task._select_robot("kuka")
+
+
+def test_the_variables_do_not_outlive_a_test():
+    import os
+
+    assert not [k for k in os.environ if k.startswith("RESEM3D_") and k.endswith("_ROBOT")]
