@@ -106,7 +106,7 @@ def first_grounding_refs(source: str) -> list[str]:
     """Constraint ids a program reads with get_constraint_first: points it compares with where
     they were first grounded, i.e. points the task is meant to have moved."""
     out: list[str] = []
-    for node in ast.walk(ast.parse(source)):
+    for node in ast.walk(sandbox.parse_source(source)):
         if (isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id == "get_constraint_first"
                 and node.args and isinstance(node.args[0], ast.Constant) and isinstance(node.args[0].value, str)):
             if node.args[0].value not in out:
@@ -117,7 +117,7 @@ def first_grounding_refs(source: str) -> list[str]:
 def constraint_refs(source: str) -> list[str]:
     """Constraint ids a program names (constant first arguments of the lookups)."""
     out: list[str] = []
-    for node in ast.walk(ast.parse(source)):
+    for node in ast.walk(sandbox.parse_source(source)):
         if (isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id in CONSTRAINT_FUNCTIONS
                 and node.args and isinstance(node.args[0], ast.Constant) and isinstance(node.args[0].value, str)):
             if node.args[0].value not in out:
@@ -215,7 +215,7 @@ class TaskModules:
                     raise sandbox.SandboxError(f"unknown constraint id(s) {unknown}; grounded: {ids}",
                                                construct="constraint")
                 if kind == "action":
-                    calls = [n.func.id for n in ast.walk(ast.parse(code))
+                    calls = [n.func.id for n in ast.walk(sandbox.parse_source(code))
                              if isinstance(n, ast.Call) and isinstance(n.func, ast.Name) and n.func.id in ACTION_NAMES]
                     if len(calls) != 1:
                         raise sandbox.SandboxError(f"execution code must call exactly one of {list(ACTION_NAMES)}, "

@@ -288,13 +288,28 @@ class _Checker(ast.NodeVisitor):
     _np_attr_values: set[int]
 
 
+# CPython 3.11 before 3.11.9 keeps the AST constructor's recursion count per interpreter, not per
+# thread: two threads parsing at once can make an honest parse raise "SystemError: AST constructor
+# recursion depth mismatch" (python/cpython gh-106905; seen once in the suite, 2026-12-21). Every
+# parse of the reasoner goes through parse_source, one at a time, and a SystemError is tried again.
+_AST_LOCK = threading.Lock()
+
+
+def parse_source(source: str, filename: str = "<unknown>") -> ast.Module:
+    with _AST_LOCK:
+        try:
+            return ast.parse(source, filename=filename, mode="exec")
+        except SystemError:
+            return ast.parse(source, filename=filename, mode="exec")
+
+
 def _parse(source: str) -> ast.Module:
     if not isinstance(source, str):
         raise SandboxError("program must be a string", construct="type")
     if len(source) > MAX_SOURCE_CHARS:
         raise SandboxError(f"program longer than {MAX_SOURCE_CHARS} characters", construct="size")
     try:
-        return ast.parse(source, filename=FILENAME, mode="exec")
+        return parse_source(source, FILENAME)
     except SyntaxError as exc:
         raise SandboxError(f"syntax error: {exc.msg}", line=exc.lineno, construct="syntax") from None
     except (RecursionError, MemoryError, ValueError) as exc:
