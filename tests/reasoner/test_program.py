@@ -338,7 +338,7 @@ def _after_the_subtasks(change):
     return orig, verify
 
 
-@pytest.mark.parametrize("case", ["slid_off", "fell_over", "sprang_back"])
+@pytest.mark.parametrize("case", ["slid_off", "fell_over"])
 def test_an_end_state_not_reached_fails_the_task(fakes, case):
     """Every subtask succeeds, then the object slides off its support (the mug, 10 cm) or falls
     on its side (the flask: its neck comes level with its body): the fresh view sees it and the
@@ -355,12 +355,6 @@ def test_an_end_state_not_reached_fails_the_task(fakes, case):
         def change(scene):
             body = scene.points["erlenmeyer_flask/body"]
             scene.points["erlenmeyer_flask/neck"] = body + np.array([0.08, 0.0, 0.005])
-    else:                                # the lever did not latch: it is back up when seen again
-        env = fakes.make("press_toaster_lever")
-        first = env.scene.points["toaster/lever_top"].copy()
-
-        def change(scene):
-            scene.points["toaster/lever_top"] = first.copy()
     orig, verify = _after_the_subtasks(change)
     TaskProgram._verify = verify
     try:

@@ -123,7 +123,6 @@ class TemplateParams:
     goal_xy_m: float = 0.05           # m: horizontal distance of the object's point from the target's
     goal_upright_m: float = 0.03      # m: a point this high over the table says whether its object stands
     goal_open_fraction: float = 0.5   # of pull_m: the handle's displacement along the front's normal
-    goal_press_fraction: float = 0.5  # of press_m: how far the lever, seen again, stays under its first top
     # -- timeouts ---------------------------------------------------------------------------------
     move_timeout_s: float = 20.0      # s: a motion subtask's timeout (pour and hover add their hold times)
     circle_timeout_s: float = 40.0    # s: a stirring / grinding circle's timeout

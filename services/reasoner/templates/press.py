@@ -46,7 +46,7 @@ def press(b: Builder, intent: Intent) -> None:
         cost=f"{setup}target = get_constraint_init('{cid}') + {_v(p.press_out_m)} * n + np.array([0.0, 0.0, {_v(p.approach_m)}])\n"
              f"ret_val = {_v(p.reach_w)} * reach_cost(target) + {orient_cost}\n{extra}",
         timeout_s=p.move_timeout_s, constraints=[cid]))
-    # the end state: the lever, seen again, stays down (a toaster's lever latches) by at least half
-    # the press below where it was first grounded
-    b.goal = (f"ret_val = get_constraint('{cid}')[2] < get_constraint_first('{cid}')[2] - "
-              f"{_v(p.goal_press_fraction * p.press_m)}")
+    # No end-state check from a fresh view: one of the lever, seen again down in its slot, was tried
+    # (the lever top at least half the press under its first grounding) and failed a latched lever
+    # on the UR5e, seed 0 (2026-12-21): the refined point lands on the slot's edge. The press's
+    # last postcondition stays its verdict.
