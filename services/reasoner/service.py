@@ -881,6 +881,12 @@ class ReasonerService(Service):
                 self.refused += 1
                 return self._refusal(req, "service_lost", f"SERVICE_LOST: {', '.join(missing)}",
                                      tasks_pb2.SERVICE_LOST)
+            # a reasoner just (re)started may not have the simulator's first joint state yet: wait a
+            # moment for it rather than refuse (the program reads the tool's pose as it is built)
+            if not self.world.wait_ready(min(3.0, self.config.request_timeout_s)):
+                self.refused += 1
+                return self._refusal(req, "failed", f"no JointState on {keys.joint_state(self.config.robot)} "
+                                                       "yet: is the simulator running?")
             task_id = req.task_id or f"task-{int(time.time())}"
             pc = ProgramConfig(max_attempts_per_subtask=self.config.max_attempts_per_subtask,
                                max_regrounds=self.config.max_regrounds, control_period_s=self.config.control_period_s,
