@@ -119,10 +119,10 @@ class Baseline:
             K = state.shape[0]
             q = state.view(K, 1, n)
             scene = self.scene
-            res = self.fk.forward(state, spheres=False, collision=scene is not None)
+            res = self.fk.forward(state, spheres=False, frames=scene is not None)
             c = self.cost(q, u.view(K, 1, n), self.zero, res).view(K)
             if scene is not None:
-                c = c + scene(res.cspheres, self.exempt)
+                c = c + scene.of_frames(res.frames, self.exempt)
             return c * (gamma ** t)
 
         self.zero = torch.zeros(n)
@@ -266,7 +266,8 @@ def run_collision(args, ours, base, n_problems: int) -> dict:
             on_state = lambda q: clear.append(true_clearance(fk, q, obs))  # noqa: E731
             if name == "base":
                 scene = SceneCollisionCost(field.to_torch(), fk.collision_radii, weight=ours.cfg.scene_weight,
-                                           margin=ours.cfg.scene_margin, exempt_radius=ours.cfg.scene_exempt_radius)
+                                           margin=ours.cfg.scene_margin, exempt_radius=ours.cfg.scene_exempt_radius,
+                                           links=fk.collision_links)
                 steps, times = base.run(target, args.max_steps, scene=scene, on_state=on_state)
             else:
                 ours.set_scene_field(field if name == "ours" else None)

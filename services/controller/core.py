@@ -192,7 +192,8 @@ class ArmController:
             self.scene = None
             return
         self.scene = SceneCollisionCost(field.to_torch(), self.fk.collision_radii, weight=self.cfg.scene_weight,
-                                        margin=self.cfg.scene_margin, exempt_radius=self.cfg.scene_exempt_radius)
+                                        margin=self.cfg.scene_margin, exempt_radius=self.cfg.scene_exempt_radius,
+                                        links=self.fk.collision_links)
 
     def _exempt_centre(self) -> torch.Tensor | None:
         t = self.cost.position_target() if self.cost is not None else None
@@ -223,10 +224,10 @@ class ArmController:
     def _rollout_cost(self, q: torch.Tensor, u: torch.Tensor, u_prev: torch.Tensor) -> torch.Tensor:
         K, H, n = q.shape
         scene = self.scene
-        fk = self._fk_batch(q.reshape(K * H, n), spheres=self.cost.needs_spheres, collision=scene is not None)
+        fk = self._fk_batch(q.reshape(K * H, n), spheres=self.cost.needs_spheres, frames=scene is not None)
         c = self.cost(q, u, u_prev, fk)
         if scene is not None:
-            c = c + scene(fk.cspheres, self._exempt).view(K, H)
+            c = c + scene.of_frames(fk.frames, self._exempt).view(K, H)
         if self._attract is not None:
             c = c + self.cfg.ik_attraction * torch.linalg.vector_norm(q - self._attract, dim=-1)
         return c

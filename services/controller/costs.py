@@ -310,51 +310,171 @@ class DistanceGrid:
         return self.grid[(ijk @ self.strides).long()]
 
 
+def _frame_map(offsets: torch.Tensor) -> torch.Tensor:
+    """W (12, 3n) with [R.flatten(), p] @ W = the points p + R·o_s (s = 1..n) of offsets (3, n), flattened."""
+    n = offsets.shape[1]
+    W = offsets.new_zeros(12, n, 3)
+    for i in range(3):
+        W[3 * i:3 * i + 3, :, i] = offsets           # (R o)_i = Σ_k R[i, k] o_k
+        W[9 + i, :, i] = 1.0
+    return W.reshape(12, 3 * n)
+
+
 class SceneCollisionCost:
     """w·Σ_s relu(r_s + m − d(c_s)) per configuration, d a `TorchSceneField`, with an exemption ball.
 
-    `__call__(centres (N, S, 3), exempt (3,) or None)` -> (N,) costs, base frame.
+    `__call__(centres (N, S, 3), exempt (3,) or None)` -> (N,) costs, base frame;
+    `of_frames(frames, exempt)` -> the same from the joints' frames (needs `links`).
+
+    Broad phase (exact): the trilinear value at x is a convex combination of
+    the grid at the corners of x's cell, each within √3 voxels of x, and the
+    grid holds the distance to the nearest occupied voxel centre less half a
+    voxel; so d(x) ≥ dist(x, B) − (√3 + ½)·voxel, B the box of the occupied
+    voxel centres. A sphere whose centre is farther than r_s + m + (√3 + ½)·voxel
+    from B has no cost and is not looked up.
     """
 
+    SLACK_VOXELS = math.sqrt(3.0) + 0.5
+    # spheres per group of the broad phase of `of_frames`: whole links of the Panda (at most 8 spheres). Smaller
+    # groups place fewer centres but cost more small products: on the MPPI bench's collision problems (1 thread,
+    # load < 1) of_frames took 3.6 ms with 8, 3.65 with 4, 4.3 with 3 and 4.2 with 2, the batched FK 2.1 ms.
+    GROUP = 8
+
     def __init__(self, field, radii: torch.Tensor, *, weight: float, margin: float = 0.02,
-                 exempt_radius: float = 0.0) -> None:
+                 exempt_radius: float = 0.0, links: list[tuple[int, torch.Tensor]] | None = None,
+                 group: int | None = None) -> None:
+        group = self.GROUP if group is None else int(group)
+        if group < 1:
+            raise ValueError(f"scene collision: group = {group} must be >= 1")
         for name, v in (("weight", weight), ("margin", margin), ("exempt_radius", exempt_radius)):
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"scene collision: {name} = {v!r} must be finite and >= 0")
+        dtype = field.volume.dtype
+        radii = radii.to(dtype)
         self.field = field
         self.weight = float(weight)
         self.margin = float(margin)
         self.exempt_radius = float(exempt_radius)
-        self.reach = radii.to(field.volume.dtype) + self.margin          # (S,)
+        self.reach = radii + self.margin                                   # (S,)
         # a sphere is exempt when it reaches into the exemption ball: |c - e| < exempt_radius + r
-        self.exempt_sq = (self.exempt_radius + radii.to(field.volume.dtype)) ** 2
-        grow = float(self.reach.max()) + 2.0 * field.voxel if self.reach.numel() else 0.0
-        self.box_lo = torch.tensor(field.occupied_lo - grow, dtype=field.volume.dtype)
-        self.box_hi = torch.tensor(field.occupied_hi + grow, dtype=field.volume.dtype)
+        self.exempt_sq = (self.exempt_radius + radii) ** 2
+        self.empty = not bool(np.all(field.occupied_lo <= field.occupied_hi))
+        self.occ_lo = torch.tensor(field.occupied_lo if not self.empty else np.zeros(3), dtype=dtype)
+        self.occ_hi = torch.tensor(field.occupied_hi if not self.empty else np.zeros(3), dtype=dtype)
+        slack = self.SLACK_VOXELS * field.voxel
+        self.pass_sq = (self.reach + slack) ** 2                           # (S,): beyond, no cost
+        # groups of at most GROUP consecutive spheres of one link (the spheres hanging on one joint): per group,
+        # the map from the joint's frame [R (row-major), p] (12,) to its sphere centres (3·n,) and to its bounding
+        # centre m (3,), and the squared distance from B beyond which none of its spheres passes (see of_frames)
+        self.groups = []
+        first = 0
+        bound_sq = []
+        for joint, offs in links or []:
+            offs = offs.to(dtype)
+            for a in range(0, offs.shape[1], group):
+                o = offs[:, a:a + group]
+                n = o.shape[1]
+                centre = o.mean(1)
+                rho = float(((o - centre[:, None]).norm(dim=0) + radii[first:first + n]).max())
+                bound_sq.append((rho + self.margin + slack) ** 2)
+                self.groups.append((joint, _frame_map(o), _frame_map(centre[:, None]), self.reach[first:first + n],
+                                    self.exempt_sq[first:first + n], first, n))
+                first += n
+        if links is not None and first != radii.numel():
+            raise ValueError(f"scene collision: the links hold {first} spheres, the radii {radii.numel()}")
+        self.links = list(links or [])
+        self.group_bound_sq = torch.tensor(bound_sq, dtype=dtype)
+        # every group's centre from every joint's [R | p] in one product: a block map (12·J, 3·G)
+        self.group_joints = sorted({g[0] for g in self.groups})
+        centre_map = torch.zeros(12 * len(self.group_joints), 3 * len(self.groups), dtype=dtype)
+        for k, g in enumerate(self.groups):
+            j = self.group_joints.index(g[0])
+            centre_map[12 * j:12 * j + 12, 3 * k:3 * k + 3] = g[2]
+        self.centre_map = centre_map
+        self.exempt_reach = float(radii.max()) if radii.numel() else 0.0
+
+    def _gap_sq(self, x: torch.Tensor) -> torch.Tensor:
+        """Squared distance (...,) from x (..., 3) to the box of the occupied voxel centres."""
+        g = x - torch.clamp(x, min=self.occ_lo, max=self.occ_hi)
+        return torch.linalg.vecdot(g, g)
+
+    def _penalty(self, centres: torch.Tensor, sphere: torch.Tensor, exempt: torch.Tensor | None) -> torch.Tensor:
+        """relu(r_s + m − d(c)) (M,) at centres (M, 3) of spheres `sphere` (M,), zero where exempt."""
+        p = torch.relu(self.reach[sphere] - self.field(centres))           # one batched trilinear lookup
+        if exempt is not None and self.exempt_radius > 0:
+            pos = p.nonzero().squeeze(1)                                   # few: test only those
+            if pos.numel():
+                d = centres.index_select(0, pos) - exempt
+                p.index_fill_(0, pos[(d * d).sum(-1) < self.exempt_sq[sphere.index_select(0, pos)]], 0.0)
+        return p
 
     def __call__(self, centres: torch.Tensor, exempt: torch.Tensor | None = None) -> torch.Tensor:
         N, S, _ = centres.shape
+        pen = centres.new_zeros(N * S)
+        if self.empty or N * S == 0:
+            return pen.view(N, S).sum(-1)
         flat = centres.reshape(-1, 3)
-        # broad phase (exact): a sphere centre outside the occupied voxels' box grown by the largest r + m (and
-        # two voxels for the field's half-voxel offset and the interpolation) has no cost
-        inside = ((flat >= self.box_lo) & (flat <= self.box_hi)).all(-1)
-        hit = inside.nonzero().squeeze(1)
-        pen = flat.new_zeros(N * S)
+        hit = (self._gap_sq(centres) < self.pass_sq).view(-1).nonzero().squeeze(1)
         if hit.numel():
-            sub = flat.index_select(0, hit)
-            p = torch.relu(self.reach[hit % S] - self.field(sub))            # one batched trilinear lookup
-            if exempt is not None and self.exempt_radius > 0:
-                p = p * (((sub - exempt) ** 2).sum(-1) >= self.exempt_sq[hit % S])
-            pen.index_copy_(0, hit, p)
+            pen.index_copy_(0, hit, self._penalty(flat.index_select(0, hit), hit % S, exempt))
         return self.weight * pen.view(N, S).sum(-1)
+
+    def of_frames(self, frames, exempt: torch.Tensor | None = None) -> torch.Tensor:
+        """The same cost from the joints' frames (`TorchFK.forward(..., frames=True).frames`) -> (N,).
+
+        Spheres are tested in groups of up to `GROUP` consecutive spheres of
+        one link (offsets o_s in its joint's frame): a group's bounding centre
+        c = p_j + R_j·m, with ρ = max_s |o_s − m| + r_s; when
+        dist(c, B) ≥ ρ + m + (√3 + ½)·voxel no sphere of it passes the sphere
+        test (exact), so its centres are not even placed. The centres of the
+        groups that pass are placed for those samples only (one small matrix
+        product per group: [R | p] times a constant map) and all looked up in one
+        batched call. Where the arm is far from everything (most of a task) the
+        term costs the group test: a few passes over (N, 3) per group.
+        """
+        if not self.groups:
+            raise ValueError("scene collision: of_frames needs the links (SceneCollisionCost(..., links=...))")
+        N = frames[0][1].shape[0]
+        pen = frames[0][1].new_zeros(N)
+        if self.empty:
+            return pen
+        G = len(self.groups)
+        poses = torch.cat([t for j in self.group_joints for t in (frames[j][0].reshape(N, 9), frames[j][1])], 1)
+        pose = {j: poses[:, 12 * k:12 * k + 12] for k, j in enumerate(self.group_joints)}   # [R | p] (N, 12)
+        centres = (poses @ self.centre_map).view(N, G, 3)
+        hit = (self._gap_sq(centres) < self.group_bound_sq).T.nonzero()            # (P, 2): group, sample
+        if hit.numel() == 0:
+            return pen
+        counts = torch.bincount(hit[:, 0], minlength=G).tolist()
+        rows = hit[:, 1].split(counts)
+        placed, sizes, used = [], [], []
+        for g, (joint, smap, _, reach, esq, first, n) in enumerate(self.groups):
+            if counts[g]:
+                placed.append((pose[joint].index_select(0, rows[g]) @ smap).view(-1, 3))
+                sizes.append(counts[g] * n)
+                used.append(g)
+        flat = torch.cat(placed)
+        d = self.field(flat).split(sizes)                                         # one batched trilinear lookup
+        out_rows, out_cost = [], []
+        for k, g in enumerate(used):
+            _, _, _, reach, esq, first, n = self.groups[g]
+            pg = torch.relu(reach - d[k].view(-1, n))                             # (h, n)
+            if exempt is not None and self.exempt_radius > 0:
+                pos = pg.nonzero()
+                if pos.numel():
+                    c = placed[k].view(-1, n, 3)[pos[:, 0], pos[:, 1]] - exempt
+                    inside = (c * c).sum(-1) < esq[pos[:, 1]]
+                    pg[pos[inside, 0], pos[inside, 1]] = 0.0
+            out_rows.append(rows[g])
+            out_cost.append(pg.sum(-1))
+        pen.index_add_(0, torch.cat(out_rows), torch.cat(out_cost))
+        return self.weight * pen
 
     def brute_force(self, centres: torch.Tensor, exempt: torch.Tensor | None = None) -> torch.Tensor:
         """The same cost with every centre looked up (no broad phase): the reference of `__call__`."""
-        flat = centres.reshape(-1, 3)
-        pen = torch.relu(self.reach.repeat(centres.shape[0]) - self.field(flat))
-        if exempt is not None and self.exempt_radius > 0:
-            pen = pen * (((flat - exempt) ** 2).sum(-1) >= self.exempt_sq.repeat(centres.shape[0]))
-        return self.weight * pen.view(centres.shape[:2]).sum(-1)
+        N, S, _ = centres.shape
+        sphere = torch.arange(S).repeat(N)
+        return self.weight * self._penalty(centres.reshape(-1, 3), sphere, exempt).view(N, S).sum(-1)
 
     def clearance(self, centres: torch.Tensor) -> torch.Tensor:
         """min_s d(c_s) − r_s per configuration (N,): the field's clearance of the arm (m)."""

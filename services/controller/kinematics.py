@@ -83,6 +83,7 @@ class FKResult:
     rot: torch.Tensor                  # (N, 3, 3) tool rotation
     spheres: torch.Tensor | None       # (N, S, 3) collision sphere centres
     cspheres: torch.Tensor | None = None  # (N, C, 3) the reduced set for the scene collision cost
+    frames: tuple | None = None        # ((R_j (N, 3, 3), p_j (N, 3)) per arm joint): where spheres hang
 
 
 class TorchFK:
@@ -189,6 +190,13 @@ class TorchFK:
         return per_joint, torch.tensor(radii[keep], dtype=self.dtype), torch.tensor(keep)
 
     @property
+    def collision_links(self) -> list[tuple[int, torch.Tensor]]:
+        """(joint j, offsets (3, S_j) in joint j's frame) of the reduced set, in its order (`cspheres`)."""
+        if self._cspheres is None:
+            return []
+        return [(j, o) for j, o in enumerate(self._cspheres[0]) if o.shape[1]]
+
+    @property
     def collision_radii(self) -> torch.Tensor:
         """Radii of the reduced sphere set (`FKResult.cspheres`)."""
         if self._cspheres is None:
@@ -216,14 +224,18 @@ class TorchFK:
         return self._spheres[2]
 
     # -- forward kinematics ----------------------------------------------------
-    def forward(self, q: torch.Tensor, spheres: bool = False, collision: bool = False) -> FKResult:
-        """FK of q (N, nj) -> tool pose; the sphere centres too when `spheres`, the reduced set when `collision`."""
+    def forward(self, q: torch.Tensor, spheres: bool = False, collision: bool = False,
+                frames: bool = False) -> FKResult:
+        """FK of q (N, nj) -> tool pose; the sphere centres too when `spheres`, the reduced set when `collision`,
+        every joint's frame when `frames` (for `SceneCollisionCost.of_frames`, which places only the spheres
+        that can touch something)."""
         N = q.shape[0]
         c, s = torch.cos(q), torch.sin(q)
         R = None
         p = None
         centres = []
         ccentres = []
+        joint_frames = []
         collision = collision and getattr(self, "_cspheres", None) is not None
         for j in range(self.nj):
             if R is None:
@@ -238,6 +250,8 @@ class TorchFK:
                 R = torch.stack((cj * x + sj * y, cj * y - sj * x, Rm[:, :, 2]), dim=2)
             else:
                 R = Rm @ _rodrigues(self.axes[j], cj, sj)
+            if frames:
+                joint_frames.append((R, p))
             if spheres and self._spheres is not None:
                 offs_t = self._spheres[0][j]          # (3, S_j)
                 if offs_t.shape[1]:
@@ -254,7 +268,7 @@ class TorchFK:
         csph = None
         if collision:
             csph = torch.cat(ccentres, 1) if ccentres else q.new_zeros((N, 0, 3))
-        return FKResult(pos, rot, sph, csph)
+        return FKResult(pos, rot, sph, csph, tuple(joint_frames) if frames else None)
 
 
 def _rodrigues(axis: torch.Tensor, c: torch.Tensor, s: torch.Tensor) -> torch.Tensor:

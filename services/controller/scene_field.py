@@ -27,12 +27,12 @@ away from any of them, so the clamped value is a lower bound of the true
 distance (conservative), and it is at least about `pad` there.
 
 Lookups (`TorchSceneField`) are trilinear and batched: one call of torch's
-`grid_sample` (trilinear for a 5-D input, one C++ kernel, and the same call
-runs on CUDA) for any number of query points (the K x H x S sphere centres of
-MPPI). Measured on this machine (2 shared cores, load 5), for 155k points:
-grid_sample ~14 ms, an explicit 8-corner gather with torch ops ~35-58 ms
-(every elementwise pass over the points costs about as much as the gather),
-SciPy's map_coordinates ~29 ms.
+2-D `grid_sample` for any number of query points (the sphere centres of MPPI),
+two bilinear reads per point of the grid's z-slices stacked into one image
+(see the class). Measured on this machine (2 shared cores, load 5), for 155k
+points, before that layout: the 3-D grid_sample ~14 ms, an explicit 8-corner
+gather with torch ops ~35-58 ms, SciPy's map_coordinates ~29 ms; at load < 1
+the 3-D call took 3.6 ms where the 2-D one takes 0.8 ms for twice the reads.
 """
 
 from __future__ import annotations
@@ -235,21 +235,37 @@ class SceneFieldBuilder:
 
 
 class TorchSceneField:
-    """Batched trilinear lookups of a `SceneField` in torch."""
+    """Batched trilinear lookups of a `SceneField` in torch.
+
+    Trilinear = two bilinear lookups and a lerp along z: the grid's z-slices are
+    stacked into one (Z·Y, X) image, and a query at voxel coordinates (u, v, w)
+    reads that image at (u, v + k·Y) and (u, v + (k+1)·Y), k = ⌊w⌋, in one call
+    of torch's 2-D `grid_sample`. The value is exactly the trilinear one (v is
+    clamped to [0, Y−1], so the bilinear rows never mix two slices). Why not the
+    3-D `grid_sample`: its CPU kernel is a scalar loop, the 2-D one is
+    vectorised; measured here (1 thread, load < 1): 155k trilinear lookups 3.6 ms
+    with the 3-D call, 311k bilinear ones 0.8 ms with the 2-D call. The same
+    call runs on CUDA.
+    """
 
     def __init__(self, field: SceneField, dtype=torch.float32, device="cpu") -> None:
         d = np.asarray(field.dist, dtype=np.float32)
         X, Y, Z = d.shape
         self.lo = torch.tensor(field.lo, dtype=dtype, device=device)
         self.field = field
-        # the same grid for torch's grid_sample: a (1, 1, Z, Y, X) volume, so that a query's (x, y, z) are its
-        # (W, H, D) coordinates, normalised to [-1, 1] over the voxel centres (align_corners=True)
-        self.volume = torch.tensor(np.ascontiguousarray(d.transpose(2, 1, 0)), dtype=dtype,
-                                   device=device).view(1, 1, Z, Y, X)
-        size = np.array([X - 1, Y - 1, Z - 1], dtype=float) * field.voxel
-        scale = 2.0 / size
-        self.g_scale = torch.tensor(scale, dtype=dtype, device=device)
-        self.g_offset = torch.tensor(-np.asarray(field.lo, dtype=float) * scale - 1.0, dtype=dtype, device=device)
+        self.shape = (X, Y, Z)
+        # rows k·Y + j, columns i: slice k of the grid is the k-th band of Y rows
+        self.image = torch.tensor(np.ascontiguousarray(d.transpose(2, 1, 0)).reshape(Z * Y, X), dtype=dtype,
+                                  device=device).view(1, 1, Z * Y, X)
+        self.volume = self.image            # kept for its dtype
+        self.inv_voxel = 1.0 / field.voxel
+        self.u_max = torch.tensor([X - 1, Y - 1, Z - 1], dtype=dtype, device=device)
+        self.u_min = torch.zeros(3, dtype=dtype, device=device)
+        # voxel coordinates -> grid_sample's [-1, 1] (align_corners=True)
+        self.gx = 2.0 / (X - 1)
+        self.gy = 2.0 / (Z * Y - 1)
+        self.Y = Y
+        self.z_top = Z - 2                  # the lower slice of a query is at most Z - 2
         # bounding box of the occupied voxels' centres (distance 0); empty (lo > hi) when there is none
         occ = np.argwhere(d <= 0.0)
         if len(occ):
@@ -260,16 +276,23 @@ class TorchSceneField:
         self.voxel = field.voxel
 
     def __call__(self, x: torch.Tensor) -> torch.Tensor:
-        """Trilinear distances (...,) at points x (..., 3), in one batched call of torch's grid_sample.
+        """Trilinear distances (...,) at points x (..., 3).
 
-        Queries outside the grid read its border (padding_mode="border"), which
-        is the clamped lookup described in the module's docstring.
+        Queries outside the grid read the nearest point of its border (the
+        clamped lookup described in the module's docstring).
         """
         shape = x.shape[:-1]
-        g = torch.addcmul(self.g_offset, x.reshape(1, -1, 1, 1, 3), self.g_scale)
-        out = torch.nn.functional.grid_sample(self.volume, g, mode="bilinear", padding_mode="border",
-                                              align_corners=True)
-        return out.view(shape)
+        u = torch.clamp((x.reshape(-1, 3) - self.lo) * self.inv_voxel, min=self.u_min, max=self.u_max)
+        k = u[:, 2].floor().clamp_(max=self.z_top)
+        t = u[:, 2] - k
+        row = u[:, 1] + k * self.Y
+        g = torch.empty((1, u.shape[0], 2, 2), dtype=x.dtype, device=x.device)
+        g[0, :, :, 0] = (u[:, 0] * self.gx - 1.0).unsqueeze(1)
+        g[0, :, 0, 1] = row * self.gy - 1.0
+        g[0, :, 1, 1] = (row + self.Y) * self.gy - 1.0
+        ab = torch.nn.functional.grid_sample(self.image, g, mode="bilinear", padding_mode="border",
+                                             align_corners=True)[0, 0]          # (M, 2): slices k and k + 1
+        return torch.lerp(ab[:, 0], ab[:, 1], t).view(shape)
 
 
 __all__ = ["SceneField", "SceneFieldBuilder", "TorchSceneField", "depth_points", "robot_point_mask"]

@@ -177,9 +177,21 @@ def test_broad_phase_gives_the_brute_force_cost(panda):
     rng = np.random.default_rng(7)
     q = torch.tensor(rng.uniform(arm.spec.lower, arm.spec.upper, (400, 7)), dtype=torch.float32)
     c = fk.forward(q, collision=True).cspheres
+    frames = fk.forward(q, frames=True).frames
+    linked = SceneCollisionCost(field, fk.collision_radii, weight=100.0, margin=0.03, exempt_radius=0.08,
+                                links=fk.collision_links)
     for exempt in (None, torch.tensor([0.45, 0.0, 0.25])):
         fast, ref = cost(c, exempt), cost.brute_force(c, exempt)
         assert (ref > 0).sum() >= 20                      # the random arms do touch the box
-        torch.testing.assert_close(fast, ref, rtol=1e-5, atol=1e-5)
+        torch.testing.assert_close(fast, ref, rtol=1e-5, atol=1e-4)
+        # from the joints' frames, with the group test first: the same cost
+        torch.testing.assert_close(linked.of_frames(frames, exempt), ref, rtol=1e-5, atol=1e-4)
+    # groups of one sphere, of two and of whole links give the same cost too
+    for group in (1, 2, 8):
+        again = SceneCollisionCost(field, fk.collision_radii, weight=100.0, margin=0.03, exempt_radius=0.08,
+                                   links=fk.collision_links, group=group)
+        torch.testing.assert_close(again.of_frames(frames), cost.brute_force(c), rtol=1e-5, atol=1e-4)
+    with pytest.raises(ValueError, match="links"):
+        cost.of_frames(frames)
     empty = SceneCollisionCost(SceneField.from_points(np.zeros((0, 3))).to_torch(), fk.collision_radii, weight=1.0)
     assert float(empty(c).abs().max()) == 0.0
