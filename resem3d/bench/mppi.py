@@ -122,7 +122,7 @@ class Baseline:
             res = self.fk.forward(state, spheres=False, frames=scene is not None)
             c = self.cost(q, u.view(K, 1, n), self.zero, res).view(K)
             if scene is not None:
-                c = c + scene.of_frames(res.frames, self.exempt)
+                c = c + scene.of_frames(res.frames, self.exempt, res.pos)
             return c * (gamma ** t)
 
         self.zero = torch.zeros(n)
@@ -267,7 +267,7 @@ def run_collision(args, ours, base, n_problems: int) -> dict:
             if name == "base":
                 scene = SceneCollisionCost(field.to_torch(), fk.collision_radii, weight=ours.cfg.scene_weight,
                                            margin=ours.cfg.scene_margin, exempt_radius=ours.cfg.scene_exempt_radius,
-                                           links=fk.collision_links)
+                                           links=fk.collision_links, margin_taper=ours.cfg.scene_margin_taper)
                 steps, times = base.run(target, args.max_steps, scene=scene, on_state=on_state)
             else:
                 ours.set_scene_field(field if name == "ours" else None)

@@ -158,6 +158,8 @@ def run_params(record: dict) -> dict:
         "physics_hz": sim.get("physics_hz"), "control_hz": sim.get("control_hz"), "camera_hz": sim.get("camera_hz"),
         "camera": [sim.get("cameras"), sim.get("width"), sim.get("height")],
         "mppi": [ctl.get("samples"), ctl.get("horizon"), ctl.get("trigger")],
+        # the collision term against the cameras' scene field (0 = off; None: a record from before it was on)
+        "scene_weight": ctl.get("scene_weight"),
         "limit_s": record.get("limit_s"),
         "templates": cfg.get("templates"),
     }
@@ -686,7 +688,8 @@ KIND_SCENE = ("robot_visuals=none", "depth_noise=false", "distractors=0,0")
 
 
 def episode_command(variant: str, setting: str, task: str, seed: int, limit_s: float, mode: str,
-                    robot: str, snapshot_dir: Path | None = None, sim: tuple[str, ...] = ()) -> list[str]:
+                    robot: str, snapshot_dir: Path | None = None, sim: tuple[str, ...] = (),
+                    ctl: tuple[str, ...] = ()) -> list[str]:
     head = ([sys.executable, "-c", _BOOT, str(snapshot_dir)] if snapshot_dir is not None
             else [sys.executable, "-m", "resem3d.reasoner.episode"])
     cmd = [*head, task, "--seed", str(seed), "--limit", str(limit_s),
@@ -695,16 +698,18 @@ def episode_command(variant: str, setting: str, task: str, seed: int, limit_s: f
         cmd += ["--option", f"{k}={v}"]
     for pair in sim:
         cmd += ["--sim", pair]
+    for pair in ctl:
+        cmd += ["--ctl", pair]
     return cmd
 
 
 def run_one(variant: str, setting: str, task: str, seed: int, *, limit_s: float, mode: str = "realtime",
             robot: str = "panda", commit: str = "", code: str = "", snapshot_dir: Path | None = None,
-            sim: tuple[str, ...] = ()) -> dict:
+            sim: tuple[str, ...] = (), ctl: tuple[str, ...] = ()) -> dict:
     """One episode in its own process; its record (what the episode printed as JSON on its last
     line, or a CRASHED / TIMEOUT record) with the key, the harness's settings and the load."""
     load_before = os.getloadavg()[0]
-    cmd = episode_command(variant, setting, task, seed, limit_s, mode, robot, snapshot_dir, sim)
+    cmd = episode_command(variant, setting, task, seed, limit_s, mode, robot, snapshot_dir, sim, ctl)
     t0 = time.monotonic()
     base = {"variant": variant, "setting": setting, "task": task, "seed": seed, "robot": robot, "mode": mode,
             "limit_s": limit_s, "commit": commit, "code": code, "cpus": os.cpu_count(),
@@ -734,7 +739,8 @@ def run_one(variant: str, setting: str, task: str, seed: int, *, limit_s: float,
 
 def run_plan(todo: list[tuple[str, str, str, int]], existing: list[dict], writer: RecordWriter, *, limit_s: float,
              mode: str, robot: str, commit: str, code: str = "", snapshot_dir: Path | None = None,
-             jobs: int = 1, runner=None, progress=True, sim: tuple[str, ...] = ()) -> list[dict]:
+             jobs: int = 1, runner=None, progress=True, sim: tuple[str, ...] = (),
+             ctl: tuple[str, ...] = ()) -> list[dict]:
     """Run `todo`, appending each record as it ends; a record whose fingerprint differs from the
     file's stops the run (MergeRefused) without being written. Returns every record."""
     from tqdm import tqdm
@@ -772,6 +778,8 @@ def run_plan(todo: list[tuple[str, str, str, int]], existing: list[dict], writer
         kwargs["snapshot_dir"] = snapshot_dir
     if sim:
         kwargs["sim"] = tuple(sim)
+    if ctl:
+        kwargs["ctl"] = tuple(ctl)
     try:
         if jobs <= 1:
             for key in todo:
@@ -813,6 +821,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--kind-scene", action="store_true",
                         help="the old kind scene (arm not drawn, no depth noise, no distractors); an explicit "
                              "option, recorded in params, never the default")
+    parser.add_argument("--controller", action="append", default=[], metavar="KEY=VALUE",
+                        help="a controller setting for every episode, e.g. scene_weight=0 (no collision term); "
+                             "recorded in params through each episode's resolved configuration")
     parser.add_argument("--out", default=str(common.RESULTS_DIR / "tasks.json"))
     args = parser.parse_args(argv)
     out = Path(args.out)
@@ -878,7 +889,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         records = run_plan(todo, existing, RecordWriter(rec_path), limit_s=args.limit, mode=args.mode,
                            robot=args.robot, commit=commit, code=code, snapshot_dir=snap, jobs=args.jobs,
-                           sim=KIND_SCENE if args.kind_scene else ())
+                           sim=KIND_SCENE if args.kind_scene else (), ctl=tuple(args.controller))
     except MergeRefused as exc:
         print(f"stopped: {exc}", file=sys.stderr)
         records = load_records(rec_path)

@@ -103,7 +103,8 @@ class CoreConfig:
     floor_margin: float = 0.01          # ... and margin (m), added to specs without a plane term
     scene_weight: float = 0.0           # > 0: the scene collision term (when a field is set) ...
     scene_margin: float = 0.03          # ... with this margin (m) ...
-    scene_exempt_radius: float = 0.08   # ... and no cost for spheres this close to the position target (m)
+    scene_exempt_radius: float = 0.08   # ... and no cost for spheres this close to the position target (m) ...
+    scene_margin_taper: float = 0.15    # ... the margin shrinks to 0 as the tool nears that target, over this (m)
     progress_fraction: float = 0.01
     compile: bool = False               # torch.compile the batched FK (the first iteration compiles, ~20 s)
 
@@ -193,7 +194,7 @@ class ArmController:
             return
         self.scene = SceneCollisionCost(field.to_torch(), self.fk.collision_radii, weight=self.cfg.scene_weight,
                                         margin=self.cfg.scene_margin, exempt_radius=self.cfg.scene_exempt_radius,
-                                        links=self.fk.collision_links)
+                                        links=self.fk.collision_links, margin_taper=self.cfg.scene_margin_taper)
 
     def _exempt_centre(self) -> torch.Tensor | None:
         t = self.cost.position_target() if self.cost is not None else None
@@ -227,7 +228,7 @@ class ArmController:
         fk = self._fk_batch(q.reshape(K * H, n), spheres=self.cost.needs_spheres, frames=scene is not None)
         c = self.cost(q, u, u_prev, fk)
         if scene is not None:
-            c = c + scene.of_frames(fk.frames, self._exempt).view(K, H)
+            c = c + scene.of_frames(fk.frames, self._exempt, fk.pos).view(K, H)
         if self._attract is not None:
             c = c + self.cfg.ik_attraction * torch.linalg.vector_norm(q - self._attract, dim=-1)
         return c
@@ -350,5 +351,5 @@ class ArmController:
         fk = self.fk.forward(qt.view(1, self.n), spheres=self.cost.needs_spheres, collision=scene is not None)
         c = float(self.cost(qt, zero, zero.view(self.n), fk)[0, 0])
         if scene is not None:
-            c += float(scene(fk.cspheres, self._exempt_centre())[0])
+            c += float(scene(fk.cspheres, self._exempt_centre(), fk.pos)[0])
         return c

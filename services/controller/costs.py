@@ -342,11 +342,12 @@ class SceneCollisionCost:
 
     def __init__(self, field, radii: torch.Tensor, *, weight: float, margin: float = 0.02,
                  exempt_radius: float = 0.0, links: list[tuple[int, torch.Tensor]] | None = None,
-                 group: int | None = None) -> None:
+                 group: int | None = None, margin_taper: float = 0.0) -> None:
         group = self.GROUP if group is None else int(group)
         if group < 1:
             raise ValueError(f"scene collision: group = {group} must be >= 1")
-        for name, v in (("weight", weight), ("margin", margin), ("exempt_radius", exempt_radius)):
+        for name, v in (("weight", weight), ("margin", margin), ("exempt_radius", exempt_radius),
+                        ("margin_taper", margin_taper)):
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"scene collision: {name} = {v!r} must be finite and >= 0")
         dtype = field.volume.dtype
@@ -355,6 +356,8 @@ class SceneCollisionCost:
         self.weight = float(weight)
         self.margin = float(margin)
         self.exempt_radius = float(exempt_radius)
+        self.margin_taper = float(margin_taper)
+        self.radii = radii
         self.reach = radii + self.margin                                   # (S,)
         # a sphere is exempt when it reaches into the exemption ball: |c - e| < exempt_radius + r
         self.exempt_sq = (self.exempt_radius + radii) ** 2
@@ -398,9 +401,27 @@ class SceneCollisionCost:
         g = x - torch.clamp(x, min=self.occ_lo, max=self.occ_hi)
         return torch.linalg.vecdot(g, g)
 
-    def _penalty(self, centres: torch.Tensor, sphere: torch.Tensor, exempt: torch.Tensor | None) -> torch.Tensor:
-        """relu(r_s + m − d(c)) (M,) at centres (M, 3) of spheres `sphere` (M,), zero where exempt."""
-        p = torch.relu(self.reach[sphere] - self.field(centres))           # one batched trilinear lookup
+    def margins(self, tool: torch.Tensor | None, exempt: torch.Tensor | None) -> torch.Tensor | None:
+        """The margin (N,) of each configuration, tapered near the goal; None: the full margin everywhere.
+
+        With `margin_taper` t > 0: m·min(1, |p_tool − e| / t), e the exemption
+        centre (the goal's position target). Near contact the hand must pass
+        close to what stands beside its target (the Panda's hand is 20 cm wide;
+        distractors stand 3 cm from task objects): with the full 3 cm margin the
+        hand's side spheres held a pen grasp 6.8 cm short of its target, 14 cm
+        from a mug (pen_into_holder, seed 100). The spheres themselves are
+        kept to the end: only the buffer around them shrinks.
+        """
+        if self.margin_taper <= 0 or tool is None or exempt is None:
+            return None
+        return self.margin * ((tool - exempt).norm(dim=-1) / self.margin_taper).clamp(max=1.0)
+
+    def _penalty(self, centres: torch.Tensor, sphere: torch.Tensor, exempt: torch.Tensor | None,
+                 margin: torch.Tensor | None = None) -> torch.Tensor:
+        """relu(r_s + m − d(c)) (M,) at centres (M, 3) of spheres `sphere` (M,), zero where exempt;
+        `margin` (M,): each point's m (default the full margin)."""
+        reach = self.reach[sphere] if margin is None else self.radii[sphere] + margin
+        p = torch.relu(reach - self.field(centres))                       # one batched trilinear lookup
         if exempt is not None and self.exempt_radius > 0:
             pos = p.nonzero().squeeze(1)                                   # few: test only those
             if pos.numel():
@@ -408,7 +429,9 @@ class SceneCollisionCost:
                 p.index_fill_(0, pos[(d * d).sum(-1) < self.exempt_sq[sphere.index_select(0, pos)]], 0.0)
         return p
 
-    def __call__(self, centres: torch.Tensor, exempt: torch.Tensor | None = None) -> torch.Tensor:
+    def __call__(self, centres: torch.Tensor, exempt: torch.Tensor | None = None,
+                 tool: torch.Tensor | None = None) -> torch.Tensor:
+        """(N,) costs of centres (N, S, 3); `tool` (N, 3): the tool positions, for the margin's taper."""
         N, S, _ = centres.shape
         pen = centres.new_zeros(N * S)
         if self.empty or N * S == 0:
@@ -416,10 +439,12 @@ class SceneCollisionCost:
         flat = centres.reshape(-1, 3)
         hit = (self._gap_sq(centres) < self.pass_sq).view(-1).nonzero().squeeze(1)
         if hit.numel():
-            pen.index_copy_(0, hit, self._penalty(flat.index_select(0, hit), hit % S, exempt))
+            m = self.margins(tool, exempt)
+            pen.index_copy_(0, hit, self._penalty(flat.index_select(0, hit), hit % S, exempt,
+                                                  None if m is None else m[hit // S]))
         return self.weight * pen.view(N, S).sum(-1)
 
-    def of_frames(self, frames, exempt: torch.Tensor | None = None) -> torch.Tensor:
+    def of_frames(self, frames, exempt: torch.Tensor | None = None, tool: torch.Tensor | None = None) -> torch.Tensor:
         """The same cost from the joints' frames (`TorchFK.forward(..., frames=True).frames`) -> (N,).
 
         Spheres are tested in groups of up to `GROUP` consecutive spheres of
@@ -456,9 +481,14 @@ class SceneCollisionCost:
         flat = torch.cat(placed)
         d = self.field(flat).split(sizes)                                         # one batched trilinear lookup
         out_rows, out_cost = [], []
+        margins = self.margins(tool, exempt)
         for k, g in enumerate(used):
             _, _, _, reach, esq, first, n = self.groups[g]
-            pg = torch.relu(reach - d[k].view(-1, n))                             # (h, n)
+            if margins is None:
+                pg = torch.relu(reach - d[k].view(-1, n))                         # (h, n)
+            else:
+                pg = torch.relu(self.radii[first:first + n] + margins.index_select(0, rows[g]).unsqueeze(1)
+                                - d[k].view(-1, n))
             if exempt is not None and self.exempt_radius > 0:
                 pos = pg.nonzero()
                 if pos.numel():
@@ -470,11 +500,14 @@ class SceneCollisionCost:
         pen.index_add_(0, torch.cat(out_rows), torch.cat(out_cost))
         return self.weight * pen
 
-    def brute_force(self, centres: torch.Tensor, exempt: torch.Tensor | None = None) -> torch.Tensor:
+    def brute_force(self, centres: torch.Tensor, exempt: torch.Tensor | None = None,
+                    tool: torch.Tensor | None = None) -> torch.Tensor:
         """The same cost with every centre looked up (no broad phase): the reference of `__call__`."""
         N, S, _ = centres.shape
         sphere = torch.arange(S).repeat(N)
-        return self.weight * self._penalty(centres.reshape(-1, 3), sphere, exempt).view(N, S).sum(-1)
+        m = self.margins(tool, exempt)
+        m = None if m is None else m.repeat_interleave(S)
+        return self.weight * self._penalty(centres.reshape(-1, 3), sphere, exempt, m).view(N, S).sum(-1)
 
     def clearance(self, centres: torch.Tensor) -> torch.Tensor:
         """min_s d(c_s) − r_s per configuration (N,): the field's clearance of the arm (m)."""

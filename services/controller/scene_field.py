@@ -20,11 +20,16 @@ integrate over time or need a GPU and build steps this project does not have;
 a fresh field per frame from the current points is what a scene with moving
 distractors needs here.
 
-The grid is the bounding box of the kept points padded by `pad`, clipped to
-the workspace box (`lo`, `hi`). A query outside the grid is clamped to it:
-projecting onto a box that holds every obstacle point never moves a point
-away from any of them, so the clamped value is a lower bound of the true
-distance (conservative), and it is at least about `pad` there.
+The grid is the bounding box of the kept points padded by `pad` on every
+side (points outside the workspace box `lo`, `hi` are dropped first; the grid
+itself is not clipped to that box). A query outside the grid is clamped to
+it and reads a border voxel, whose centre is at least `pad` from every point:
+so with `pad` above the largest sphere radius + margin, nothing outside the
+grid costs anything, as the cost's broad phase assumes. (Clipped to the box,
+the grid's floor was the table-top cut `scene_min_z` itself, right at the
+obstacles standing on it: every rollout state below it read the distance of
+the cut's layer above it, a phantom penalty that the broad phase, working on
+true positions, did not see, and that held a grasp 3 cm above a pen.)
 
 Lookups (`TorchSceneField`) are trilinear and batched: one call of torch's
 2-D `grid_sample` for any number of query points (the sphere centres of MPPI),
@@ -85,12 +90,13 @@ class SceneField:
     def from_points(cls, points, *, voxel: float = 0.02, pad: float = 0.3,
                     lo=(-1.0, -1.0, -0.3), hi=(1.0, 1.0, 1.4),
                     robot_spheres: tuple[np.ndarray, np.ndarray] | None = None, robot_pad: float = 0.03,
-                    held_centres=None, held_radius: float = 0.0) -> "SceneField":
+                    held_centres=None, held_radius: float = 0.0, min_points: int = 1) -> "SceneField":
         """The field of `points` (N, 3), base frame, with the robot's and the held object's points left out.
 
         `robot_spheres`: (centres (S, 3), radii (S,)) of the arm at the frame's
         joint state; `held_centres` (M, 3): points within `held_radius` of one
-        of them are the held object's.
+        of them are the held object's. A voxel is occupied when at least
+        `min_points` points fall in it (2 for a noisy camera: see `SceneFieldBuilder`).
         """
         if not (voxel > 0 and math.isfinite(voxel)):
             raise ValueError(f"voxel = {voxel!r} must be a length > 0")
@@ -114,12 +120,16 @@ class SceneField:
                        n_robot=n_robot, n_held=n_held, far=float(pad))
         from scipy.ndimage import distance_transform_edt
 
-        g_lo = np.maximum(pts.min(0) - pad, lo)
-        g_hi = np.minimum(pts.max(0) + pad, hi)
+        # not clipped to (lo, hi): a query outside the grid reads its border, at least `pad` from every point
+        g_lo = pts.min(0) - pad
+        g_hi = pts.max(0) + pad
         shape = np.maximum(np.ceil((g_hi - g_lo) / voxel).astype(int) + 1, 2)
         idx = np.clip(np.rint((pts - g_lo) / voxel).astype(int), 0, shape - 1)
-        occ = np.zeros(tuple(shape), dtype=bool)
-        occ[idx[:, 0], idx[:, 1], idx[:, 2]] = True
+        flat = np.ravel_multi_index((idx[:, 0], idx[:, 1], idx[:, 2]), tuple(shape))
+        occ = (np.bincount(flat, minlength=int(np.prod(shape))) >= max(1, int(min_points))).reshape(tuple(shape))
+        if not occ.any():
+            return cls(dist=np.full((2, 2, 2), pad, dtype=np.float32), lo=lo.astype(float), voxel=float(voxel),
+                       n_points=len(pts), n_robot=n_robot, n_held=n_held, far=float(pad))
         dist = distance_transform_edt(~occ, sampling=voxel).astype(np.float32)
         dist = np.maximum(dist - 0.5 * voxel, 0.0)
         return cls(dist=dist, lo=g_lo.astype(float), voxel=float(voxel), n_points=len(pts), n_robot=n_robot,
@@ -187,11 +197,12 @@ class SceneFieldBuilder:
     """The field of the latest frame of each camera, each with the robot's state at that frame.
 
     `add_frame(camera, points_world, q, holding)` keeps the camera's newest
-    points (mapped into the base frame) with the arm's spheres and tool
-    position at q; `build()` leaves out, per frame, the points within the arm's
-    spheres (+ `robot_pad`) and, when `holding`, those within `held_radius` of
-    the tool (the held object), then builds one `SceneField` from what is left
-    of all cameras.
+    points (mapped into the base frame) with the arm's state q; `build()`
+    leaves out, per frame, the arm's own points (within `robot_pad` of its URDF
+    surface at q when a `surface` (`self_filter.RobotSurface`) is given, else
+    within its collision spheres + `robot_pad`) and, when `holding`, those
+    within `held_radius` of the tool (the held object), then builds one
+    `SceneField` from what is left of all cameras.
 
     Defaults for a live camera (a table fills the view): 3 cm voxels, 15 cm of
     padding (the cost needs distances up to the largest r + m, 11 cm for the
@@ -202,9 +213,12 @@ class SceneFieldBuilder:
     """
 
     def __init__(self, fk, base, *, voxel: float = 0.03, pad: float = 0.15, lo=(-1.0, -1.0, -0.05),
-                 hi=(1.0, 1.0, 1.2), robot_pad: float = 0.03, held_radius: float = 0.08) -> None:
+                 hi=(1.0, 1.0, 1.2), robot_pad: float = 0.03, held_radius: float = 0.08, min_points: int = 1,
+                 surface=None) -> None:
         self.fk, self.base = fk, base
         self.voxel, self.pad, self.lo, self.hi = voxel, pad, lo, hi
+        self.min_points = min_points
+        self.surface = surface          # a self_filter.RobotSurface: the arm's points by its URDF geometry
         self.robot_pad, self.held_radius = robot_pad, held_radius
         self.frames: dict[str, tuple] = {}
         self.radii = fk.sphere_radii.double().numpy()
@@ -214,14 +228,17 @@ class SceneFieldBuilder:
         res = self.fk.forward(torch.tensor(np.asarray(q), dtype=self.fk.dtype).view(1, -1), spheres=True)
         centres = res.spheres[0].double().numpy()
         tool = res.pos[0].double().numpy() if holding else None
-        self.frames[camera] = (pts, centres, tool)
+        self.frames[camera] = (pts, centres, tool, np.asarray(q, dtype=float).copy())
 
     def build(self) -> SceneField | None:
         if not self.frames:
             return None
         kept, n_robot, n_held = [], 0, 0
-        for pts, centres, tool in self.frames.values():
-            m = robot_point_mask(pts, centres, self.radii, self.robot_pad)
+        for pts, centres, tool, q in self.frames.values():
+            if self.surface is not None:
+                m = self.surface.mask(pts, q, self.robot_pad)
+            else:
+                m = robot_point_mask(pts, centres, self.radii, self.robot_pad)
             n_robot += int(m.sum())
             pts = pts[~m]
             if tool is not None and self.held_radius > 0:
@@ -229,7 +246,8 @@ class SceneFieldBuilder:
                 n_held += int(h.sum())
                 pts = pts[~h]
             kept.append(pts)
-        field = SceneField.from_points(np.concatenate(kept), voxel=self.voxel, pad=self.pad, lo=self.lo, hi=self.hi)
+        field = SceneField.from_points(np.concatenate(kept), voxel=self.voxel, pad=self.pad, lo=self.lo, hi=self.hi,
+                                       min_points=self.min_points)
         field.n_robot, field.n_held = n_robot, n_held
         return field
 

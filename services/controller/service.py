@@ -10,29 +10,28 @@ Subscribes (robot = `robot_id`, default the robot's name):
   is sent from the callback), release resumes;
 - ``resem3d/<robot>/camera/<cam>/rgbd`` (RgbdFrame) for each of `scene_cameras`
   (when `scene_weight` > 0): the depth of the newest frame of each camera,
-  with the robot's own points (its spheres at the joint state nearest the
-  frame's sim time) and, while the gripper holds something, the points near
-  the tool left out, makes the scene distance field (`scene_field`); a
+  with the robot's own points (within `robot_pad` of its URDF collision
+  surface at the joint state nearest the frame's sim time, `self_filter`)
+  and, while the gripper holds something, the points near the tool left out,
+  makes the scene distance field (`scene_field`; a voxel is occupied from
+  `scene_min_points` points on, so that lone depth-noise points are not); a
   background thread rebuilds it at up to `scene_rate_hz` and publishes it on
   ``resem3d/<robot>/scene/field`` (SceneField); the control loop takes the
   newest one for its collision term, for every goal. Off by default
-  (`scene_weight = 0`; 100 is the benchmark's value): with it on, the task
-  `pen_into_holder` seed 0 failed 3 of 3 runs here (the approach above the pen
-  reported no progress; load average 14-20, simulator at 0.2-0.26 of real
-  time, 70 % of the controller's ticks without a fresh joint state, MPPI step
-  200-300 ms), and succeeded with it off in the same conditions; replaying the
-  recorded field and goal offline, the controller converges in 45 steps with
-  the term on (steps 2.5-3x slower), so that failure is the step time. At load
-  9 the approach passed and the grasp stalled (the hand's side spheres on the
-  pen: fixed by exempting spheres that reach into the ball); after that fix the
-  task succeeded with the term on (RESEM3D_CONTROLLER_SCENE_WEIGHT=100, load
-  average 5-9, 57 s of sim time). Points
-  below `scene_min_z` (base frame; the workcell's table top is z = 0) are
-  left out: the table itself would put every sphere of an arm working near it
-  into the field's broad phase (a 231 ms step at load 19 in a task run,
-  against the 15 Hz loop) and make low goals stall (the `plane` term,
-  `floor_z`, is the way to keep the arm off the table); what stands on it is
-  the field's business.
+  (`scene_weight = 0`; 30 when on). History, in task runs on this machine:
+  with weight 100 and the cost's spheres as the self-filter, the arm's own
+  elbow and wrist points stayed in the field and the controller pushed the arm
+  off its own ghost; with the URDF self-filter, the hand's side spheres held a
+  pen grasp 6 cm short of its target beside a mug (pen_into_holder, seed 100;
+  replayed offline from the recorded field: 2 of 2 converged with weight 30 or
+  10, 0 of 2 with 100, all collision-free on the MPPI bench's obstacles).
+  Near the goal the margin tapers to 0 (`scene_margin_taper`). Points
+  below `scene_min_z` (base frame; the workcell's table top is z = 0; 2 cm:
+  the depth noise puts 4 % of the table's points above 1 cm, 0.15 % above
+  2 cm) are left out: the table itself would put every sphere of an arm
+  working near it into the field's broad phase and make low goals stall (the
+  `plane` term, `floor_z`, is the way to keep the arm off the table); what
+  stands on it is the field's business (a pen lying flat is not).
 
 Publishes at `rate_hz` (default 15; `trigger = "rate"`), or once per new joint
 state (`trigger = "state"`, for the simulator's lockstep mode: the simulator
@@ -133,14 +132,16 @@ class ControllerConfig:
     joint_limit_margin: float = 0.02   # ... with this margin, rad
     floor_z: float | None = None       # world z of the table the arm must stay above (None = no floor term) ...
     floor_weight: float = 20.0         # ... its weight (targets within ~6 cm of the plane may stall, see core)
-    scene_weight: float = 0.0          # scene collision term against the scene distance field (0 = off; 100 tuned) ...
+    scene_weight: float = 0.0          # scene collision term against the scene distance field (0 = off; 30 when on) ...
     scene_margin: float = 0.03         # ... its margin (m) ...
-    scene_exempt_radius: float = 0.08  # ... and the exemption ball around the position target (m)
+    scene_exempt_radius: float = 0.08  # ... and the exemption ball around the position target (m) ...
+    scene_margin_taper: float = 0.15   # ... the margin shrinks to 0 over this last distance to that target (m)
     scene_cameras: list[str] = field(default_factory=lambda: ["front"])   # depth for the field ([] = none)
     scene_rate_hz: float = 10.0        # most field rebuilds per second (the fixed camera's 640x480 rate)
     scene_stride: int = 4              # every n-th depth pixel
     scene_voxel: float = 0.03          # m (see scene_field.SceneFieldBuilder)
-    scene_min_z: float = 0.01          # m, base frame: lower points are the table top (left out, see below)
+    scene_min_z: float = 0.02          # m, base frame: lower points are the table top (left out, see below)
+    scene_min_points: int = 2          # points a voxel needs to be occupied (lone depth-noise points are not)
     scene_held_radius: float = 0.08    # m around the tool left out while the gripper holds something
     watchdog_s: float = 0.1
     deadline_s: float = 0.12           # the simulator refuses more than its command_max_horizon_s (0.13)
@@ -181,7 +182,8 @@ class ControllerConfig:
         cfg.check(self.scene_stride >= 1, s, "scene_stride", self.scene_stride, "an integer >= 1")
         cfg.check(self.scene_voxel >= 0.005, s, "scene_voxel", self.scene_voxel, "metres >= 0.005")
         cfg.check(math.isfinite(self.scene_min_z), s, "scene_min_z", self.scene_min_z, "a finite height (m)")
-        for name in ("scene_weight", "scene_margin", "scene_exempt_radius", "scene_held_radius"):
+        cfg.check(self.scene_min_points >= 1, s, "scene_min_points", self.scene_min_points, "an integer >= 1")
+        for name in ("scene_weight", "scene_margin", "scene_exempt_radius", "scene_held_radius", "scene_margin_taper"):
             v = getattr(self, name)
             cfg.check(v >= 0 and math.isfinite(v), s, name, v, "a finite number >= 0")
         cfg.check(self.joint_limit_margin >= 0, s, "joint_limit_margin", self.joint_limit_margin, "rad >= 0")
@@ -224,7 +226,8 @@ def core_config(c: ControllerConfig):
                       joint_limit_weight=c.joint_limit_weight, joint_limit_margin=c.joint_limit_margin,
                       floor_z=c.floor_z, floor_weight=c.floor_weight,
                       scene_weight=c.scene_weight, scene_margin=c.scene_margin,
-                      scene_exempt_radius=c.scene_exempt_radius, compile=c.compile)
+                      scene_exempt_radius=c.scene_exempt_radius, scene_margin_taper=c.scene_margin_taper,
+                      compile=c.compile)
 
 
 def joint_positions(msg: sensors_pb2.JointState, names: tuple[str, ...]) -> np.ndarray:
@@ -304,9 +307,11 @@ class ControllerService(Service):
         from resem3d.proto import scene_field_pb2
 
         from .scene_field import SceneFieldBuilder
+        from .self_filter import RobotSurface
 
         self.scene_builder = SceneFieldBuilder(self.ctl.fk, base, voxel=c.scene_voxel, lo=(-1.0, -1.0, c.scene_min_z),
-                                               held_radius=c.scene_held_radius)
+                                               held_radius=c.scene_held_radius, min_points=c.scene_min_points,
+                                               surface=RobotSurface(self.ctl.arm))
         self.field_pub = self.bus.publisher(keys.scene_field(self.robot), scene_field_pb2.SceneField,
                                             drop_when_congested=True)
         for cam in c.scene_cameras:

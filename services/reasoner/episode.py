@@ -30,7 +30,8 @@ def _free_port() -> int:
 
 def run_episode(task: str, seed: int = 0, *, limit_s: float = 180.0, reasoner_overrides: dict | None = None,
                 options: dict[str, str] | None = None, verbose: bool = False, printer=print,
-                mode: str = "realtime", robot: str = "panda", sim_overrides: dict | None = None) -> dict:
+                mode: str = "realtime", robot: str = "panda", sim_overrides: dict | None = None,
+                controller_overrides: dict | None = None) -> dict:
     """Run one episode; return its final status as a dict (state, failure, success, message, ...).
     `options` go into TaskRequest.options (setting, object_scale, refine, closed_loop).
     `mode`: the simulator's clock, "realtime" or "lockstep" (the controller then answers every
@@ -38,6 +39,8 @@ def run_episode(task: str, seed: int = 0, *, limit_s: float = 180.0, reasoner_ov
     services. `sim_overrides`: simulator settings over its realistic defaults (the arm drawn, depth
     noise, 2-5 distractors); the old kind scene is
     ``{"robot_visuals": "none", "depth_noise": "false", "distractors": "0,0"}``.
+    `controller_overrides`: controller settings over its defaults (e.g. ``{"scene_weight": 0}``: no
+    collision term).
 
     The dict also holds the episode's record for the task benchmark (resem3d.bench.tasks):
     `config` (the resolved settings of the four services, as they ran), `groundings` (every
@@ -87,8 +90,9 @@ def run_episode(task: str, seed: int = 0, *, limit_s: float = 180.0, reasoner_ov
                                {**(sim_overrides or {}), "task": task, "seed": seed, "mode": mode, "robot": robot})
         sim = start(SimulatorService(sim_config, buses[0]))
         perception = start(PerceptionService(PerceptionConfig(robot=robot), peer()))
-        controller_config = (ControllerConfig(robot=robot, trigger="state", dt=sim.engine.control_dt)
-                             if mode == "lockstep" else ControllerConfig(robot=robot))
+        clock = {"trigger": "state", "dt": sim.engine.control_dt} if mode == "lockstep" else {}
+        controller_config = cfg.build(ControllerConfig, "controller",
+                                      {**(controller_overrides or {}), **clock, "robot": robot})
         controller = start(ControllerService(controller_config, peer()))
 
         overrides = {"table_height": 0.0, "request_timeout_s": 60.0, "robot": robot, **(reasoner_overrides or {})}
@@ -256,6 +260,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--sim", action="append", default=[], metavar="KEY=VALUE",
                         help="a simulator setting, e.g. robot_visuals=none, depth_noise=false, distractors=0,0 "
                              "(the kind scene; the defaults are realistic)")
+    parser.add_argument("--ctl", action="append", default=[], metavar="KEY=VALUE",
+                        help="a controller setting, e.g. scene_weight=0 (no collision term)")
     parser.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
                         help="a TaskRequest option: setting, object_scale, refine, closed_loop")
     args = parser.parse_args(argv)
@@ -267,7 +273,8 @@ def main(argv: list[str] | None = None) -> int:
     overrides = cfg.parse_overrides(args.set)
     result = run_episode(args.task, args.seed, limit_s=args.limit, reasoner_overrides=overrides,
                          options=cfg.parse_overrides(args.option), verbose=args.verbose, mode=args.mode,
-                         robot=args.robot, sim_overrides=cfg.parse_overrides(args.sim))
+                         robot=args.robot, sim_overrides=cfg.parse_overrides(args.sim),
+                         controller_overrides=cfg.parse_overrides(args.ctl))
     print(json.dumps(result))
     return 0 if result.get("success") else 1
 

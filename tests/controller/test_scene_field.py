@@ -195,3 +195,45 @@ def test_broad_phase_gives_the_brute_force_cost(panda):
         cost.of_frames(frames)
     empty = SceneCollisionCost(SceneField.from_points(np.zeros((0, 3))).to_torch(), fk.collision_radii, weight=1.0)
     assert float(empty(c).abs().max()) == 0.0
+
+
+def test_a_voxel_needs_min_points_to_be_occupied():
+    lone = np.array([[0.5, 0.0, 0.3]])                              # one noise point
+    pair = np.array([[0.2, 0.0, 0.3], [0.201, 0.0, 0.3]])           # two in one voxel
+    field = SceneField.from_points(np.concatenate([lone, pair]), voxel=0.03, pad=0.2, min_points=2)
+    assert field.distance(pair[:1])[0] < 0.02                       # occupied
+    assert field.distance(lone)[0] == pytest.approx(0.3 - 0.015, abs=0.02)   # only the pair is an obstacle
+    assert SceneField.from_points(lone, voxel=0.03, min_points=2).n_points == 1   # nothing occupied, reported
+
+
+def test_the_grid_is_not_clipped_to_the_workspace_box():
+    # obstacle points right at the box's floor (the table-top cut): a query far below them reads the border,
+    # at least pad from every point, not the obstacles' own layer
+    pts = box_surface(np.array([0.4, -0.05, 0.02]), np.array([0.5, 0.05, 0.1]), 0.01)
+    field = SceneField.from_points(pts, voxel=0.03, pad=0.15, lo=(-1, -1, 0.02), hi=(1, 1, 1.2))
+    assert field.lo[2] < 0.02 - 0.14
+    below = np.array([[0.45, 0.0, -0.3]])
+    assert field.distance(below)[0] > 0.15 - 0.03
+    cost = SceneCollisionCost(field.to_torch(), torch.tensor([0.05]), weight=1.0, margin=0.03)
+    c = torch.tensor(below, dtype=torch.float32).view(1, 1, 3)
+    assert float(cost.brute_force(c)[0]) == 0.0 == float(cost(c)[0])
+
+
+def test_margin_tapers_near_the_goal(panda):
+    arm, fk = panda
+    field = SceneField.from_points(box_surface(BOX_LO, BOX_HI, 0.01)).to_torch()
+    cost = SceneCollisionCost(field, fk.collision_radii, weight=100.0, margin=0.03, exempt_radius=0.08,
+                              links=fk.collision_links, margin_taper=0.15)
+    e = torch.tensor([0.45, 0.0, 0.25])
+    tool = torch.tensor([[0.45, 0.0, 0.25], [0.45, 0.075, 0.25], [0.45, 0.3, 0.25]])
+    np.testing.assert_allclose(cost.margins(tool, e).numpy(), [0.0, 0.015, 0.03], atol=1e-6)
+    assert cost.margins(tool, None) is None
+    q = torch.tensor(np.random.default_rng(11).uniform(arm.spec.lower, arm.spec.upper, (300, 7)), dtype=torch.float32)
+    res = fk.forward(q, collision=True, frames=True)
+    ref = cost.brute_force(res.cspheres, e, res.pos)
+    torch.testing.assert_close(cost.of_frames(res.frames, e, res.pos), ref, rtol=1e-5, atol=1e-4)
+    torch.testing.assert_close(cost(res.cspheres, e, res.pos), ref, rtol=1e-5, atol=1e-4)
+    full = cost.brute_force(res.cspheres, e)
+    assert bool((ref <= full + 1e-5).all()) and float((full - ref).max()) > 0    # a smaller buffer, never more
+    with pytest.raises(ValueError, match="margin_taper"):
+        SceneCollisionCost(field, fk.collision_radii, weight=1.0, margin_taper=-1.0)

@@ -258,8 +258,9 @@ def test_scene_field_from_depth_frames(buses):
     from resem3d.proto import scene_field_pb2
 
     user, svc_bus = buses
+    # a sparse 64 x 48 frame puts about one point in each voxel: occupied from one point on
     svc = ControllerService(ControllerConfig(samples=32, horizon=8, threads=1, scene_cameras=["front"],
-                                           scene_weight=100.0), svc_bus)
+                                           scene_weight=100.0, scene_min_points=1), svc_bus)
     svc.start()
     try:
         fields = Rec()

@@ -77,6 +77,11 @@ def test_episode_command_carries_the_ablation_switches():
     assert "--sim" not in cmd                      # realistic simulator defaults unless asked
     cmd = T.episode_command("full", "static", "stir_beaker", 4, 200.0, "realtime", "panda", sim=T.KIND_SCENE)
     assert [cmd[i + 1] for i, a in enumerate(cmd) if a == "--sim"] == list(T.KIND_SCENE)
+    assert "--ctl" not in cmd
+    cmd = T.episode_command("full", "static", "stir_beaker", 4, 200.0, "realtime", "panda", ctl=("scene_weight=30",))
+    assert [cmd[i + 1] for i, a in enumerate(cmd) if a == "--ctl"] == ["scene_weight=30"]
+    # the controller's collision weight is one of the run's parameters (records of two weights do not merge)
+    assert T.run_params({"config": {"controller": {"scene_weight": 30.0}}})["scene_weight"] == 30.0
 
 
 def test_a_crashed_episode_process_gives_a_crashed_record(monkeypatch):
