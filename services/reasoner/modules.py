@@ -105,20 +105,15 @@ class TaskPlan:
 def first_grounding_refs(source: str) -> list[str]:
     """Constraint ids a program reads with get_constraint_first: points it compares with where
     they were first grounded, i.e. points the task is meant to have moved."""
-    out: list[str] = []
-    for node in ast.walk(sandbox.parse_source(source)):
-        if (isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id == "get_constraint_first"
-                and node.args and isinstance(node.args[0], ast.Constant) and isinstance(node.args[0].value, str)):
-            if node.args[0].value not in out:
-                out.append(node.args[0].value)
-    return out
+    return constraint_refs(source, functions=("get_constraint_first",))
 
 
-def constraint_refs(source: str) -> list[str]:
-    """Constraint ids a program names (constant first arguments of the lookups)."""
+def constraint_refs(source: str, functions=CONSTRAINT_FUNCTIONS) -> list[str]:
+    """Constraint ids a program names: the constant first arguments of calls to `functions`
+    (by default every constraint lookup), in order of first appearance."""
     out: list[str] = []
     for node in ast.walk(sandbox.parse_source(source)):
-        if (isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id in CONSTRAINT_FUNCTIONS
+        if (isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id in functions
                 and node.args and isinstance(node.args[0], ast.Constant) and isinstance(node.args[0].value, str)):
             if node.args[0].value not in out:
                 out.append(node.args[0].value)

@@ -188,6 +188,7 @@ class TaskProgram:
         self._cancel = threading.Event()
         self.regrounds = 0
         self._programs: list[dict[str, sandbox.Program]] = []
+        self._goal: sandbox.Program | None = None
 
     # -- events ---------------------------------------------------------------
     def _emit(self, event: Event) -> None:
@@ -245,6 +246,9 @@ class TaskProgram:
             if s.action == "move":
                 progs["cost"] = sandbox.Program(s.cost, cost, **limits)
             self._programs.append(progs)
+        # the end-state check is compiled with the rest: a goal that does not compile fails the planning,
+        # not the verification after the whole task has run
+        self._goal = sandbox.Program(plan.goal, cond, **limits) if plan.goal else None
 
     def _ground(self, ids: list[str], attempts: int) -> GroundingError | None:
         assert self.plan is not None
@@ -346,9 +350,11 @@ class TaskProgram:
         self.prims.grounded_view = ({c.id for c in plan.constraints if c.id not in self.prims.attached}
                                     if self.config.closed_loop else set())
         try:
-            ok = _truthy(sandbox.Program(plan.goal, self.prims.api("condition"),
-                                         max_steps=self.config.condition_max_steps,
-                                         timeout_s=self.config.condition_timeout_s).run().value)
+            if self._goal is None:          # a plan that did not pass _compile (a test's)
+                self._goal = sandbox.Program(plan.goal, self.prims.api("condition"),
+                                             max_steps=self.config.condition_max_steps,
+                                             timeout_s=self.config.condition_timeout_s)
+            ok = _truthy(self._goal.run().value)
         except sandbox.SandboxError as exc:
             return self._finish("FAILED", "OTHER", f"verification: the end-state check failed to run: {exc}")
         finally:

@@ -14,6 +14,7 @@ from resem3d.controller.costs import default_reach_spec, spec_to_proto
 from resem3d.controller.service import ControllerConfig, ControllerService
 from resem3d.proto import common_pb2, control_pb2, controller_pb2, keys, sensors_pb2
 from resem3d.robots import get_robot
+from resem3d.testing import wait_for as _wait
 
 PANDA = get_robot("panda")
 
@@ -50,15 +51,6 @@ class Rec:
     def clear(self):
         with self.lock:
             self.items.clear()
-
-
-def _wait(cond, timeout=5.0):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if cond():
-            return True
-        time.sleep(0.01)
-    return False
 
 
 def _state(q, seq, robot="panda", names=PANDA.arm_joint_names, ee=None):

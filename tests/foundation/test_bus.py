@@ -12,17 +12,9 @@ import zenoh
 from resem3d import frames
 from resem3d.bus import Bus, BusConfig
 from resem3d.proto import common_pb2, health_pb2, sensors_pb2
+from resem3d.testing import wait_for
 
 HERE = Path(__file__).parent
-
-
-def wait_for(predicate, timeout=10.0):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.02)
-    return False
 
 
 def test_two_processes_exchange_frames_over_loopback(endpoint):

@@ -26,6 +26,7 @@ from resem3d.fuzz import mutations
 from resem3d.perception import synthetic as S
 from resem3d.proto import common_pb2, constraints_pb2, episode_pb2, health_pb2, keys, perception_pb2, sensors_pb2
 from resem3d.proto import sim_pb2
+from resem3d.testing import wait_for
 
 N = 10_000            # per subscribed key
 NQ = 1_000            # garbage requests per queryable
@@ -120,15 +121,6 @@ def errors(log_path: Path, n: int = 5) -> str:
     """The last `n` error lines of the service's log (and its last lines)."""
     lines = log_path.read_text(errors="replace").splitlines()
     return "\n".join([l[:1500] for l in lines if '"level": "error"' in l][-n:] + lines[-5:])
-
-
-def wait_for(pred, timeout=10.0):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(0.05)
-    return False
 
 
 @pytest.mark.slow

@@ -14,6 +14,7 @@ from resem3d.perception import synthetic as S
 from resem3d.vision.geometry import project
 from resem3d.perception.service import Frame, PerceptionConfig, PerceptionService
 from resem3d.proto import common_pb2, constraints_pb2, keys, perception_pb2, sensors_pb2
+from resem3d.testing import wait_for
 
 
 def free_port() -> int:
@@ -56,15 +57,6 @@ def running():
     thread.join(2)
     client.close()
     svc_bus.close()
-
-
-def wait_for(pred, timeout=5.0):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if pred():
-            return True
-        time.sleep(0.02)
-    return False
 
 
 def test_extract_refine_track_and_bad_input(running):

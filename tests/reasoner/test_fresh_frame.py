@@ -14,6 +14,7 @@ from resem3d.perception import synthetic as S
 from resem3d.perception.service import PerceptionConfig, PerceptionService
 from resem3d.proto import common_pb2, keys, sensors_pb2
 from resem3d.reasoner.service import BusPerception, BusWorld, ReasonerConfig
+from resem3d.testing import wait_for
 
 
 def free_port() -> int:
@@ -40,15 +41,6 @@ def pair():
     yield svc_bus, client
     client.close()
     svc_bus.close()
-
-
-def wait_for(pred, timeout=5.0):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if pred():
-            return True
-        time.sleep(0.02)
-    return False
 
 
 def test_first_extraction_after_a_reset_uses_a_frame_stamped_after_it(pair):

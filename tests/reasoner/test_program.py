@@ -401,3 +401,20 @@ def test_the_support_is_checked_at_its_last_grounding_not_its_tracked_point(fake
     env.scene.constraint = constraint
     prog, status, events = run(env)
     assert status.state == "SUCCEEDED" and "verified from a fresh view" in status.message, status.message
+
+
+def test_a_goal_that_does_not_compile_fails_the_planning(fakes, monkeypatch):
+    """The end-state check is compiled with the subtasks' programs: a broken one fails the task at
+    planning, before the arm moves, not at the verification after the whole task has run."""
+    env = fakes.make("mug_to_plate")
+    orig = TaskModules.plan
+
+    def plan(self, instruction):
+        p = orig(self, instruction)
+        p.goal = "ret_val = ((("
+        return p
+
+    monkeypatch.setattr(TaskModules, "plan", plan)
+    prog, status, events = run(env)
+    assert status.state == "FAILED" and status.message.startswith("planning failed"), status.message
+    assert not env.scene.trace and not [e for e in events if e.stage == "execution"]

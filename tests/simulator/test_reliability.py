@@ -23,6 +23,7 @@ from resem3d.replies import BadRequest, error_kind  # noqa: E402
 from resem3d.simulator.engine import EngineConfig, SimEngine  # noqa: E402
 from resem3d.simulator.service import (SimulatorConfig, SimulatorService, check_disturb,  # noqa: E402
                                        check_reset, command_horizon_problem)
+from resem3d.testing import wait_for  # noqa: E402
 
 HERE = Path(__file__).parent
 MOVING = np.array([0.8, -0.6, 0.6, 0.7, -0.8, 0.8, 1.2])
@@ -166,15 +167,6 @@ class States:
     def after(self, t):
         with self.lock:
             return [x for x in self.items if x[0] > t]
-
-
-def wait_for(pred, timeout=10.0):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(0.01)
-    return False
 
 
 def stop_time(states, t0, threshold=0.01):

@@ -44,6 +44,7 @@ from resem3d.demo import DEMO_CONFIG, run_task  # noqa: E402
 from resem3d.proto import keys, sensors_pb2, tasks_pb2  # noqa: E402
 from resem3d.services import LOOP_SERVICES, by_name  # noqa: E402
 from resem3d.tools import monitor_counts  # noqa: E402
+from resem3d.testing import wait_for  # noqa: E402
 
 pytestmark = pytest.mark.slow
 
@@ -107,15 +108,6 @@ class Statuses:
     def of(self, task_id):
         with self.lock:
             return [(t, m) for t, m in self.items if m.task_id == task_id]
-
-
-def wait_for(pred, timeout):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(0.01)
-    return False
 
 
 class FullStack:
