@@ -325,8 +325,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-collision", action="store_true", help="skip the collision section")
     parser.add_argument("--collision-only", action="store_true", help="only the collision section (for tuning)")
     parser.add_argument("--collision-targets", type=int, default=None, help="default: 6 quick, 20 full")
-    parser.add_argument("--collision-weight", type=float, default=100.0,
-                        help="scene collision weight (the service leaves the term off by default)")
+    parser.add_argument("--collision-weight", type=float, default=30.0,
+                        help="scene collision weight (the service's value when the term is on; it is off by "
+                             "default)")
     parser.add_argument("--collision-voxel", type=float, default=0.02)
     args = parser.parse_args(argv)
 
