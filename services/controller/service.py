@@ -340,6 +340,11 @@ class ControllerService(Service):
     def _scene_loop(self) -> None:
         from resem3d.proto import common_pb2 as cpb
 
+        import torch
+
+        # OpenMP's thread count is per thread: without this, torch ops here (the FK of add_frame) would use
+        # one worker per core beside the control loop's
+        torch.set_num_threads(self.config.threads)
         period = 1.0 / self.config.scene_rate_hz
         while not self.scene_stop.is_set():
             if not self.scene_event.wait(0.5):
