@@ -31,16 +31,34 @@ pytestmark = pytest.mark.slow
 BRACKET_FRACTION = 0.5
 
 
-@pytest.mark.timeout(900)
-def test_the_loop_keeps_its_rates_while_two_jobs_run(tmp_path):
-    out = measure(window_s=10.0, switch_s=3.0, objects=20, seed=0, work=tmp_path, after_s=10.0)
+def _misses(out) -> list:
     before, during, after, targets = out["before"], out["during"], out["after"], out["targets"]
-    for name, w in (("before", before), ("during", during), ("after", after)):
-        print(f"\n{name} (load {w['load_avg_1m']:.1f}): {w}", end="")
-    print(f"\njobs {out['jobs']}")
-    assert during["both_running"] and during["window_s"] >= 9.5, out
+    misses = []
     for rate, target in targets.items():
         bracket = (before[rate] + after[rate]) / 2
         floor = min(HELD * target, BRACKET_FRACTION * bracket)
-        assert during[rate] >= floor, (rate, during[rate], target, before[rate], after[rate])
+        if during[rate] < floor:
+            misses.append((rate, during[rate], round(floor, 2), target, before[rate], after[rate]))
+    return misses
+
+
+@pytest.mark.timeout(1200)
+def test_the_loop_keeps_its_rates_while_two_jobs_run(tmp_path):
+    """A miss is measured once more: a neighbour's burst passes the second time, a loop that the
+    jobs starve misses twice (in one clean-clone suite the camera fell to 3.8 Hz against a floor of
+    4.2 while the same test alone gave 6.3 during, 8.2 / 6.1 around it)."""
+    for attempt in (1, 2):
+        work = tmp_path / f"try{attempt}"
+        work.mkdir()
+        out = measure(window_s=10.0, switch_s=3.0, objects=20, seed=0, work=work, after_s=10.0)
+        before, during, after = out["before"], out["during"], out["after"]
+        for name, w in (("before", before), ("during", during), ("after", after)):
+            print(f"\n{name} (load {w['load_avg_1m']:.1f}): {w}", end="")
+        print(f"\njobs {out['jobs']}")
+        assert during["both_running"] and during["window_s"] >= 9.5, out
+        misses = _misses(out)
+        if not misses:
+            break
+        print(f"\nattempt {attempt}: below the floor: {misses}")
+    assert not misses, misses
     assert during["constraints_hz"] >= during["tracker_hz"]     # a set per tracked frame at least
