@@ -337,7 +337,8 @@ class SceneCollisionCost:
     SLACK_VOXELS = math.sqrt(3.0) + 0.5
     # spheres per group of the broad phase of `of_frames`: whole links of the Panda (at most 8 spheres). Smaller
     # groups place fewer centres but cost more small products: on the MPPI bench's collision problems (1 thread,
-    # load < 1) of_frames took 3.6 ms with 8, 3.65 with 4, 4.3 with 3 and 4.2 with 2, the batched FK 2.1 ms.
+    # load < 1, before the groups' centres shared one product) of_frames took 3.6 ms with 8, 3.65 with 4, 4.3 with
+    # 3 and 4.2 with 2, the batched FK 2.1 ms.
     GROUP = 8
 
     def __init__(self, field, radii: torch.Tensor, *, weight: float, margin: float = 0.02,
@@ -350,7 +351,7 @@ class SceneCollisionCost:
                         ("margin_taper", margin_taper)):
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"scene collision: {name} = {v!r} must be finite and >= 0")
-        dtype = field.volume.dtype
+        dtype = field.dtype
         radii = radii.to(dtype)
         self.field = field
         self.weight = float(weight)
@@ -385,7 +386,6 @@ class SceneCollisionCost:
                 first += n
         if links is not None and first != radii.numel():
             raise ValueError(f"scene collision: the links hold {first} spheres, the radii {radii.numel()}")
-        self.links = list(links or [])
         self.group_bound_sq = torch.tensor(bound_sq, dtype=dtype)
         # every group's centre from every joint's [R | p] in one product: a block map (12·J, 3·G)
         self.group_joints = sorted({g[0] for g in self.groups})
@@ -394,7 +394,6 @@ class SceneCollisionCost:
             j = self.group_joints.index(g[0])
             centre_map[12 * j:12 * j + 12, 3 * k:3 * k + 3] = g[2]
         self.centre_map = centre_map
-        self.exempt_reach = float(radii.max()) if radii.numel() else 0.0
 
     def _gap_sq(self, x: torch.Tensor) -> torch.Tensor:
         """Squared distance (...,) from x (..., 3) to the box of the occupied voxel centres."""
@@ -478,6 +477,8 @@ class SceneCollisionCost:
                 placed.append((pose[joint].index_select(0, rows[g]) @ smap).view(-1, 3))
                 sizes.append(counts[g] * n)
                 used.append(g)
+        # the penalty per group, not `_penalty` on every placed centre with repeated sphere and row indices:
+        # that reads more simply but measured ~20 % slower here (of_frames 8.2 vs 6.7 ms, p50 of 3 alternated runs)
         flat = torch.cat(placed)
         d = self.field(flat).split(sizes)                                         # one batched trilinear lookup
         out_rows, out_cost = [], []

@@ -225,8 +225,10 @@ class SceneFieldBuilder:
 
     def add_frame(self, camera: str, points_world: np.ndarray, q, holding: bool = False) -> None:
         pts = self.base.point_to_base(np.asarray(points_world, dtype=float).reshape(-1, 3)).astype(np.float32)
-        res = self.fk.forward(torch.tensor(np.asarray(q), dtype=self.fk.dtype).view(1, -1), spheres=True)
-        centres = res.spheres[0].double().numpy()
+        # the spheres only when they are the self-filter (no URDF surface given)
+        res = self.fk.forward(torch.tensor(np.asarray(q), dtype=self.fk.dtype).view(1, -1),
+                              spheres=self.surface is None)
+        centres = res.spheres[0].double().numpy() if self.surface is None else None
         tool = res.pos[0].double().numpy() if holding else None
         self.frames[camera] = (pts, centres, tool, np.asarray(q, dtype=float).copy())
 
@@ -271,11 +273,10 @@ class TorchSceneField:
         X, Y, Z = d.shape
         self.lo = torch.tensor(field.lo, dtype=dtype, device=device)
         self.field = field
-        self.shape = (X, Y, Z)
+        self.dtype = dtype
         # rows k·Y + j, columns i: slice k of the grid is the k-th band of Y rows
         self.image = torch.tensor(np.ascontiguousarray(d.transpose(2, 1, 0)).reshape(Z * Y, X), dtype=dtype,
                                   device=device).view(1, 1, Z * Y, X)
-        self.volume = self.image            # kept for its dtype
         self.inv_voxel = 1.0 / field.voxel
         self.u_max = torch.tensor([X - 1, Y - 1, Z - 1], dtype=dtype, device=device)
         self.u_min = torch.zeros(3, dtype=dtype, device=device)

@@ -158,11 +158,11 @@ def _run(args) -> int:
         done = threading.Event()
         last: dict = {}
         task_id = args.id or f"cli-{int(time.time())}"
-        if args.robot is None:        # a stack already running: the robot it drives
-            args.robot = _stack_robot(bus) or "panda"
-        robot = args.robot
-        if args.env:                  # a simulator task: the stack must drive this robot, or say so now
-            running = _stack_robot(bus)
+        # the robot the running stack drives: the default of --robot, and with a simulator task it must
+        # be the one asked for, or the command says so now
+        running = _stack_robot(bus) if (args.robot is None or args.env) else None
+        robot = args.robot = args.robot or running or "panda"
+        if args.env:
             if running is not None and running != robot:
                 print(f"resem3d task: the running stack drives the {running}, not the {robot} (--robot); "
                       f"stop it, or run with --robot {running}", file=sys.stderr)
