@@ -12,8 +12,9 @@ in the static setting and `open-loop` (constraints frozen at extraction, no trac
 disturbance setting: 4 x 10 x 10 = 400 episodes. `--variants`, `--settings`, `--tasks`, `--seeds`
 select a part; `--quick` is seed 0, static, full (10 episodes).
 
-Each episode runs in its own process (`python -m resem3d.reasoner.episode`, the four services as
-threads on a private bus), so one episode's failure or memory cannot touch the next. It runs the
+Each episode runs in its own process (`python -m resem3d.reasoner.episode`: the simulator, perception
+and the reasoner as threads, the controller as a child process, on a private bus), so one episode's
+failure or memory cannot touch the next. It runs the
 code of one commit (`--rev`, default HEAD) from a clean export of it (`snapshot`), not the shared
 working tree, which other people edit during a run; `--live` runs the working tree instead. Its record
 is appended to `<out>.jsonl` (beside the JSON) as soon as it ends; the same command run again
@@ -34,7 +35,9 @@ episodes report (robot, arm visibility, depth noise, distractors, grasp, planner
 segmenter, clock, seeds, limit, machine load); `results[variant][setting][category]` success rates
 (household, chemical, overall); `per_task[variant][setting][task]`; `failure_causes[variant][setting]`
 in the paper's classes (see `classify`); `verdict_agreement`; `episode_wall_s_p50` (one episode's
-process, start-up included: what an episode costs); `runs` (every episode with its cause). A PNG
+process, start-up included: what an episode costs); `contact_free_rate`; `controller_step_ms_p50`,
+`controller_step_ms_p90` and `controller_rate_hz_p50` (while it ran a goal, from its status messages:
+the median of the episodes' medians); `runs` (every episode with its cause). A PNG
 plot (`plot`) is written beside it.
 """
 
@@ -491,6 +494,7 @@ def aggregate(records: list[dict]) -> dict:
         "unclaimed_successes": sum(r.get("state") != "SUCCEEDED" and bool(r.get("success")) for r in records),
         "episode_wall_s_p50": _p50(r.get("process_wall_s", r.get("wall_s")) for r in records),
         **contact_figures(records),
+        **controller_figures(records),
         "runs": runs,
     }
 
@@ -505,6 +509,17 @@ def contact_figures(records: list[dict]) -> dict:
     touches = [sum((r["clutter"].get("arm_contacts") or {}).values()) for r in with_clutter]
     return {"contact_free_rate": round(sum(t == 0 for t in touches) / len(touches), 4),
             "arm_contacts_total": int(sum(touches)), "episodes_with_distractors": len(with_clutter)}
+
+
+def controller_figures(records: list[dict]) -> dict:
+    """The controller's step time and loop rate while it ran a goal: the median over the episodes of each
+    episode's median (`controller` of the episode record, from the controller's status messages); None
+    when no record has them (older records)."""
+    got = [r["controller"] for r in records if (r.get("controller") or {}).get("running_steps")]
+    rates = [c["rate_hz_p50"] for c in got if c.get("rate_hz_p50")]
+    return {"controller_step_ms_p50": _p50(c["step_ms_p50"] for c in got) if got else None,
+            "controller_step_ms_p90": _p50(c["step_ms_p90"] for c in got) if got else None,
+            "controller_rate_hz_p50": _p50(rates) if rates else None}
 
 
 def failure_total(causes: dict) -> dict:

@@ -8,16 +8,18 @@ Subscribes (robot = `robot_id`, default the robot's name):
 - ``resem3d/<robot>/controller/cost`` (CostSpec): the goal; an empty one clears it;
 - ``resem3d/<robot>/estop`` (EmergencyStop): engage halts at once (a zero command
   is sent from the callback), release resumes;
-- ``resem3d/<robot>/camera/<cam>/rgbd`` (RgbdFrame) for each of `scene_cameras`
-  (when `scene_weight` > 0): the depth of the newest frame of each camera,
-  with the robot's own points (within `robot_pad` of its URDF collision
-  surface at the joint state nearest the frame's sim time, `self_filter`)
-  and, while the gripper holds something, the points near the tool left out,
-  makes the scene distance field (`scene_field`; a voxel is occupied from
-  `scene_min_points` points on, so that lone depth-noise points are not); a
-  background thread rebuilds it at up to `scene_rate_hz` and publishes it on
-  ``resem3d/<robot>/scene/field`` (SceneField); the control loop takes the
-  newest one for its collision term, for every goal. Off by default
+- ``resem3d/<robot>/scene/field`` (SceneField), when `scene_weight` > 0: the
+  scene distance field, built by the controller's own worker
+  (`scene_worker`: a process of its own started and watched by this service
+  when `scene_process`, a thread here otherwise) from the depth of the newest
+  frame of each of `scene_cameras`, with the robot's own points (within
+  `robot_pad` of its URDF collision surface at the joint state nearest the
+  frame's sim time, `self_filter`) and, while the gripper holds something, the
+  points near the tool left out (`scene_field`; a voxel is occupied from
+  `scene_min_points` points on, so that lone depth-noise points are not),
+  rebuilt at up to `scene_rate_hz`; the control loop takes the newest one for
+  its collision term, for every goal. A field that does not decode is dropped
+  (logged, counted). Off by default
   (`scene_weight = 0`; 30 when on). History, in task runs on this machine:
   with weight 100 and the cost's spheres as the self-filter, the arm's own
   elbow and wrist points stayed in the field and the controller pushed the arm
@@ -143,6 +145,7 @@ class ControllerConfig:
     scene_min_z: float = 0.02          # m, base frame: lower points are the table top (left out, see below)
     scene_min_points: int = 2          # points a voxel needs to be occupied (lone depth-noise points are not)
     scene_held_radius: float = 0.08    # m around the tool left out while the gripper holds something
+    scene_process: bool = True         # build the field in a process of its own (scene_worker; false = a thread here)
     watchdog_s: float = 0.1
     deadline_s: float = 0.12           # the simulator refuses more than its command_max_horizon_s (0.13)
     base_check_m: float = 0.01         # tolerated |base·FK(q) - reported ee_pose| (0 = no check)
@@ -294,87 +297,84 @@ class ControllerService(Service):
     def _start_scene(self, base) -> None:
         c: ControllerConfig = self.config
         self.pending_field = None
-        self.scene_frames: dict[str, tuple] = {}
-        self.state_history: collections.deque = collections.deque(maxlen=64)   # (sim_time, q, holding)
-        self.holding = False
-        self.scene_event = threading.Event()
-        self.scene_stop = threading.Event()
-        self.scene_thread = None
-        self.counts.update({"scene_fields": 0, "scene_build_ms": 0.0})
+        self.scene_worker = None            # a SceneFieldWorker thread (scene_process = false)
+        self.scene_proc = None              # or the worker's process
+        self.scene_restarts: collections.deque = collections.deque(maxlen=8)
+        self._scene_watched_s = 0.0
+        self.counts.update({"scene_fields": 0, "scene_build_ms": 0.0, "scene_rejected": 0, "scene_worker_exits": 0})
         if c.scene_weight <= 0 or not c.scene_cameras:
             return
-        from resem3d import frames
         from resem3d.proto import scene_field_pb2
 
-        from .scene_field import SceneFieldBuilder
-        from .self_filter import RobotSurface
+        self.bus.subscribe(keys.scene_field(self.robot), scene_field_pb2.SceneField, self.on_scene_field)
+        bc = self.bus.config
+        in_process = not c.scene_process
+        if c.scene_process and bc.mode == "peer" and not bc.listen:
+            # peers do not forward for each other: the worker's peer could reach the others but not this one
+            log.warning("scene_process = true needs a listening peer or client mode (bus listen = []): the scene "
+                        "field is built in a thread of this process")
+            in_process = True
+        if not in_process:
+            self._spawn_scene_worker()
+        else:
+            from .scene_worker import SceneFieldWorker
 
-        self.scene_builder = SceneFieldBuilder(self.ctl.fk, base, voxel=c.scene_voxel, lo=(-1.0, -1.0, c.scene_min_z),
-                                               held_radius=c.scene_held_radius, min_points=c.scene_min_points,
-                                               surface=RobotSurface(self.ctl.arm))
-        self.field_pub = self.bus.publisher(keys.scene_field(self.robot), scene_field_pb2.SceneField,
-                                            drop_when_congested=True)
-        for cam in c.scene_cameras:
-            self.bus.subscribe(keys.rgbd(self.robot, cam), sensors_pb2.RgbdFrame, self.on_rgbd, blobs=frames.RGBD_BLOBS)
-        self.scene_thread = threading.Thread(target=self._scene_loop, name="scene-field", daemon=True)
-        self.scene_thread.start()
+            self.scene_worker = SceneFieldWorker(c, self.bus)
+            self.scene_worker.start()
 
-    def on_rgbd(self, msg, blobs) -> None:
-        from resem3d.frames import RgbdView
+    def _spawn_scene_worker(self) -> None:
+        import subprocess
 
-        from .scene_field import depth_points
+        from .scene_worker import worker_command
 
-        view = RgbdView.from_message(msg, blobs)
-        k = msg.intrinsics
-        pts = depth_points(view.depth_m, k.fx, k.fy, k.cx, k.cy, view.T_world_camera, self.config.scene_stride)
-        t = msg.header.sim_time
+        self.scene_restarts.append(time.monotonic())
+        # the worker asks the kernel for its own SIGTERM on this process's exit (no preexec_fn: threads run here)
+        self.scene_proc = subprocess.Popen(worker_command(self.config, self.bus.config), stdin=subprocess.DEVNULL)
+        log.info("scene field worker started (pid %d)", self.scene_proc.pid)
+
+    def _watch_scene_worker(self) -> None:
+        """Start the worker again when it exited (at most 8 starts in any 60 s: then it stays down, logged)."""
+        proc = self.scene_proc
+        if proc is None or proc.poll() is None:
+            return
+        self.counts["scene_worker_exits"] += 1
+        self.scene_proc = None
+        recent = [t for t in self.scene_restarts if time.monotonic() - t < 60.0]
+        if len(recent) >= self.scene_restarts.maxlen:
+            log.error("scene field worker exited with status %s, %d starts within 60 s: the collision term keeps "
+                      "its last field", proc.returncode, len(recent))
+            return
+        log.warning("scene field worker exited with status %s; starting it again", proc.returncode)
+        self._spawn_scene_worker()
+
+    def on_scene_field(self, msg) -> None:
+        from .scene_field import SceneField
+
+        if msg.robot and msg.robot != self.robot:
+            return
+        try:
+            field = SceneField.from_proto(msg)
+        except ValueError as exc:
+            with self.lock:
+                self.counts["scene_rejected"] += 1
+            log.warning("dropped scene field: %s", exc)
+            return
         with self.lock:
-            hist = list(self.state_history)
-        if not hist:
-            return                          # no joint state yet: the robot's points could not be left out
-        _, q, holding = min(hist, key=lambda h: abs(h[0] - t))
-        with self.lock:
-            self.scene_frames[msg.camera or "camera"] = (pts, q, holding, t)
-        self.scene_event.set()
-
-    def _scene_loop(self) -> None:
-        from resem3d.proto import common_pb2 as cpb
-
-        import torch
-
-        # OpenMP's thread count is per thread: without this, torch ops here (the FK of add_frame) would use
-        # one worker per core beside the control loop's
-        torch.set_num_threads(self.config.threads)
-        period = 1.0 / self.config.scene_rate_hz
-        while not self.scene_stop.is_set():
-            if not self.scene_event.wait(0.5):
-                continue
-            self.scene_event.clear()
-            t0 = time.monotonic()
-            try:
-                with self.lock:
-                    got, self.scene_frames = self.scene_frames, {}
-                for cam, (pts, q, holding, _) in got.items():
-                    self.scene_builder.add_frame(cam, pts, q, holding)
-                field = self.scene_builder.build()
-                build_ms = (time.monotonic() - t0) * 1e3
-                if field is not None:
-                    sim_time = max(t for *_, t in got.values()) if got else 0.0
-                    msg = field.to_proto(cpb.Header(sim_time=sim_time, wall_time_ns=time.time_ns(), frame_id="base"))
-                    msg.robot, msg.build_ms = self.robot, build_ms
-                    self.field_pub.put(msg)
-                    with self.lock:
-                        self.pending_field = field
-                        self.counts["scene_fields"] += 1
-                        self.counts["scene_build_ms"] = build_ms
-            except Exception:  # a bad frame must not end the thread
-                log.exception("scene field build failed")
-            self.scene_stop.wait(max(0.0, period - (time.monotonic() - t0)))
+            self.pending_field = field
+            self.counts["scene_fields"] += 1
+            self.counts["scene_build_ms"] = msg.build_ms
 
     def stop(self) -> None:
-        if getattr(self, "scene_thread", None) is not None:
-            self.scene_stop.set()
-            self.scene_thread.join(timeout=2.0)
+        if getattr(self, "scene_worker", None) is not None:
+            self.scene_worker.stop()
+        proc = getattr(self, "scene_proc", None)
+        if proc is not None:
+            self.scene_proc = None
+            proc.terminate()
+            try:
+                proc.wait(timeout=3.0)
+            except Exception:
+                proc.kill()
         super().stop()
 
     # -- callbacks (Zenoh's thread) ---------------------------------------------
@@ -402,8 +402,6 @@ class ControllerService(Service):
             self.state_sim_time = msg.header.sim_time
             self.state_wall_ns = msg.header.wall_time_ns
             self.state_seq = msg.header.seq
-            self.holding = bool(msg.gripper_closed and msg.gripper_opening > 0.004)
-            self.state_history.append((msg.header.sim_time, q, self.holding))
             self.state_count += 1
             self.watchdog.feed(time.monotonic())
             self.new_state.notify_all()
@@ -486,6 +484,9 @@ class ControllerService(Service):
             if not new and fresh_now:
                 return 0.0                  # this state was answered already
         t0 = time.monotonic()
+        if self.scene_proc is not None and t0 - self._scene_watched_s >= 1.0:
+            self._scene_watched_s = t0
+            self._watch_scene_worker()
         with self.lock:
             self.processed_count = self.state_count
             q = None if self.q is None else self.q.copy()

@@ -3,7 +3,7 @@
     resem3d task run "Put the pen into the pen holder."          # as the scene is
     resem3d task run --env pen_into_holder --seed 3               # reset the simulator first
     resem3d task cancel
-    resem3d task episode mug_to_plate --seed 0                   # all four services in this process
+    resem3d task episode mug_to_plate --seed 0                   # the four services on a private bus
 
 ``run`` starts the whole stack locally when no reasoner is on the configured bus
 (not with --connect or --no-start; it stops the stack at the end), prints each change of the task's state, stage and subtasks and exits 0
@@ -259,7 +259,8 @@ def main(argv: list[str] | None = None) -> int:
     run.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
                      help="TaskRequest option: setting, object_scale, refine, closed_loop")
     cancel = sub.add_parser("cancel", help="cancel the running task")
-    ep = sub.add_parser("episode", help="run one simulator task with all four services in this process")
+    ep = sub.add_parser("episode", help="run one simulator task with the four services on a private bus "
+                                             "(the controller a process of its own)")
     ep.add_argument("task")
     ep.add_argument("--seed", type=int, default=0)
     ep.add_argument("--limit", type=float, default=180.0)

@@ -1,13 +1,24 @@
-"""One task episode with the four services in one process, on a private bus:
+"""One task episode with the four services on a private bus:
 
     python -m resem3d.reasoner.episode mug_to_plate --seed 0 [--limit 180] [--verbose]
 
-Starts the simulator (physics + the workcell camera; robot visuals off),
-perception, controller and reasoner services as threads, sends a TaskRequest
-for the simulator task (the reasoner resets the simulator to the seed and asks
-for its verdict at the end), prints the task's progress and the final status
-as JSON on the last line. A development and benchmarking tool: it needs the
-simulator, perception and controller extras.
+Starts the simulator (physics + the workcell camera), perception and reasoner
+services as threads of this process and the controller as a process of its own
+(`python -m resem3d.controller`, as `resem3d up` runs it; `--controller-thread`
+makes it a thread too), sends a TaskRequest for the simulator task (the
+reasoner resets the simulator to the seed and asks for its verdict at the end),
+prints the task's progress and the final status as JSON on the last line. A
+development and benchmarking tool: it needs the simulator, perception and
+controller extras.
+
+Why the controller runs apart: its MPPI step drops and takes the interpreter
+lock at each of its few hundred torch calls and waits, each time, for whichever
+thread holds it (CPython's convoy effect); with the simulator's, perception's
+and the reasoner's Python work in the same process, its batched FK took 6-28 ms
+p50 in an episode instead of 4 ms, and the collision term 20-90 ms instead of
+5 (mug_to_plate seed 100, this machine). Users meet it as its own process.
+The episode's record gets the controller's step time and rate, from its status
+messages (`controller`).
 """
 
 from __future__ import annotations
@@ -18,6 +29,8 @@ import json
 import logging
 import os
 import socket
+import subprocess
+import sys
 import threading
 import time
 
@@ -31,7 +44,7 @@ def _free_port() -> int:
 def run_episode(task: str, seed: int = 0, *, limit_s: float = 180.0, reasoner_overrides: dict | None = None,
                 options: dict[str, str] | None = None, verbose: bool = False, printer=print,
                 mode: str = "realtime", robot: str = "panda", sim_overrides: dict | None = None,
-                controller_overrides: dict | None = None) -> dict:
+                controller_overrides: dict | None = None, controller_process: bool = True) -> dict:
     """Run one episode; return its final status as a dict (state, failure, success, message, ...).
     `options` go into TaskRequest.options (setting, object_scale, refine, closed_loop).
     `mode`: the simulator's clock, "realtime" or "lockstep" (the controller then answers every
@@ -40,7 +53,8 @@ def run_episode(task: str, seed: int = 0, *, limit_s: float = 180.0, reasoner_ov
     noise, 2-5 distractors); the old kind scene is
     ``{"robot_visuals": "none", "depth_noise": "false", "distractors": "0,0"}``.
     `controller_overrides`: controller settings over its defaults (e.g. ``{"scene_weight": 0}``: no
-    collision term).
+    collision term). `controller_process`: the controller as a process of its own (see the module), or a
+    thread of this one.
 
     The dict also holds the episode's record for the task benchmark (resem3d.bench.tasks):
     `config` (the resolved settings of the four services, as they ran), `groundings` (every
@@ -51,7 +65,7 @@ def run_episode(task: str, seed: int = 0, *, limit_s: float = 180.0, reasoner_ov
     from resem3d.bus import Bus, BusConfig
     from resem3d.controller.service import ControllerConfig, ControllerService
     from resem3d.perception.service import PerceptionConfig, PerceptionService
-    from resem3d.proto import keys, tasks_pb2
+    from resem3d.proto import controller_pb2, keys, tasks_pb2
     from resem3d.reasoner.service import ReasonerConfig, ReasonerService
     from resem3d.simulator.service import SimulatorConfig, SimulatorService
 
@@ -64,6 +78,7 @@ def run_episode(task: str, seed: int = 0, *, limit_s: float = 180.0, reasoner_ov
 
     stop = threading.Event()
     services = []
+    children: list[_ControllerProcess] = []
 
     def start(svc):
         svc.start()
@@ -93,7 +108,14 @@ def run_episode(task: str, seed: int = 0, *, limit_s: float = 180.0, reasoner_ov
         clock = {"trigger": "state", "dt": sim.engine.control_dt} if mode == "lockstep" else {}
         controller_config = cfg.build(ControllerConfig, "controller",
                                       {**(controller_overrides or {}), **clock, "robot": robot})
-        controller = start(ControllerService(controller_config, peer()))
+        steps = _ControllerSteps()
+        buses[0].subscribe(keys.controller_status(robot), controller_pb2.ControllerStatus, steps.on_status)
+        if controller_process:
+            controller = _ControllerProcess(controller_config, port)
+            children.append(controller)
+            controller.wait_ready(steps, limit_s=120.0)
+        else:
+            controller = start(ControllerService(controller_config, peer()))
 
         overrides = {"table_height": 0.0, "request_timeout_s": 60.0, "robot": robot, **(reasoner_overrides or {})}
         reasoner = start(ReasonerService(cfg.build(ReasonerConfig, "reasoner", overrides), peer()))
@@ -131,7 +153,8 @@ def run_episode(task: str, seed: int = 0, *, limit_s: float = 180.0, reasoner_ov
                                "failure": tasks_pb2.FailureCause.Name(s.failure) if s.failure else ""}
                               for s in m.subtasks] if m else [],
                  "mode": mode, "timed_out": not done.is_set(),
-                 "config": {svc.name: _settings(svc.config) for svc in (sim, perception, controller, reasoner)}}
+                 "config": {svc.name: _settings(svc.config) for svc in (sim, perception, controller, reasoner)},
+                 "controller": {"process": controller_process, **steps.summary()}}
         params = getattr(reasoner.planner, "params", None)      # the template planner's numbers
         if dataclasses.is_dataclass(params):
             final["config"]["templates"] = _settings(params)
@@ -139,6 +162,8 @@ def run_episode(task: str, seed: int = 0, *, limit_s: float = 180.0, reasoner_ov
         final.update(recorder.finish())
     finally:
         stop.set()
+        for child in children:
+            child.stop()
         for svc in reversed(services):
             try:
                 svc.stop()
@@ -150,6 +175,92 @@ def run_episode(task: str, seed: int = 0, *, limit_s: float = 180.0, reasoner_ov
             except Exception:
                 pass
     return final
+
+
+class _ControllerSteps:
+    """The controller's step times and status rate while it runs a goal (from its status messages)."""
+
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.step_ms: list[float] = []
+        self.running_wall: list[float] = []
+        self.any = threading.Event()
+
+    def on_status(self, m) -> None:
+        from resem3d.proto import controller_pb2
+
+        self.any.set()
+        if m.state == controller_pb2.CONTROLLER_RUNNING and m.step_ms == m.step_ms:
+            with self.lock:
+                self.step_ms.append(float(m.step_ms))
+                self.running_wall.append(time.monotonic())
+
+    def summary(self) -> dict:
+        import numpy as np
+
+        with self.lock:
+            ms, t = np.array(self.step_ms), np.array(self.running_wall)
+        if len(ms) == 0:
+            return {"running_steps": 0}
+        gaps = np.diff(t)
+        gaps = gaps[gaps < 0.5]             # a gap between two goals is not the loop's period
+        return {"running_steps": int(len(ms)), "step_ms_p50": round(float(np.median(ms)), 2),
+                "step_ms_p90": round(float(np.percentile(ms, 90)), 2),
+                "rate_hz_p50": round(float(1.0 / np.median(gaps)), 2) if len(gaps) else None}
+
+
+class _ControllerProcess:
+    """The controller service as a child process on the episode's private bus, with exactly the settings
+    `config` holds (passed as --set; the environment's controller settings and TOML file are not read)."""
+
+    name = "controller"
+
+    def __init__(self, config, port: int) -> None:
+        self.config = config
+        sets = [a for kv in settings_overrides(config) for a in ("--set", kv)]
+        env = {k: v for k, v in os.environ.items()
+               if not (k.startswith("RESEM3D_CONTROLLER_") or k.startswith("RESEM3D_BUS_") or k == "RESEM3D_CONFIG")}
+        env.update({"RESEM3D_BUS_CONNECT": f"tcp/127.0.0.1:{port}", "RESEM3D_BUS_LISTEN": "tcp/127.0.0.1:0",
+                    "RESEM3D_RERUN": "0", "RESEM3D_LOG_LEVEL": "warning"})
+        self.proc = subprocess.Popen([sys.executable, "-m", "resem3d.controller", *sets], env=env,
+                                     stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL)
+
+    def wait_ready(self, steps: "_ControllerSteps", limit_s: float) -> None:
+        """Until its first status message; RuntimeError when it exits or stays silent."""
+        deadline = time.monotonic() + limit_s
+        while not steps.any.wait(0.2):
+            if self.proc.poll() is not None:
+                raise RuntimeError(f"the controller process exited with status {self.proc.returncode} at start")
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"the controller process sent no status within {limit_s:.0f} s")
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(timeout=10.0)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+
+
+def settings_overrides(config) -> list[str]:
+    """KEY=VALUE for each setting of `config` that is not its default: what `--set` needs to rebuild it."""
+    out = []
+    for f in dataclasses.fields(config):
+        value, default = getattr(config, f.name), _default(f)
+        if value != default:
+            text = ",".join(map(str, value)) if isinstance(value, (list, tuple)) else str(value)
+            out.append(f"{f.name}={text}")
+    return out
+
+
+def _default(f):
+    if f.default is not dataclasses.MISSING:
+        return f.default
+    if f.default_factory is not dataclasses.MISSING:
+        return f.default_factory()
+    return dataclasses.MISSING
 
 
 _SECRET_WORDS = ("key", "token", "secret", "password")
@@ -262,6 +373,8 @@ def main(argv: list[str] | None = None) -> int:
                              "(the kind scene; the defaults are realistic)")
     parser.add_argument("--ctl", action="append", default=[], metavar="KEY=VALUE",
                         help="a controller setting, e.g. scene_weight=0 (no collision term)")
+    parser.add_argument("--controller-thread", action="store_true",
+                        help="run the controller as a thread of this process (default: a process of its own)")
     parser.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
                         help="a TaskRequest option: setting, object_scale, refine, closed_loop")
     args = parser.parse_args(argv)
@@ -274,7 +387,8 @@ def main(argv: list[str] | None = None) -> int:
     result = run_episode(args.task, args.seed, limit_s=args.limit, reasoner_overrides=overrides,
                          options=cfg.parse_overrides(args.option), verbose=args.verbose, mode=args.mode,
                          robot=args.robot, sim_overrides=cfg.parse_overrides(args.sim),
-                         controller_overrides=cfg.parse_overrides(args.ctl))
+                         controller_overrides=cfg.parse_overrides(args.ctl),
+                         controller_process=not args.controller_thread)
     print(json.dumps(result))
     return 0 if result.get("success") else 1
 

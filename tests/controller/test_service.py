@@ -29,7 +29,7 @@ def _free_port() -> int:
 def buses():
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
     a = Bus(BusConfig(connect=[], listen=[endpoint]))
-    b = Bus(BusConfig(connect=[endpoint], listen=[]))
+    b = Bus(BusConfig(connect=[endpoint], listen=["tcp/127.0.0.1:0"]))   # the scene worker's peer reaches it
     yield a, b
     b.close()
     a.close()
@@ -244,40 +244,78 @@ def test_goal_follows_constraint_points(buses):
     svc.stop()
 
 
-def test_scene_field_from_depth_frames(buses):
+def _wall_frame():
+    """A camera at x = 1.2 m looking back along -x at a wall 0.6 m away (the plane x = 0.6)."""
     from resem3d import frames
+
+    T = np.eye(4)
+    T[:3, :3] = np.array([[0, 0, -1], [1, 0, 0], [0, -1, 0]], dtype=float)
+    T[:3, 3] = [1.2, 0.0, 0.4]
+    depth = np.full((48, 64), 0.6, dtype=np.float32)
+    color = np.zeros((48, 64, 3), dtype=np.uint8)
+    intr = sensors_pb2.CameraIntrinsics(fx=50, fy=50, cx=32, cy=24, width=64, height=48)
+    msg = frames.rgbd_message(color, depth, camera="front", intrinsics=intr, camera_pose=T, sim_time=0.1, seq=0,
+                              depth_encoding=common_pb2.DEPTH_F32_M)
+    return msg, frames.rgbd_blobs(color, depth)
+
+
+@pytest.mark.parametrize("process", [False, True], ids=["thread", "process"])
+def test_scene_field_from_depth_frames(buses, process):
     from resem3d.controller.scene_field import SceneField
     from resem3d.proto import scene_field_pb2
 
     user, svc_bus = buses
     # a sparse 64 x 48 frame puts about one point in each voxel: occupied from one point on
     svc = ControllerService(ControllerConfig(samples=32, horizon=8, threads=1, scene_cameras=["front"],
-                                           scene_weight=100.0, scene_min_points=1), svc_bus)
+                                             scene_weight=100.0, scene_min_points=1, scene_process=process), svc_bus)
     svc.start()
     try:
         fields = Rec()
         user.subscribe(keys.scene_field("panda"), scene_field_pb2.SceneField, fields)
         state_pub = user.publisher(keys.joint_state("panda"), sensors_pb2.JointState)
         rgbd_pub = user.publisher(keys.rgbd("panda", "front"), sensors_pb2.RgbdFrame)
-        time.sleep(0.3)
-        state_pub.put(_state(PANDA.home_q, 0))
-        assert _wait(lambda: svc.q is not None)
-        # a camera at x = 1.2 m looking back along -x at a wall 0.6 m away (the plane x = 0.6)
-        T = np.eye(4)
-        T[:3, :3] = np.array([[0, 0, -1], [1, 0, 0], [0, -1, 0]], dtype=float)
-        T[:3, 3] = [1.2, 0.0, 0.4]
-        depth = np.full((48, 64), 0.6, dtype=np.float32)
-        color = np.zeros((48, 64, 3), dtype=np.uint8)
-        intr = sensors_pb2.CameraIntrinsics(fx=50, fy=50, cx=32, cy=24, width=64, height=48)
-        msg = frames.rgbd_message(color, depth, camera="front", intrinsics=intr, camera_pose=T, sim_time=0.1, seq=0,
-                                  depth_encoding=common_pb2.DEPTH_F32_M)
-        rgbd_pub.put(msg, blobs=frames.rgbd_blobs(color, depth))
-        assert _wait(lambda: fields.last() is not None, 10.0)
+        msg, blobs = _wall_frame()
+        # the sensors stream, as they do: the worker (a process starting up) takes the first ones it hears
+        deadline = time.monotonic() + 60.0
+        while fields.last() is None and time.monotonic() < deadline:
+            state_pub.put(_state(PANDA.home_q, 0))
+            rgbd_pub.put(msg, blobs=blobs)
+            time.sleep(0.2)
+        assert fields.last() is not None
         field = SceneField.from_proto(fields.last())
         assert field.n_points > 0 and fields.last().robot == "panda"
         assert abs(field.distance(np.array([0.45, 0.0, 0.4])) - 0.15) < 0.02
+        assert _wait(lambda: svc.counts["scene_fields"] >= 1)
         assert svc.ctl.scene is None
         svc.tick()
-        assert svc.ctl.scene is not None and svc.counts["scene_fields"] >= 1
+        assert svc.ctl.scene is not None
+        if process:                         # a worker that dies is started again
+            first = svc.scene_proc
+            first.kill()
+            first.wait(5.0)
+            svc._scene_watched_s = 0.0
+            svc.tick()
+            assert svc.counts["scene_worker_exits"] == 1 and svc.scene_proc is not None
+            assert svc.scene_proc.pid != first.pid and svc.scene_proc.poll() is None
+    finally:
+        svc.stop()
+    if process:                             # and a stopped controller leaves no worker behind
+        assert svc.scene_proc is None
+
+
+def test_a_bad_scene_field_is_dropped(buses):
+    from resem3d.proto import scene_field_pb2
+
+    user, svc_bus = buses
+    svc = ControllerService(ControllerConfig(samples=32, horizon=8, threads=1, scene_weight=30.0,
+                                             scene_process=False), svc_bus)
+    svc.start()
+    try:
+        pub = user.publisher(keys.scene_field("panda"), scene_field_pb2.SceneField)
+        time.sleep(0.3)
+        pub.put(scene_field_pb2.SceneField(robot="panda", voxel=0.03, size_x=2, size_y=2, size_z=2,
+                                           distance_f16=b"\0" * 10))       # 5 voxels' bytes for 8
+        assert _wait(lambda: svc.counts["scene_rejected"] == 1)
+        assert svc.pending_field is None and svc.counts["scene_fields"] == 0
     finally:
         svc.stop()

@@ -424,3 +424,32 @@ def test_a_missed_grasp_on_points_the_object_left_is_tracking():
     assert cause == "tracking" and "last failure OTHER" in why and "mug/handle" in why
     r["final"]["constraints"][0]["position"] = [0.5, 0.2, 0.06]     # the points were on the object: physics
     assert T.classify(r)[0] == "other"
+
+
+def test_the_episode_passes_the_controller_its_exact_settings():
+    """The episode's controller process is rebuilt from --set pairs alone: they must give the same settings."""
+    from resem3d import config as cfg
+    from resem3d.controller.service import ControllerConfig
+    from resem3d.reasoner.episode import settings_overrides
+
+    built = cfg.build(ControllerConfig, "controller", {"scene_weight": "30", "trigger": "state", "dt": "0.02",
+                                                       "scene_cameras": "front,side", "robot": "ur5e",
+                                                       "floor_z": "0.01", "base_orientation": "1,0,0,0"})
+    pairs = settings_overrides(built)
+    assert "scene_weight=30.0" in pairs and "scene_cameras=front,side" in pairs and len(pairs) == 7
+    again = cfg.load(ControllerConfig, "controller", toml={}, env={}, overrides=cfg.parse_overrides(pairs))
+    assert again == built
+    assert settings_overrides(ControllerConfig()) == []
+
+
+def test_controller_step_and_rate_are_medians_over_episodes():
+    rs = [rec("mug_to_plate", 0, controller={"process": True, "running_steps": 100, "step_ms_p50": 8.0,
+                                              "step_ms_p90": 12.0, "rate_hz_p50": 15.0}),
+          rec("mug_to_plate", 1, controller={"process": True, "running_steps": 80, "step_ms_p50": 20.0,
+                                              "step_ms_p90": 30.0, "rate_hz_p50": 13.0}),
+          rec("stir_beaker", 0, controller={"process": True, "running_steps": 0}),   # it never ran a goal
+          rec("stir_beaker", 1)]                                                      # an older record
+    res = T.build_result(rs)
+    assert res["controller_step_ms_p50"] == 14.0 and res["controller_step_ms_p90"] == 21.0
+    assert res["controller_rate_hz_p50"] == 14.0
+    assert T.build_result([rec("stir_beaker", 1)])["controller_step_ms_p50"] is None
