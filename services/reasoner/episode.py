@@ -193,7 +193,8 @@ class _ControllerSteps:
         if m.state == controller_pb2.CONTROLLER_RUNNING and m.step_ms == m.step_ms:
             with self.lock:
                 self.step_ms.append(float(m.step_ms))
-                self.running_wall.append(time.monotonic())
+                # the controller's own stamp: arrival here would add this process's delays
+                self.running_wall.append(m.header.wall_time_ns * 1e-9 if m.header.wall_time_ns else time.time())
 
     def summary(self) -> dict:
         import numpy as np
