@@ -267,6 +267,7 @@ class ControllerService(Service):
         self.new_state = threading.Condition(self.lock)
         self.state_count = 0
         self.processed_count = 0
+        self._tick_due = 0.0                # when the current tick was due (the rate trigger's schedule; 0 = none yet)
         self.watchdog = Watchdog(c.watchdog_s)
         self.q: np.ndarray | None = None
         self.state_sim_time = 0.0
@@ -524,7 +525,7 @@ class ControllerService(Service):
                 self._publish_command(np.zeros(self.ctl.n), sim_time, tick)
                 self._publish_status("fault", f"controller iteration failed: {type(exc).__name__}: {exc}",
                                      None, sim_time)
-                return 0.0 if c.trigger == "state" else 1.0 / c.rate_hz
+                return 0.0 if c.trigger == "state" else self._next_delay(t0)
             self._publish_command(result.command, sim_time, tick)
             self.viz.step(self.ctl, q, result, sim_time, wall_ns)
             state, message = result.state, result.message
@@ -536,7 +537,20 @@ class ControllerService(Service):
             self._publish_status(state, message, result, sim_time)
         if c.trigger == "state":
             return 0.0
-        return max(0.0, 1.0 / c.rate_hz - (time.monotonic() - t0))
+        return self._next_delay(t0)
+
+    def _next_delay(self, t0: float) -> float:
+        """Seconds to the next tick on a fixed schedule: each tick is due one period after the one before
+        (not one period after this one began), so a late wake-up of this thread (the scheduler of a busy
+        machine) is made up by the next wait instead of stretching every period; more than a period
+        behind, the schedule restarts from now (no burst of catch-up ticks)."""
+        period = 1.0 / self.config.rate_hz
+        due = self._tick_due + period if self._tick_due else t0 + period
+        now = time.monotonic()
+        if now - due > period:
+            due = now + period
+        self._tick_due = due
+        return max(0.0, due - now)
 
     def _check_base(self, q: np.ndarray, ee_reported: np.ndarray | None, now: float) -> str:
         c: ControllerConfig = self.config

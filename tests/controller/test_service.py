@@ -319,3 +319,23 @@ def test_a_bad_scene_field_is_dropped(buses):
         assert svc.pending_field is None and svc.counts["scene_fields"] == 0
     finally:
         svc.stop()
+
+
+def test_rate_trigger_keeps_its_schedule_when_wake_ups_are_late(buses):
+    """Each tick is due one period after the one before: a thread that wakes 10 ms late every time still
+    ticks at rate_hz (one period after each tick's start would give 1 / (period + 10 ms): 13 Hz of 15)."""
+    _, svc_bus = buses
+    svc = ControllerService(ControllerConfig(samples=32, horizon=8, threads=1, rate_hz=15.0), svc_bus)
+    svc.start()
+    try:
+        svc.tick()
+        n, t0 = 0, time.monotonic()
+        while time.monotonic() - t0 < 2.0:
+            time.sleep(svc.tick() + 0.010)
+            n += 1
+        assert 28 <= n <= 31, n
+        # far behind (a stall of 3 periods): the schedule starts again from now, no burst of ticks at 0 s
+        time.sleep(0.2)
+        assert svc.tick() > 0.05
+    finally:
+        svc.stop()
