@@ -60,7 +60,7 @@ class CostTerm(_message.Message):
     def __init__(self, kind: _Optional[str] = ..., weight: _Optional[float] = ..., target_position: _Optional[_Union[_common_pb2.Vec3, _Mapping]] = ..., constraint_id: _Optional[str] = ..., offset: _Optional[_Union[_common_pb2.Vec3, _Mapping]] = ..., target_orientation: _Optional[_Union[_common_pb2.Quaternion, _Mapping]] = ..., tool_axis: _Optional[_Union[_common_pb2.Vec3, _Mapping]] = ..., world_axis: _Optional[_Union[_common_pb2.Vec3, _Mapping]] = ..., angle: _Optional[float] = ..., margin: _Optional[float] = ..., points_xyz_f32: _Optional[bytes] = ..., joint_target: _Optional[_Iterable[float]] = ...) -> None: ...
 
 class CostSpec(_message.Message):
-    __slots__ = ("header", "id", "terms", "position_tolerance", "orientation_tolerance", "joint_tolerance", "timeout_s", "no_progress_s")
+    __slots__ = ("header", "id", "terms", "position_tolerance", "orientation_tolerance", "joint_tolerance", "timeout_s", "no_progress_s", "scene_exempt")
     HEADER_FIELD_NUMBER: _ClassVar[int]
     ID_FIELD_NUMBER: _ClassVar[int]
     TERMS_FIELD_NUMBER: _ClassVar[int]
@@ -69,6 +69,7 @@ class CostSpec(_message.Message):
     JOINT_TOLERANCE_FIELD_NUMBER: _ClassVar[int]
     TIMEOUT_S_FIELD_NUMBER: _ClassVar[int]
     NO_PROGRESS_S_FIELD_NUMBER: _ClassVar[int]
+    SCENE_EXEMPT_FIELD_NUMBER: _ClassVar[int]
     header: _common_pb2.Header
     id: str
     terms: _containers.RepeatedCompositeFieldContainer[CostTerm]
@@ -77,7 +78,8 @@ class CostSpec(_message.Message):
     joint_tolerance: float
     timeout_s: float
     no_progress_s: float
-    def __init__(self, header: _Optional[_Union[_common_pb2.Header, _Mapping]] = ..., id: _Optional[str] = ..., terms: _Optional[_Iterable[_Union[CostTerm, _Mapping]]] = ..., position_tolerance: _Optional[float] = ..., orientation_tolerance: _Optional[float] = ..., joint_tolerance: _Optional[float] = ..., timeout_s: _Optional[float] = ..., no_progress_s: _Optional[float] = ...) -> None: ...
+    scene_exempt: _containers.RepeatedCompositeFieldContainer[_common_pb2.Vec3]
+    def __init__(self, header: _Optional[_Union[_common_pb2.Header, _Mapping]] = ..., id: _Optional[str] = ..., terms: _Optional[_Iterable[_Union[CostTerm, _Mapping]]] = ..., position_tolerance: _Optional[float] = ..., orientation_tolerance: _Optional[float] = ..., joint_tolerance: _Optional[float] = ..., timeout_s: _Optional[float] = ..., no_progress_s: _Optional[float] = ..., scene_exempt: _Optional[_Iterable[_Union[_common_pb2.Vec3, _Mapping]]] = ...) -> None: ...
 
 class ControllerStatus(_message.Message):
     __slots__ = ("header", "robot", "spec_id", "state", "message", "position_error", "orientation_error", "joint_error", "cost", "elapsed_s", "step_ms", "eta", "iterations")

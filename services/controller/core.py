@@ -145,6 +145,7 @@ class ArmController:
         self.last_info = None              # the last MPPI StepInfo (rollouts, costs: for rerun)
         self.scene: SceneCollisionCost | None = None
         self._exempt: torch.Tensor | None = None
+        self._goal: torch.Tensor | None = None
         self._evaluate = self._rollout_cost
         self._fk_batch = self.fk.forward
         if self.cfg.compile:
@@ -196,9 +197,16 @@ class ArmController:
                                         margin=self.cfg.scene_margin, exempt_radius=self.cfg.scene_exempt_radius,
                                         links=self.fk.collision_links, margin_taper=self.cfg.scene_margin_taper)
 
-    def _exempt_centre(self) -> torch.Tensor | None:
+    def _exemption(self) -> tuple[torch.Tensor | None, torch.Tensor | None]:
+        """(exemption centres (E, 3) or (3,), goal (3,)) of the scene term, base frame: the position target
+        and the spec's `scene_exempt` points (the objects the motion is meant to touch); the goal is where
+        the margin tapers."""
         t = self.cost.position_target() if self.cost is not None else None
-        return None if t is None else torch.tensor(t, dtype=torch.float32)
+        goal = None if t is None else torch.tensor(t, dtype=torch.float32)
+        extra = self.cost.scene_exempt if self.cost is not None else None
+        if extra is None:
+            return goal, goal
+        return (extra if goal is None else torch.cat([goal.view(1, 3), extra])), goal
 
     @property
     def spec_id(self) -> str:
@@ -228,7 +236,7 @@ class ArmController:
         fk = self._fk_batch(q.reshape(K * H, n), spheres=self.cost.needs_spheres, frames=scene is not None)
         c = self.cost(q, u, u_prev, fk)
         if scene is not None:
-            c = c + scene.of_frames(fk.frames, self._exempt, fk.pos).view(K, H)
+            c = c + scene.of_frames(fk.frames, self._exempt, fk.pos, self._goal).view(K, H)
         if self._attract is not None:
             c = c + self.cfg.ik_attraction * torch.linalg.vector_norm(q - self._attract, dim=-1)
         return c
@@ -300,7 +308,7 @@ class ArmController:
         pos, rot = self.arm.tool_pose(q)
         self._update_ik_goal(q, pos)
         guide = self._line_to(q, self.q_goal) if (self.cfg.ik_guide and self.q_goal is not None) else None
-        self._exempt = self._exempt_centre()
+        self._exempt, self._goal = self._exemption()
         t0 = time.perf_counter()
         u_prev = self.u_prev
         try:
@@ -351,5 +359,6 @@ class ArmController:
         fk = self.fk.forward(qt.view(1, self.n), spheres=self.cost.needs_spheres, collision=scene is not None)
         c = float(self.cost(qt, zero, zero.view(self.n), fk)[0, 0])
         if scene is not None:
-            c += float(scene(fk.cspheres, self._exempt_centre(), fk.pos)[0])
+            exempt, goal = self._exemption()
+            c += float(scene(fk.cspheres, exempt, fk.pos, goal)[0])
         return c

@@ -166,8 +166,10 @@ class PerceptionClient(Protocol):
 
 @runtime_checkable
 class ControllerClient(Protocol):
-    def track(self, spec: CostSpec) -> None:
-        """Start (or update the target of) closed-loop optimisation of `spec`; returns at once."""
+    def track(self, spec: CostSpec, exempt: Sequence[np.ndarray] = ()) -> None:
+        """Start (or update the target of) closed-loop optimisation of `spec`; returns at once. `exempt`:
+        world points of the objects the motion is meant to touch, which the controller's scene collision
+        term does not count an arm sphere near."""
 
     def hold(self) -> None:
         """Stop moving: zero joint velocity, keep the gripper as it is."""

@@ -460,6 +460,22 @@ class _Runner:
             p.gripper("open")
         return self._done(Outcome(False, "precondition", "precondition is false"))
 
+    def _exempt_points(self) -> list[np.ndarray]:
+        """The current positions of every constraint point of the objects this subtask names (the object
+        it grasps or pushes, the one it puts something on or in): the controller's scene collision term
+        does not count the arm's spheres near them, since the motion is meant to touch them. A point not
+        known yet is left out."""
+        p = self.p
+        objects = {c.object for c in p.plan.constraints if c.id in self.step.constraints}
+        out = []
+        for c in p.plan.constraints:
+            if c.object in objects:
+                try:
+                    out.append(np.asarray(p.prims.get_constraint(c.id), dtype=float))
+                except Exception:           # not grounded (yet): nothing to exempt there
+                    continue
+        return out
+
     def motion(self) -> bool:
         p, cfg, step = self.p, self.p.config, self.step
         if "outcome" in self.result:
@@ -493,7 +509,7 @@ class _Runner:
                 if not isinstance(spec, CostSpec) or not spec.terms:
                     return self._done(Outcome(False, "error", f"cost program returned {type(spec).__name__}, "
                                                               "not a cost (reach_cost, ...)"))
-                p.controller.track(spec)
+                p.controller.track(spec, exempt=self._exempt_points())
                 target = spec.goal_signature()
                 now = world.time()
                 if target.size and (last_target is None or last_target.shape != target.shape

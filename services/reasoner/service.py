@@ -138,9 +138,16 @@ def _vec(v) -> np.ndarray:
     return np.array([v.x, v.y, v.z], dtype=float)
 
 
-def cost_spec_to_proto(spec: CostSpec, spec_id: str, no_progress_s: float = 600.0) -> controller_pb2.CostSpec:
+MAX_SCENE_EXEMPT = 64      # the controller's limit (resem3d.controller.costs.MAX_EXEMPT)
+
+
+def cost_spec_to_proto(spec: CostSpec, spec_id: str, no_progress_s: float = 600.0,
+                       exempt: Sequence[np.ndarray] = ()) -> controller_pb2.CostSpec:
     msg = controller_pb2.CostSpec(id=spec_id, timeout_s=600.0, no_progress_s=no_progress_s)
     msg.header.wall_time_ns = time.time_ns()
+    for p in list(exempt)[:MAX_SCENE_EXEMPT]:
+        if np.isfinite(p).all():
+            msg.scene_exempt.add(x=float(p[0]), y=float(p[1]), z=float(p[2]))
     for t in spec.terms:
         term = msg.terms.add(weight=t.weight)
         if t.kind == "position":
@@ -494,11 +501,11 @@ class BusController:
             self._status = msg
             self._cv.notify_all()
 
-    def track(self, spec: CostSpec) -> None:
+    def track(self, spec: CostSpec, exempt: Sequence[np.ndarray] = ()) -> None:
         if not self._spec_id:
             self._n += 1
             self._spec_id = f"reasoner-{self._n}"
-        self.cost_pub.put(cost_spec_to_proto(spec, self._spec_id, self.config.no_progress_s))
+        self.cost_pub.put(cost_spec_to_proto(spec, self._spec_id, self.config.no_progress_s, exempt))
 
     def stalled(self) -> bool:
         """The controller reports NO_PROGRESS (or TIMEOUT) for the goal being tracked."""

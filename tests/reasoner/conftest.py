@@ -145,12 +145,14 @@ class FakeController:
     def __init__(self, scene):
         self.scene = scene
         self.specs = []
+        self.exempt = []
         self.gripper_calls = []
 
-    def track(self, spec):
+    def track(self, spec, exempt=()):
         assert isinstance(spec, CostSpec)
         self.scene.spec = spec
         self.specs.append(spec)
+        self.exempt.append([np.asarray(p, dtype=float) for p in exempt])
 
     def hold(self):
         self.scene.spec = None

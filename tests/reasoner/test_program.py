@@ -418,3 +418,19 @@ def test_a_goal_that_does_not_compile_fails_the_planning(fakes, monkeypatch):
     prog, status, events = run(env)
     assert status.state == "FAILED" and status.message.startswith("planning failed"), status.message
     assert not env.scene.trace and not [e for e in events if e.stage == "execution"]
+
+
+def test_each_motion_tells_the_controller_the_points_of_the_objects_it_touches(fakes):
+    """The scene collision term's exemption: a motion names its objects' current points (the mug's while it
+    goes for the handle, the mug's and the plate's while it places), never a bystander's."""
+    env = fakes.make("mug_to_plate")
+    prog, status, events = run(env)
+    assert status.state == "SUCCEEDED"
+    specs, exempt = env.controller.specs, env.controller.exempt
+    assert len(specs) == len(exempt) and any(len(e) for e in exempt)
+    start = fakes.SCENES["mug_to_plate"][1]
+    plate = np.asarray(start["plate/body"], dtype=float)
+    near_plate = [e for e in exempt if any(np.linalg.norm(p - plate) < 0.03 for p in e)]
+    near_mug_only = [e for e in exempt if e and not any(np.linalg.norm(p - plate) < 0.03 for p in e)]
+    assert near_plate and near_mug_only          # the placing motions name the plate; the grasp, the mug alone
+    assert all(len(e) in (2, 3) for e in exempt if e)    # mug/handle + mug/body (+ plate/body)

@@ -32,6 +32,11 @@ def test_cost_spec_matches_the_controllers_wire_contract():
     assert theirs.terms[1].target == (0.0, 1.0, 0.0, 0.0)
     assert theirs.terms[2].axis == (0.0, 0.0, 1.0) and theirs.terms[2].world_axis == (0.0, 0.0, -1.0)
     assert theirs.terms[2].angle == 135
+    assert theirs.scene_exempt == ()
+    # the objects' points for the scene term's exemption: finite ones only, at most the controller's 64
+    pts = [np.array([0.5, 0.1, 0.05]), np.array([np.nan, 0.0, 0.0])] + [np.array([0.4, 0.0, 0.1])] * 70
+    theirs = spec_from_proto(cost_spec_to_proto(spec, "s2", exempt=pts))
+    assert theirs.scene_exempt[0] == (0.5, 0.1, 0.05) and len(theirs.scene_exempt) == 63
 
 
 def test_status_to_proto():
