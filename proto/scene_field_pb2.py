@@ -25,7 +25,7 @@ _sym_db = _symbol_database.Default()
 from resem3d.proto import common_pb2 as resem3d_dot_proto_dot_common__pb2
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x1fresem3d/proto/scene_field.proto\x12\x07resem3d\x1a\x1aresem3d/proto/common.proto\"\xa7\x02\n\nSceneField\x12\x1f\n\x06header\x18\x01 \x01(\x0b\x32\x0f.resem3d.Header\x12\r\n\x05robot\x18\x02 \x01(\t\x12\r\n\x05voxel\x18\x03 \x01(\x01\x12\x10\n\x08origin_x\x18\x04 \x01(\x01\x12\x10\n\x08origin_y\x18\x05 \x01(\x01\x12\x10\n\x08origin_z\x18\x06 \x01(\x01\x12\x0e\n\x06size_x\x18\x07 \x01(\r\x12\x0e\n\x06size_y\x18\x08 \x01(\r\x12\x0e\n\x06size_z\x18\t \x01(\r\x12\x14\n\x0c\x64istance_f16\x18\n \x01(\x0c\x12\x10\n\x08n_points\x18\x0b \x01(\r\x12\x16\n\x0en_robot_points\x18\x0c \x01(\r\x12\x15\n\rn_held_points\x18\r \x01(\r\x12\x0b\n\x03\x66\x61r\x18\x0e \x01(\x01\x12\x10\n\x08\x62uild_ms\x18\x0f \x01(\x01\x62\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x1fresem3d/proto/scene_field.proto\x12\x07resem3d\x1a\x1aresem3d/proto/common.proto\"\xc0\x02\n\nSceneField\x12\x1f\n\x06header\x18\x01 \x01(\x0b\x32\x0f.resem3d.Header\x12\r\n\x05robot\x18\x02 \x01(\t\x12\r\n\x05voxel\x18\x03 \x01(\x01\x12\x10\n\x08origin_x\x18\x04 \x01(\x01\x12\x10\n\x08origin_y\x18\x05 \x01(\x01\x12\x10\n\x08origin_z\x18\x06 \x01(\x01\x12\x0e\n\x06size_x\x18\x07 \x01(\r\x12\x0e\n\x06size_y\x18\x08 \x01(\r\x12\x0e\n\x06size_z\x18\t \x01(\r\x12\x14\n\x0c\x64istance_f16\x18\n \x01(\x0c\x12\x10\n\x08n_points\x18\x0b \x01(\r\x12\x16\n\x0en_robot_points\x18\x0c \x01(\r\x12\x15\n\rn_held_points\x18\r \x01(\r\x12\x0b\n\x03\x66\x61r\x18\x0e \x01(\x01\x12\x10\n\x08\x62uild_ms\x18\x0f \x01(\x01\x12\x17\n\x0fn_object_points\x18\x10 \x01(\rb\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
@@ -33,5 +33,5 @@ _builder.BuildTopDescriptorsAndMessages(DESCRIPTOR, 'resem3d.proto.scene_field_p
 if not _descriptor._USE_C_DESCRIPTORS:
   DESCRIPTOR._loaded_options = None
   _globals['_SCENEFIELD']._serialized_start=73
-  _globals['_SCENEFIELD']._serialized_end=368
+  _globals['_SCENEFIELD']._serialized_end=393
 # @@protoc_insertion_point(module_scope)

@@ -198,15 +198,14 @@ class ArmController:
                                         links=self.fk.collision_links, margin_taper=self.cfg.scene_margin_taper)
 
     def _exemption(self) -> tuple[torch.Tensor | None, torch.Tensor | None]:
-        """(exemption centres (E, 3) or (3,), goal (3,)) of the scene term, base frame: the position target
-        and the spec's `scene_exempt` points (the objects the motion is meant to touch); the goal is where
-        the margin tapers."""
+        """(exemption centre, goal) of the scene term, base frame: both the position target. The objects a
+        motion touches (`CostSpec.scene_exempt`) are not exempted here but left out of the field itself
+        (`scene_worker`): exempting the arm's spheres near them also exempted, for a sphere of the hand
+        (r up to 11 cm), a distractor standing 3-8 cm beside the object (5 touches of a pen holder beside
+        the mug in one mug_to_plate episode, seed 100)."""
         t = self.cost.position_target() if self.cost is not None else None
         goal = None if t is None else torch.tensor(t, dtype=torch.float32)
-        extra = self.cost.scene_exempt if self.cost is not None else None
-        if extra is None:
-            return goal, goal
-        return (extra if goal is None else torch.cat([goal.view(1, 3), extra])), goal
+        return goal, goal
 
     @property
     def spec_id(self) -> str:

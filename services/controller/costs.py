@@ -576,9 +576,6 @@ class CostFunction:
             if t.weight == 0:
                 continue
             self.terms.append(_Compiled(t.kind, float(t.weight), self._compile(t)))
-        # base frame (E, 3), or None
-        self.scene_exempt = (torch.tensor(self.base.point_to_base(np.asarray(spec.scene_exempt, dtype=float)),
-                                          dtype=dtype).reshape(-1, 3) if spec.scene_exempt else None)
         self.update_constraints(constraints or {})
 
     def _compile(self, t: CostTerm) -> dict:

@@ -84,6 +84,7 @@ class SceneField:
     n_points: int = 0           # obstacle points kept
     n_robot: int = 0            # points removed as the robot's
     n_held: int = 0             # points removed as the held object's
+    n_object: int = 0           # points removed as the touched objects' (see SceneFieldBuilder)
     far: float = 1.0            # the value of a field with no obstacle
 
     @classmethod
@@ -162,7 +163,7 @@ class SceneField:
             voxel=self.voxel, origin_x=float(self.lo[0]), origin_y=float(self.lo[1]), origin_z=float(self.lo[2]),
             size_x=int(self.dist.shape[0]), size_y=int(self.dist.shape[1]), size_z=int(self.dist.shape[2]),
             distance_f16=np.ascontiguousarray(self.dist, dtype="<f2").tobytes(), n_points=self.n_points,
-            n_robot_points=self.n_robot, n_held_points=self.n_held, far=self.far)
+            n_robot_points=self.n_robot, n_held_points=self.n_held, far=self.far, n_object_points=self.n_object)
         if header is not None:
             msg.header.CopyFrom(header)
         return msg
@@ -177,7 +178,8 @@ class SceneField:
             raise ValueError(f"scene field: {len(msg.distance_f16)} bytes for {n} float16 voxels")
         dist = np.frombuffer(msg.distance_f16, dtype="<f2").astype(np.float32).reshape(shape)
         return cls(dist=dist, lo=np.array([msg.origin_x, msg.origin_y, msg.origin_z]), voxel=float(msg.voxel),
-                   n_points=msg.n_points, n_robot=msg.n_robot_points, n_held=msg.n_held_points, far=msg.far)
+                   n_points=msg.n_points, n_robot=msg.n_robot_points, n_held=msg.n_held_points, far=msg.far,
+                   n_object=msg.n_object_points)
 
 
 def depth_points(depth_m: np.ndarray, fx: float, fy: float, cx: float, cy: float, T_world_cam: np.ndarray,
@@ -201,8 +203,19 @@ class SceneFieldBuilder:
     leaves out, per frame, the arm's own points (within `robot_pad` of its URDF
     surface at q when a `surface` (`self_filter.RobotSurface`) is given, else
     within its collision spheres + `robot_pad`) and, when `holding`, those
-    within `held_radius` of the tool (the held object), then builds one
-    `SceneField` from what is left of all cameras.
+    within `held_radius` of the tool (the held object), and those within
+    `object_radius` of one of `object_points` (base frame, `set_objects`: the
+    constraint points of the objects the current motion touches, from its
+    CostSpec), then builds one `SceneField` from what is left of all cameras.
+
+    Why the touched objects leave the field rather than exempting the arm's
+    spheres near them: a sphere of the hand reaches 11 cm, so a sphere
+    exemption around the mug also exempted the pen holder standing 3-8 cm
+    beside it (5 touches in one mug_to_plate episode, seed 100). 8 cm around
+    its part centroids covers a mug (a cylinder of radius 4 cm, 9 cm tall: its
+    rim is 6 cm from the body's centre, and a centroid seen from one side sits
+    1-3 cm off) and takes a patch out of the near face of a neighbour 3 cm
+    beside it, whose other faces stay.
 
     Defaults for a live camera (a table fills the view): 3 cm voxels, 15 cm of
     padding (the cost needs distances up to the largest r + m, 11 cm for the
@@ -214,12 +227,14 @@ class SceneFieldBuilder:
 
     def __init__(self, fk, base, *, voxel: float = 0.03, pad: float = 0.15, lo=(-1.0, -1.0, -0.05),
                  hi=(1.0, 1.0, 1.2), robot_pad: float = 0.03, held_radius: float = 0.08, min_points: int = 1,
-                 surface=None) -> None:
+                 surface=None, object_radius: float = 0.08) -> None:
         self.fk, self.base = fk, base
         self.voxel, self.pad, self.lo, self.hi = voxel, pad, lo, hi
         self.min_points = min_points
         self.surface = surface          # a self_filter.RobotSurface: the arm's points by its URDF geometry
         self.robot_pad, self.held_radius = robot_pad, held_radius
+        self.object_radius = object_radius
+        self.object_points = np.zeros((0, 3))
         self.frames: dict[str, tuple] = {}
         self.radii = fk.sphere_radii.double().numpy()
 
@@ -232,10 +247,16 @@ class SceneFieldBuilder:
         tool = res.pos[0].double().numpy() if holding else None
         self.frames[camera] = (pts, centres, tool, np.asarray(q, dtype=float).copy())
 
+    def set_objects(self, points_world) -> None:
+        """The points (world frame) of the objects the current motion touches; () = none."""
+        pts = np.asarray(points_world, dtype=float).reshape(-1, 3)
+        self.object_points = self.base.point_to_base(pts[np.isfinite(pts).all(1)]) if len(pts) else np.zeros((0, 3))
+
     def build(self) -> SceneField | None:
         if not self.frames:
             return None
-        kept, n_robot, n_held = [], 0, 0
+        kept, n_robot, n_held, n_object = [], 0, 0, 0
+        objects = self.object_points
         for pts, centres, tool, q in self.frames.values():
             if self.surface is not None:
                 m = self.surface.mask(pts, q, self.robot_pad)
@@ -247,10 +268,14 @@ class SceneFieldBuilder:
                 h = robot_point_mask(pts, tool[None], np.zeros(1), self.held_radius)
                 n_held += int(h.sum())
                 pts = pts[~h]
+            if len(objects) and self.object_radius > 0:
+                o = robot_point_mask(pts, objects, np.zeros(len(objects)), self.object_radius)
+                n_object += int(o.sum())
+                pts = pts[~o]
             kept.append(pts)
         field = SceneField.from_points(np.concatenate(kept), voxel=self.voxel, pad=self.pad, lo=self.lo, hi=self.hi,
                                        min_points=self.min_points)
-        field.n_robot, field.n_held = n_robot, n_held
+        field.n_robot, field.n_held, field.n_object = n_robot, n_held, n_object
         return field
 
 

@@ -40,7 +40,7 @@ import time
 
 import numpy as np
 
-from resem3d.proto import keys, sensors_pb2
+from resem3d.proto import controller_pb2, keys, sensors_pb2
 
 log = logging.getLogger("resem3d.controller.scene")
 
@@ -77,10 +77,12 @@ class SceneFieldWorker:
         self.robot = c.bus_robot
         self.builder = SceneFieldBuilder(TorchFK(arm), base, voxel=c.scene_voxel, lo=(-1.0, -1.0, c.scene_min_z),
                                          held_radius=c.scene_held_radius, min_points=c.scene_min_points,
-                                         surface=RobotSurface(arm))
+                                         surface=RobotSurface(arm), object_radius=c.scene_object_radius)
+        self.objects: np.ndarray | None = None       # newest CostSpec.scene_exempt, world frame
         self.field_pub = self.bus.publisher(keys.scene_field(self.robot), scene_field_pb2.SceneField,
                                             drop_when_congested=True)
         self.bus.subscribe(keys.joint_state(self.robot), sensors_pb2.JointState, self.on_joint_state)
+        self.bus.subscribe(keys.controller_cost(self.robot), controller_pb2.CostSpec, self.on_cost_spec)
         for cam in c.scene_cameras:
             self.bus.subscribe(keys.rgbd(self.robot, cam), sensors_pb2.RgbdFrame, self.on_rgbd,
                                blobs=frames.RGBD_BLOBS)
@@ -105,6 +107,13 @@ class SceneFieldWorker:
         holding = bool(msg.gripper_closed and msg.gripper_opening > 0.004)
         with self.lock:
             self.state_history.append((msg.header.sim_time, q, holding))
+
+    def on_cost_spec(self, msg: controller_pb2.CostSpec) -> None:
+        """The goal's touched objects (an empty goal: none). Non-finite points are dropped here; the
+        controller rejects such a spec and says why."""
+        pts = np.array([[p.x, p.y, p.z] for p in msg.scene_exempt][:64], dtype=float).reshape(-1, 3)
+        with self.lock:
+            self.objects = pts[np.isfinite(pts).all(1)]
 
     def on_rgbd(self, msg, blobs) -> None:
         from resem3d.frames import RgbdView
@@ -141,6 +150,9 @@ class SceneFieldWorker:
             try:
                 with self.lock:
                     got, self.frames = self.frames, {}
+                    objects, self.objects = self.objects, None
+                if objects is not None:
+                    self.builder.set_objects(objects)
                 for cam, (pts, q, holding, _) in got.items():
                     self.builder.add_frame(cam, pts, q, holding)
                 field = self.builder.build()

@@ -15,7 +15,8 @@ Subscribes (robot = `robot_id`, default the robot's name):
   frame of each of `scene_cameras`, with the robot's own points (within
   `robot_pad` of its URDF collision surface at the joint state nearest the
   frame's sim time, `self_filter`) and, while the gripper holds something, the
-  points near the tool left out (`scene_field`; a voxel is occupied from
+  points near the tool and those within `scene_object_radius` of the points
+  of the objects the goal touches (its `scene_exempt`) left out (`scene_field`; a voxel is occupied from
   `scene_min_points` points on, so that lone depth-noise points are not),
   rebuilt at up to `scene_rate_hz`; the control loop takes the newest one for
   its collision term, for every goal. A field that does not decode is dropped
@@ -145,6 +146,7 @@ class ControllerConfig:
     scene_min_z: float = 0.02          # m, base frame: lower points are the table top (left out, see below)
     scene_min_points: int = 2          # points a voxel needs to be occupied (lone depth-noise points are not)
     scene_held_radius: float = 0.08    # m around the tool left out while the gripper holds something
+    scene_object_radius: float = 0.08  # m around the touched objects' points (CostSpec.scene_exempt), left out
     scene_process: bool = True         # build the field in a process of its own (scene_worker; false = a thread here)
     watchdog_s: float = 0.1
     deadline_s: float = 0.12           # the simulator refuses more than its command_max_horizon_s (0.13)
@@ -186,7 +188,8 @@ class ControllerConfig:
         cfg.check(self.scene_voxel >= 0.005, s, "scene_voxel", self.scene_voxel, "metres >= 0.005")
         cfg.check(math.isfinite(self.scene_min_z), s, "scene_min_z", self.scene_min_z, "a finite height (m)")
         cfg.check(self.scene_min_points >= 1, s, "scene_min_points", self.scene_min_points, "an integer >= 1")
-        for name in ("scene_weight", "scene_margin", "scene_exempt_radius", "scene_held_radius", "scene_margin_taper"):
+        for name in ("scene_weight", "scene_margin", "scene_exempt_radius", "scene_held_radius", "scene_margin_taper",
+                     "scene_object_radius"):
             v = getattr(self, name)
             cfg.check(v >= 0 and math.isfinite(v), s, name, v, "a finite number >= 0")
         cfg.check(self.joint_limit_margin >= 0, s, "joint_limit_margin", self.joint_limit_margin, "rad >= 0")

@@ -168,8 +168,8 @@ class PerceptionClient(Protocol):
 class ControllerClient(Protocol):
     def track(self, spec: CostSpec, exempt: Sequence[np.ndarray] = ()) -> None:
         """Start (or update the target of) closed-loop optimisation of `spec`; returns at once. `exempt`:
-        world points of the objects the motion is meant to touch, which the controller's scene collision
-        term does not count an arm sphere near."""
+        world points of the objects the motion is meant to touch, which the controller leaves out of its
+        scene field (its collision term would keep the arm off them)."""
 
     def hold(self) -> None:
         """Stop moving: zero joint velocity, keep the gripper as it is."""

@@ -462,9 +462,8 @@ class _Runner:
 
     def _exempt_points(self) -> list[np.ndarray]:
         """The current positions of every constraint point of the objects this subtask names (the object
-        it grasps or pushes, the one it puts something on or in): the controller's scene collision term
-        does not count the arm's spheres near them, since the motion is meant to touch them. A point not
-        known yet is left out."""
+        it grasps or pushes, the one it puts something on or in): the controller leaves them out of its
+        scene field, since the motion is meant to touch them. A point not known yet is left out."""
         p = self.p
         objects = {c.object for c in p.plan.constraints if c.id in self.step.constraints}
         out = []

@@ -173,7 +173,7 @@ def test_distance_grid_accuracy():
     assert abs(np.mean(est - true)) < 0.01
 
 
-def test_scene_exempt_points_round_trip_are_validated_and_mapped_to_the_base():
+def test_scene_exempt_points_round_trip_and_are_validated():
     spec = default_reach_spec((0.5, 0.0, 0.2), id="g2", scene_exempt=((0.5, 0.1, 0.1), (0.6, -0.1, 0.05)))
     back = spec_from_proto(spec_to_proto(spec))
     assert back.scene_exempt == ((0.5, 0.1, 0.1), (0.6, -0.1, 0.05))
@@ -184,8 +184,3 @@ def test_scene_exempt_points_round_trip_are_validated_and_mapped_to_the_base():
         spec_from_proto(bad)
     with pytest.raises(CostSpecError, match="at most 64"):
         validate_spec(default_reach_spec((0.5, 0.0, 0.2), scene_exempt=((0.1, 0.1, 0.1),) * 65))
-    # a base turned by pi about z and 1 m along x: world (0.5, 0.1, 0.1) is base (0.5, -0.1, 0.1)
-    base = BaseFrame(np.array([1.0, 0.0, 0.0]), quat_to_matrix((0.0, 0.0, 0.0, 1.0)))
-    cf = CostFunction(spec, lower=-np.ones(7), upper=np.ones(7), base=base)
-    np.testing.assert_allclose(cf.scene_exempt.numpy(), [[0.5, -0.1, 0.1], [0.4, 0.1, 0.05]], atol=1e-6)
-    assert CostFunction(default_reach_spec((0.5, 0.0, 0.2)), lower=-np.ones(7), upper=np.ones(7)).scene_exempt is None

@@ -252,21 +252,30 @@ def test_margin_tapers_near_the_goal(panda):
         SceneCollisionCost(field, fk.collision_radii, weight=1.0, margin_taper=-1.0)
 
 
-def test_the_controller_exempts_the_goal_and_the_specs_object_points():
-    from dataclasses import replace
+def test_the_objects_a_motion_touches_are_left_out_of_the_field(panda):
+    """set_objects: camera points within object_radius of a touched object's point leave the field; a
+    neighbour 3 cm beside the object stays (the arm must keep off it)."""
+    from resem3d.controller.costs import BaseFrame, quat_to_matrix
+    from resem3d.controller.scene_field import SceneFieldBuilder
 
-    from resem3d.controller.core import ArmController
-    from resem3d.controller.costs import default_reach_spec
-    from resem3d.controller.service import ControllerConfig, core_config
-    from resem3d.robots import get_robot
-
-    ctl = ArmController(get_robot("panda"), replace(core_config(ControllerConfig(samples=16, horizon=4)),
-                                                    scene_weight=30.0))
-    ctl.set_spec(default_reach_spec((0.5, 0.0, 0.2)), 0.0)
-    exempt, goal = ctl._exemption()
-    np.testing.assert_allclose(exempt.numpy(), [0.5, 0.0, 0.2], atol=1e-6)
-    assert goal is exempt
-    ctl.set_spec(default_reach_spec((0.5, 0.0, 0.2), id="b", scene_exempt=((0.55, 0.05, 0.1), (0.45, 0.0, 0.05))), 0.0)
-    exempt, goal = ctl._exemption()
-    np.testing.assert_allclose(exempt.numpy(), [[0.5, 0.0, 0.2], [0.55, 0.05, 0.1], [0.45, 0.0, 0.05]], atol=1e-6)
-    np.testing.assert_allclose(goal.numpy(), [0.5, 0.0, 0.2], atol=1e-6)
+    arm, fk = panda
+    # the base 1 m along x and turned by pi: world points are mapped before the test
+    base = BaseFrame(np.array([1.0, 0.0, 0.0]), quat_to_matrix((0.0, 0.0, 0.0, 1.0)))
+    mug = box_surface(np.array([0.465, -0.035, 0.02]), np.array([0.535, 0.035, 0.11]), step=0.01)   # base frame
+    holder = box_surface(np.array([0.57, -0.03, 0.02]), np.array([0.63, 0.03, 0.14]), step=0.01)  # 3 cm beside it
+    world = lambda p: p @ base.rotation.T + base.position                                          # noqa: E731
+    b = SceneFieldBuilder(fk, base, voxel=0.02, lo=(-1.0, -1.0, 0.015), surface=None)
+    far = np.array(arm.spec.home_q) * 0 + np.array([0.0, -1.5, 0.0, -2.9, 0.0, 1.5, 0.8])   # the arm folded away
+    b.add_frame("front", world(np.concatenate([mug, holder])), far, False)
+    before = b.build()
+    b.set_objects(world(np.array([[0.5, 0.0, 0.065], [0.5, 0.04, 0.05], [np.nan, 0.0, 0.0]])))  # body, handle
+    after = b.build()
+    assert after.n_object >= len(mug) and after.n_points >= 0.75 * len(holder)     # a patch of its near face
+    inside_mug = np.array([[0.5, 0.0, 0.07]])
+    assert before.distance(inside_mug)[0] < 0.03 < after.distance(inside_mug)[0]
+    beside = np.array([[0.6, 0.0, 0.08]])                     # in the holder: still an obstacle
+    assert after.distance(beside)[0] < 0.035
+    b.set_objects(())
+    assert b.build().n_object == 0
+    back = SceneField.from_proto(after.to_proto())
+    assert back.n_object == after.n_object

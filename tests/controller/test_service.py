@@ -289,6 +289,15 @@ def test_scene_field_from_depth_frames(buses, process):
         assert svc.ctl.scene is None
         svc.tick()
         assert svc.ctl.scene is not None
+        # a goal that touches the wall: its points leave the field
+        goal = spec_to_proto(default_reach_spec((0.5, 0.0, 0.4), id="touch", scene_exempt=((0.6, 0.0, 0.4),)))
+        cost_pub = user.publisher(keys.controller_cost("panda"), controller_pb2.CostSpec)
+        deadline = time.monotonic() + 30.0
+        while fields.last().n_object_points == 0 and time.monotonic() < deadline:
+            cost_pub.put(goal)
+            rgbd_pub.put(msg, blobs=blobs)
+            time.sleep(0.2)
+        assert fields.last().n_object_points > 0
         if process:                         # a worker that dies is started again
             first = svc.scene_proc
             first.kill()
