@@ -60,7 +60,7 @@ class CostTerm(_message.Message):
     def __init__(self, kind: _Optional[str] = ..., weight: _Optional[float] = ..., target_position: _Optional[_Union[_common_pb2.Vec3, _Mapping]] = ..., constraint_id: _Optional[str] = ..., offset: _Optional[_Union[_common_pb2.Vec3, _Mapping]] = ..., target_orientation: _Optional[_Union[_common_pb2.Quaternion, _Mapping]] = ..., tool_axis: _Optional[_Union[_common_pb2.Vec3, _Mapping]] = ..., world_axis: _Optional[_Union[_common_pb2.Vec3, _Mapping]] = ..., angle: _Optional[float] = ..., margin: _Optional[float] = ..., points_xyz_f32: _Optional[bytes] = ..., joint_target: _Optional[_Iterable[float]] = ...) -> None: ...
 
 class CostSpec(_message.Message):
-    __slots__ = ("header", "id", "terms", "position_tolerance", "orientation_tolerance", "joint_tolerance", "timeout_s", "no_progress_s", "scene_exempt")
+    __slots__ = ("header", "id", "terms", "position_tolerance", "orientation_tolerance", "joint_tolerance", "timeout_s", "no_progress_s", "scene_exempt", "scene_exempt_box")
     HEADER_FIELD_NUMBER: _ClassVar[int]
     ID_FIELD_NUMBER: _ClassVar[int]
     TERMS_FIELD_NUMBER: _ClassVar[int]
@@ -70,6 +70,7 @@ class CostSpec(_message.Message):
     TIMEOUT_S_FIELD_NUMBER: _ClassVar[int]
     NO_PROGRESS_S_FIELD_NUMBER: _ClassVar[int]
     SCENE_EXEMPT_FIELD_NUMBER: _ClassVar[int]
+    SCENE_EXEMPT_BOX_FIELD_NUMBER: _ClassVar[int]
     header: _common_pb2.Header
     id: str
     terms: _containers.RepeatedCompositeFieldContainer[CostTerm]
@@ -79,7 +80,16 @@ class CostSpec(_message.Message):
     timeout_s: float
     no_progress_s: float
     scene_exempt: _containers.RepeatedCompositeFieldContainer[_common_pb2.Vec3]
-    def __init__(self, header: _Optional[_Union[_common_pb2.Header, _Mapping]] = ..., id: _Optional[str] = ..., terms: _Optional[_Iterable[_Union[CostTerm, _Mapping]]] = ..., position_tolerance: _Optional[float] = ..., orientation_tolerance: _Optional[float] = ..., joint_tolerance: _Optional[float] = ..., timeout_s: _Optional[float] = ..., no_progress_s: _Optional[float] = ..., scene_exempt: _Optional[_Iterable[_Union[_common_pb2.Vec3, _Mapping]]] = ...) -> None: ...
+    scene_exempt_box: _containers.RepeatedCompositeFieldContainer[ExemptBox]
+    def __init__(self, header: _Optional[_Union[_common_pb2.Header, _Mapping]] = ..., id: _Optional[str] = ..., terms: _Optional[_Iterable[_Union[CostTerm, _Mapping]]] = ..., position_tolerance: _Optional[float] = ..., orientation_tolerance: _Optional[float] = ..., joint_tolerance: _Optional[float] = ..., timeout_s: _Optional[float] = ..., no_progress_s: _Optional[float] = ..., scene_exempt: _Optional[_Iterable[_Union[_common_pb2.Vec3, _Mapping]]] = ..., scene_exempt_box: _Optional[_Iterable[_Union[ExemptBox, _Mapping]]] = ...) -> None: ...
+
+class ExemptBox(_message.Message):
+    __slots__ = ("lo", "hi")
+    LO_FIELD_NUMBER: _ClassVar[int]
+    HI_FIELD_NUMBER: _ClassVar[int]
+    lo: _common_pb2.Vec3
+    hi: _common_pb2.Vec3
+    def __init__(self, lo: _Optional[_Union[_common_pb2.Vec3, _Mapping]] = ..., hi: _Optional[_Union[_common_pb2.Vec3, _Mapping]] = ...) -> None: ...
 
 class ControllerStatus(_message.Message):
     __slots__ = ("header", "robot", "spec_id", "state", "message", "position_error", "orientation_error", "joint_error", "cost", "elapsed_s", "step_ms", "eta", "iterations")

@@ -26,7 +26,7 @@ from resem3d.proto import common_pb2 as resem3d_dot_proto_dot_common__pb2
 from resem3d.proto import constraints_pb2 as resem3d_dot_proto_dot_constraints__pb2
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x1eresem3d/proto/perception.proto\x12\x07resem3d\x1a\x1aresem3d/proto/common.proto\x1a\x1fresem3d/proto/constraints.proto\"H\n\x0e\x45xtractRequest\x12\x1f\n\x06header\x18\x01 \x01(\x0b\x32\x0f.resem3d.Header\x12\x15\n\rinclude_masks\x18\x02 \x01(\x08\"\xf0\x01\n\tPartLabel\x12\x0e\n\x06number\x18\x01 \x01(\x05\x12\t\n\x01u\x18\x02 \x01(\x01\x12\t\n\x01v\x18\x03 \x01(\x01\x12\x1f\n\x08position\x18\x04 \x01(\x0b\x32\r.resem3d.Vec3\x12\x14\n\x0chas_position\x18\x05 \x01(\x08\x12\x0f\n\x07\x61rea_px\x18\x06 \x01(\r\x12\x13\n\x0binside_mask\x18\x07 \x01(\x08\x12\x0f\n\x07snap_px\x18\x08 \x01(\x01\x12\x1c\n\x04mask\x18\t \x01(\x0b\x32\x0e.resem3d.Image\x12\x1d\n\x06normal\x18\n \x01(\x0b\x32\r.resem3d.Vec3\x12\x12\n\nhas_normal\x18\x0b \x01(\x08\"\xdb\x02\n\x0c\x45xtractReply\x12\n\n\x02ok\x18\x01 \x01(\x08\x12\r\n\x05\x65rror\x18\x02 \x01(\t\x12\x1f\n\x06header\x18\x03 \x01(\x0b\x32\x0f.resem3d.Header\x12\x15\n\rextraction_id\x18\x04 \x01(\x04\x12\x1e\n\x06prompt\x18\x05 \x01(\x0b\x32\x0e.resem3d.Image\x12\"\n\x06labels\x18\x06 \x03(\x0b\x32\x12.resem3d.PartLabel\x12\x10\n\x08masks_in\x18\x07 \x01(\r\x12\x12\n\nmasks_area\x18\x08 \x01(\r\x12\x12\n\nmasks_kept\x18\t \x01(\r\x12\x36\n\tstages_ms\x18\n \x03(\x0b\x32#.resem3d.ExtractReply.StagesMsEntry\x12\x11\n\tsegmenter\x18\x0b \x01(\t\x1a/\n\rStagesMsEntry\x12\x0b\n\x03key\x18\x01 \x01(\t\x12\r\n\x05value\x18\x02 \x01(\x01:\x02\x38\x01\"\x92\x01\n\rRefineRequest\x12\x15\n\rextraction_id\x18\x01 \x01(\x04\x12\r\n\x05label\x18\x02 \x01(\x05\x12!\n\x04mode\x18\x03 \x01(\x0e\x32\x13.resem3d.RefineMode\x12\x13\n\x0bgrid_labels\x18\x04 \x03(\x05\x12\x0e\n\x06method\x18\x05 \x01(\t\x12\x13\n\x0bmore_labels\x18\x06 \x03(\x05\"\xa6\x01\n\tGridLabel\x12\x0e\n\x06number\x18\x01 \x01(\x05\x12\x0b\n\x03row\x18\x02 \x01(\x05\x12\x0b\n\x03\x63ol\x18\x03 \x01(\x05\x12\x10\n\x08\x63\x61nvas_x\x18\x04 \x01(\x01\x12\x10\n\x08\x63\x61nvas_y\x18\x05 \x01(\x01\x12\t\n\x01u\x18\x06 \x01(\x01\x12\t\n\x01v\x18\x07 \x01(\x01\x12\x1f\n\x08position\x18\x08 \x01(\x0b\x32\r.resem3d.Vec3\x12\x14\n\x0chas_position\x18\t \x01(\x08\"\xef\x02\n\x0bRefineReply\x12\n\n\x02ok\x18\x01 \x01(\x08\x12\r\n\x05\x65rror\x18\x02 \x01(\t\x12\x15\n\rextraction_id\x18\x03 \x01(\x04\x12\r\n\x05label\x18\x04 \x01(\x05\x12!\n\x04mode\x18\x05 \x01(\x0e\x32\x13.resem3d.RefineMode\x12#\n\x0bgrid_prompt\x18\x06 \x01(\x0b\x32\x0e.resem3d.Image\x12\x1c\n\x14\x65xtracted_grid_label\x18\x07 \x01(\x05\x12\'\n\x0bgrid_labels\x18\x08 \x03(\x0b\x32\x12.resem3d.GridLabel\x12(\n\x06points\x18\t \x03(\x0b\x32\x18.resem3d.ConstraintPoint\x12\x35\n\tstages_ms\x18\n \x03(\x0b\x32\".resem3d.RefineReply.StagesMsEntry\x1a/\n\rStagesMsEntry\x12\x0b\n\x03key\x18\x01 \x01(\t\x12\r\n\x05value\x18\x02 \x01(\x01:\x02\x38\x01\"n\n\x0cTrackRequest\x12\x0f\n\x07task_id\x18\x01 \x01(\t\x12(\n\x06points\x18\x02 \x03(\x0b\x32\x18.resem3d.ConstraintPoint\x12\x15\n\rextraction_id\x18\x03 \x01(\x04\x12\x0c\n\x04stop\x18\x04 \x01(\x08\"9\n\nTrackReply\x12\n\n\x02ok\x18\x01 \x01(\x08\x12\r\n\x05\x65rror\x18\x02 \x01(\t\x12\x10\n\x08tracking\x18\x03 \x01(\r*H\n\nRefineMode\x12\x1b\n\x17REFINE_MODE_UNSPECIFIED\x10\x00\x12\r\n\tGEOMETRIC\x10\x01\x12\x0e\n\nPOSITIONAL\x10\x02\x62\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x1eresem3d/proto/perception.proto\x12\x07resem3d\x1a\x1aresem3d/proto/common.proto\x1a\x1fresem3d/proto/constraints.proto\"H\n\x0e\x45xtractRequest\x12\x1f\n\x06header\x18\x01 \x01(\x0b\x32\x0f.resem3d.Header\x12\x15\n\rinclude_masks\x18\x02 \x01(\x08\"\xbf\x02\n\tPartLabel\x12\x0e\n\x06number\x18\x01 \x01(\x05\x12\t\n\x01u\x18\x02 \x01(\x01\x12\t\n\x01v\x18\x03 \x01(\x01\x12\x1f\n\x08position\x18\x04 \x01(\x0b\x32\r.resem3d.Vec3\x12\x14\n\x0chas_position\x18\x05 \x01(\x08\x12\x0f\n\x07\x61rea_px\x18\x06 \x01(\r\x12\x13\n\x0binside_mask\x18\x07 \x01(\x08\x12\x0f\n\x07snap_px\x18\x08 \x01(\x01\x12\x1c\n\x04mask\x18\t \x01(\x0b\x32\x0e.resem3d.Image\x12\x1d\n\x06normal\x18\n \x01(\x0b\x32\r.resem3d.Vec3\x12\x12\n\nhas_normal\x18\x0b \x01(\x08\x12\x1d\n\x06\x62ox_lo\x18\x0c \x01(\x0b\x32\r.resem3d.Vec3\x12\x1d\n\x06\x62ox_hi\x18\r \x01(\x0b\x32\r.resem3d.Vec3\x12\x0f\n\x07has_box\x18\x0e \x01(\x08\"\xdb\x02\n\x0c\x45xtractReply\x12\n\n\x02ok\x18\x01 \x01(\x08\x12\r\n\x05\x65rror\x18\x02 \x01(\t\x12\x1f\n\x06header\x18\x03 \x01(\x0b\x32\x0f.resem3d.Header\x12\x15\n\rextraction_id\x18\x04 \x01(\x04\x12\x1e\n\x06prompt\x18\x05 \x01(\x0b\x32\x0e.resem3d.Image\x12\"\n\x06labels\x18\x06 \x03(\x0b\x32\x12.resem3d.PartLabel\x12\x10\n\x08masks_in\x18\x07 \x01(\r\x12\x12\n\nmasks_area\x18\x08 \x01(\r\x12\x12\n\nmasks_kept\x18\t \x01(\r\x12\x36\n\tstages_ms\x18\n \x03(\x0b\x32#.resem3d.ExtractReply.StagesMsEntry\x12\x11\n\tsegmenter\x18\x0b \x01(\t\x1a/\n\rStagesMsEntry\x12\x0b\n\x03key\x18\x01 \x01(\t\x12\r\n\x05value\x18\x02 \x01(\x01:\x02\x38\x01\"\x92\x01\n\rRefineRequest\x12\x15\n\rextraction_id\x18\x01 \x01(\x04\x12\r\n\x05label\x18\x02 \x01(\x05\x12!\n\x04mode\x18\x03 \x01(\x0e\x32\x13.resem3d.RefineMode\x12\x13\n\x0bgrid_labels\x18\x04 \x03(\x05\x12\x0e\n\x06method\x18\x05 \x01(\t\x12\x13\n\x0bmore_labels\x18\x06 \x03(\x05\"\xa6\x01\n\tGridLabel\x12\x0e\n\x06number\x18\x01 \x01(\x05\x12\x0b\n\x03row\x18\x02 \x01(\x05\x12\x0b\n\x03\x63ol\x18\x03 \x01(\x05\x12\x10\n\x08\x63\x61nvas_x\x18\x04 \x01(\x01\x12\x10\n\x08\x63\x61nvas_y\x18\x05 \x01(\x01\x12\t\n\x01u\x18\x06 \x01(\x01\x12\t\n\x01v\x18\x07 \x01(\x01\x12\x1f\n\x08position\x18\x08 \x01(\x0b\x32\r.resem3d.Vec3\x12\x14\n\x0chas_position\x18\t \x01(\x08\"\xef\x02\n\x0bRefineReply\x12\n\n\x02ok\x18\x01 \x01(\x08\x12\r\n\x05\x65rror\x18\x02 \x01(\t\x12\x15\n\rextraction_id\x18\x03 \x01(\x04\x12\r\n\x05label\x18\x04 \x01(\x05\x12!\n\x04mode\x18\x05 \x01(\x0e\x32\x13.resem3d.RefineMode\x12#\n\x0bgrid_prompt\x18\x06 \x01(\x0b\x32\x0e.resem3d.Image\x12\x1c\n\x14\x65xtracted_grid_label\x18\x07 \x01(\x05\x12\'\n\x0bgrid_labels\x18\x08 \x03(\x0b\x32\x12.resem3d.GridLabel\x12(\n\x06points\x18\t \x03(\x0b\x32\x18.resem3d.ConstraintPoint\x12\x35\n\tstages_ms\x18\n \x03(\x0b\x32\".resem3d.RefineReply.StagesMsEntry\x1a/\n\rStagesMsEntry\x12\x0b\n\x03key\x18\x01 \x01(\t\x12\r\n\x05value\x18\x02 \x01(\x01:\x02\x38\x01\"n\n\x0cTrackRequest\x12\x0f\n\x07task_id\x18\x01 \x01(\t\x12(\n\x06points\x18\x02 \x03(\x0b\x32\x18.resem3d.ConstraintPoint\x12\x15\n\rextraction_id\x18\x03 \x01(\x04\x12\x0c\n\x04stop\x18\x04 \x01(\x08\"9\n\nTrackReply\x12\n\n\x02ok\x18\x01 \x01(\x08\x12\r\n\x05\x65rror\x18\x02 \x01(\t\x12\x10\n\x08tracking\x18\x03 \x01(\r*H\n\nRefineMode\x12\x1b\n\x17REFINE_MODE_UNSPECIFIED\x10\x00\x12\r\n\tGEOMETRIC\x10\x01\x12\x0e\n\nPOSITIONAL\x10\x02\x62\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
@@ -37,26 +37,26 @@ if not _descriptor._USE_C_DESCRIPTORS:
   _globals['_EXTRACTREPLY_STAGESMSENTRY']._serialized_options = b'8\001'
   _globals['_REFINEREPLY_STAGESMSENTRY']._loaded_options = None
   _globals['_REFINEREPLY_STAGESMSENTRY']._serialized_options = b'8\001'
-  _globals['_REFINEMODE']._serialized_start=1630
-  _globals['_REFINEMODE']._serialized_end=1702
+  _globals['_REFINEMODE']._serialized_start=1709
+  _globals['_REFINEMODE']._serialized_end=1781
   _globals['_EXTRACTREQUEST']._serialized_start=104
   _globals['_EXTRACTREQUEST']._serialized_end=176
   _globals['_PARTLABEL']._serialized_start=179
-  _globals['_PARTLABEL']._serialized_end=419
-  _globals['_EXTRACTREPLY']._serialized_start=422
-  _globals['_EXTRACTREPLY']._serialized_end=769
-  _globals['_EXTRACTREPLY_STAGESMSENTRY']._serialized_start=722
-  _globals['_EXTRACTREPLY_STAGESMSENTRY']._serialized_end=769
-  _globals['_REFINEREQUEST']._serialized_start=772
-  _globals['_REFINEREQUEST']._serialized_end=918
-  _globals['_GRIDLABEL']._serialized_start=921
-  _globals['_GRIDLABEL']._serialized_end=1087
-  _globals['_REFINEREPLY']._serialized_start=1090
-  _globals['_REFINEREPLY']._serialized_end=1457
-  _globals['_REFINEREPLY_STAGESMSENTRY']._serialized_start=722
-  _globals['_REFINEREPLY_STAGESMSENTRY']._serialized_end=769
-  _globals['_TRACKREQUEST']._serialized_start=1459
-  _globals['_TRACKREQUEST']._serialized_end=1569
-  _globals['_TRACKREPLY']._serialized_start=1571
-  _globals['_TRACKREPLY']._serialized_end=1628
+  _globals['_PARTLABEL']._serialized_end=498
+  _globals['_EXTRACTREPLY']._serialized_start=501
+  _globals['_EXTRACTREPLY']._serialized_end=848
+  _globals['_EXTRACTREPLY_STAGESMSENTRY']._serialized_start=801
+  _globals['_EXTRACTREPLY_STAGESMSENTRY']._serialized_end=848
+  _globals['_REFINEREQUEST']._serialized_start=851
+  _globals['_REFINEREQUEST']._serialized_end=997
+  _globals['_GRIDLABEL']._serialized_start=1000
+  _globals['_GRIDLABEL']._serialized_end=1166
+  _globals['_REFINEREPLY']._serialized_start=1169
+  _globals['_REFINEREPLY']._serialized_end=1536
+  _globals['_REFINEREPLY_STAGESMSENTRY']._serialized_start=801
+  _globals['_REFINEREPLY_STAGESMSENTRY']._serialized_end=848
+  _globals['_TRACKREQUEST']._serialized_start=1538
+  _globals['_TRACKREQUEST']._serialized_end=1648
+  _globals['_TRACKREPLY']._serialized_start=1650
+  _globals['_TRACKREPLY']._serialized_end=1707
 # @@protoc_insertion_point(module_scope)

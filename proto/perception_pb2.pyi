@@ -27,7 +27,7 @@ class ExtractRequest(_message.Message):
     def __init__(self, header: _Optional[_Union[_common_pb2.Header, _Mapping]] = ..., include_masks: _Optional[bool] = ...) -> None: ...
 
 class PartLabel(_message.Message):
-    __slots__ = ("number", "u", "v", "position", "has_position", "area_px", "inside_mask", "snap_px", "mask", "normal", "has_normal")
+    __slots__ = ("number", "u", "v", "position", "has_position", "area_px", "inside_mask", "snap_px", "mask", "normal", "has_normal", "box_lo", "box_hi", "has_box")
     NUMBER_FIELD_NUMBER: _ClassVar[int]
     U_FIELD_NUMBER: _ClassVar[int]
     V_FIELD_NUMBER: _ClassVar[int]
@@ -39,6 +39,9 @@ class PartLabel(_message.Message):
     MASK_FIELD_NUMBER: _ClassVar[int]
     NORMAL_FIELD_NUMBER: _ClassVar[int]
     HAS_NORMAL_FIELD_NUMBER: _ClassVar[int]
+    BOX_LO_FIELD_NUMBER: _ClassVar[int]
+    BOX_HI_FIELD_NUMBER: _ClassVar[int]
+    HAS_BOX_FIELD_NUMBER: _ClassVar[int]
     number: int
     u: float
     v: float
@@ -50,7 +53,10 @@ class PartLabel(_message.Message):
     mask: _common_pb2.Image
     normal: _common_pb2.Vec3
     has_normal: bool
-    def __init__(self, number: _Optional[int] = ..., u: _Optional[float] = ..., v: _Optional[float] = ..., position: _Optional[_Union[_common_pb2.Vec3, _Mapping]] = ..., has_position: _Optional[bool] = ..., area_px: _Optional[int] = ..., inside_mask: _Optional[bool] = ..., snap_px: _Optional[float] = ..., mask: _Optional[_Union[_common_pb2.Image, _Mapping]] = ..., normal: _Optional[_Union[_common_pb2.Vec3, _Mapping]] = ..., has_normal: _Optional[bool] = ...) -> None: ...
+    box_lo: _common_pb2.Vec3
+    box_hi: _common_pb2.Vec3
+    has_box: bool
+    def __init__(self, number: _Optional[int] = ..., u: _Optional[float] = ..., v: _Optional[float] = ..., position: _Optional[_Union[_common_pb2.Vec3, _Mapping]] = ..., has_position: _Optional[bool] = ..., area_px: _Optional[int] = ..., inside_mask: _Optional[bool] = ..., snap_px: _Optional[float] = ..., mask: _Optional[_Union[_common_pb2.Image, _Mapping]] = ..., normal: _Optional[_Union[_common_pb2.Vec3, _Mapping]] = ..., has_normal: _Optional[bool] = ..., box_lo: _Optional[_Union[_common_pb2.Vec3, _Mapping]] = ..., box_hi: _Optional[_Union[_common_pb2.Vec3, _Mapping]] = ..., has_box: _Optional[bool] = ...) -> None: ...
 
 class ExtractReply(_message.Message):
     __slots__ = ("ok", "error", "header", "extraction_id", "prompt", "labels", "masks_in", "masks_area", "masks_kept", "stages_ms", "segmenter")

@@ -203,19 +203,23 @@ class SceneFieldBuilder:
     leaves out, per frame, the arm's own points (within `robot_pad` of its URDF
     surface at q when a `surface` (`self_filter.RobotSurface`) is given, else
     within its collision spheres + `robot_pad`) and, when `holding`, those
-    within `held_radius` of the tool (the held object), and those within
-    `object_radius` of one of `object_points` (base frame, `set_objects`: the
-    constraint points of the objects the current motion touches, from its
-    CostSpec), then builds one `SceneField` from what is left of all cameras.
+    within `held_radius` of the tool (the held object), and those of the
+    objects the current motion touches (`set_objects`, from its CostSpec):
+    inside one of their boxes grown by `object_pad` (perception's box of each
+    grounded part's mask points, moved with the part), or within
+    `object_radius` of one of their points that has no box; then builds one
+    `SceneField` from what is left of all cameras.
 
     Why the touched objects leave the field rather than exempting the arm's
     spheres near them: a sphere of the hand reaches 11 cm, so a sphere
     exemption around the mug also exempted the pen holder standing 3-8 cm
-    beside it (5 touches in one mug_to_plate episode, seed 100). 8 cm around
-    its part centroids covers a mug (a cylinder of radius 4 cm, 9 cm tall: its
-    rim is 6 cm from the body's centre, and a centroid seen from one side sits
-    1-3 cm off) and takes a patch out of the near face of a neighbour 3 cm
-    beside it, whose other faces stay.
+    beside it (5 touches in one mug_to_plate episode, seed 100). A ball of
+    8 cm around its part centroids covers a mug (a cylinder of radius 4 cm,
+    9 cm tall: its rim is 6 cm from the body's centre, and a centroid seen from
+    one side sits 1-3 cm off) and takes a patch out of the near face of a
+    neighbour 3 cm beside it; it does not cover a toaster's top, which then held
+    the hand off its lever. A box of the part's own points, grown by 2 cm, does
+    both.
 
     Defaults for a live camera (a table fills the view): 3 cm voxels, 15 cm of
     padding (the cost needs distances up to the largest r + m, 11 cm for the
@@ -227,14 +231,15 @@ class SceneFieldBuilder:
 
     def __init__(self, fk, base, *, voxel: float = 0.03, pad: float = 0.15, lo=(-1.0, -1.0, -0.05),
                  hi=(1.0, 1.0, 1.2), robot_pad: float = 0.03, held_radius: float = 0.08, min_points: int = 1,
-                 surface=None, object_radius: float = 0.08) -> None:
+                 surface=None, object_radius: float = 0.08, object_pad: float = 0.02) -> None:
         self.fk, self.base = fk, base
         self.voxel, self.pad, self.lo, self.hi = voxel, pad, lo, hi
         self.min_points = min_points
         self.surface = surface          # a self_filter.RobotSurface: the arm's points by its URDF geometry
         self.robot_pad, self.held_radius = robot_pad, held_radius
-        self.object_radius = object_radius
+        self.object_radius, self.object_pad = object_radius, object_pad
         self.object_points = np.zeros((0, 3))
+        self.object_boxes = np.zeros((0, 2, 3))
         self.frames: dict[str, tuple] = {}
         self.radii = fk.sphere_radii.double().numpy()
 
@@ -247,16 +252,26 @@ class SceneFieldBuilder:
         tool = res.pos[0].double().numpy() if holding else None
         self.frames[camera] = (pts, centres, tool, np.asarray(q, dtype=float).copy())
 
-    def set_objects(self, points_world) -> None:
-        """The points (world frame) of the objects the current motion touches; () = none."""
+    def set_objects(self, points_world, boxes_world=()) -> None:
+        """The points and (lo, hi) boxes (world frame) of the objects the current motion touches; () = none.
+        A box is kept in the base frame as the box of its corners (the same box when the base is only
+        turned about z by a multiple of pi/2, as the workcell mounts both robots)."""
         pts = np.asarray(points_world, dtype=float).reshape(-1, 3)
         self.object_points = self.base.point_to_base(pts[np.isfinite(pts).all(1)]) if len(pts) else np.zeros((0, 3))
+        out = []
+        for lo, hi in boxes_world:
+            lo, hi = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
+            if np.isfinite(lo).all() and np.isfinite(hi).all() and (hi >= lo).all():
+                corners = np.array([[(hi if i & (1 << k) else lo)[k] for k in range(3)] for i in range(8)])
+                c = self.base.point_to_base(corners)
+                out.append((c.min(0), c.max(0)))
+        self.object_boxes = np.array(out, dtype=float).reshape(-1, 2, 3)
 
     def build(self) -> SceneField | None:
         if not self.frames:
             return None
         kept, n_robot, n_held, n_object = [], 0, 0, 0
-        objects = self.object_points
+        objects, boxes = self.object_points, self.object_boxes
         for pts, centres, tool, q in self.frames.values():
             if self.surface is not None:
                 m = self.surface.mask(pts, q, self.robot_pad)
@@ -268,10 +283,13 @@ class SceneFieldBuilder:
                 h = robot_point_mask(pts, tool[None], np.zeros(1), self.held_radius)
                 n_held += int(h.sum())
                 pts = pts[~h]
+            o = np.zeros(len(pts), dtype=bool)
             if len(objects) and self.object_radius > 0:
-                o = robot_point_mask(pts, objects, np.zeros(len(objects)), self.object_radius)
-                n_object += int(o.sum())
-                pts = pts[~o]
+                o |= robot_point_mask(pts, objects, np.zeros(len(objects)), self.object_radius)
+            for lo, hi in boxes:
+                o |= ((pts >= lo - self.object_pad) & (pts <= hi + self.object_pad)).all(1)
+            n_object += int(o.sum())
+            pts = pts[~o]
             kept.append(pts)
         field = SceneField.from_points(np.concatenate(kept), voxel=self.voxel, pad=self.pad, lo=self.lo, hi=self.hi,
                                        min_points=self.min_points)

@@ -77,8 +77,9 @@ class SceneFieldWorker:
         self.robot = c.bus_robot
         self.builder = SceneFieldBuilder(TorchFK(arm), base, voxel=c.scene_voxel, lo=(-1.0, -1.0, c.scene_min_z),
                                          held_radius=c.scene_held_radius, min_points=c.scene_min_points,
-                                         surface=RobotSurface(arm), object_radius=c.scene_object_radius)
-        self.objects: np.ndarray | None = None       # newest CostSpec.scene_exempt, world frame
+                                         surface=RobotSurface(arm), object_radius=c.scene_object_radius,
+                                         object_pad=c.scene_object_pad)
+        self.objects: tuple | None = None       # newest (CostSpec.scene_exempt, scene_exempt_box), world frame
         self.field_pub = self.bus.publisher(keys.scene_field(self.robot), scene_field_pb2.SceneField,
                                             drop_when_congested=True)
         self.bus.subscribe(keys.joint_state(self.robot), sensors_pb2.JointState, self.on_joint_state)
@@ -112,8 +113,9 @@ class SceneFieldWorker:
         """The goal's touched objects (an empty goal: none). Non-finite points are dropped here; the
         controller rejects such a spec and says why."""
         pts = np.array([[p.x, p.y, p.z] for p in msg.scene_exempt][:64], dtype=float).reshape(-1, 3)
+        boxes = [((b.lo.x, b.lo.y, b.lo.z), (b.hi.x, b.hi.y, b.hi.z)) for b in msg.scene_exempt_box][:64]
         with self.lock:
-            self.objects = pts[np.isfinite(pts).all(1)]
+            self.objects = (pts[np.isfinite(pts).all(1)], boxes)
 
     def on_rgbd(self, msg, blobs) -> None:
         from resem3d.frames import RgbdView
@@ -152,7 +154,7 @@ class SceneFieldWorker:
                     got, self.frames = self.frames, {}
                     objects, self.objects = self.objects, None
                 if objects is not None:
-                    self.builder.set_objects(objects)
+                    self.builder.set_objects(*objects)
                 for cam, (pts, q, holding, _) in got.items():
                     self.builder.add_frame(cam, pts, q, holding)
                 field = self.builder.build()

@@ -150,6 +150,7 @@ class ControllerConfig:
     scene_min_points: int = 2          # points a voxel needs to be occupied (lone depth-noise points are not)
     scene_held_radius: float = 0.08    # m around the tool left out while the gripper holds something
     scene_object_radius: float = 0.08  # m around the touched objects' points (CostSpec.scene_exempt), left out
+    scene_object_pad: float = 0.02     # m the touched objects' boxes (CostSpec.scene_exempt_box) grow by, left out
     scene_process: bool = True         # build the field in a process of its own (scene_worker; false = a thread here)
     watchdog_s: float = 0.1
     deadline_s: float = 0.12           # the simulator refuses more than its command_max_horizon_s (0.13)
@@ -192,7 +193,7 @@ class ControllerConfig:
         cfg.check(math.isfinite(self.scene_min_z), s, "scene_min_z", self.scene_min_z, "a finite height (m)")
         cfg.check(self.scene_min_points >= 1, s, "scene_min_points", self.scene_min_points, "an integer >= 1")
         for name in ("scene_weight", "scene_margin", "scene_exempt_radius", "scene_held_radius", "scene_margin_taper",
-                     "scene_object_radius"):
+                     "scene_object_radius", "scene_object_pad"):
             v = getattr(self, name)
             cfg.check(v >= 0 and math.isfinite(v), s, name, v, "a finite number >= 0")
         cfg.check(self.joint_limit_margin >= 0, s, "joint_limit_margin", self.joint_limit_margin, "rad >= 0")

@@ -289,6 +289,24 @@ def draw_numbered_prompt(rgb: np.ndarray, positions, numbers, *, inner_offset: i
     return img
 
 
+BOX_PERCENTILE = 5.0     # per side: a mask's border pixels that see past the object do not widen its box
+BOX_MIN_POINTS = 20
+
+
+def points_box(points: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """The world box (lo, hi) of a mask's 3-D points, each side at the BOX_PERCENTILE-th percentile per
+    axis: a mask's border pixels that see past the object (the table or a wall behind it) would
+    otherwise stretch it along the view by the depth of the background. None with fewer than
+    BOX_MIN_POINTS finite points. Used by the controller to leave the objects a motion touches out of
+    its scene field (`CostSpec.scene_exempt_box`)."""
+    pts = np.asarray(points, dtype=float).reshape(-1, 3)
+    pts = pts[np.isfinite(pts).all(1)]
+    if len(pts) < BOX_MIN_POINTS:
+        return None
+    lo, hi = np.percentile(pts, [BOX_PERCENTILE, 100.0 - BOX_PERCENTILE], axis=0)
+    return lo, hi
+
+
 @dataclass
 class ExtractedLabel:
     number: int
@@ -301,6 +319,7 @@ class ExtractedLabel:
     snap_px: float = 0.0
     position: np.ndarray | None = None   # world point (NaN when no depth), when lifted
     normal: np.ndarray | None = None     # unit normal of the plane fitted to the mask's 3-D points (geometry.plane_normal)
+    box: tuple[np.ndarray, np.ndarray] | None = None   # (lo, hi) world box of those points (`points_box`)
 
 
 @dataclass
@@ -366,5 +385,6 @@ def extract_parts(rgb: np.ndarray, masks: np.ndarray, params: ExtractionParams |
         for l, pt in zip(labels, pts):
             l.position = pt
             l.normal = plane_normal(cloud[l.mask], eye)
+            l.box = points_box(cloud[l.mask])
         stages["lift"] = (time.perf_counter() - t0) * 1e3
     return PartExtraction(labels, prompt, len(masks), len(keep_a), len(filtered), stages, filtered)

@@ -401,6 +401,10 @@ class PerceptionService(Service):
             if lab.normal is not None:
                 pl.normal.CopyFrom(vec3(lab.normal))
                 pl.has_normal = True
+            if lab.box is not None:
+                pl.box_lo.CopyFrom(vec3(lab.box[0]))
+                pl.box_hi.CopyFrom(vec3(lab.box[1]))
+                pl.has_box = True
             if req.include_masks:
                 pl.mask.CopyFrom(png_image(lab.mask.astype(np.uint8) * 255))
         for k, v in result.stages_ms.items():

@@ -119,9 +119,11 @@ class Grounder:
         log.info("%s grounded (%s, label %d) at %s", q.id, q.mode if kind == "region" else "part", n,
                  np.round(point, 4).tolist())
         normal = labels.labels[n].normal
+        boxes = [labels.labels[k].box for k in numbers if labels.labels[k].box is not None]
+        box = (np.min([b[0] for b in boxes], axis=0), np.max([b[1] for b in boxes], axis=0)) if boxes else None
         return GroundedConstraint(id=q.id, object=q.object, part=q.part, region=q.region, kind=kind, label=n,
                                   frame_id=labels.frame_id, position=point, pixel=pixel, grid_labels=tuple(cells),
-                                  normal=None if normal is None else np.asarray(normal, dtype=float))
+                                  normal=None if normal is None else np.asarray(normal, dtype=float), box=box)
 
     def _geometric(self, instruction: str, q: ConstraintQuery, frame_id: str, n: int):
         grid = self.perception.geometric_grid(frame_id, n)

@@ -55,6 +55,7 @@ class PartLabel:
     point: np.ndarray | None = None       # its 3-D point (world), None without depth
     area: int = 0                         # merged-mask pixel count
     normal: np.ndarray | None = None      # unit normal of the plane fitted to its 3-D points, towards the camera
+    box: tuple[np.ndarray, np.ndarray] | None = None   # (lo, hi) world box of its 3-D points (PartLabel.box_lo/hi)
 
 
 @dataclass
@@ -114,6 +115,7 @@ class GroundedConstraint:
     pixel: tuple[float, float] | None = None
     grid_labels: tuple[int, ...] = ()
     normal: np.ndarray | None = None        # of its part label's surface (PartLabel.normal), when known
+    box: tuple[np.ndarray, np.ndarray] | None = None   # world box of its labels' 3-D points at grounding, when known
 
 
 @runtime_checkable
@@ -166,10 +168,11 @@ class PerceptionClient(Protocol):
 
 @runtime_checkable
 class ControllerClient(Protocol):
-    def track(self, spec: CostSpec, exempt: Sequence[np.ndarray] = ()) -> None:
-        """Start (or update the target of) closed-loop optimisation of `spec`; returns at once. `exempt`:
-        world points of the objects the motion is meant to touch, which the controller leaves out of its
-        scene field (its collision term would keep the arm off them)."""
+    def track(self, spec: CostSpec, exempt: Sequence[np.ndarray] = (),
+              boxes: Sequence[tuple[np.ndarray, np.ndarray]] = ()) -> None:
+        """Start (or update the target of) closed-loop optimisation of `spec`; returns at once. `exempt`,
+        `boxes`: world points and (lo, hi) boxes of the objects the motion is meant to touch, which the
+        controller leaves out of its scene field (its collision term would keep the arm off them)."""
 
     def hold(self) -> None:
         """Stop moving: zero joint velocity, keep the gripper as it is."""

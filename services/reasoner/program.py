@@ -460,20 +460,31 @@ class _Runner:
             p.gripper("open")
         return self._done(Outcome(False, "precondition", "precondition is false"))
 
-    def _exempt_points(self) -> list[np.ndarray]:
-        """The current positions of every constraint point of the objects this subtask names (the object
-        it grasps or pushes, the one it puts something on or in): the controller leaves them out of its
-        scene field, since the motion is meant to touch them. A point not known yet is left out."""
+    def _exemption(self) -> tuple[list[np.ndarray], list[tuple[np.ndarray, np.ndarray]]]:
+        """(points, boxes) of the objects this subtask names (the object it grasps or pushes, the one it
+        puts something on or in), which the controller leaves out of its scene field, since the motion
+        is meant to touch them: for each of their constraint points, the box of its labels at its
+        grounding (perception's box of the mask's 3-D points), moved by as much as the point has moved
+        since (a carried object's box goes with it; its turning is not followed, which the box's pad
+        covers for small turns), or, without a box, its current position (the controller leaves out a
+        ball around it). A point not known yet is left out."""
         p = self.p
         objects = {c.object for c in p.plan.constraints if c.id in self.step.constraints}
-        out = []
+        points, boxes = [], []
         for c in p.plan.constraints:
-            if c.object in objects:
-                try:
-                    out.append(np.asarray(p.prims.get_constraint(c.id), dtype=float))
-                except Exception:           # not grounded (yet): nothing to exempt there
-                    continue
-        return out
+            if c.object not in objects:
+                continue
+            try:
+                now = np.asarray(p.prims.get_constraint(c.id), dtype=float)
+                grounded = p.store.get(c.id)
+            except Exception:           # not grounded (yet): nothing to leave out there
+                continue
+            if grounded.box is None:
+                points.append(now)
+            else:
+                shift = now - np.asarray(grounded.position, dtype=float)
+                boxes.append((grounded.box[0] + shift, grounded.box[1] + shift))
+        return points, boxes
 
     def motion(self) -> bool:
         p, cfg, step = self.p, self.p.config, self.step
@@ -508,7 +519,8 @@ class _Runner:
                 if not isinstance(spec, CostSpec) or not spec.terms:
                     return self._done(Outcome(False, "error", f"cost program returned {type(spec).__name__}, "
                                                               "not a cost (reach_cost, ...)"))
-                p.controller.track(spec, exempt=self._exempt_points())
+                points, boxes = self._exemption()
+                p.controller.track(spec, exempt=points, boxes=boxes)
                 target = spec.goal_signature()
                 now = world.time()
                 if target.size and (last_target is None or last_target.shape != target.shape

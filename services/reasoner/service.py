@@ -142,12 +142,18 @@ MAX_SCENE_EXEMPT = 64      # the controller's limit (resem3d.controller.costs.MA
 
 
 def cost_spec_to_proto(spec: CostSpec, spec_id: str, no_progress_s: float = 600.0,
-                       exempt: Sequence[np.ndarray] = ()) -> controller_pb2.CostSpec:
+                       exempt: Sequence[np.ndarray] = (),
+                       boxes: Sequence[tuple[np.ndarray, np.ndarray]] = ()) -> controller_pb2.CostSpec:
     msg = controller_pb2.CostSpec(id=spec_id, timeout_s=600.0, no_progress_s=no_progress_s)
     msg.header.wall_time_ns = time.time_ns()
     for p in list(exempt)[:MAX_SCENE_EXEMPT]:
         if np.isfinite(p).all():
             msg.scene_exempt.add(x=float(p[0]), y=float(p[1]), z=float(p[2]))
+    for lo, hi in list(boxes)[:MAX_SCENE_EXEMPT]:
+        if np.isfinite(lo).all() and np.isfinite(hi).all():
+            b = msg.scene_exempt_box.add()
+            b.lo.x, b.lo.y, b.lo.z = (float(v) for v in lo)
+            b.hi.x, b.hi.y, b.hi.z = (float(v) for v in hi)
     for t in spec.terms:
         term = msg.terms.add(weight=t.weight)
         if t.kind == "position":
@@ -501,11 +507,12 @@ class BusController:
             self._status = msg
             self._cv.notify_all()
 
-    def track(self, spec: CostSpec, exempt: Sequence[np.ndarray] = ()) -> None:
+    def track(self, spec: CostSpec, exempt: Sequence[np.ndarray] = (),
+              boxes: Sequence[tuple[np.ndarray, np.ndarray]] = ()) -> None:
         if not self._spec_id:
             self._n += 1
             self._spec_id = f"reasoner-{self._n}"
-        self.cost_pub.put(cost_spec_to_proto(spec, self._spec_id, self.config.no_progress_s, exempt))
+        self.cost_pub.put(cost_spec_to_proto(spec, self._spec_id, self.config.no_progress_s, exempt, boxes))
 
     def stalled(self) -> bool:
         """The controller reports NO_PROGRESS (or TIMEOUT) for the goal being tracked."""
@@ -588,7 +595,8 @@ class BusPerception:
         for lab in reply.labels:
             labels[lab.number] = PartLabel(lab.number, (lab.u, lab.v),
                                            _vec(lab.position) if lab.has_position else None, lab.area_px,
-                                           _vec(lab.normal) if lab.has_normal else None)
+                                           _vec(lab.normal) if lab.has_normal else None,
+                                           (_vec(lab.box_lo), _vec(lab.box_hi)) if lab.has_box else None)
             m = _decode_mask(lab.mask) if self.include_masks else None
             if m is not None:
                 masks[lab.number] = m

@@ -279,3 +279,27 @@ def test_the_objects_a_motion_touches_are_left_out_of_the_field(panda):
     assert b.build().n_object == 0
     back = SceneField.from_proto(after.to_proto())
     assert back.n_object == after.n_object
+
+
+def test_the_touched_objects_boxes_are_left_out_grown_by_their_pad(panda):
+    """A box (world frame) leaves out the points inside it grown by object_pad: all of a toaster-sized
+    box's surface (beyond any 8 cm ball about its centre), none of a neighbour 3 cm beside it."""
+    from resem3d.controller.costs import BaseFrame, quat_to_matrix
+    from resem3d.controller.scene_field import SceneFieldBuilder
+
+    arm, fk = panda
+    base = BaseFrame(np.array([1.0, 0.0, 0.0]), quat_to_matrix((0.0, 0.0, 0.0, 1.0)))   # turned by pi
+    toaster = box_surface(np.array([0.40, -0.13, 0.02]), np.array([0.55, 0.13, 0.18]), step=0.01)   # base frame
+    holder = box_surface(np.array([0.58, -0.03, 0.02]), np.array([0.64, 0.03, 0.14]), step=0.01)     # 3 cm beside
+    world = lambda p: p @ base.rotation.T + base.position                                            # noqa: E731
+    b = SceneFieldBuilder(fk, base, voxel=0.02, lo=(-1.0, -1.0, 0.015), surface=None)
+    folded = np.array([0.0, -1.5, 0.0, -2.9, 0.0, 1.5, 0.8])
+    b.add_frame("front", world(np.concatenate([toaster, holder])), folded, False)
+    # perception's box of the toaster's points, 1 cm short on every side (its percentiles), in the world frame
+    lo_w, hi_w = world(np.array([0.41, -0.12, 0.03])), world(np.array([0.54, 0.12, 0.17]))
+    b.set_objects((), [(np.minimum(lo_w, hi_w), np.maximum(lo_w, hi_w)), (np.array([np.nan] * 3), np.ones(3))])
+    field = b.build()
+    assert field.n_object == len(toaster) and field.n_points == len(holder)
+    assert field.distance(np.array([[0.47, 0.0, 0.19]]))[0] > 0.05      # over the toaster's top: free
+    b.set_objects((), [(np.ones(3), np.zeros(3))])                      # lo > hi: no box
+    assert b.build().n_object == 0

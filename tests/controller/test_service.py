@@ -348,3 +348,19 @@ def test_rate_trigger_keeps_its_schedule_when_wake_ups_are_late(buses):
         assert svc.tick() > 0.05
     finally:
         svc.stop()
+
+
+def test_the_scene_worker_reads_the_touched_objects_from_the_goal():
+    from resem3d.controller.scene_worker import SceneFieldWorker
+
+    worker = SceneFieldWorker(ControllerConfig(scene_weight=30.0), bus=None)
+    msg = spec_to_proto(default_reach_spec((0.5, 0.0, 0.2), scene_exempt=((0.5, 0.1, 0.1),)))
+    b = msg.scene_exempt_box.add()
+    b.lo.x, b.lo.y, b.lo.z, b.hi.x, b.hi.y, b.hi.z = 0.4, -0.1, 0.0, 0.5, 0.1, 0.2
+    msg.scene_exempt.add(x=math.nan, y=0.0, z=0.0)          # dropped
+    worker.on_cost_spec(msg)
+    points, boxes = worker.objects
+    np.testing.assert_allclose(points, [[0.5, 0.1, 0.1]])
+    assert boxes == [((0.4, -0.1, 0.0), (0.5, 0.1, 0.2))]
+    worker.on_cost_spec(controller_pb2.CostSpec())              # a hold: nothing touched
+    assert len(worker.objects[0]) == 0 and worker.objects[1] == []

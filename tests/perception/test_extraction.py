@@ -148,3 +148,14 @@ def test_overlap_clustering_keeps_a_part_apart_from_the_ring_around_it():
     far = rect(h, w, 0, 10, 90, 100) | rect(h, w, 45, 55, 40, 41)     # overlaps the lever, centroid far
     _, members = cluster_masks(np.array([lever, far]), 20.0, require_overlap=True)
     assert members == [[0], [1]]
+
+
+def test_a_labels_box_leaves_out_the_background_its_border_sees():
+    from resem3d.perception.extraction import points_box
+
+    rng = np.random.default_rng(0)
+    mug = rng.uniform([0.46, -0.04, 0.0], [0.54, 0.04, 0.09], (950, 3))
+    behind = rng.uniform([0.8, -0.04, 0.0], [1.2, 0.04, 0.01], (40, 3))     # border pixels that see the table
+    lo, hi = points_box(np.concatenate([mug, behind, [[np.nan, 0.0, 0.0]]]))
+    assert hi[0] < 0.6 and lo[0] > 0.45 and hi[2] > 0.08                   # 4 % past the mug: not in the box
+    assert points_box(mug[:19]) is None and points_box(np.full((50, 3), np.nan)) is None

@@ -83,6 +83,9 @@ def test_extract_refine_track_and_bad_input(running):
     lab = rep.labels[list(rep.labels).index(best)]
     assert lab.has_position
     assert lab.has_normal and abs(np.linalg.norm([lab.normal.x, lab.normal.y, lab.normal.z]) - 1.0) < 1e-6
+    # its box holds its point
+    p, lo, hi = (np.array([v.x, v.y, v.z]) for v in (lab.position, lab.box_lo, lab.box_hi))
+    assert lab.has_box and (lo <= p + 1e-3).all() and (p <= hi + 1e-3).all() and (hi - lo).max() < 0.5
     ref = client.request(keys.perception("refine"), perception_pb2.RefineRequest(
         extraction_id=rep.extraction_id, label=lab.number, mode=perception_pb2.POSITIONAL, method="circle"),
         perception_pb2.RefineReply)

@@ -146,13 +146,15 @@ class FakeController:
         self.scene = scene
         self.specs = []
         self.exempt = []
+        self.boxes = []
         self.gripper_calls = []
 
-    def track(self, spec, exempt=()):
+    def track(self, spec, exempt=(), boxes=()):
         assert isinstance(spec, CostSpec)
         self.scene.spec = spec
         self.specs.append(spec)
         self.exempt.append([np.asarray(p, dtype=float) for p in exempt])
+        self.boxes.append(list(boxes))
 
     def hold(self):
         self.scene.spec = None
@@ -185,7 +187,8 @@ class FakePerception:
         self.extractions += 1
         self.scene.lost.clear()            # re-grounding finds the object again
         labels = {n: PartLabel(n, (10.0 * n, 5.0 * n), self.scene.points[cid] + PART_OFFSET,
-                               normal=self.scene.normals.get(cid))
+                               normal=self.scene.normals.get(cid),
+                               box=(self.scene.points[cid] + PART_OFFSET - 0.03, self.scene.points[cid] + PART_OFFSET + 0.03))
                   for cid, n in self.label_of.items()}
         return PartLabels(f"frame{self.extractions}", labels, image=np.zeros((8, 8, 3), np.uint8))
 

@@ -420,17 +420,27 @@ def test_a_goal_that_does_not_compile_fails_the_planning(fakes, monkeypatch):
     assert not env.scene.trace and not [e for e in events if e.stage == "execution"]
 
 
-def test_each_motion_tells_the_controller_the_points_of_the_objects_it_touches(fakes):
-    """The scene collision term's exemption: a motion names its objects' current points (the mug's while it
-    goes for the handle, the mug's and the plate's while it places), never a bystander's."""
+def test_each_motion_tells_the_controller_the_objects_it_touches(fakes):
+    """The scene field leaves out the objects a motion touches: the mug's boxes while it goes for the
+    handle, the mug's and the plate's while it places, never a bystander's; each box is its label's
+    (the fake's: a 6 cm cube about the label's point) moved with its point. A point without a box is
+    sent as a point."""
     env = fakes.make("mug_to_plate")
     prog, status, events = run(env)
     assert status.state == "SUCCEEDED"
-    specs, exempt = env.controller.specs, env.controller.exempt
-    assert len(specs) == len(exempt) and any(len(e) for e in exempt)
-    start = fakes.SCENES["mug_to_plate"][1]
-    plate = np.asarray(start["plate/body"], dtype=float)
-    near_plate = [e for e in exempt if any(np.linalg.norm(p - plate) < 0.03 for p in e)]
-    near_mug_only = [e for e in exempt if e and not any(np.linalg.norm(p - plate) < 0.03 for p in e)]
-    assert near_plate and near_mug_only          # the placing motions name the plate; the grasp, the mug alone
-    assert all(len(e) in (2, 3) for e in exempt if e)    # mug/handle + mug/body (+ plate/body)
+    specs, exempt, boxes = env.controller.specs, env.controller.exempt, env.controller.boxes
+    assert len(specs) == len(exempt) == len(boxes) and any(len(b) for b in boxes)
+    assert not any(exempt)                              # every point has its box here
+    plate = np.asarray(fakes.SCENES["mug_to_plate"][1]["plate/body"], dtype=float) + fakes.PART_OFFSET
+    centres = [[(lo + hi) / 2 for lo, hi in bs] for bs in boxes]
+    with_plate = [c for c in centres if any(np.linalg.norm(x - plate) < 0.03 for x in c)]
+    mug_only = [c for c in centres if c and not any(np.linalg.norm(x - plate) < 0.03 for x in c)]
+    assert with_plate and mug_only          # the placing motions name the plate; the grasp, the mug alone
+    assert all(len(c) in (2, 3) for c in centres if c)  # mug/handle + mug/body (+ plate/body)
+    for bs in boxes:
+        for lo, hi in bs:
+            np.testing.assert_allclose(hi - lo, 0.06, atol=1e-9)
+    # the mug's first box went with the mug to the plate
+    firsts = [c[0] for c in centres if c]
+    assert np.linalg.norm(firsts[-1][:2] - firsts[0][:2]) > 0.05
+    assert np.linalg.norm(firsts[-1][:2] - plate[:2]) < np.linalg.norm(firsts[0][:2] - plate[:2])
