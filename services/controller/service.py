@@ -29,8 +29,8 @@ Subscribes (robot = `robot_id`, default the robot's name):
   replayed offline from the recorded field: 2 of 2 converged with weight 30 or
   10, 0 of 2 with 100, all collision-free on the MPPI bench's obstacles);
   with the field built in its own process and the touched objects left out
-  (the task suite on seed 100, see the README): 3 of 10 tasks against 4 of 10
-  with the term off, contact-free in 6 of 10 episodes against 4 of 10.
+  (the task suite on seed 100, see the README): 2-3 of 10 tasks against 4 of
+  10 with the term off, contact-free in 6 of 10 episodes against 4 of 10.
   Near the goal the margin tapers to 0 (`scene_margin_taper`). Points
   below `scene_min_z` (base frame; the workcell's table top is z = 0; 2 cm:
   the depth noise puts 4 % of the table's points above 1 cm, 0.15 % above
