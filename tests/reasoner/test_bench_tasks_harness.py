@@ -453,3 +453,38 @@ def test_controller_step_and_rate_are_medians_over_episodes():
     assert res["controller_step_ms_p50"] == 14.0 and res["controller_step_ms_p90"] == 21.0
     assert res["controller_rate_hz_p50"] == 14.0
     assert T.build_result([rec("stir_beaker", 1)])["controller_step_ms_p50"] is None
+
+
+def test_the_episodes_controller_process_dies_with_the_episode(tmp_path):
+    """An episode killed with SIGKILL (the benchmark's limit) takes its controller child with it."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    script = tmp_path / "parent.py"
+    script.write_text(
+        "import sys, time\n"
+        "from resem3d.reasoner.episode import spawn_dying_with_parent\n"
+        "child = spawn_dying_with_parent([sys.executable, '-c', 'import time; time.sleep(60)'])\n"
+        "print(child.pid, flush=True)\n"
+        "time.sleep(60)\n")
+    parent = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True)
+    try:
+        child = int(parent.stdout.readline())
+        os.kill(parent.pid, signal.SIGKILL)
+        parent.wait(5)
+        deadline = time.monotonic() + 5.0
+        alive = True
+        while alive and time.monotonic() < deadline:
+            try:
+                os.kill(child, 0)
+                with open(f"/proc/{child}/stat") as f:     # a zombie (reaped by init soon) counts as gone
+                    alive = f.read().split()[2] != "Z"
+            except (ProcessLookupError, FileNotFoundError):
+                alive = False
+            time.sleep(0.05)
+        assert not alive
+    finally:
+        parent.kill()
