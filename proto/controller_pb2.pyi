@@ -92,7 +92,7 @@ class ExemptBox(_message.Message):
     def __init__(self, lo: _Optional[_Union[_common_pb2.Vec3, _Mapping]] = ..., hi: _Optional[_Union[_common_pb2.Vec3, _Mapping]] = ...) -> None: ...
 
 class ControllerStatus(_message.Message):
-    __slots__ = ("header", "robot", "spec_id", "state", "message", "position_error", "orientation_error", "joint_error", "cost", "elapsed_s", "step_ms", "eta", "iterations")
+    __slots__ = ("header", "robot", "spec_id", "state", "message", "position_error", "orientation_error", "joint_error", "cost", "elapsed_s", "step_ms", "eta", "iterations", "scene_cost")
     HEADER_FIELD_NUMBER: _ClassVar[int]
     ROBOT_FIELD_NUMBER: _ClassVar[int]
     SPEC_ID_FIELD_NUMBER: _ClassVar[int]
@@ -106,6 +106,7 @@ class ControllerStatus(_message.Message):
     STEP_MS_FIELD_NUMBER: _ClassVar[int]
     ETA_FIELD_NUMBER: _ClassVar[int]
     ITERATIONS_FIELD_NUMBER: _ClassVar[int]
+    SCENE_COST_FIELD_NUMBER: _ClassVar[int]
     header: _common_pb2.Header
     robot: str
     spec_id: str
@@ -119,4 +120,5 @@ class ControllerStatus(_message.Message):
     step_ms: float
     eta: float
     iterations: int
-    def __init__(self, header: _Optional[_Union[_common_pb2.Header, _Mapping]] = ..., robot: _Optional[str] = ..., spec_id: _Optional[str] = ..., state: _Optional[_Union[ControllerState, str]] = ..., message: _Optional[str] = ..., position_error: _Optional[float] = ..., orientation_error: _Optional[float] = ..., joint_error: _Optional[float] = ..., cost: _Optional[float] = ..., elapsed_s: _Optional[float] = ..., step_ms: _Optional[float] = ..., eta: _Optional[float] = ..., iterations: _Optional[int] = ...) -> None: ...
+    scene_cost: float
+    def __init__(self, header: _Optional[_Union[_common_pb2.Header, _Mapping]] = ..., robot: _Optional[str] = ..., spec_id: _Optional[str] = ..., state: _Optional[_Union[ControllerState, str]] = ..., message: _Optional[str] = ..., position_error: _Optional[float] = ..., orientation_error: _Optional[float] = ..., joint_error: _Optional[float] = ..., cost: _Optional[float] = ..., elapsed_s: _Optional[float] = ..., step_ms: _Optional[float] = ..., eta: _Optional[float] = ..., iterations: _Optional[int] = ..., scene_cost: _Optional[float] = ...) -> None: ...

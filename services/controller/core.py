@@ -120,6 +120,7 @@ class StepResult:
     cost: float = math.nan
     eta: float = math.nan
     step_ms: float = math.nan
+    scene_cost: float = 0.0            # the collision term's part of `cost`
 
 
 class ArmController:
@@ -331,7 +332,7 @@ class ArmController:
         pe, re, je = self.cost.errors(pos, rot, q)
         self._last_pos_error = math.inf if math.isnan(pe) else pe
         self._last_joint_error = math.inf if math.isnan(je) else je
-        state_cost = self._state_cost(q)
+        state_cost, scene_cost = self._state_cost(q)
         spec = self.cost.spec
         if state_cost < self.best_cost * (1 - self.cfg.progress_fraction) - 1e-9:
             self.best_cost = state_cost
@@ -349,15 +350,17 @@ class ArmController:
             state = "no_progress"
         else:
             state = "running"
-        return StepResult(cmd, state, "", pe, re, je, state_cost, info.eta, step_ms)
+        return StepResult(cmd, state, "", pe, re, je, state_cost, info.eta, step_ms, scene_cost)
 
-    def _state_cost(self, q: np.ndarray) -> float:
+    def _state_cost(self, q: np.ndarray) -> tuple[float, float]:
+        """(cost, its scene collision part) of the current state alone (no control terms)."""
         qt = torch.tensor(q, dtype=torch.float32).view(1, 1, self.n)
         zero = torch.zeros_like(qt)
         scene = self.scene
         fk = self.fk.forward(qt.view(1, self.n), spheres=self.cost.needs_spheres, collision=scene is not None)
         c = float(self.cost(qt, zero, zero.view(self.n), fk)[0, 0])
+        s = 0.0
         if scene is not None:
             exempt, goal = self._exemption()
-            c += float(scene(fk.cspheres, exempt, fk.pos, goal)[0])
-        return c
+            s = float(scene(fk.cspheres, exempt, fk.pos, goal)[0])
+        return c + s, s

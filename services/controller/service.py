@@ -586,6 +586,7 @@ class ControllerService(Service):
             joint_error=result.joint_error if result else nan,
             cost=result.cost if result else nan, step_ms=result.step_ms if result else nan,
             eta=result.eta if result else nan, iterations=self.ctl.iterations,
+            scene_cost=result.scene_cost if result else 0.0,
             elapsed_s=(sim_time if sim_time > 0 else time.monotonic()) - self.ctl.spec_start_s
             if self.ctl.cost is not None else 0.0)
         self.status_pub.put(msg)

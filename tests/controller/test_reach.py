@@ -162,10 +162,10 @@ def test_plane_term_validation_and_value(tmp_path):
     p, _ = ctl.arm.tool_pose(q)
     spec = CostSpec(terms=(CostTerm(kind="plane", weight=1.0, target=(0, 0, p[2] + 0.2), world_axis=(0, 0, 1)),))
     ctl.set_spec(spec, 0.0)
-    assert ctl._state_cost(q) > 0.2         # the hand is 0.2 m below a plane it must stay above
+    assert ctl._state_cost(q)[0] > 0.2      # the hand is 0.2 m below a plane it must stay above
     spec = CostSpec(terms=(CostTerm(kind="plane", weight=1.0, target=(0, 0, -0.5), world_axis=(0, 0, 1)),))
     ctl.set_spec(spec, 0.0)
-    assert ctl._state_cost(q) == 0.0
+    assert ctl._state_cost(q) == (0.0, 0.0)
 
 
 def test_position_and_axis_goal_like_the_reasoner_sends():

@@ -303,3 +303,23 @@ def test_the_touched_objects_boxes_are_left_out_grown_by_their_pad(panda):
     assert field.distance(np.array([[0.47, 0.0, 0.19]]))[0] > 0.05      # over the toaster's top: free
     b.set_objects((), [(np.ones(3), np.zeros(3))])                      # lo > hi: no box
     assert b.build().n_object == 0
+
+
+def test_the_step_reports_the_collision_terms_part_of_the_cost():
+    from dataclasses import replace
+
+    from resem3d.controller.core import ArmController
+    from resem3d.controller.costs import default_reach_spec
+    from resem3d.controller.service import ControllerConfig, core_config
+    from resem3d.robots import get_robot
+
+    spec = get_robot("panda")
+    ctl = ArmController(spec, replace(core_config(ControllerConfig(samples=16, horizon=4)), scene_weight=30.0))
+    q = spec.home_q.copy()
+    elbow = ctl.fk.forward(torch.tensor(q, dtype=torch.float32).view(1, -1), frames=True).frames[3][1][0].numpy()
+    ctl.set_spec(default_reach_spec((0.6, -0.3, 0.3)), 0.0)       # its goal is far from the elbow (no exemption)
+    assert ctl.step(q, 0.0).scene_cost == 0.0                        # no field yet
+    # a 6 cm box of points around the elbow: the arm stands in an obstacle
+    ctl.set_scene_field(SceneField.from_points(box_surface(elbow - 0.03, elbow + 0.03, 0.01), voxel=0.02))
+    r = ctl.step(q, 0.1)
+    assert r.scene_cost > 0.1 and r.cost >= r.scene_cost
