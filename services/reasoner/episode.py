@@ -16,7 +16,7 @@ lock at each of its few hundred torch calls and waits, each time, for whichever
 thread holds it (CPython's convoy effect); with the simulator's, perception's
 and the reasoner's Python work in the same process, its batched FK took 6-28 ms
 p50 in an episode instead of 4 ms, and the collision term 20-90 ms instead of
-5 (mug_to_plate seed 100, this machine). Users meet it as its own process.
+2-6 (mug_to_plate seed 100, this machine). Users meet it as its own process.
 The episode's record gets the controller's step time and rate, from its status
 messages (`controller`).
 """
