@@ -22,6 +22,7 @@ import logging
 import os
 import signal
 import socket
+import subprocess
 import sys
 import threading
 import time
@@ -171,3 +172,18 @@ def _force_exit_after(seconds: float, log: logging.Logger) -> threading.Timer:
     timer.daemon = True
     timer.start()
     return timer
+
+
+def spawn_dying_with_parent(cmd: list[str], **kw) -> subprocess.Popen:
+    """Popen whose child gets SIGTERM when the thread that started it exits (Linux PR_SET_PDEATHSIG), so a
+    parent killed with SIGKILL leaves no child behind: the task episode's controller (the benchmark kills
+    an overrunning episode), the controller's scene worker. The child runs only a call resolved here
+    before the fork, then execs."""
+    import ctypes
+
+    try:
+        prctl = ctypes.CDLL("libc.so.6", use_errno=True).prctl
+    except (OSError, AttributeError):
+        return subprocess.Popen(cmd, **kw)
+    sig = int(signal.SIGTERM)
+    return subprocess.Popen(cmd, preexec_fn=lambda: prctl(1, sig), **kw)

@@ -146,7 +146,6 @@ class ArmController:
         self.last_info = None              # the last MPPI StepInfo (rollouts, costs: for rerun)
         self.scene: SceneCollisionCost | None = None
         self._exempt: torch.Tensor | None = None
-        self._goal: torch.Tensor | None = None
         self._evaluate = self._rollout_cost
         self._fk_batch = self.fk.forward
         if self.cfg.compile:
@@ -198,15 +197,14 @@ class ArmController:
                                         margin=self.cfg.scene_margin, exempt_radius=self.cfg.scene_exempt_radius,
                                         links=self.fk.collision_links, margin_taper=self.cfg.scene_margin_taper)
 
-    def _exemption(self) -> tuple[torch.Tensor | None, torch.Tensor | None]:
-        """(exemption centre, goal) of the scene term, base frame: both the position target. The objects a
-        motion touches (`CostSpec.scene_exempt`) are not exempted here but left out of the field itself
-        (`scene_worker`): exempting the arm's spheres near them also exempted, for a sphere of the hand
-        (r up to 11 cm), a distractor standing 3-8 cm beside the object (5 touches of a pen holder beside
-        the mug in one mug_to_plate episode, seed 100)."""
+    def _exempt_centre(self) -> torch.Tensor | None:
+        """The scene term's exemption centre, base frame: the position target. The objects a motion touches
+        (`CostSpec.scene_exempt`) are not exempted here but left out of the field itself (`scene_worker`):
+        exempting the arm's spheres near them also exempted, for a sphere of the hand (r up to 11 cm), a
+        distractor standing 3-8 cm beside the object (5 touches of a pen holder beside the mug in one
+        mug_to_plate episode, seed 100)."""
         t = self.cost.position_target() if self.cost is not None else None
-        goal = None if t is None else torch.tensor(t, dtype=torch.float32)
-        return goal, goal
+        return None if t is None else torch.tensor(t, dtype=torch.float32)
 
     @property
     def spec_id(self) -> str:
@@ -236,7 +234,7 @@ class ArmController:
         fk = self._fk_batch(q.reshape(K * H, n), spheres=self.cost.needs_spheres, frames=scene is not None)
         c = self.cost(q, u, u_prev, fk)
         if scene is not None:
-            c = c + scene.of_frames(fk.frames, self._exempt, fk.pos, self._goal).view(K, H)
+            c = c + scene.of_frames(fk.frames, self._exempt, fk.pos).view(K, H)
         if self._attract is not None:
             c = c + self.cfg.ik_attraction * torch.linalg.vector_norm(q - self._attract, dim=-1)
         return c
@@ -308,7 +306,7 @@ class ArmController:
         pos, rot = self.arm.tool_pose(q)
         self._update_ik_goal(q, pos)
         guide = self._line_to(q, self.q_goal) if (self.cfg.ik_guide and self.q_goal is not None) else None
-        self._exempt, self._goal = self._exemption()
+        self._exempt = self._exempt_centre()
         t0 = time.perf_counter()
         u_prev = self.u_prev
         try:
@@ -361,6 +359,5 @@ class ArmController:
         c = float(self.cost(qt, zero, zero.view(self.n), fk)[0, 0])
         s = 0.0
         if scene is not None:
-            exempt, goal = self._exemption()
-            s = float(scene(fk.cspheres, exempt, fk.pos, goal)[0])
+            s = float(scene(fk.cspheres, self._exempt_centre(), fk.pos)[0])
         return c + s, s

@@ -85,7 +85,7 @@ class CostSpec:
     joint_tolerance: float = 0.02         # rad, and the joint error (if any) below
     timeout_s: float = 30.0
     no_progress_s: float = 5.0
-    # world points of the objects the motion is meant to touch: the scene term exempts spheres near them
+    # world points of the objects the motion is meant to touch: the scene worker leaves them out of the field
     scene_exempt: tuple[tuple[float, float, float], ...] = ()
 
 
@@ -334,13 +334,13 @@ def _frame_map(offsets: torch.Tensor) -> torch.Tensor:
 
 
 class SceneCollisionCost:
-    """w·Σ_s relu(r_s + m − d(c_s)) per configuration, d a `TorchSceneField`, with exemption balls.
+    """w·Σ_s relu(r_s + m − d(c_s)) per configuration, d a `TorchSceneField`, with an exemption ball.
 
-    `__call__(centres (N, S, 3), exempt, tool, goal)` -> (N,) costs, base frame;
-    `of_frames(frames, exempt, tool, goal)` -> the same from the joints' frames (needs `links`).
-    `exempt`: (3,) or (E, 3) centres: a sphere that reaches within `exempt_radius` of one of them costs
-    nothing (the goal's position target, and the points of the objects the motion is meant to touch);
-    `goal` (3,): where the margin tapers to 0 (`margins`; default: `exempt` when it is one point).
+    `__call__(centres (N, S, 3), exempt (3,) or None, tool)` -> (N,) costs, base frame;
+    `of_frames(frames, exempt, tool)` -> the same from the joints' frames (needs `links`).
+    `exempt`: the goal's position target: a sphere that reaches within `exempt_radius` of it costs
+    nothing, and the margin tapers to 0 near it (`margins`). The objects a motion touches are not
+    exempted here: the scene worker leaves them out of the field (`scene_field.SceneFieldBuilder`).
 
     Broad phase (exact): the trilinear value at x is a convex combination of
     the grid at the corners of x's cell, each within √3 voxels of x, and the
@@ -416,7 +416,7 @@ class SceneCollisionCost:
         g = x - torch.clamp(x, min=self.occ_lo, max=self.occ_hi)
         return torch.linalg.vecdot(g, g)
 
-    def margins(self, tool: torch.Tensor | None, goal: torch.Tensor | None) -> torch.Tensor | None:
+    def margins(self, tool: torch.Tensor | None, exempt: torch.Tensor | None) -> torch.Tensor | None:
         """The margin (N,) of each configuration, tapered near the goal; None: the full margin everywhere.
 
         With `margin_taper` t > 0: m·min(1, |p_tool − e| / t), e the goal's
@@ -427,19 +427,9 @@ class SceneCollisionCost:
         from a mug (pen_into_holder, seed 100). The spheres themselves are
         kept to the end: only the buffer around them shrinks.
         """
-        if self.margin_taper <= 0 or tool is None or goal is None:
+        if self.margin_taper <= 0 or tool is None or exempt is None:
             return None
-        return self.margin * ((tool - goal).norm(dim=-1) / self.margin_taper).clamp(max=1.0)
-
-    @staticmethod
-    def _goal(exempt: torch.Tensor | None, goal: torch.Tensor | None) -> torch.Tensor | None:
-        return goal if goal is not None else (exempt if exempt is not None and exempt.dim() == 1 else None)
-
-    @staticmethod
-    def _near_sq(c: torch.Tensor, exempt: torch.Tensor) -> torch.Tensor:
-        """Squared distance (P,) from each of c (P, 3) to the nearest exemption centre."""
-        d = c.unsqueeze(1) - exempt.reshape(-1, 3).unsqueeze(0)
-        return (d * d).sum(-1).amin(1)
+        return self.margin * ((tool - exempt).norm(dim=-1) / self.margin_taper).clamp(max=1.0)
 
     def _penalty(self, centres: torch.Tensor, sphere: torch.Tensor, exempt: torch.Tensor | None,
                  margin: torch.Tensor | None = None) -> torch.Tensor:
@@ -450,12 +440,12 @@ class SceneCollisionCost:
         if exempt is not None and self.exempt_radius > 0:
             pos = p.nonzero().squeeze(1)                                   # few: test only those
             if pos.numel():
-                near = self._near_sq(centres.index_select(0, pos), exempt)
-                p.index_fill_(0, pos[near < self.exempt_sq[sphere.index_select(0, pos)]], 0.0)
+                d = centres.index_select(0, pos) - exempt
+                p.index_fill_(0, pos[(d * d).sum(-1) < self.exempt_sq[sphere.index_select(0, pos)]], 0.0)
         return p
 
     def __call__(self, centres: torch.Tensor, exempt: torch.Tensor | None = None,
-                 tool: torch.Tensor | None = None, goal: torch.Tensor | None = None) -> torch.Tensor:
+                 tool: torch.Tensor | None = None) -> torch.Tensor:
         """(N,) costs of centres (N, S, 3); `tool` (N, 3): the tool positions, for the margin's taper."""
         N, S, _ = centres.shape
         pen = centres.new_zeros(N * S)
@@ -464,13 +454,12 @@ class SceneCollisionCost:
         flat = centres.reshape(-1, 3)
         hit = (self._gap_sq(centres) < self.pass_sq).view(-1).nonzero().squeeze(1)
         if hit.numel():
-            m = self.margins(tool, self._goal(exempt, goal))
+            m = self.margins(tool, exempt)
             pen.index_copy_(0, hit, self._penalty(flat.index_select(0, hit), hit % S, exempt,
                                                   None if m is None else m[hit // S]))
         return self.weight * pen.view(N, S).sum(-1)
 
-    def of_frames(self, frames, exempt: torch.Tensor | None = None, tool: torch.Tensor | None = None,
-                  goal: torch.Tensor | None = None) -> torch.Tensor:
+    def of_frames(self, frames, exempt: torch.Tensor | None = None, tool: torch.Tensor | None = None) -> torch.Tensor:
         """The same cost from the joints' frames (`TorchFK.forward(..., frames=True).frames`) -> (N,).
 
         Spheres are tested in groups of up to `GROUP` consecutive spheres of
@@ -509,7 +498,7 @@ class SceneCollisionCost:
         flat = torch.cat(placed)
         d = self.field(flat).split(sizes)                                         # one batched trilinear lookup
         out_rows, out_cost = [], []
-        margins = self.margins(tool, self._goal(exempt, goal))
+        margins = self.margins(tool, exempt)
         for k, g in enumerate(used):
             _, _, _, reach, esq, first, n = self.groups[g]
             if margins is None:
@@ -520,7 +509,8 @@ class SceneCollisionCost:
             if exempt is not None and self.exempt_radius > 0:
                 pos = pg.nonzero()
                 if pos.numel():
-                    inside = self._near_sq(placed[k].view(-1, n, 3)[pos[:, 0], pos[:, 1]], exempt) < esq[pos[:, 1]]
+                    c = placed[k].view(-1, n, 3)[pos[:, 0], pos[:, 1]] - exempt
+                    inside = (c * c).sum(-1) < esq[pos[:, 1]]
                     pg[pos[inside, 0], pos[inside, 1]] = 0.0
             out_rows.append(rows[g])
             out_cost.append(pg.sum(-1))
@@ -528,11 +518,11 @@ class SceneCollisionCost:
         return self.weight * pen
 
     def brute_force(self, centres: torch.Tensor, exempt: torch.Tensor | None = None,
-                    tool: torch.Tensor | None = None, goal: torch.Tensor | None = None) -> torch.Tensor:
+                    tool: torch.Tensor | None = None) -> torch.Tensor:
         """The same cost with every centre looked up (no broad phase): the reference of `__call__`."""
         N, S, _ = centres.shape
         sphere = torch.arange(S).repeat(N)
-        m = self.margins(tool, self._goal(exempt, goal))
+        m = self.margins(tool, exempt)
         m = None if m is None else m.repeat_interleave(S)
         return self.weight * self._penalty(centres.reshape(-1, 3), sphere, exempt, m).view(N, S).sum(-1)
 

@@ -23,7 +23,8 @@ the builder shares only the cores.
 
 `SceneFieldWorker` is the same work as a thread on a given bus
 (`scene_process = false`, and the tests). The worker exits when its parent
-does (Linux: PR_SET_PDEATHSIG; elsewhere it notices the parent's pid change).
+does (the service starts it with `runtime.spawn_dying_with_parent`; it also
+notices its parent's pid change).
 """
 
 from __future__ import annotations
@@ -181,16 +182,6 @@ def worker_command(config, bus_config) -> list[str]:
             "--parent", str(os.getpid())]
 
 
-def _die_with_parent() -> None:
-    """SIGTERM this process when its parent thread exits (Linux)."""
-    try:
-        import ctypes
-
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)   # PR_SET_PDEATHSIG
-    except (OSError, AttributeError):
-        pass
-
-
 def main(argv: list[str] | None = None) -> int:
     from resem3d import logs
     from resem3d.bus import Bus, BusConfig
@@ -212,7 +203,6 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, TypeError, KeyError, ConfigError) as exc:
         print(f"scene worker: bad --spec: {exc}", file=sys.stderr)
         return 2
-    _die_with_parent()
     parent = args.parent or os.getppid()
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())

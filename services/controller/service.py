@@ -333,11 +333,13 @@ class ControllerService(Service):
     def _spawn_scene_worker(self) -> None:
         import subprocess
 
+        from resem3d.runtime import spawn_dying_with_parent
+
         from .scene_worker import worker_command
 
         self.scene_restarts.append(time.monotonic())
-        # the worker asks the kernel for its own SIGTERM on this process's exit (no preexec_fn: threads run here)
-        self.scene_proc = subprocess.Popen(worker_command(self.config, self.bus.config), stdin=subprocess.DEVNULL)
+        self.scene_proc = spawn_dying_with_parent(worker_command(self.config, self.bus.config),
+                                                  stdin=subprocess.DEVNULL)
         log.info("scene field worker started (pid %d)", self.scene_proc.pid)
 
     def _watch_scene_worker(self) -> None:

@@ -223,6 +223,8 @@ class _ControllerProcess:
                if not (k.startswith("RESEM3D_CONTROLLER_") or k.startswith("RESEM3D_BUS_") or k == "RESEM3D_CONFIG")}
         env.update({"RESEM3D_BUS_CONNECT": f"tcp/127.0.0.1:{port}", "RESEM3D_BUS_LISTEN": "tcp/127.0.0.1:0",
                     "RESEM3D_RERUN": "0", "RESEM3D_LOG_LEVEL": "warning"})
+        from resem3d.runtime import spawn_dying_with_parent
+
         self.proc = spawn_dying_with_parent([sys.executable, "-m", "resem3d.controller", *sets], env=env,
                                             stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL)
 
@@ -243,21 +245,6 @@ class _ControllerProcess:
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 self.proc.wait()
-
-
-def spawn_dying_with_parent(cmd: list[str], **kw) -> subprocess.Popen:
-    """Popen whose child gets SIGTERM when the thread that started it exits (Linux PR_SET_PDEATHSIG): the
-    task benchmark kills an episode that overruns its limit with SIGKILL, which would otherwise leave its
-    controller running on a dead bus. The child runs only a call already resolved here before exec."""
-    import ctypes
-    import signal
-
-    try:
-        prctl = ctypes.CDLL("libc.so.6", use_errno=True).prctl
-    except (OSError, AttributeError):
-        return subprocess.Popen(cmd, **kw)
-    sig = int(signal.SIGTERM)
-    return subprocess.Popen(cmd, preexec_fn=lambda: prctl(1, sig), **kw)
 
 
 def settings_overrides(config) -> list[str]:

@@ -147,12 +147,6 @@ def test_collision_cost_hand_made_case():
     got = cost(centres, torch.tensor([0.0, 0.5, 0.66]))
     np.testing.assert_allclose(got.numpy(), [0.4, 0.0, 0.0], atol=1e-5)
     np.testing.assert_allclose(cost.clearance(centres).numpy(), [-0.02, 0.0, 0.205], atol=1e-5)
-    # several exemption centres: a sphere reaching into any one ball is exempt. (0.03, 0.7, 0.5) exempts nothing
-    # (above); (0.25, 0.5, 0.5) is 0.15 from sample 1's sphere 1 (< 0.1 + 0.1: exempt) and 0.22 from sample 0's
-    # sphere 0 (> 0.1 + 0.05: not)
-    two = torch.tensor([[0.03, 0.7, 0.5], [0.25, 0.5, 0.5]])
-    np.testing.assert_allclose(cost(centres, two).numpy(), [0.4, 0.0, 0.0], atol=1e-5)
-    np.testing.assert_allclose(cost.brute_force(centres, two).numpy(), [0.4, 0.0, 0.0], atol=1e-5)
     with pytest.raises(ValueError, match="margin"):
         SceneCollisionCost(field, radii, weight=1.0, margin=-1.0)
 
@@ -186,8 +180,7 @@ def test_broad_phase_gives_the_brute_force_cost(panda):
     frames = fk.forward(q, frames=True).frames
     linked = SceneCollisionCost(field, fk.collision_radii, weight=100.0, margin=0.03, exempt_radius=0.08,
                                 links=fk.collision_links)
-    for exempt in (None, torch.tensor([0.45, 0.0, 0.25]), torch.tensor([[0.45, 0.0, 0.25], [0.5, 0.1, 0.3],
-                                                                        [0.4, -0.1, 0.2]])):
+    for exempt in (None, torch.tensor([0.45, 0.0, 0.25])):
         fast, ref = cost(c, exempt), cost.brute_force(c, exempt)
         assert (ref > 0).sum() >= 20                      # the random arms do touch the box
         torch.testing.assert_close(fast, ref, rtol=1e-5, atol=1e-4)
@@ -240,12 +233,6 @@ def test_margin_tapers_near_the_goal(panda):
     ref = cost.brute_force(res.cspheres, e, res.pos)
     torch.testing.assert_close(cost.of_frames(res.frames, e, res.pos), ref, rtol=1e-5, atol=1e-4)
     torch.testing.assert_close(cost(res.cspheres, e, res.pos), ref, rtol=1e-5, atol=1e-4)
-    # with more exemption centres the taper follows `goal` (the first centre when none is given is not assumed)
-    more = torch.stack([e, torch.tensor([0.6, 0.2, 0.2])])
-    ref2 = cost.brute_force(res.cspheres, more, res.pos, e)
-    torch.testing.assert_close(cost.of_frames(res.frames, more, res.pos, e), ref2, rtol=1e-5, atol=1e-4)
-    assert bool((ref2 <= ref + 1e-5).all())
-    assert cost.margins(tool, cost._goal(more, None)) is None
     full = cost.brute_force(res.cspheres, e)
     assert bool((ref <= full + 1e-5).all()) and float((full - ref).max()) > 0    # a smaller buffer, never more
     with pytest.raises(ValueError, match="margin_taper"):

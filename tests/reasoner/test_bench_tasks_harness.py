@@ -466,7 +466,7 @@ def test_the_episodes_controller_process_dies_with_the_episode(tmp_path):
     script = tmp_path / "parent.py"
     script.write_text(
         "import sys, time\n"
-        "from resem3d.reasoner.episode import spawn_dying_with_parent\n"
+        "from resem3d.runtime import spawn_dying_with_parent\n"
         "child = spawn_dying_with_parent([sys.executable, '-c', 'import time; time.sleep(60)'])\n"
         "print(child.pid, flush=True)\n"
         "time.sleep(60)\n")
