@@ -106,6 +106,8 @@ services:
       RESEM3D_RECORDING_ID: ${RESEM3D_RECORDING_ID:-compose}
       RESEM3D_BUS_USER: controller
       RESEM3D_BUS_PASSWORD_FILE: /run/secrets/bus_controller
+      PYTHONMALLOC: malloc
+      GLIBC_TUNABLES: glibc.malloc.hugetlb=1
     depends_on:
     - zenohd
     - viewer

@@ -27,7 +27,7 @@ DELEGATED = {
     "recon": "resem3d.reconstruction.cli",
     "train": "resem3d.trainer.cli",
 }
-BENCHMARKS = ("transport", "mppi", "perception", "tasks", "recon", "train", "jobs", "loop_jobs")
+BENCHMARKS = ("transport", "mppi", "perception", "tasks", "recon", "train", "jobs", "loop_jobs", "brake")
 
 
 def _delegate(module: str, argv: list[str]) -> int:

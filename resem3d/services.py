@@ -30,6 +30,15 @@ class ServiceSpec:
             return False
 
 
+# The controller's process runs with these. After a kill -9 its Zenoh links (and so its liveliness
+# token, on which the simulator brakes the arm) close only once the kernel has unmapped all of its
+# memory: 49-70 ms for its 436 MB (235 MB anonymous, in 4 kB pages) on the 2-core machine, idle,
+# and 75-113 ms with the full stack running. Python's objects from the system allocator, and that
+# allocator's memory in transparent huge pages (glibc >= 2.35, where the kernel allows them), free
+# in 2 MB pages: 22-31 ms. The MPPI step was the same within the noise (p50 8.8 vs 8.3 ms, six
+# alternating runs each). Measured with `tests/system/test_kill_services.py`'s conditions.
+QUICK_EXIT_ENV: dict[str, str] = {"PYTHONMALLOC": "malloc", "GLIBC_TUNABLES": "glibc.malloc.hugetlb=1"}
+
 # The local Zenoh router that peers meet at (`eclipse/zenoh` in compose).
 ROUTER = ServiceSpec(name="router", module="resem3d.router", extra="",
                      description="Zenoh router on loopback that the local peers meet at")
@@ -39,7 +48,7 @@ CATALOGUE: list[ServiceSpec] = [
                 description="SAPIEN robot and scenes: RGB-D frames, joint states, task checks"),
     ServiceSpec(name="perception", module="resem3d.perception", extra="perception",
                 description="part masks, numbered prompts, refinement, 3D lifting, tracking"),
-    ServiceSpec(name="controller", module="resem3d.controller", extra="controller",
+    ServiceSpec(name="controller", module="resem3d.controller", extra="controller", env=QUICK_EXIT_ENV,
                 description="joint-space MPPI on a Pinocchio model, limits and watchdog"),
     ServiceSpec(name="reasoner", module="resem3d.reasoner", extra="reasoner",
                 description="the seven-module task program, MLLM backends, sandbox"),

@@ -224,6 +224,9 @@ class _ControllerProcess:
         env.update({"RESEM3D_BUS_CONNECT": f"tcp/127.0.0.1:{port}", "RESEM3D_BUS_LISTEN": "tcp/127.0.0.1:0",
                     "RESEM3D_RERUN": "0", "RESEM3D_LOG_LEVEL": "warning"})
         from resem3d.runtime import spawn_dying_with_parent
+        from resem3d.services import by_name
+
+        env.update(by_name("controller").env)          # as the launchers run it (QUICK_EXIT_ENV)
 
         self.proc = spawn_dying_with_parent([sys.executable, "-m", "resem3d.controller", *sets], env=env,
                                             stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL)

@@ -22,6 +22,7 @@ objects whose material is glass, the harder setting of benchmarks.md.
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -100,9 +101,49 @@ class Frame:
     sim_time: float
 
 
+class RenderWait:
+    """How long to sleep between submitting a render and reading it back.
+
+    SAPIEN's ``take_picture`` only submits the render; ``get_picture`` then waits for it to finish
+    while holding Python's interpreter lock (SAPIEN 3.0.3's binding does not release it). With the
+    software renderer that wait was 40-75 ms a frame (measured on 2 cores at 10 Hz), and every
+    other thread of the simulator stood still through it: the physics steps, and the callback
+    that brakes the arm when the controller's liveliness token goes (the brake after a kill -9
+    came 0.11-0.13 s late). Sleeping first releases the lock; the read-back of a finished render
+    takes 2-3 ms.
+
+    The render's duration is learnt from the frames, as a moving average (weight `gain`): a
+    read-back that blocked longer than ``READBACK_S`` shows when the render ended (the sleep so
+    far plus the block, less the copy); one that did not block shows only that it had ended,
+    and its start is taken as the sample (an upper bound). The sleep is `fraction` of the
+    estimate: the read-back then blocks for the rest, about (1 - fraction) of a render, and a
+    frame comes no later than it would without the sleep unless the render gets much faster.
+    """
+
+    READBACK_S = 0.004     # a read-back that took longer than this waited for the render
+    COPY_S = 0.0025        # the copy itself (measured 2-3 ms at 640x480)
+    MAX_S = 1.0
+
+    def __init__(self, fraction: float = 0.8, gain: float = 0.3) -> None:
+        self.fraction, self.gain = fraction, gain
+        self.estimate_s = 0.0
+
+    def sleep_s(self, since_submit_s: float) -> float:
+        """How much longer to sleep, `since_submit_s` after the render was submitted."""
+        return max(0.0, self.fraction * self.estimate_s - since_submit_s)
+
+    def update(self, since_submit_s: float, blocked_s: float) -> None:
+        """The read-back started `since_submit_s` after the submit and took `blocked_s`."""
+        ended = since_submit_s + blocked_s - self.COPY_S if blocked_s > self.READBACK_S else since_submit_s
+        ended = min(self.MAX_S, max(0.0, ended))
+        self.estimate_s = ended if self.estimate_s == 0.0 else self.estimate_s + self.gain * (ended - self.estimate_s)
+
+
 class Camera:
     def __init__(self, scene, spec: CameraSpec) -> None:
         self.spec = spec
+        self.render_wait = RenderWait()
+        self._submitted = 0.0
         self.cam = scene.add_camera(spec.name, spec.width, spec.height, math.radians(spec.vfov_deg),
                                     spec.near, spec.far)
         self.pose = look_at(spec.eye, spec.target)
@@ -115,12 +156,20 @@ class Camera:
     def start(self, sim_time: float) -> None:
         """Submit the render of the scene as last updated (returns before it is done)."""
         self.cam.take_picture()
+        self._submitted = time.monotonic()
         self._started_at = sim_time
 
     def finish(self) -> Frame:
-        """Wait for the render started last and read it back."""
+        """Wait for the render started last (asleep, without the interpreter lock: RenderWait)
+        and read it back."""
         sim_time = self._started_at
+        wait = self.render_wait
+        pause = wait.sleep_s(time.monotonic() - self._submitted)
+        if pause > 0:
+            time.sleep(pause)
+        t_read = time.monotonic()
         color = self.cam.get_picture("Color")
+        wait.update(t_read - self._submitted, time.monotonic() - t_read)
         ps = self.cam.get_picture("PositionSegmentation")
         rgb = (np.clip(color[..., :3], 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
         depth = (-ps[..., 2]).astype(np.float32) / 1000.0

@@ -35,7 +35,10 @@ older than ``command_timeout_s`` of simulated time when it has none) expires
 dampers until it is still, then hold where it stopped). The arm also brakes at
 once when the controller's liveliness token (``resem3d/health/<watch_controller>``)
 disappears, e.g. when its process is killed (``controller_lost``); its next
-command, from a restarted controller, is taken as usual. An EmergencyStop
+command, from a restarted controller, is taken as usual. That notice needs
+Python's interpreter lock, so nothing in this process may hold the lock for
+long: the camera sleeps through most of a render instead of blocking in
+SAPIEN's read-back (`camera.RenderWait`). An EmergencyStop
 engages and releases only when well-formed (`resem3d.estop.classify`; refused
 ones are counted in ``estop_refused``); engaged, it brakes and holds the arm and
 ignores gripper commands until released.

@@ -126,3 +126,23 @@ def test_ready_timeout_from_the_environment(monkeypatch):
         with pytest.raises(cfg.ConfigError, match="RESEM3D_READY_TIMEOUT_S"):
             ready_timeout_s()
     assert up(duration_s=0.1) == 2   # refused before anything starts
+
+
+def test_the_controller_runs_with_the_quick_exit_allocator(tmp_path):
+    """QUICK_EXIT_ENV puts the controller's Python objects in transparent huge pages, which its
+    death frees in 2 MB pages (its liveliness token, the simulator's brake, goes only then)."""
+    from resem3d.services import QUICK_EXIT_ENV, by_name
+
+    assert by_name("controller").env == QUICK_EXIT_ENV
+    thp = Path("/sys/kernel/mm/transparent_hugepage/enabled")
+    if not thp.exists() or "[never]" in thp.read_text():
+        pytest.skip("transparent huge pages are off on this kernel")
+    code = ("objs = [bytes(100) for _ in range(1_000_000)]\n"        # ~130 MB of small Python objects
+            "print(sum(int(l.split()[1]) for l in open('/proc/self/smaps_rollup') if l.startswith('AnonHugePages')))")
+
+    def huge_kb(env):
+        out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=60)
+        return int(out.stdout.strip())
+
+    base = {k: v for k, v in os.environ.items() if k not in QUICK_EXIT_ENV}
+    assert huge_kb(base | QUICK_EXIT_ENV) > 32 * 1024 > huge_kb(base)
