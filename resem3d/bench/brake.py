@@ -24,6 +24,7 @@ import argparse
 import math
 import os
 import signal
+import subprocess
 import sys
 import tempfile
 import threading
@@ -130,6 +131,13 @@ def main(argv: list[str] | None = None) -> int:
 
     def restart_controller(variant: str) -> None:
         old = controller()
+        if old.process.poll() is None:          # a kill that was skipped: stop it first, one controller at a time
+            os.killpg(old.process.pid, signal.SIGTERM)
+            try:
+                old.process.wait(10)
+            except subprocess.TimeoutExpired:
+                os.killpg(old.process.pid, signal.SIGKILL)
+                old.process.wait(10)
         if old.log_file:
             old.log_file.close()
         spec = by_name("controller")
