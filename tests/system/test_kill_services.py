@@ -12,8 +12,10 @@ arm moves the service's process is killed with SIGKILL. Measured and asserted:
   the kill is read from its own wall stamps on the states, not from the last state the test
   had received, which is late by the bus's delay). The issue's target is 0.1 s; the test holds
   the bound that proves a brake at all, liveliness or deadline (the deadline horizon 0.13 s, one
-  period, a substep's margin), and prints the figure: a timed target belongs to a measurement
-  (measured 0.087-0.099 s in 6 of 10 runs and 0.142-0.149 s in 4, load 4-13, 2026-12-21);
+  period, a substep's margin), and prints the figure: a timed target belongs to a measurement,
+  `resem3d bench brake` (before the simulator's render wait and the controller's QUICK_EXIT_ENV,
+  0.087-0.099 s in 6 of 10 runs here and 0.142-0.149 s in 4; the benchmark's figures since are in
+  the README's Reliability section);
 - the killed service is started again, and the next task runs: it reaches RUNNING and the
   arm moves (the task of the next kill proves the restart of the previous one; after the
   reasoner's restart a last task must do the same and then end on its own, not lost and not
