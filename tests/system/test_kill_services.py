@@ -24,7 +24,6 @@ arm moves the service's process is killed with SIGKILL. Measured and asserted:
 
 from __future__ import annotations
 
-import importlib.util
 import math
 import os
 import signal
@@ -41,6 +40,7 @@ pytest.importorskip("sapien")
 pytest.importorskip("torch")
 
 from resem3d import launcher  # noqa: E402
+from resem3d.bench.brake import States  # noqa: E402  (sim time, speed and wall stamp of each joint state)
 from resem3d.bus import Bus, BusConfig, free_loopback_endpoint  # noqa: E402
 from resem3d.demo import DEMO_CONFIG, run_task  # noqa: E402
 from resem3d.proto import keys, sensors_pb2, tasks_pb2  # noqa: E402
@@ -54,46 +54,6 @@ TASK = "mug_to_plate"
 MOVING = 0.05              # rad/s: the arm counts as moving above this
 LOST_WITHIN_S = 2.0        # wall seconds from the kill to the failed status
 BRAKE_WITHIN_S = 0.2       # simulated seconds from the controller's death to < 0.01 rad/s (target 0.1: see above)
-
-
-def _sim_helpers():
-    """`States` and `stop_time` of the simulator's reliability tests (one definition)."""
-    path = Path(__file__).resolve().parent.parent / "simulator" / "test_reliability.py"
-    spec = importlib.util.spec_from_file_location("_sim_reliability_helpers", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod.States, mod.stop_time
-
-
-States, stop_time = _sim_helpers()
-
-
-class StampedStates(States):
-    """States (sim time, fastest joint speed), and the simulator's wall stamp of each."""
-
-    def __init__(self):
-        super().__init__()
-        self.walls: list[int] = []
-        self.on_moving = None         # called once, from the bus's thread, at the next state faster than MOVING
-
-    def __call__(self, m):
-        speed = float(np.abs(np.asarray(m.velocity)).max())
-        with self.lock:
-            self.items.append((m.header.sim_time, speed))
-            self.walls.append(m.header.wall_time_ns)
-            fire, self.on_moving = (self.on_moving, None) if speed > MOVING and self.on_moving else (None, None)
-        if fire is not None:
-            fire()
-
-    def sim_time_at(self, wall_ns: int) -> float:
-        """The simulator's time at `wall_ns` (its own stamps, so not late by the bus's delay): the
-        last state stamped before it, advanced at the rate sim time ran over the 20 states before."""
-        with self.lock:
-            k = max(i for i, w in enumerate(self.walls) if w <= wall_ns)
-            j = max(0, k - 20)
-            t, w = self.items[k][0], self.walls[k]
-            rate = (t - self.items[j][0]) / max(1, w - self.walls[j]) if k > j else 1e-9
-        return t + (wall_ns - w) * rate
 
 
 class Statuses:
@@ -189,8 +149,7 @@ def _running_and_moving(s, statuses, states, task_id, timeout_s=240):
         n0 = len(states.items)
 
     def moving():
-        with states.lock:
-            return any(v > MOVING for _, v in states.items[n0:])
+        return states.moving_since(n0)
 
     def over():
         return any(m.state in (tasks_pb2.SUCCEEDED, tasks_pb2.FAILED, tasks_pb2.CANCELLED)
@@ -216,7 +175,7 @@ def _lost(statuses, task_id, name):
 @pytest.mark.timeout(1500)
 def test_kill_9_of_each_service_in_turn_mid_task(full_stack):
     s = full_stack
-    statuses, states = Statuses(), StampedStates()
+    statuses, states = Statuses(), States()
     s.bus.subscribe(keys.task_status("panda"), tasks_pb2.TaskStatus, statuses)
     s.bus.subscribe(keys.joint_state("panda"), sensors_pb2.JointState, states)
     figures = {}
@@ -253,11 +212,11 @@ def test_kill_9_of_each_service_in_turn_mid_task(full_stack):
         fig = {"moving_after_running_s": round(moved_after, 2), "service_lost_s": round(lost_s, 4)}
         if name == "controller":
             t_sim_kill = states.sim_time_at(wall_kill)
-            fig["speed_at_kill"] = round([v for t, v in states.items if t <= t_sim_kill][-1], 4)
+            fig["speed_at_kill"] = round([v for t, v, _w in states.items if t <= t_sim_kill][-1], 4)
             assert wait_for(lambda: states.last()[0] > t_sim_kill + 0.6, 30)
-            fig["brake_sim_s"] = round(stop_time(states, t_sim_kill), 4)
+            fig["brake_sim_s"] = round(states.stop_time(t_sim_kill), 4)
             fig["sim_time_at_kill"] = round(t_sim_kill, 3)
-            fig["after_kill"] = [(round(t - t_sim_kill, 3), round(v, 4)) for t, v in states.after(t_sim_kill - 0.1)[:8]]
+            fig["after_kill"] = [(round(t - t_sim_kill, 3), round(v, 4)) for t, v, _w in states.items if t > t_sim_kill - 0.1][:8]
         t0 = time.monotonic()
         s.restart(name)
         fig["restart_s"] = round(time.monotonic() - t0, 1)
@@ -296,8 +255,7 @@ def test_kill_9_of_each_service_in_turn_mid_task(full_stack):
     with states.lock:
         n0 = len(states.items)
     episode = run_task(s.bus, TASK, 0, robot="panda", timeout_s=400, printer=lambda _line: None)
-    with states.lock:
-        moved = any(v > MOVING for _, v in states.items[n0:])
+    moved = states.moving_since(n0)
     with statuses.lock:
         ran = any(m.state == tasks_pb2.RUNNING and m.task_id.startswith(f"demo-{TASK}-0-") for _, m in statuses.items)
     figures["after"] = {"state": episode.state, "success_check": episode.success_check, "failure": episode.failure,
