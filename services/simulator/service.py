@@ -533,6 +533,8 @@ class SimulatorService(Service):
                         self.frame_seq += 1
                     self._send_frames(engine, cams, seq, gt)
             except Exception:  # noqa: BLE001 - a failed frame must not stop the worker
+                if self.frames_stop.is_set():   # stopping: the frame in flight may find the bus closed
+                    return
                 self.log.exception("publishing a frame failed")
                 self.frames_stop.wait(0.5)
 
