@@ -467,10 +467,15 @@ class _Runner:
         grounding (perception's box of the mask's 3-D points), moved by as much as the point has moved
         since (a carried object's box goes with it; its turning is not followed, which the box's pad
         covers for small turns), or, without a box, its current position (the controller leaves out a
-        ball around it). A point not known yet is left out."""
+        ball around it). A point not known yet is left out.
+
+        One box per object: the box around its parts' boxes. A part's box holds only what its own mask
+        saw, and what lies between an object's parts is the object too: the toaster's lever box (1 cm
+        tall) and its body's (the side the camera sees, 15 cm behind the lever) left the face under the
+        lever in the field, and the hand stalled 8 cm above the press on seed 100 with the term on."""
         p = self.p
         objects = {c.object for c in p.plan.constraints if c.id in self.step.constraints}
-        points, boxes = [], []
+        points, per_object = [], {}
         for c in p.plan.constraints:
             if c.object not in objects:
                 continue
@@ -481,10 +486,14 @@ class _Runner:
                 continue
             if grounded.box is None:
                 points.append(now)
-            else:
-                shift = now - np.asarray(grounded.position, dtype=float)
-                boxes.append((grounded.box[0] + shift, grounded.box[1] + shift))
-        return points, boxes
+                continue
+            shift = now - np.asarray(grounded.position, dtype=float)
+            lo, hi = grounded.box[0] + shift, grounded.box[1] + shift
+            if c.object in per_object:
+                olo, ohi = per_object[c.object]
+                lo, hi = np.minimum(lo, olo), np.maximum(hi, ohi)
+            per_object[c.object] = (lo, hi)
+        return points, list(per_object.values())
 
     def motion(self) -> bool:
         p, cfg, step = self.p, self.p.config, self.step

@@ -421,10 +421,10 @@ def test_a_goal_that_does_not_compile_fails_the_planning(fakes, monkeypatch):
 
 
 def test_each_motion_tells_the_controller_the_objects_it_touches(fakes):
-    """The scene field leaves out the objects a motion touches: the mug's boxes while it goes for the
-    handle, the mug's and the plate's while it places, never a bystander's; each box is its label's
-    (the fake's: a 6 cm cube about the label's point) moved with its point. A point without a box is
-    sent as a point."""
+    """The scene field leaves out the objects a motion touches: the mug's box while it goes for the
+    handle, the mug's and the plate's while it places, never a bystander's; an object's box is the box
+    around its parts' label boxes (the fake's: a 6 cm cube about each label's point), moved with its
+    points. A point without a box is sent as a point."""
     env = fakes.make("mug_to_plate")
     prog, status, events = run(env)
     assert status.state == "SUCCEEDED"
@@ -436,10 +436,15 @@ def test_each_motion_tells_the_controller_the_objects_it_touches(fakes):
     with_plate = [c for c in centres if any(np.linalg.norm(x - plate) < 0.03 for x in c)]
     mug_only = [c for c in centres if c and not any(np.linalg.norm(x - plate) < 0.03 for x in c)]
     assert with_plate and mug_only          # the placing motions name the plate; the grasp, the mug alone
-    assert all(len(c) in (2, 3) for c in centres if c)  # mug/handle + mug/body (+ plate/body)
+    assert all(len(c) in (1, 2) for c in centres if c)  # the mug (+ the plate): one box per object
+    handle, body = (np.asarray(fakes.SCENES["mug_to_plate"][1][k], dtype=float) for k in ("mug/handle", "mug/body"))
+    lo, hi = boxes[0][0]                                 # the first motion: the mug where it stands
+    for x in (handle, body):                             # one box around both parts' boxes
+        assert np.all(lo + 0.03 - 0.016 <= x) and np.all(x <= hi - 0.03 + 0.016), (lo, hi, x)
+    assert hi[0] - lo[0] > 0.06 + 0.04                   # both cubes: the parts stand 5 cm apart in x
     for bs in boxes:
         for lo, hi in bs:
-            np.testing.assert_allclose(hi - lo, 0.06, atol=1e-9)
+            assert np.all(hi - lo >= 0.06 - 1e-9)
     # the mug's first box went with the mug to the plate
     firsts = [c[0] for c in centres if c]
     assert np.linalg.norm(firsts[-1][:2] - firsts[0][:2]) > 0.05
