@@ -108,9 +108,9 @@ class RenderWait:
     while holding Python's interpreter lock (SAPIEN 3.0.3's binding does not release it). With the
     software renderer that wait was 40-75 ms a frame (measured on 2 cores at 10 Hz), and every
     other thread of the simulator stood still through it: the physics steps, and the callback
-    that brakes the arm when the controller's liveliness token goes (the brake after a kill -9
-    came 0.11-0.13 s late). Sleeping first releases the lock; the read-back of a finished render
-    takes 2-3 ms.
+    that brakes the arm when the controller's liveliness token goes (with the dead process's own
+    teardown, that notice came 0.11-0.13 s after a kill -9). Sleeping first releases the lock; the
+    read-back of a finished render takes 2-3 ms.
 
     The render's duration is learnt from the frames, as a moving average (weight `gain`): a
     read-back that blocked longer than ``READBACK_S`` shows when the render ended (the sleep so
