@@ -16,7 +16,6 @@ layout (`resem3d.viz.blueprint`) into the recording, saved as ``launcher.rrd``.
 
 from __future__ import annotations
 
-import ctypes
 import math
 import os
 import socket
@@ -32,6 +31,7 @@ from resem3d import config as cfg
 from resem3d import viz
 from resem3d.bus import DEFAULT_ROUTER, Bus, BusConfig
 from resem3d.proto import keys
+from resem3d.runtime import spawn_dying_with_parent
 from resem3d.services import ROUTER, SERVICES, ServiceSpec, by_name
 
 # A service that exits is noticed at once (wait_ready returns), so this only bounds a slow start:
@@ -48,16 +48,6 @@ VIEWER_GRPC_PORT = 9876
 VIEWER_WEB_PORT = 9090
 
 
-def _die_with_parent() -> None:
-    """Runs in the child before exec: SIGTERM it when the launcher dies."""
-    PR_SET_PDEATHSIG = 1
-    try:
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
-    except OSError:
-        pass
-    os.setpgrp()
-
-
 @dataclass
 class Child:
     name: str
@@ -69,8 +59,9 @@ class Child:
     def start(self, env: dict[str, str]) -> None:
         self.log_path.parent.mkdir(parents=True, exist_ok=True)
         self.log_file = open(self.log_path, "ab")
-        self.process = subprocess.Popen(self.argv, stdout=self.log_file, stderr=subprocess.STDOUT,
-                                        stdin=subprocess.DEVNULL, env=env, preexec_fn=_die_with_parent)
+        # SIGTERM when the launcher dies; a process group of its own (stopped and killed as a group)
+        self.process = spawn_dying_with_parent(self.argv, stdout=self.log_file, stderr=subprocess.STDOUT,
+                                               stdin=subprocess.DEVNULL, env=env, process_group=0)
 
     @property
     def exited(self) -> int | None:
@@ -160,6 +151,18 @@ class Stack:
                     return missing
                 time.sleep(0.2)
         return missing
+
+    def restart(self, name: str, env: dict[str, str] | None = None) -> Child:
+        """Start service `name` again, stopping it first if it still runs: with the stack's environment
+        and the service's own (`env` instead, when given), its log appended to. The caller waits for it."""
+        old = next(c for c in reversed(self.children) if c.name == name)
+        self._terminate([old])
+        self._reap([old])
+        spec = by_name(name)
+        new = Child(name, [sys.executable, "-m", spec.module], old.log_path)
+        new.start(self.env() | spec.env if env is None else env)
+        self.children[self.children.index(old)] = new
+        return new
 
     def first_exited(self) -> Child | None:
         return next((c for c in self.children if c.exited is not None), None)

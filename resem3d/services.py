@@ -32,12 +32,12 @@ class ServiceSpec:
 
 # The controller's process runs with these. After a kill -9 its Zenoh links (and so its liveliness
 # token, on which the simulator brakes the arm) close only once the kernel has unmapped all of its
-# memory: 49-70 ms for its 436 MB (235 MB anonymous, in 4 kB pages) on the 2-core machine, idle
-# (in the full stack the simulator heard of a kill 75-113 ms after it). Python's objects from the system allocator, and that
-# allocator's memory in transparent huge pages (glibc >= 2.35, where the kernel allows them), free
-# in 2 MB pages: 22-31 ms. The MPPI step was the same within the noise (p50 8.8 vs 8.3 ms, six
-# alternating runs each). Measured with the controller alone on a router; in the full stack
-# `resem3d bench brake` measures both: gone 25 ms (p50) after the SIGKILL with these, 50 ms without.
+# memory: 49-70 ms for its 436 MB (235 MB anonymous, in 4 kB pages) on the 2-core machine, idle (in
+# the full stack the simulator heard of a kill 75-113 ms after it). Python's objects from the system
+# allocator, and that allocator's memory in transparent huge pages (glibc >= 2.35, where the kernel
+# allows them), free in 2 MB pages: 22-31 ms. The MPPI step was the same within the noise (p50 8.8
+# vs 8.3 ms, six alternating runs each). Measured with the controller alone on a router; in the full
+# stack `resem3d bench brake` measures both: gone 25 ms (p50) after the SIGKILL with these, 50 without.
 QUICK_EXIT_ENV: dict[str, str] = {"PYTHONMALLOC": "malloc", "GLIBC_TUNABLES": "glibc.malloc.hugetlb=1"}
 
 # The local Zenoh router that peers meet at (`eclipse/zenoh` in compose).

@@ -24,7 +24,6 @@ import argparse
 import math
 import os
 import signal
-import subprocess
 import sys
 import tempfile
 import threading
@@ -130,23 +129,11 @@ def main(argv: list[str] | None = None) -> int:
         return next(c for c in reversed(stack.children) if c.name == "controller")
 
     def restart_controller(variant: str) -> None:
-        old = controller()
-        if old.process.poll() is None:          # a kill that was skipped: stop it first, one controller at a time
-            os.killpg(old.process.pid, signal.SIGTERM)
-            try:
-                old.process.wait(10)
-            except subprocess.TimeoutExpired:
-                os.killpg(old.process.pid, signal.SIGKILL)
-                old.process.wait(10)
-        if old.log_file:
-            old.log_file.close()
-        spec = by_name("controller")
-        child_env = {k: v for k, v in stack.env().items() if k not in QUICK_EXIT_ENV}
+        """Started again (stopped first if a skipped kill left it running: one controller at a time)."""
+        env = {k: v for k, v in stack.env().items() if k not in QUICK_EXIT_ENV}
         if variant == "quick_exit":
-            child_env |= spec.env
-        new = launcher.Child("controller", [sys.executable, "-m", spec.module], old.log_path)
-        new.start(child_env)
-        stack.children[stack.children.index(old)] = new
+            env |= by_name("controller").env
+        new = stack.restart("controller", env)
         if not wait_for(lambda: keys.health("controller") in bus.alive(keys.health("controller"), 0.3)
                         or new.exited is not None, 180) or new.exited is not None:
             raise RuntimeError(f"the controller did not start again:\n{new.tail(30)}")
@@ -176,8 +163,8 @@ def main(argv: list[str] | None = None) -> int:
             reply = None
             for _ in range(30):
                 try:
-                    reply = bus.request(keys.REASONER_TASK, tasks_pb2.TaskRequest(task_id=task_id, env=args.task, seed=k),
-                                        tasks_pb2.TaskStatus, timeout_s=10)
+                    request = tasks_pb2.TaskRequest(task_id=task_id, env=args.task, seed=k)
+                    reply = bus.request(keys.REASONER_TASK, request, tasks_pb2.TaskStatus, timeout_s=10)
                 except TimeoutError:
                     reply = None
                 if reply is not None and not (reply.state == tasks_pb2.FAILED and "busy" in reply.message):
@@ -186,7 +173,8 @@ def main(argv: list[str] | None = None) -> int:
             running = wait_for(lambda: state_of(task_id) == tasks_pb2.RUNNING, 240)
             with states.lock:
                 n0 = len(states.items)
-            moving = running and wait_for(lambda: states.moving_since(n0) or state_of(task_id) != tasks_pb2.RUNNING, 240)
+            moving = running and wait_for(
+                lambda: states.moving_since(n0) or state_of(task_id) != tasks_pb2.RUNNING, 240)
             if not (moving and state_of(task_id) == tasks_pb2.RUNNING):
                 print(f"kill {k + 1}/{kills}: the task did not run and move ({state_of(task_id)}); skipped", flush=True)
                 continue
@@ -234,7 +222,8 @@ def main(argv: list[str] | None = None) -> int:
         return {"kills": len(r), "brake_sim_s_p50": common.percentile(brakes, 50),
                 "brake_sim_s_max": max(brakes) if brakes else None,
                 "within_target": sum(b <= TARGET_S + 1e-6 for b in brakes),
-                "lost_s_p50": common.percentile(lost, 50), "exit_ms_p50": common.percentile([x["exit_ms"] for x in r], 50)}
+                "lost_s_p50": common.percentile(lost, 50),
+                "exit_ms_p50": common.percentile([x["exit_ms"] for x in r], 50)}
 
     figures = {"quick_exit": summary("quick_exit"), "plain": summary("plain"), "target_brake_sim_s": TARGET_S,
                "kills": rows, "load_before": round(load_before, 2), "load_after": round(os.getloadavg()[0], 2),

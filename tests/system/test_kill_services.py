@@ -24,7 +24,6 @@ arm moves the service's process is killed with SIGKILL. Measured and asserted:
 
 from __future__ import annotations
 
-import math
 import os
 import signal
 import subprocess
@@ -33,25 +32,23 @@ import threading
 import time
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 pytest.importorskip("sapien")
 pytest.importorskip("torch")
 
 from resem3d import launcher  # noqa: E402
-from resem3d.bench.brake import States  # noqa: E402  (sim time, speed and wall stamp of each joint state)
+from resem3d.bench.brake import MOVING, States  # noqa: E402  (sim time, speed and wall stamp of each joint state)
 from resem3d.bus import Bus, BusConfig, free_loopback_endpoint  # noqa: E402
 from resem3d.demo import DEMO_CONFIG, run_task  # noqa: E402
 from resem3d.proto import keys, sensors_pb2, tasks_pb2  # noqa: E402
-from resem3d.services import LOOP_SERVICES, by_name  # noqa: E402
+from resem3d.services import LOOP_SERVICES  # noqa: E402
 from resem3d.tools import monitor_counts  # noqa: E402
 from resem3d.testing import wait_for  # noqa: E402
 
 pytestmark = pytest.mark.slow
 
 TASK = "mug_to_plate"
-MOVING = 0.05              # rad/s: the arm counts as moving above this
 LOST_WITHIN_S = 2.0        # wall seconds from the kill to the failed status
 BRAKE_WITHIN_S = 0.2       # simulated seconds from the controller's death to < 0.01 rad/s (target 0.1: see above)
 
@@ -94,13 +91,7 @@ class FullStack:
         return t
 
     def restart(self, name, timeout_s=180):
-        old = self.child(name)
-        if old.log_file:
-            old.log_file.close()
-        spec = by_name(name)
-        new = launcher.Child(name, [sys.executable, "-m", spec.module], old.log_path)
-        new.start(self.stack.env() | spec.env)
-        self.stack.children[self.stack.children.index(old)] = new
+        new = self.stack.restart(name)
         assert wait_for(lambda: self.alive(name) or new.exited is not None, timeout_s) and new.exited is None, \
             new.tail(30)
 
