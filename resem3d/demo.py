@@ -84,13 +84,10 @@ def run_task(bus, task: str, seed: int, *, robot: str, timeout_s: float, printer
             bus.subscribe(keys.constraints(robot, task_id), constraints_pb2.ConstraintSet, on_constraints)]
     start = time.monotonic()
     try:
-        request = tasks_pb2.TaskRequest(task_id=task_id, env=task, seed=seed)
-        deadline = time.monotonic() + 60.0
-        while True:  # the reasoner finishes its previous task's bookkeeping after the final status
-            reply = bus.request(keys.REASONER_TASK, request, tasks_pb2.TaskStatus, timeout_s=30.0)
-            if not (reply.state == tasks_pb2.FAILED and "busy" in reply.message and time.monotonic() < deadline):
-                break
-            time.sleep(0.5)
+        reply = request_task(bus, tasks_pb2.TaskRequest(task_id=task_id, env=task, seed=seed), timeout_s=30.0)
+        if reply is None:
+            episode.state, episode.message = "FAILED", "the reasoner did not answer the task request within 60 s"
+            return episode
         if reply.state == tasks_pb2.FAILED:
             episode.state, episode.message = "FAILED", f"refused: {reply.message}"
             return episode
@@ -104,6 +101,32 @@ def run_task(bus, task: str, seed: int, *, robot: str, timeout_s: float, printer
             sub.undeclare()
     return episode
 
+
+
+def request_task(bus, request, *, wait_s: float = 60.0, timeout_s: float = 10.0,
+                 pause_s: float = 0.5):
+    """Ask the reasoner to run a task; its reply, or None when it never answered within `wait_s`.
+
+    A reply "busy" is asked again until `wait_s`: the reasoner finishes its previous task's bookkeeping
+    after that task's final status, so a request right after it may meet it busy. So is a request
+    that timed out (a reasoner that is still starting). The last "busy" reply is returned when
+    `wait_s` runs out. `request` is a `tasks_pb2.TaskRequest`.
+    """
+    from resem3d.proto import keys, tasks_pb2
+
+    deadline = time.monotonic() + wait_s
+    reply = None
+    while True:
+        try:
+            reply = bus.request(keys.REASONER_TASK, request, tasks_pb2.TaskStatus, timeout_s=timeout_s)
+        except TimeoutError:
+            pass
+        else:
+            if not (reply.state == tasks_pb2.FAILED and "busy" in reply.message):
+                return reply
+        if time.monotonic() >= deadline:
+            return reply
+        time.sleep(pause_s)
 
 def print_report(episodes: list[Episode], run_dir: Path, out=sys.stdout) -> None:
     print("\n" + f"{'task':<22}{'result':<11}{'sim check':<11}{'subtasks':<10}{'tries':<7}"

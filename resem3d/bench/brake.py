@@ -99,7 +99,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from resem3d import launcher
     from resem3d.bus import Bus, BusConfig, free_loopback_endpoint
-    from resem3d.demo import DEMO_CONFIG
+    from resem3d.demo import DEMO_CONFIG, request_task
     from resem3d.proto import keys, sensors_pb2, tasks_pb2
     from resem3d.services import LOOP_SERVICES, QUICK_EXIT_ENV, by_name
     from resem3d.testing import wait_for
@@ -160,16 +160,7 @@ def main(argv: list[str] | None = None) -> int:
                 restart_controller(variant)
             states.clear()
             task_id = f"brake-{k}-{int(time.time())}"
-            reply = None
-            for _ in range(30):
-                try:
-                    request = tasks_pb2.TaskRequest(task_id=task_id, env=args.task, seed=k)
-                    reply = bus.request(keys.REASONER_TASK, request, tasks_pb2.TaskStatus, timeout_s=10)
-                except TimeoutError:
-                    reply = None
-                if reply is not None and not (reply.state == tasks_pb2.FAILED and "busy" in reply.message):
-                    break
-                time.sleep(1.0)
+            request_task(bus, tasks_pb2.TaskRequest(task_id=task_id, env=args.task, seed=k))
             running = wait_for(lambda: state_of(task_id) == tasks_pb2.RUNNING, 240)
             with states.lock:
                 n0 = len(states.items)

@@ -448,8 +448,14 @@ class PerceptionService(Service):
         f = ex.frame
         reply = perception_pb2.RefineReply(ok=True, extraction_id=ex.id, label=lab.number, mode=req.mode)
         t0 = time.perf_counter()
+        mask = lab.mask.copy()           # an object the segmenter split: refined over all its pieces
+        for n in req.more_labels:
+            try:
+                mask |= ex.result.by_number(n).mask
+            except KeyError as exc:
+                raise PerceptionError(str(exc.args[0])) from None
         if req.mode == perception_pb2.GEOMETRIC:
-            g = refine_geometric(lab.mask, (lab.u, lab.v), depth=f.depth, intrinsics=f.intrinsics,
+            g = refine_geometric(mask, (lab.u, lab.v), depth=f.depth, intrinsics=f.intrinsics,
                                  T_world_cam=f.T_world_cam, rgb=f.rgb)
             reply.stages_ms["refine_geometric"] = (time.perf_counter() - t0) * 1e3
             reply.grid_prompt.CopyFrom(png_image(g.prompt))
@@ -476,12 +482,6 @@ class PerceptionService(Service):
             method = req.method or self.config.positional_method
             if method not in ("faithful", "circle", "hole"):
                 raise PerceptionError(f"positional method {method!r}: expected 'faithful', 'circle' or 'hole'")
-            mask = lab.mask.copy()
-            for n in req.more_labels:
-                try:
-                    mask |= ex.result.by_number(n).mask
-                except KeyError as exc:
-                    raise PerceptionError(str(exc.args[0])) from None
             res = (refine_hole(mask, f.depth, f.intrinsics, f.T_world_cam) if method == "hole" else
                    refine_positional(mask, f.depth, f.intrinsics, f.T_world_cam, method=method))
             reply.stages_ms["refine_positional"] = (time.perf_counter() - t0) * 1e3

@@ -104,7 +104,7 @@ class Grounder:
         pixel = labels.labels[n].pixel
         kind, point, cells = "part", part_point, ()
         if q.mode == "geometric":
-            point, cells = self._geometric(instruction, q, labels.frame_id, n)
+            point, cells = self._geometric(instruction, q, labels.frame_id, n, numbers[1:])
             kind = "region"
         elif q.mode == "positional":
             # a hole through a plate (a rack's) has no rim of its own: perception's hole method
@@ -125,8 +125,8 @@ class Grounder:
                                   frame_id=labels.frame_id, position=point, pixel=pixel, grid_labels=tuple(cells),
                                   normal=None if normal is None else np.asarray(normal, dtype=float), box=box)
 
-    def _geometric(self, instruction: str, q: ConstraintQuery, frame_id: str, n: int):
-        grid = self.perception.geometric_grid(frame_id, n)
+    def _geometric(self, instruction: str, q: ConstraintQuery, frame_id: str, n: int, more: Sequence[int] = ()):
+        grid = self.perception.geometric_grid(frame_id, n, more)
         if not grid.cells:
             raise _Fail("REFINEMENT", f"label {n} has no grid cells")
         region = (q.region or q.part or q.object).replace("_", " ")
@@ -137,7 +137,7 @@ class Grounder:
                       images=[img for img in [*grid.images, grid.image] if img is not None],
                       inputs={"frame_id": frame_id, "instruction": instruction, "id": q.id, "object": q.object,
                               "part": q.part, "region": q.region, "source_label": n,
-                              "extracted_cell": grid.extracted_cell,
+                              "more_labels": list(more), "extracted_cell": grid.extracted_cell,
                               "cells": {str(k): [float(v[0]), float(v[1])] for k, v in sorted(grid.cells.items())},
                               "affine": None if aff is None else {
                                   "left": aff.left, "top": aff.top, "scale_x": aff.scale_x, "scale_y": aff.scale_y,
@@ -151,7 +151,7 @@ class Grounder:
         if not cells:
             raise _Fail("REFINEMENT", f"no valid grid label chosen for the {region} ({answer['label']}, "
                                       f"valid: {sorted(grid.cells)}): {answer.get('explanation', '')}")
-        point = self.perception.grid_point(frame_id, n, cells)
+        point = self.perception.grid_point(frame_id, n, cells, more)
         log.info("%s: label %d, grid %s (extracted cell %s), chose %s (%s) -> %s", q.id, n, sorted(grid.cells),
                  grid.extracted_cell, cells, answer.get("explanation", ""), point)
         if point is None:

@@ -150,11 +150,12 @@ class PerceptionClient(Protocol):
     def extract_labels(self) -> PartLabels:
         """Segment the latest frame; numbered labels with their 3-D points."""
 
-    def geometric_grid(self, frame_id: str, label: int) -> GridLabels:
-        """Grid labels over the mask of `label` (geometric refinement, forward map)."""
+    def geometric_grid(self, frame_id: str, label: int, more: Sequence[int] = ()) -> GridLabels:
+        """Grid labels over the mask of `label` united with those of `more` (other labels of the same
+        object; geometric refinement, forward map)."""
 
-    def grid_point(self, frame_id: str, label: int, cells: Sequence[int]) -> np.ndarray | None:
-        """3-D point of the chosen grid cells (inverse map, lift, mean); None if unknown."""
+    def grid_point(self, frame_id: str, label: int, cells: Sequence[int], more: Sequence[int] = ()) -> np.ndarray | None:
+        """3-D point of the chosen grid cells of that grid (inverse map, lift, mean); None if unknown."""
 
     def positional_point(self, frame_id: str, label: int, more: Sequence[int] = (),
                          method: str = "") -> np.ndarray | None:

@@ -612,15 +612,15 @@ class BusPerception:
                                                                 more_labels=list(more)),
                          perception_pb2.RefineReply)
 
-    def geometric_grid(self, frame_id: str, label: int) -> GridLabels:
-        reply = self._refine(frame_id, label, perception_pb2.GEOMETRIC)
+    def geometric_grid(self, frame_id: str, label: int, more: Sequence[int] = ()) -> GridLabels:
+        reply = self._refine(frame_id, label, perception_pb2.GEOMETRIC, more=more)
         cells = {g.number: (g.canvas_x, g.canvas_y) for g in reply.grid_labels}
         images = [self.last_prompt] if self.last_prompt else []
         return GridLabels(frame_id, label, cells, reply.extracted_grid_label or None, fit_affine(reply.grid_labels),
                           image=bytes(reply.grid_prompt.data) or None, images=images)
 
-    def grid_point(self, frame_id: str, label: int, cells: Sequence[int]) -> np.ndarray | None:
-        reply = self._refine(frame_id, label, perception_pb2.GEOMETRIC, cells)
+    def grid_point(self, frame_id: str, label: int, cells: Sequence[int], more: Sequence[int] = ()) -> np.ndarray | None:
+        reply = self._refine(frame_id, label, perception_pb2.GEOMETRIC, cells, more=more)
         pts = [_vec(p.position) for p in reply.points]
         return np.mean(pts, axis=0) if pts else None
 

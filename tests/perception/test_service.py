@@ -11,6 +11,7 @@ from resem3d import config as cfg
 from resem3d import frames
 from resem3d.bus import Bus, BusConfig
 from resem3d.perception import synthetic as S
+from resem3d.perception.refinement import refine_geometric
 from resem3d.vision.geometry import project
 from resem3d.perception.service import Frame, PerceptionConfig, PerceptionService
 from resem3d.proto import common_pb2, constraints_pb2, keys, perception_pb2, sensors_pb2
@@ -109,6 +110,22 @@ def test_extract_refine_track_and_bad_input(running):
         extraction_id=rep.extraction_id, label=lab.number, mode=perception_pb2.POSITIONAL, more_labels=[998]),
         perception_pb2.RefineReply)
     assert not bad.ok and "no label 998" in bad.error
+    # a grid over two labels (an object the segmenter split) is the grid of their united masks
+    objects = sorted((l for l in rep.labels if l.has_position and l.area_px < 20000), key=lambda l: -l.area_px)
+    a, b = objects[0], objects[1]
+    two = client.request(keys.perception("refine"), perception_pb2.RefineRequest(
+        extraction_id=rep.extraction_id, label=a.number, mode=perception_pb2.GEOMETRIC, more_labels=[b.number]),
+        perception_pb2.RefineReply)
+    assert two.ok, two.error
+    result = svc.extractions[rep.extraction_id].result
+    cells = lambda g: [(c.number, round(c.canvas_x, 3), round(c.canvas_y, 3)) for c in g]  # noqa: E731
+    united = refine_geometric(result.by_number(a.number).mask | result.by_number(b.number).mask)
+    alone = refine_geometric(result.by_number(a.number).mask)
+    assert cells(two.grid_labels) == cells(united.cells) != cells(alone.cells)
+    bad = client.request(keys.perception("refine"), perception_pb2.RefineRequest(
+        extraction_id=rep.extraction_id, label=a.number, mode=perception_pb2.GEOMETRIC, more_labels=[997]),
+        perception_pb2.RefineReply)
+    assert not bad.ok and "no label 997" in bad.error
 
     # tracking: a ConstraintSet stream (points on objects: the table and the background are
     # uniform, nothing there can be tracked); its rate is measured by `resem3d bench perception`,

@@ -195,11 +195,11 @@ class FakePerception:
     def _cid(self, label):
         return self.ids[label - 1]
 
-    def geometric_grid(self, frame_id, label):
+    def geometric_grid(self, frame_id, label, more=()):
         return GridLabels(frame_id, label, {1: (80.0, 80.0), 2: (240.0, 80.0)}, 1,
                           GridAffine(0, 0, 1, 1, 0, 0))
 
-    def grid_point(self, frame_id, label, cells):
+    def grid_point(self, frame_id, label, cells, more=()):
         return self.scene.points[self._cid(label)].copy()
 
     def positional_point(self, frame_id, label, more=(), method=""):

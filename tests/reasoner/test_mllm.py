@@ -289,7 +289,7 @@ def test_oracle_prefers_a_label_drawn_on_the_part_over_a_big_covering_mask():
     assert OracleBackend(gt).ask(req) == {"mug/body": []}
 
 
-def test_oracle_gives_every_piece_of_a_split_object_for_an_opening():
+def test_oracle_gives_every_piece_of_a_split_object_for_a_region():
     h, w = 60, 80
     tube = np.zeros((h, w), bool)
     tube[10:50, 35:45] = True
@@ -304,5 +304,7 @@ def test_oracle_gives_every_piece_of_a_split_object_for_an_opening():
                           "labels": {"1": [40, 35], "2": [40, 15], "3": [10, 10]}},
                   attachments={"label_mask/1": body, "label_mask/2": rim, "label_mask/3": table})
     assert OracleBackend(gt).ask(req) == {"test_tube/opening": [1, 2]}
-    req.inputs["queries"] = [dict(q, mode="geometric")]          # a part point: the best piece only
+    req.inputs["queries"] = [dict(q, mode="geometric")]          # a tool's end: on the whole tool too
+    assert OracleBackend(gt).ask(req) == {"test_tube/opening": [1, 2]}
+    req.inputs["queries"] = [dict(q, mode="none")]               # a part point: the best piece only
     assert OracleBackend(gt).ask(req) == {"test_tube/opening": [1]}

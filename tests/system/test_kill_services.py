@@ -40,7 +40,7 @@ pytest.importorskip("torch")
 from resem3d import launcher  # noqa: E402
 from resem3d.bench.brake import MOVING, States  # noqa: E402  (sim time, speed and wall stamp of each joint state)
 from resem3d.bus import Bus, BusConfig, free_loopback_endpoint  # noqa: E402
-from resem3d.demo import DEMO_CONFIG, run_task  # noqa: E402
+from resem3d.demo import DEMO_CONFIG, request_task, run_task  # noqa: E402
 from resem3d.proto import keys, sensors_pb2, tasks_pb2  # noqa: E402
 from resem3d.services import LOOP_SERVICES  # noqa: E402
 from resem3d.tools import monitor_counts  # noqa: E402
@@ -116,17 +116,9 @@ def full_stack(tmp_path):
 
 
 def _request(bus, task_id, seed):
-    req = tasks_pb2.TaskRequest(task_id=task_id, env=TASK, seed=seed)
-    deadline = time.monotonic() + 60
-    while True:   # the reasoner may still be finishing the previous task's bookkeeping
-        try:
-            reply = bus.request(keys.REASONER_TASK, req, tasks_pb2.TaskStatus, timeout_s=10)
-        except TimeoutError:
-            reply = None
-        if reply is not None and not (reply.state == tasks_pb2.FAILED and "busy" in reply.message):
-            return reply
-        assert time.monotonic() < deadline, f"the reasoner did not take task {task_id}: {reply}"
-        time.sleep(0.5)
+    reply = request_task(bus, tasks_pb2.TaskRequest(task_id=task_id, env=TASK, seed=seed))
+    assert reply is not None and reply.state != tasks_pb2.FAILED, f"the reasoner did not take task {task_id}: {reply}"
+    return reply
 
 
 def _running_and_moving(s, statuses, states, task_id, timeout_s=240):

@@ -17,7 +17,8 @@ Ground truth is a `GroundTruth` source of boolean image masks for
   segmentation failure (no candidate mask covers the part). Without label
   masks: the label drawn on the part nearest its centroid. For an opening
   (a positional query) the other labels that lie mostly on the part follow
-  the best one, so the rim is found on the whole object.
+  the best one, so the rim is found on the whole object; so they do for a geometric
+  query (a tool's end), so that the end is found on the whole tool.
 * refinement: the refined point is the centroid of the chosen cell's part
   pixels, so the cells whose centroid (mapped back through the request's
   affine map) lies on the ground-truth region come first; among them, and
@@ -120,16 +121,17 @@ class OracleBackend:
         for q in inputs.get("queries", []):
             gt = _lookup(self.gt, frame, q["object"], q.get("part", ""), "")
             out[q["id"]] = [] if gt is None else self._best_label(gt, labels, masks)
-            if gt is not None and out[q["id"]] and q.get("mode") == "positional" and masks:
+            if gt is not None and out[q["id"]] and q.get("mode") in ("positional", "geometric") and masks:
                 out[q["id"]] += self._more_labels(gt, labels, masks, out[q["id"]][0])
         return out
 
     def _more_labels(self, gt: np.ndarray, labels: dict[int, Any], masks: dict[int, np.ndarray],
                      best: int) -> list[int]:
-        """For an opening (positional): the other labels whose masks lie mostly (>= `more_inside`)
-        on the part, so the rim is refined on the whole object when the segmenter
-        split it (a test tube's glass body and its rim; measured: the best-IoU piece alone put the
-        tube's opening 7 cm low)."""
+        """For a region (positional or geometric): the other labels whose masks lie mostly
+        (>= `more_inside`) on the part, so the region is refined on the whole object when the
+        segmenter split it. Measured: the best-IoU piece alone put a test tube's opening 7 cm low
+        (its glass body and its rim), and a dropper's tip on its bulb, 9 cm from the tip (seed 101:
+        the rubber bulb and the glass tube were two labels)."""
         near = _dilate(gt, self.position_slack_px)
         out = []
         for n, m in sorted(masks.items()):
