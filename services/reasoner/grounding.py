@@ -127,6 +127,12 @@ class Grounder:
 
     def _geometric(self, instruction: str, q: ConstraintQuery, frame_id: str, n: int, more: Sequence[int] = ()):
         grid = self.perception.geometric_grid(frame_id, n, more)
+        if not grid.cells and more:
+            # pieces far apart (a thin lever and its face) spread the grid so that no cell is 10% filled
+            log.info("%s: the grid over labels %d and %s has no cells; the grid over label %d alone",
+                     q.id, n, list(more), n)
+            more = ()
+            grid = self.perception.geometric_grid(frame_id, n)
         if not grid.cells:
             raise _Fail("REFINEMENT", f"label {n} has no grid cells")
         region = (q.region or q.part or q.object).replace("_", " ")

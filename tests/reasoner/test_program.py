@@ -135,6 +135,19 @@ def test_a_lost_constraint_is_re_grounded(fakes):
     assert sorted(g.id for g in regrounded[0].constraints) == ["mug/body", "mug/handle"]   # the whole mug
 
 
+@pytest.mark.parametrize("normal, out", [((-1.0, 0.0, 0.0), (-1.0, 0.0)),    # the label normal: the face's
+                                          ((0.0, 1.0, 0.0), (-1.0, 0.0))])    # 90 deg off: the lever's line
+def test_the_press_lands_out_from_the_lever_along_the_face_normal(fakes, normal, out):
+    env = fakes.make("press_toaster_lever")
+    env.scene.normals["toaster/body"] = np.array(normal)
+    lever = env.scene.points["toaster/lever_top"].copy()     # the body lies +x of it: out is -x
+    prog, status, events = run(env)
+    assert status.state == "SUCCEEDED", status.message
+    low = min(env.scene.trace, key=lambda t: t[1][2])[1]       # the hand at the bottom of the press
+    expected = lever[:2] + TemplateParams().press_out_m * np.array(out)
+    assert np.hypot(*(low[:2] - expected)) < 0.004, (low, expected)
+
+
 def test_retry_budget_exhaustion_names_the_cause(fakes):
     env = fakes.make("press_toaster_lever")
     env.scene.moving = False

@@ -179,8 +179,8 @@ class FakeStack:
         r = perception_pb2.ExtractReply(ok=True, extraction_id=7)
         r.prompt.CopyFrom(png(np.zeros((H, W), bool)))
         body = r.labels.add(number=1, u=45, v=35, has_position=True, area_px=1500)
-        body.position.x, body.position.y, body.position.z = 0.4, 0.0, 0.1
-        body.normal.x, body.has_normal = -1.0, True           # its front faces the robot
+        body.position.x, body.position.y, body.position.z = self.lever + [0.1, 0.0, -0.05]   # the lever sticks out
+        body.normal.x, body.has_normal = -1.0, True           # of its front, which faces the robot
         body.mask.CopyFrom(png(self.seg == 1))
         now = self.scene.points["toaster/lever_top"]          # where the lever is (pressed: lower)
         lever = r.labels.add(number=2, u=project(self.lever)[0], v=project(self.lever)[1] + 3, has_position=True)

@@ -67,6 +67,11 @@ class TemplateParams:
     press_m: float = 0.065            # m: the press's goal under the lever's starting top
     press_out_m: float = 0.012        # m: press the lever this far out from its top's centre (off the body)
     press_min_m: float = 0.02         # m: a stalled press counts as done only this far down
+    # deg: the body's label normal is the face's normal only within this angle of the horizontal line
+    # from the body's point to the lever's (which sticks out of the face); beyond it, that line. On
+    # seed 101 (realistic scene) the label's plane, fitted across the toaster's top and sides, lay
+    # 54 deg off the face and the press landed beside the lever.
+    face_normal_tol_deg: float = 45.0
     # -- stir and grind -------------------------------------------------------------------------
     stir_radius_m: float = 0.012      # m: radius of the stirring circle about the grounded opening
     # deg: the program's own swept angle of the tool's end about the grounded opening. Geometry: the
@@ -152,6 +157,8 @@ class TemplateParams:
         check(self.tilt_done_margin_deg < self.tilt_deg, s, "tilt_done_margin_deg", self.tilt_done_margin_deg,
               f"less than tilt_deg ({self.tilt_deg})")
         check(self.press_min_m < self.press_m, s, "press_min_m", self.press_min_m, f"less than press_m ({self.press_m})")
+        check(0.0 < self.face_normal_tol_deg < 90.0, s, "face_normal_tol_deg", self.face_normal_tol_deg,
+              "degrees in (0, 90)")
 
 
 def load_params(overrides: dict | None = None) -> TemplateParams:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 from resem3d.reasoner.instructions import Intent
 from resem3d.reasoner.motions import Builder, SubtaskSpec, _v
 from resem3d.reasoner.templates.registry import register
@@ -15,13 +17,19 @@ def press(b: Builder, intent: Intent) -> None:
     # The closed fingers press the lever's outer part (1.2 cm out from its top's centre), the
     # hand's long side along the toaster's face, as the scripted expert does: across it, the hand
     # reached over the toaster and the press landed beside the lever or lifted it back. The face's
-    # normal is the toaster's label normal (its front, within 1 deg on seeds 0-3).
+    # normal is the toaster's label normal (its front, within 1 deg on seeds 0-3 in the kind scene)
+    # where it agrees with the line from the body's point out to the lever (within
+    # `face_normal_tol_deg`); otherwise that line, whose error is the lever's offset along the face
+    # (about 24 deg) plus the body point's bias to the visible side.
     lever = intent.target_part or info.parts["lever"]
     cid = b.ref("toaster", lever)
     body = b.ref("toaster", PartRef())
     desc = lever.describe("toaster")
     face = (f"n = get_constraint_normal('{body}')\n"
-            "n = np.array([n[0], n[1], 0.0])\nn = n / np.linalg.norm(n)\n")
+            "n = np.array([n[0], n[1], 0.0])\nn = n / max(np.linalg.norm(n), 1e-9)\n"
+            f"out = get_constraint_init('{cid}') - get_constraint_init('{body}')\n"
+            "out = np.array([out[0], out[1], 0.0])\nout = out / max(np.linalg.norm(out), 1e-9)\n"
+            f"if np.dot(n, out) < {_v(math.cos(math.radians(p.face_normal_tol_deg)))}:\n    n = out\n")
     setup, orient_cost, extra, orient_ok = b._orient(cid, across=face + "a = n\n")
     b.close_gripper_empty()
     b.add(SubtaskSpec(
