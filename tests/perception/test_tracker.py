@@ -108,3 +108,24 @@ def test_bad_input():
         make_tracker("tapnext")
     with pytest.raises(cfg.ConfigError, match="fb_max_px"):
         make_tracker("lk", {"fb_max_px": 0})
+
+
+@pytest.mark.parametrize("behind_depth_jump, expected", [(0.05, TrackState.OCCLUDED), (10.0, TrackState.TRACKED)])
+def test_a_point_that_slides_off_its_surface_onto_the_background_is_held(behind_depth_jump, expected):
+    """The texture moves 12 px a frame to the right while the depth stays: the point crosses from a
+    near surface (0.5 m) to one 40 cm behind it. Held there, not lifted onto the far surface."""
+    frames, _ = textured_sequence(n=6)
+    shift = [np.float32([[1, 0, 12 * k], [0, 1, 0]]) for k in range(6)]
+    frames = [cv2.warpAffine(frames[0], M, (640, 480), flags=cv2.INTER_CUBIC) for M in shift]
+    intr = Intrinsics(500, 500, 319.5, 239.5, 640, 480)
+    depth = np.full((480, 640), 0.5, np.float32)
+    depth[:, 330:] = 0.9
+    tr = LKTracker(LKConfig(behind_depth_jump=behind_depth_jump, keyframe=False))
+    start = tr.reset(frames[0], {"edge": (300.0, 240.0)}, depth, intr)[0].position.copy()
+    states = [tr.update(f, depth, intr)[0].state for f in frames[1:]]
+    p = tr.points()[0]
+    assert states[0] == TrackState.TRACKED and states[-1] == expected, states
+    if expected == TrackState.OCCLUDED:
+        assert abs(p.position[2] - 0.5) < 0.01 and p.depth == pytest.approx(0.5, abs=0.01)
+    else:
+        assert p.position[2] == pytest.approx(0.9, abs=0.01) and start[2] == pytest.approx(0.5, abs=0.01)
