@@ -34,6 +34,7 @@ from .objects import BuiltObject, build_object, quat_to_matrix
 log = logging.getLogger("resem3d.simulator.engine")
 
 TABLE_TOP = 0.0
+GRASP_WINDOW_S = 2.0    # s: closing fingers may attach an object this long after the close command
 
 WORKCELL_CAMERAS = {
     # name: (eye, target): fixed for every task
@@ -187,6 +188,7 @@ class SimEngine:
                                                                    width=self.config.width,
                                                                    height=self.config.height))
         self.attachment: Attachment | None = None
+        self._grasp_until = -math.inf      # sim time until which closing fingers may attach (assisted)
         self.tick = 0
         self.sim_time = 0.0
         self.disturbed = False
@@ -294,6 +296,8 @@ class SimEngine:
         self.robot.brake()
 
     def set_gripper(self, close: bool) -> None:
+        if close and not self.robot.gripper_closed:
+            self._grasp_until = self.sim_time + GRASP_WINDOW_S
         self.robot.set_gripper(close)
         if not close and self.attachment is not None:
             self._detach()
@@ -325,10 +329,18 @@ class SimEngine:
         return out
 
     def _update_grasp(self) -> None:
+        """Assisted grasp: attach what both *closing* fingers touch. Only while they close: from the
+        close command until they have closed on nothing or `GRASP_WINDOW_S` has passed. A gripper
+        closed empty that then presses on a part (a toaster's lever, seed 101: pressing spread the
+        fingers 4 mm over the lever's edge) does not grasp it; before this window the lever was
+        attached that way, and the hand moving up lifted it back out of its latch."""
         if self.config.grasp != "assisted" or not self.robot.gripper_closed or self.attachment is not None:
             return
+        if self.sim_time > self._grasp_until:
+            return
         if self.robot.gripper_opening < 2 * self.robot.desc.finger_closed + 0.003:
-            return   # the fingers closed on nothing (they may touch something from outside)
+            self._grasp_until = -math.inf    # the fingers closed on nothing: this close grasps nothing
+            return
         touch = list(self.touching().values())
         if len(touch) < 2:
             return

@@ -82,3 +82,24 @@ def test_disturbance_moves_target_once(sim):
     assert sim.disturbed
     moved = np.linalg.norm((sim.task.position("mug") - start)[:2])
     assert 0.045 <= moved <= 0.105
+
+
+def test_assisted_grasp_attaches_only_while_the_fingers_close(sim, monkeypatch):
+    """A gripper closed on nothing that later presses both fingers on a part does not grasp it
+    (a toaster's lever was lifted back out of its latch that way); a fresh close does."""
+    sim.reset("press_toaster_lever", seed=0)
+    sim.set_gripper(True)
+    for _ in range(int(1.0 / sim.control_dt)):      # closes fully in the air
+        sim.step(None)
+    assert sim.attachment is None
+    lever = ("toaster", "lever")
+    # now both fingers touch the lever, spread a little by its edge
+    monkeypatch.setattr(sim, "touching", lambda: {"left": {lever}, "right": {lever}})
+    monkeypatch.setattr(type(sim.robot), "gripper_opening", property(lambda self: 0.01))
+    sim.step(None)
+    assert sim.attachment is None
+    sim.set_gripper(False)
+    sim.step(None)
+    sim.set_gripper(True)                             # closing on it: grasped
+    sim.step(None)
+    assert sim.attachment is not None and (sim.attachment.obj, sim.attachment.link) == lever
