@@ -88,6 +88,11 @@ class ProgramConfig:
     wall_timeout_factor: float = 5.0     # a subtask also stops after factor x its timeout of wall time
     occlusion_radius_m: float = 0.06     # a point this close to the tool is hidden by the gripper, not lost:
                                          # its last position is used instead of re-grounding
+    # m: a re-grounded point of an object the gripper never closed on, near the tool and this much
+    # higher than its last grounding, is the tool seen on top of it, not the object: the last grounding
+    # stands (the mortar's bowl re-grounded 7 cm up on the pestle grinding in it, seed 102). An object
+    # on the table that really moved (a push) does not rise.
+    reground_rise_m: float = 0.03
     open_on_precondition_failure: bool = True
     precondition_patience_s: float = 0.3  # a precondition fails once false this long (sim time): one bad
                                           # tracker frame must not drop the object
@@ -108,6 +113,7 @@ class ProgramConfig:
         check(self.max_total_attempts >= 0, "reasoner", "max_total_attempts", self.max_total_attempts,
               "an integer >= 0 (0: 4 per subtask)")
         check(self.max_regrounds >= 0, "reasoner", "max_regrounds", self.max_regrounds, "an integer >= 0")
+        check(self.reground_rise_m > 0, "reasoner", "reground_rise_m", self.reground_rise_m, "metres > 0")
         check(self.grounding_attempts >= 1, "reasoner", "grounding_attempts", self.grounding_attempts,
               "an integer >= 1")
         check(self.control_period_s > 0, "reasoner", "control_period_s", self.control_period_s, "seconds > 0")
@@ -117,7 +123,7 @@ class ProgramConfig:
 
 @dataclass
 class Event:
-    kind: str                     # task, stage, subtask, constraints, failure
+    kind: str                     # task, stage, subtask, constraints, failure, note
     state: str = ""               # PENDING, RUNNING, SUCCEEDED, FAILED, CANCELLED
     stage: str = ""
     index: int = -1
@@ -261,15 +267,30 @@ class TaskProgram:
                 error = exc
                 self._emit(Event("failure", state="RUNNING", stage="grounding", cause=exc.cause, message=str(exc)))
                 continue
+            kept = [g.id for g in grounded if self._on_the_tool(g)]
+            grounded = [g for g in grounded if g.id not in kept]
             for g in grounded:
                 self.store.put(g)
                 self.prims.forget(g.id)
+            if kept:
+                log.info("kept the last grounding of %s: the fresh one lies on the tool above it", kept)
+                self._emit(Event("note", state="RUNNING", stage=self.status.stage,
+                                 message=f"kept the last grounding of {', '.join(kept)}: the fresh view put "
+                                         "it on the tool above it"))
             if self.config.closed_loop:
                 self.perception.track(self.store.all())
             self._emit(Event("constraints", state="RUNNING", stage=self.status.stage, constraints=grounded,
                              message=f"grounded {', '.join(g.id for g in grounded)}"))
             return None
         return error
+
+    def _on_the_tool(self, g: GroundedConstraint) -> bool:
+        """A re-grounding that saw the tool instead of the object (see `reground_rise_m`)."""
+        if g.id not in self.store or g.object in self.prims.handled:
+            return False
+        old = np.asarray(self.store.get(g.id).position, dtype=float)
+        new = np.asarray(g.position, dtype=float)
+        return bool(new[2] - old[2] > self.config.reground_rise_m and self.prims.hidden_by_tool(new))
 
     def _loop(self, plan: TaskPlan) -> Status:
         cfg = self.config

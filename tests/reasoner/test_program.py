@@ -462,3 +462,20 @@ def test_each_motion_tells_the_controller_the_objects_it_touches(fakes):
     firsts = [c[0] for c in centres if c]
     assert np.linalg.norm(firsts[-1][:2] - firsts[0][:2]) > 0.05
     assert np.linalg.norm(firsts[-1][:2] - plate[:2]) < np.linalg.norm(firsts[0][:2] - plate[:2])
+
+
+def test_a_re_grounding_that_sees_the_tool_on_top_of_the_object_keeps_the_last_grounding(fakes):
+    env = fakes.make("grind_in_mortar")
+    prog, status, events = run(env)
+    assert status.state == "SUCCEEDED"
+    bowl = prog.store.get("mortar/bowl").position.copy()
+    env.scene.ee = bowl + np.array([0.0, 0.0, 0.05])                # the hand (and the pestle) over the bowl
+    seen = {"p": None}
+    env.perception.positional_point = lambda frame_id, label, more=(), method="": seen["p"].copy()
+    seen["p"] = env.scene.ee - np.array([0.0, 0.0, 0.015])          # the view's "rim": on the tool
+    assert prog._ground(["mortar/bowl"], 1) is None
+    assert np.allclose(prog.store.get("mortar/bowl").position, bowl)
+    assert any(e.kind == "note" and "mortar/bowl" in e.message for e in events)
+    seen["p"] = bowl + np.array([0.02, 0.0, 0.0])                   # pushed along the table: taken
+    assert prog._ground(["mortar/bowl"], 1) is None
+    assert np.allclose(prog.store.get("mortar/bowl").position, bowl + [0.02, 0.0, 0.0])
