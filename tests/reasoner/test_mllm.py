@@ -227,6 +227,24 @@ def test_oracle_refinement_picks_the_cell_over_the_region():
     assert answer["label"][0] in (3, 4)
 
 
+
+@pytest.mark.parametrize("rows, cols, expect_label", [((45, 48), (81, 84), True),     # just off the mask: nearest
+                                                       ((80, 90), (90, 95), False)])  # far off: the mask missed it
+def test_oracle_refinement_of_a_region_off_the_mask(rows, cols, expect_label):
+    region = np.zeros((100, 100), bool)
+    region[rows[0]:rows[1], cols[0]:cols[1]] = True
+    gt = MaskGroundTruth({("dropper", "", "tip"): region})
+    aff = {"left": 40, "top": 10, "scale_x": 40 / 600, "scale_y": 40 / 600, "offset_x": 20, "offset_y": 20}
+    cells = {str(i + 1): [80 + 160 * (i % 4), 80 + 160 * (i // 4)] for i in range(16)}
+    req = Request(kind="refine", prompt="...", schema=schemas.REFINEMENT,
+                  inputs={"frame_id": "f", "object": "dropper", "part": "", "region": "tip",
+                          "cells": cells, "affine": aff, "cell_size": 160})
+    answer = OracleBackend(gt).ask(req)
+    if expect_label:
+        assert answer["label"] == [16], answer              # the bottom right cell, nearest the region
+    else:
+        assert answer["label"] == [] and "off this mask" in answer["explanation"], answer
+
 MODULE_OF_TITLE = {"TaskPlanner": "task_planner", "ConstraintExtraction": "constraint_extraction",
                    "ConstraintRefinement": "constraint_refinement", "PreconditionsBuilding": "preconditions_building",
                    "CostFunctionBuilding": "cost_function_building", "SubtaskExecution": "subtask_execution",

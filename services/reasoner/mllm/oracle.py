@@ -24,7 +24,10 @@ Ground truth is a `GroundTruth` source of boolean image masks for
   affine map) lies on the ground-truth region come first; among them, and
   otherwise, the cell whose square overlaps the region most (ties: the centroid
   nearest the region's centroid). No overlap: the cell whose image-space centroid is nearest the
-  region (the best guess an MLLM would make).
+  region (the best guess an MLLM would make), unless even that lies more than `max_region_gap_px`
+  from the region: then no label (the part's mask missed the region, say a dropper's glass tip
+  that the segmenter merged into the table; seed 101 grounded the tip on the bulb, 9 cm off, and
+  the program went on to "succeed"), and the grounding fails as a refinement.
 
 Planning questions (the seven modules) go to `planner` (the template planner
 by default), because the oracle knows the scene, not the plan.
@@ -89,8 +92,10 @@ class OracleBackend:
     name = "oracle"
 
     def __init__(self, ground_truth: GroundTruth, planner: MLLM | None = None, *,
-                 position_slack_px: int = 3, min_iou: float = 0.2, more_inside: float = 0.6) -> None:
+                 position_slack_px: int = 3, min_iou: float = 0.2, more_inside: float = 0.6,
+                 max_region_gap_px: float = 24.0) -> None:
         self.gt = ground_truth
+        self.max_region_gap_px = max_region_gap_px
         self.position_slack_px = position_slack_px
         self.min_iou = min_iou
         self.more_inside = more_inside
@@ -215,6 +220,14 @@ class OracleBackend:
         elif best[1] < 0:
             why = f"grid label {best[3]} covers the {what} ({-best[1]} px of the region)"
         else:
-            why = f"no grid label covers the region; {best[3]} is the nearest"
+            cx, cy = cells[best[3]]
+            u, v = to_image(cx, cy)
+            gap = float(np.min(np.hypot(xs - u, ys - v)))
+            if gap > self.max_region_gap_px:
+                # the part's mask misses the region (a dropper's glass tip merged into the table): no
+                # cell of this grid is the region, as a model that sees the grid over the mask would say
+                return {"label": [], "explanation": f"the {what} lies off this mask: {gap:.0f} px from its "
+                                                    f"nearest grid label {best[3]}"}
+            why = f"no grid label covers the region; {best[3]} is the nearest ({gap:.0f} px off)"
         return {"label": [best[3]], "explanation": why}
 
