@@ -21,8 +21,8 @@
   with confidence 0.5.
 - Occlusion: fewer than `min_inliers` survivors, or the depth at the new pixel
   closer than the point's last depth by more than `occlusion_depth_jump` (something
-  in front of it) or farther by more than `behind_depth_jump` (it slid off its surface
-  onto what lies behind), makes the point OCCLUDED: its pixel and 3-D position are held,
+  in front of it) or, when `behind_depth_jump` is set (off by default), farther by more
+  than that (it slid off its surface onto what lies behind), makes the point OCCLUDED: its pixel and 3-D position are held,
   and each frame a template of the point taken while it was tracked is searched
   for (normalised cross-correlation ≥ `reacquire_ncc` within `search_px`, at a
   depth consistent with the held one); a match re-acquires it (TRACKED again).
@@ -96,9 +96,12 @@ class LKConfig:
     occlusion_depth_jump: float = 0.03
     # m: the depth at the point's new pixel this much farther than its last depth: it slid off its
     # surface onto what lies behind (the table past an object's edge, after riding on the passing
-    # hand), so it is held as OCCLUDED. Larger than `occlusion_depth_jump`: an object carried away
-    # from the camera at 0.5 m/s moves 5 cm a frame at 10 Hz.
-    behind_depth_jump: float = 0.05
+    # hand), so it is held as OCCLUDED; 0 (the default): off. Off because a point that is not on a
+    # surface (an opening's centre, held in the air over its rim) sees through to a far wall or the
+    # table, whose depth jumps as the view changes: on at 0.05, the stir on seed 101 lost the
+    # beaker's opening and the rod in 2 of 2 episodes; off, 1 of 2 succeeded (the other ran out of
+    # time). 0.05 when set: an object carried away from the camera at 0.5 m/s moves 5 cm a frame.
+    behind_depth_jump: float = 0.0
     lost_after: int = 15
     search_px: int = 24
     template_radius: int = 8
@@ -120,7 +123,7 @@ class LKConfig:
         cfg.check(self.fb_max_px > 0, s, "fb_max_px", self.fb_max_px, "a number > 0")
         cfg.check(self.min_inliers >= 1, s, "min_inliers", self.min_inliers, "an integer >= 1")
         cfg.check(self.occlusion_depth_jump > 0, s, "occlusion_depth_jump", self.occlusion_depth_jump, "metres > 0")
-        cfg.check(self.behind_depth_jump > 0, s, "behind_depth_jump", self.behind_depth_jump, "metres > 0")
+        cfg.check(self.behind_depth_jump >= 0, s, "behind_depth_jump", self.behind_depth_jump, "metres >= 0 (0: off)")
         cfg.check(self.lost_after >= 0, s, "lost_after", self.lost_after, "an integer >= 0")
         cfg.check(0 < self.reacquire_ncc <= 1, s, "reacquire_ncc", self.reacquire_ncc, "a number in (0, 1]")
 
@@ -394,8 +397,8 @@ class LKTracker:
             self._occlude(t)
             return
         z = sample_depth(depth, [new_uv])[0]
-        if np.isfinite(z) and np.isfinite(tp.depth) and (z < tp.depth - c.occlusion_depth_jump
-                                                         or z > tp.depth + c.behind_depth_jump):
+        behind = c.behind_depth_jump > 0 and z > tp.depth + c.behind_depth_jump
+        if np.isfinite(z) and np.isfinite(tp.depth) and (z < tp.depth - c.occlusion_depth_jump or behind):
             tp.occluded_frames = 0          # something came in front of the point, or it slid off its surface
             self._occlude(t)
             return

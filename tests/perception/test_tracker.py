@@ -110,7 +110,7 @@ def test_bad_input():
         make_tracker("lk", {"fb_max_px": 0})
 
 
-@pytest.mark.parametrize("behind_depth_jump, expected", [(0.05, TrackState.OCCLUDED), (10.0, TrackState.TRACKED)])
+@pytest.mark.parametrize("behind_depth_jump, expected", [(0.05, TrackState.OCCLUDED), (0.0, TrackState.TRACKED)])
 def test_a_point_that_slides_off_its_surface_onto_the_background_is_held(behind_depth_jump, expected):
     """The texture moves 12 px a frame to the right while the depth stays: the point crosses from a
     near surface (0.5 m) to one 40 cm behind it. Held there, not lifted onto the far surface."""
