@@ -39,9 +39,10 @@ again (ReKep-like without re-perception).
 Verification: when every subtask has succeeded and the plan has a goal (the end state the
 instruction asks for, from PostconditionsBuilding), the program moves the arm home (out of the
 cameras' view; `verify_home_timeout_s`, unless an object is still in the hand), grounds the
-constraints of the objects the task moved again on a fresh frame (those the gripper closed on and
-those whose points the goal compares with their first grounding; not the one still in the hand:
-its carried points stand), and checks the goal on those fresh positions with the rest at
+constraints of the objects the task moved again on a fresh frame (those the gripper closed on,
+those whose points the goal compares with their first grounding, and those whose tracked points
+lie more than `verify_drift_m` from their last grounding; not the one still in the hand: its
+carried points stand), and checks the goal on those fresh positions with the rest at
 their last grounding. The rest are neither grounded again nor tracked: a support under the
 placed object is partly hidden by it, which moves its part's centroid (a plate's by 4 cm, seed
 100) and pulls the tracker's feature onto the object, while its last grounding saw it in full
@@ -93,6 +94,10 @@ class ProgramConfig:
     # stands (the mortar's bowl re-grounded 7 cm up on the pestle grinding in it, seed 102). An object
     # on the table that really moved (a push) does not rise.
     reground_rise_m: float = 0.03
+    # m: the verification grounds again an object whose tracked point lies this far from its last
+    # grounding (it was pushed); nearer, its last grounding stands (a plate's tracked feature slides
+    # onto the mug placed on it by a few cm)
+    verify_drift_m: float = 0.08
     open_on_precondition_failure: bool = True
     precondition_patience_s: float = 0.3  # a precondition fails once false this long (sim time): one bad
                                           # tracker frame must not drop the object
@@ -114,6 +119,7 @@ class ProgramConfig:
               "an integer >= 0 (0: 4 per subtask)")
         check(self.max_regrounds >= 0, "reasoner", "max_regrounds", self.max_regrounds, "an integer >= 0")
         check(self.reground_rise_m > 0, "reasoner", "reground_rise_m", self.reground_rise_m, "metres > 0")
+        check(self.verify_drift_m > 0, "reasoner", "verify_drift_m", self.verify_drift_m, "metres > 0")
         check(self.grounding_attempts >= 1, "reasoner", "grounding_attempts", self.grounding_attempts,
               "an integer >= 1")
         check(self.control_period_s > 0, "reasoner", "control_period_s", self.control_period_s, "seconds > 0")
@@ -284,6 +290,14 @@ class TaskProgram:
             return None
         return error
 
+    def _drifted(self, cid: str) -> bool:
+        """The tracker sees `cid` (tracked) more than `verify_drift_m` from its last grounding."""
+        obs = self.world.constraint(cid)
+        if obs is None or obs.state != "tracked":
+            return False
+        last = np.asarray(self.store.get(cid).position, dtype=float)
+        return float(np.linalg.norm(np.asarray(obs.position, dtype=float) - last)) > self.config.verify_drift_m
+
     def _on_the_tool(self, g: GroundedConstraint) -> bool:
         """A re-grounding that saw the tool instead of the object (see `reground_rise_m`)."""
         if g.id not in self.store or g.object in self.prims.handled:
@@ -356,7 +370,10 @@ class TaskProgram:
             # what the task moved: the objects the gripper closed on, and those whose points the goal
             # compares with their first grounding (a pressed lever, a pulled drawer)
             compared = {c.object for c in plan.constraints if c.id in first_grounding_refs(plan.goal)}
-            moved = (self.prims.handled | compared) - held
+            # and those the tracker saw move away from their last grounding (a pen holder that the
+            # pen pushed 17 cm across the table, seed 102, was judged where it had stood)
+            drifted = {c.object for c in plan.constraints if self._drifted(c.id)}
+            moved = (self.prims.handled | compared | drifted) - held
             fresh = [c.id for c in plan.constraints if c.object in moved]
             if fresh and not held and self.config.verify_home_timeout_s > 0:
                 # out of the view first: a hand just above the placed object hides it and its depth
