@@ -211,21 +211,23 @@ def test_oracle_extraction_with_masks_and_positions():
     assert oracle.ask(req) == {"mug/handle": [2], "pen/body": []}
 
 
-def test_oracle_refinement_picks_the_cell_over_the_region():
-    h, w = 100, 100
-    region = np.zeros((h, w), bool)
-    region[10:20, 60:80] = True          # top right of the part's bbox
-    gt = MaskGroundTruth({("toaster", "lever", "top"): region})
-    # part bbox [40, 80) x [10, 50): 40x40 px -> canvas 600x600 at offset (20, 20), scale 40/600
+def grid_refine_request(obj, part, region):
+    """A refinement request over a part whose bbox is [40, 80) x [10, 50): 40x40 px -> canvas
+    600x600 at offset (20, 20), scale 40/600; 16 cells."""
     aff = {"left": 40, "top": 10, "scale_x": 40 / 600, "scale_y": 40 / 600, "offset_x": 20, "offset_y": 20}
     cells = {str(i + 1): [80 + 160 * (i % 4), 80 + 160 * (i // 4)] for i in range(16)}
-    req = Request(kind="refine", prompt="...", schema=schemas.REFINEMENT,
-                  inputs={"frame_id": "f", "object": "toaster", "part": "lever", "region": "top",
-                          "cells": cells, "affine": aff, "cell_size": 160})
-    answer = OracleBackend(gt).ask(req)
+    return Request(kind="refine", prompt="...", schema=schemas.REFINEMENT,
+                   inputs={"frame_id": "f", "object": obj, "part": part, "region": region,
+                           "cells": cells, "affine": aff, "cell_size": 160})
+
+
+def test_oracle_refinement_picks_the_cell_over_the_region():
+    region = np.zeros((100, 100), bool)
+    region[10:20, 60:80] = True          # top right of the part's bbox
+    gt = MaskGroundTruth({("toaster", "lever", "top"): region})
+    answer = OracleBackend(gt).ask(grid_refine_request("toaster", "lever", "top"))
     # region x 60..80 -> canvas 320..620 (cols 2,3), y 10..20 -> canvas 20..170 (row 0 mostly)
     assert answer["label"][0] in (3, 4)
-
 
 
 @pytest.mark.parametrize("rows, cols, expect_label", [((45, 48), (81, 84), True),     # just off the mask: nearest
@@ -234,16 +236,12 @@ def test_oracle_refinement_of_a_region_off_the_mask(rows, cols, expect_label):
     region = np.zeros((100, 100), bool)
     region[rows[0]:rows[1], cols[0]:cols[1]] = True
     gt = MaskGroundTruth({("dropper", "", "tip"): region})
-    aff = {"left": 40, "top": 10, "scale_x": 40 / 600, "scale_y": 40 / 600, "offset_x": 20, "offset_y": 20}
-    cells = {str(i + 1): [80 + 160 * (i % 4), 80 + 160 * (i // 4)] for i in range(16)}
-    req = Request(kind="refine", prompt="...", schema=schemas.REFINEMENT,
-                  inputs={"frame_id": "f", "object": "dropper", "part": "", "region": "tip",
-                          "cells": cells, "affine": aff, "cell_size": 160})
-    answer = OracleBackend(gt).ask(req)
+    answer = OracleBackend(gt).ask(grid_refine_request("dropper", "", "tip"))
     if expect_label:
         assert answer["label"] == [16], answer              # the bottom right cell, nearest the region
     else:
         assert answer["label"] == [] and "off this mask" in answer["explanation"], answer
+
 
 MODULE_OF_TITLE = {"TaskPlanner": "task_planner", "ConstraintExtraction": "constraint_extraction",
                    "ConstraintRefinement": "constraint_refinement", "PreconditionsBuilding": "preconditions_building",
