@@ -66,7 +66,11 @@ class TemplateParams:
     # -- press (toaster lever) ------------------------------------------------------------------
     press_m: float = 0.065            # m: the press's goal under the lever's starting top
     press_out_m: float = 0.012        # m: press the lever this far out from its top's centre (off the body)
-    press_min_m: float = 0.02         # m: a stalled press counts as done only this far down
+    # m: a stalled press counts as done only this far down. A toaster's lever latches near the end of
+    # its 5-7 cm travel: at 2 cm, a press that stalled at 64% of the travel (seed 103, the hand at the
+    # lever's side edge) counted as done and the lever sprang back; at 4.5 cm it fails the subtask
+    # (seeds 100-102 still succeed, single episodes)
+    press_min_m: float = 0.045
     # deg: the body's label normal is the face's normal only within this angle of the horizontal line
     # from the body's point to the lever's (which sticks out of the face); beyond it, that line. On
     # seed 101 (realistic scene) the label's plane, fitted across the toaster's top and sides, lay
