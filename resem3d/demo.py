@@ -102,7 +102,6 @@ def run_task(bus, task: str, seed: int, *, robot: str, timeout_s: float, printer
     return episode
 
 
-
 def request_task(bus, request, *, wait_s: float = 60.0, timeout_s: float = 10.0,
                  pause_s: float = 0.5):
     """Ask the reasoner to run a task; its reply, or None when it never answered within `wait_s`.
@@ -127,6 +126,7 @@ def request_task(bus, request, *, wait_s: float = 60.0, timeout_s: float = 10.0,
         if time.monotonic() >= deadline:
             return reply
         time.sleep(pause_s)
+
 
 def print_report(episodes: list[Episode], run_dir: Path, out=sys.stdout) -> None:
     print("\n" + f"{'task':<22}{'result':<11}{'sim check':<11}{'subtasks':<10}{'tries':<7}"

@@ -22,10 +22,10 @@
 - Occlusion: fewer than `min_inliers` survivors, or the depth at the new pixel
   closer than the point's last depth by more than `occlusion_depth_jump` (something
   in front of it) or, when `behind_depth_jump` is set (off by default), farther by more
-  than that (it slid off its surface onto what lies behind), makes the point OCCLUDED: its pixel and 3-D position are held,
-  and each frame a template of the point taken while it was tracked is searched
-  for (normalised cross-correlation ≥ `reacquire_ncc` within `search_px`, at a
-  depth consistent with the held one); a match re-acquires it (TRACKED again).
+  than that (it slid off its surface onto what lies behind), makes the point OCCLUDED:
+  its pixel and 3-D position are held, and each frame a template of the point taken
+  while it was tracked is searched for (normalised cross-correlation ≥ `reacquire_ncc`
+  within `search_px`, at a depth consistent with the held one); a match re-acquires it (TRACKED again).
   OCCLUDED for more than `lost_after` frames makes it LOST (it must be grounded
   again); a LOST point keeps searching, so it can still come back.
 - Keyframe (`keyframe`, on): after the frame-to-frame step, each point is measured again

@@ -135,8 +135,8 @@ class OracleBackend:
         """For a region (positional or geometric): the other labels whose masks lie mostly
         (>= `more_inside`) on the part, so the region is refined on the whole object when the
         segmenter split it. Measured: the best-IoU piece alone put a test tube's opening 7 cm low
-        (its glass body and its rim), and a dropper's tip on its bulb, 9 cm from the tip (seed 101:
-        the rubber bulb and the glass tube were two labels)."""
+        (its glass body and its rim), and a pestle's head 4.5 cm off (1.4 cm over both of its pieces,
+        seed 101)."""
         near = _dilate(gt, self.position_slack_px)
         out = []
         for n, m in sorted(masks.items()):
