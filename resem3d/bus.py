@@ -232,6 +232,12 @@ class Bus:
         self._declared: list = []
         self._bad_log = _RateLimitedLog()
         self._lock = threading.Lock()
+        self._closing = False
+
+    @property
+    def closed(self) -> bool:
+        """True from the moment close() begins: a worker thread that outlives its service stops on it."""
+        return self._closing or self.session.is_closed()
 
     def __enter__(self) -> "Bus":
         return self
@@ -240,6 +246,7 @@ class Bus:
         self.close()
 
     def close(self) -> None:
+        self._closing = True
         for entity in reversed(self._declared):
             try:
                 entity.undeclare()

@@ -95,6 +95,7 @@ def measure_service(width: int, height: int, camera_hz: float, seconds: float = 
     n1, t1, sim1 = len(frames), time.perf_counter(), svc.engine.sim_time
     stop.set()
     t.join(2)
+    svc.stop()
     client.close()
     sim_bus.close()
     return {"width": width, "height": height, "camera_hz": camera_hz, "robot_visuals": robot_visuals,

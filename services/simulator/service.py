@@ -535,6 +535,9 @@ class SimulatorService(Service):
             except Exception:  # noqa: BLE001 - a failed frame must not stop the worker
                 if self.frames_stop.is_set():   # stopping: the frame in flight may find the bus closed
                     return
+                if self.bus.closed:             # the service's bus is gone: rendering on would only burn a core
+                    self.log.warning("the bus is closed: the camera stops")
+                    return
                 self.log.exception("publishing a frame failed")
                 self.frames_stop.wait(0.5)
 

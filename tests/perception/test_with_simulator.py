@@ -34,6 +34,7 @@ def test_extract_refine_track_on_simulator_frames():
     sim_bus, per_bus, client = buses
     stop = threading.Event()
     threads = []
+    services = []
     try:
         sim = SimulatorService(SimulatorConfig(task="flask_onto_stirrer", robot_visuals="none", depth_noise=True,
                                                camera_hz=10.0), sim_bus)
@@ -41,8 +42,10 @@ def test_extract_refine_track_on_simulator_frames():
             sim.start()
         except VulkanMissing as exc:
             pytest.skip(str(exc))
+        services.append(sim)
         per = PerceptionService(PerceptionConfig(width=640, height=480), per_bus)
         per.start()
+        services.append(per)
 
         def loop(svc):
             while not stop.is_set():
@@ -91,5 +94,7 @@ def test_extract_refine_track_on_simulator_frames():
         stop.set()
         for t in threads:
             t.join(2)
+        for svc in reversed(services):
+            svc.stop()
         for b in reversed(buses):
             b.close()

@@ -113,3 +113,31 @@ def test_realtime_service_publishes_rgbd_and_ground_truth():
         svc.stop()
         client.close()
         sim_bus.close()
+
+
+def test_the_camera_stops_when_its_bus_is_closed_without_stop():
+    """A service left without stop() (a test, a crashed launcher) must not keep rendering in its
+    process: its frames fail on the closed bus and the camera thread ends. A leaked camera of one
+    test once rendered on through the rest of a CI suite and starved a timed test."""
+    import time
+
+    from resem3d.bus import Bus, BusConfig
+    from resem3d.simulator.service import SimulatorConfig, SimulatorService
+
+    sim_bus = Bus(BusConfig(connect=[], listen=["tcp/127.0.0.1:0"]))
+    svc = SimulatorService(SimulatorConfig(width=160, height=120, camera_hz=20, robot_visuals="none",
+                                           task="flask_onto_stirrer"), sim_bus)
+    svc.start()
+    try:
+        deadline = time.monotonic() + 30
+        while svc.stats["frames_out"] < 2 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert svc.stats["frames_out"] >= 2
+        assert not sim_bus.closed
+        sim_bus.close()
+        assert sim_bus.closed
+        svc.frame_thread.join(5.0)
+        assert not svc.frame_thread.is_alive()
+    finally:
+        svc.stop()
+        sim_bus.close()
