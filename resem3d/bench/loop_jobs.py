@@ -17,7 +17,7 @@ wall seconds, from a client on the bus:
 The same window is measured twice: first with the job services not running
 (``before``), then with the reconstruction service and the trainer service started as
 their own processes (`python -m resem3d.reconstruction` / `resem3d.trainer`, fresh SQLite
-folders, their jobs at the services' `job_nice`) and one real job submitted to each (a
+folders, their jobs at the services' `job_nice` and in the SCHED_IDLE class) and one real job submitted to each (a
 synthetic scene of `--objects` objects; a training run of many epochs, cancelled at the
 end), from the moment both jobs are running. ``during.both_running`` says whether both
 were still running when the window ended (else the window is cut where one ended and

@@ -52,6 +52,7 @@ class JobServiceConfig:
     lease_s: float = 10.0             # a running job without a heartbeat for this long is taken back
     max_attempts: int = 2             # runs of a job before a lost worker fails it
     job_nice: int = 10                # a job's process runs this much nicer than the API (0-19)
+    job_idle: bool = True             # and in Linux's SCHED_IDLE class: only on CPU time no one else wants
     http: bool = True                 # serve the API
     worker: bool = True               # run jobs
 
@@ -66,6 +67,7 @@ class JobServiceConfig:
         cfg.check(1 <= self.max_attempts <= 10, s, "max_attempts", self.max_attempts, "an integer 1-10")
         cfg.check(isinstance(self.job_nice, int) and 0 <= self.job_nice <= 19, s, "job_nice", self.job_nice,
                   "an integer 0-19")
+        cfg.check(isinstance(self.job_idle, bool), s, "job_idle", self.job_idle, "true or false")
         cfg.check(self.database_url == "" or self.database_url.startswith(("sqlite", "postgresql")), s,
                   "database_url", self.database_url, "'' (SQLite in data_dir), sqlite:///... or postgresql+psycopg://...")
         cfg.check(self.http or self.worker, s, "http/worker", (self.http, self.worker),
@@ -126,7 +128,8 @@ class JobService(Service, metaclass=abc.ABCMeta):
             self.runner = JobRunner(
                 self.store, self.name, self.handler, conf.data_dir, worker_name=conf.worker_name or None,
                 options=RunnerOptions(concurrency=conf.concurrency, lease_s=conf.lease_s,
-                                      max_attempts=conf.max_attempts, job_nice=conf.job_nice),
+                                      max_attempts=conf.max_attempts, job_nice=conf.job_nice,
+                                      job_idle=conf.job_idle),
                 on_update=self.publish)
         if conf.http:
             self.app = self.build_app()

@@ -131,11 +131,29 @@ def die_with_parent(parent: int | None = None) -> None:
         os._exit(1)
 
 
-def _child_main(url: str, job_id: str, handler: str, folder: str, worker: str, parent: int,
-                nice: int = 0) -> None:
-    die_with_parent(parent)
+def lower_priority(nice: int, idle: bool) -> None:
+    """Make this process (and what it starts: threads, pools) a background job.
+
+    `idle` puts it in Linux's SCHED_IDLE class: it runs only on CPU time that no normal task
+    wants. Nice alone was not enough beside the real-time loop: with two jobs at nice 10 (or 19)
+    the niced threads still took a quarter of the two cores, and the simulator's camera lost
+    10-50 % of its rate, because a loop thread that wakes waits for the niced one's slice. The
+    scheduler places a waking normal task on a CPU that runs only SCHED_IDLE work as on an idle
+    one and preempts at once. Where the class is missing (not Linux), nice is what remains.
+    """
     if nice:
         os.nice(nice)
+    if idle and hasattr(os, "SCHED_IDLE"):
+        try:
+            os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+        except OSError as exc:  # a container that forbids it: nice still holds
+            logging.getLogger("resem3d.jobs").warning("SCHED_IDLE refused (%s): the job runs at nice %d", exc, nice)
+
+
+def _child_main(url: str, job_id: str, handler: str, folder: str, worker: str, parent: int,
+                nice: int = 0, idle: bool = False) -> None:
+    die_with_parent(parent)
+    lower_priority(nice, idle)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C stops the service, which stops us
     folder_p = Path(folder)
     folder_p.mkdir(parents=True, exist_ok=True)
@@ -185,6 +203,7 @@ class RunnerOptions:
     # API and the bus adapter keep the CPU they need while a job saturates the cores:
     # without it, 50 concurrent status requests waited behind the CEM's pool workers.
     job_nice: int = 10
+    job_idle: bool = True       # and in the SCHED_IDLE class (see lower_priority)
 
 
 class JobRunner:
@@ -263,7 +282,7 @@ class JobRunner:
         try:
             process = self._mp.Process(target=_child_main, name=f"job-{job.id[:8]}",
                                        args=(self.store.url, job.id, self.handler, str(folder), self.worker,
-                                             os.getpid(), self.options.job_nice))
+                                             os.getpid(), self.options.job_nice, self.options.job_idle))
             process.start()
         finally:
             for k, v in env_backup.items():

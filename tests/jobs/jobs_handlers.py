@@ -45,4 +45,9 @@ def ignores_cancel(params: dict, ctx) -> dict:
 def niceness(params: dict, ctx) -> dict:
     import os
 
-    return {"nice": os.nice(0), "parent_nice": params["parent_nice"]}
+    import multiprocessing as mp
+
+    with mp.get_context("spawn").Pool(1) as pool:       # as the reconstruction's CEM pool starts
+        pool_policy = pool.apply(os.sched_getscheduler, (0,))
+    return {"nice": os.nice(0), "parent_nice": params["parent_nice"], "policy": os.sched_getscheduler(0),
+            "pool_policy": pool_policy}

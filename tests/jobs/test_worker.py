@@ -123,11 +123,13 @@ def test_stop_and_restart_loses_nothing(store, tmp_path):
     assert second.status == SUCCEEDED
 
 
-def test_a_job_runs_nicer_than_the_service(store, tmp_path):
-    """The API keeps the CPU while a job saturates the cores: the job's process is reniced."""
+@pytest.mark.parametrize("idle", [True, False])
+def test_a_job_runs_nicer_than_the_service(store, tmp_path, idle):
+    """The API and the real-time loop keep the CPU while a job saturates the cores: the job's
+    process is reniced and, by default, in the SCHED_IDLE class, and so is a pool it spawns."""
     import os
 
-    runner, _ = runner_for(store, tmp_path, "niceness", job_nice=7)
+    runner, _ = runner_for(store, tmp_path, "niceness", job_nice=7, job_idle=idle)
     job = store.submit("svc", {"parent_nice": os.nice(0)})
     runner.start()
     try:
@@ -136,3 +138,13 @@ def test_a_job_runs_nicer_than_the_service(store, tmp_path):
         runner.stop()
     assert done.status == SUCCEEDED, done.error
     assert done.result["nice"] == min(19, done.result["parent_nice"] + 7)
+    policy = os.SCHED_IDLE if idle else os.sched_getscheduler(0)
+    assert done.result["policy"] == policy and done.result["pool_policy"] == policy
+
+
+def test_the_job_priority_is_on_by_default_and_checked():
+    from resem3d.jobs.service import JobServiceConfig
+
+    assert RunnerOptions().job_idle and JobServiceConfig().job_idle
+    with pytest.raises(Exception, match="job_idle"):
+        JobServiceConfig(job_idle="yes")
