@@ -133,21 +133,28 @@ class Builder:
         self.add(SubtaskSpec("close the gripper", "close_gripper", "ret_val = True",
                              "ret_val = is_gripper_closed()", timeout_s=self.p.gripper_timeout_s))
 
-    def _grasp_point(self, cid: str, below: float = 0.0) -> str:
+    def _grasp_point(self, cid: str, below: float = 0.0, handle: bool = False) -> str:
         """Code that sets `g`, where the tool centre goes to grasp `cid` from above.
 
         `below` > 0: that far under the point. Otherwise a low part (within `low_part_m` of the
         table: a tool lying on it) is grasped at the middle of its height, no lower than
         `min_grasp_height_m` over the table: the grounded point is on the part's top surface, and
         fingers closing on a lying cylinder's upper half squeeze it out (measured: the pestle
-        slipped out on every lift). Higher parts are grasped at the point."""
+        slipped out on every lift). Higher parts are grasped at the point, and a `handle`
+        `handle_grasp_m` under it: the point is on the bar's top, and the Panda's fingertips reach
+        only 9 mm below the tool centre, so a tool centre on the mug handle's top (a 10 mm bar) held
+        it by 3-6 mm of pad, and one that stopped 8 mm high (inside the descent's tolerance) closed
+        over it, and so did the retry from the same spot (demo seed 0)."""
         p = self.p
         code = f"g = get_constraint('{cid}')\n"
         if below:
             return code + f"g = g - np.array([0.0, 0.0, {_v(below)}])\n"
-        return code + (f"h = g[2] - table_height()\n"
-                       f"if h < {_v(p.low_part_m)}:\n"
-                       f"    g = g - np.array([0.0, 0.0, max(0.0, min(0.5 * h, h - {_v(p.min_grasp_height_m)}))])\n")
+        code += (f"h = g[2] - table_height()\n"
+                 f"if h < {_v(p.low_part_m)}:\n"
+                 f"    g = g - np.array([0.0, 0.0, max(0.0, min(0.5 * h, h - {_v(p.min_grasp_height_m)}))])\n")
+        if handle:
+            code += f"else:\n    g = g - np.array([0.0, 0.0, {_v(p.handle_grasp_m)}])\n"
+        return code
 
     def pick(self, obj: str, grasp: PartRef, lift: float | None = None, along: str | None = None,
              across: str | None = None, also: tuple[str, ...] = (), below: float = 0.0) -> str:
@@ -159,7 +166,7 @@ class Builder:
         desc = grasp.describe(obj)
         setup, orient_cost, extra, orient_ok = self._orient(cid, along, across)
         extra_ids = ([along] if along else []) + list(also)
-        gp = self._grasp_point(cid, below)
+        gp = self._grasp_point(cid, below, handle="handle" in (grasp.part, grasp.region))
         if below:
             self.below[cid] = below
         # the descent comes straight down: the goal is a point a little below the tool on the vertical

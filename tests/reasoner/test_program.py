@@ -264,6 +264,20 @@ def test_a_low_part_is_grasped_at_half_its_height(fakes):
     assert abs(prog.prims.grasp_pose[0][2] - 0.015) < 0.009, prog.prims.grasp_pose   # not at the top, 0.03
 
 
+def test_a_handle_is_grasped_under_its_grounded_top(fakes):
+    """The handle's point is on its bar's top: the tool centre goes handle_grasp_m under it, so the
+    fingertips (9 mm under the tool centre on the Panda) cover the bar."""
+    from resem3d.reasoner.templates.params import TemplateParams
+
+    env = fakes.make("mug_to_plate")
+    env.scene.points["mug/handle"] = np.array([0.45, 0.1, 0.079])
+    prog, status, events = run(env)
+    assert status.state == "SUCCEEDED"
+    depth = TemplateParams().handle_grasp_m
+    assert depth > 0
+    assert abs(prog.prims.grasp_pose[0][2] - (0.079 - depth)) < 0.004, prog.prims.grasp_pose
+
+
 def test_a_stalled_controller_ends_the_subtask_early(fakes):
     env = fakes.make("press_toaster_lever")
     env.scene.moving = False

@@ -3,7 +3,7 @@
 The simulator, perception (tracking five parts) and the controller (alternating reach goals)
 run as processes; the camera, tracker and controller rates are measured over a window
 before, then over a window while a reconstruction job and a training job both run (their
-services started as processes, the jobs at the services' job_nice). See
+services started as processes, the jobs at the services' job_nice in the SCHED_IDLE class). See
 resem3d/bench/loop_jobs.py for what each rate counts.
 
 A third window follows with the jobs cancelled and their services stopped. Asserted, for

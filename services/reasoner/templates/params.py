@@ -37,6 +37,7 @@ class TemplateParams:
     min_grasp_height_m: float = 0.012 # m: the tool centre's lowest grasp height over the table
     descent_step_m: float = 0.03      # m: a top grasp's descent follows a goal this far below the tool
     rim_grasp_m: float = 0.035        # m: a container held from above: this far under its rim
+    handle_grasp_m: float = 0.008     # m: a handle held from above: this far under its grounded top
     axis_tol_deg: float = 12.0        # deg: tolerance of the tool's z axis from vertical (and y from the finger line)
     finger_line_min_m: float = 0.01   # m: a finger line (two points' horizontal offset) shorter than this is ignored
     # -- cost weights (dimensionless) ---------------------------------------------------------
