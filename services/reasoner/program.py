@@ -17,7 +17,8 @@ with what the reference lacks:
   constraints LOST, every constraint of the objects involved (the lost ones',
   else the subtask's) is grounded again on a new frame (at most `max_regrounds` times per task); a motion subtask is
   then retried, a gripper subtask goes back one step (after a failed close the
-  gripper is opened first).
+  gripper is opened first, and the step back goes on over the moves just before it whose
+  postconditions already hold: a re-approach, see `_back_from_failed_close`).
 
 A subtask of action ``move`` runs the closed loop of `_Runner.motion`: every
 `control_period_s` of simulated time, lost constraints (TRACKING), precondition
@@ -353,9 +354,36 @@ class TaskProgram:
             if step.action != "move":
                 if step.action == "close_gripper":
                     self.gripper("open")
-                i = max(0, i - 1)
+                    i = self._back_from_failed_close(plan, i)
+                else:
+                    i = max(0, i - 1)
         self.controller.hold()
         return self._verify(plan)
+
+    def _back_from_failed_close(self, plan: TaskPlan, i: int) -> int:
+        """Where a failed close resumes: one step back, and further back over the moves just before
+        it whose postconditions already hold (checked now, as at a subtask's start), to the first of
+        them that would move the arm. Going back only to a descent that is already done closes
+        again on the very spot that failed: on demo seed 0 a close 8 mm over the mug's handle was
+        retried there until the budget ran out. From the approach pose the descent starts afresh
+        and the arm is out of the view for the tracker."""
+        j = max(0, i - 1)
+        while j > 0 and plan.subtasks[j].action == "move" and plan.subtasks[j - 1].action == "move" \
+                and self._postcondition_holds(plan.subtasks[j]):
+            j -= 1
+        if j < i - 1:
+            self._emit(Event("note", state="RUNNING", stage=self.status.stage, index=j,
+                             message=f"the close failed where subtask {i - 1} is done: re-approaching from "
+                                     f"subtask {j}"))
+        return j
+
+    def _postcondition_holds(self, step: SubtaskPlan) -> bool:
+        self.prims.begin_subtask()
+        self.prims.observe()
+        try:
+            return _truthy(self._programs[step.index]["post"].run().value)
+        except sandbox.SandboxError:
+            return False
 
     def _verify(self, plan: TaskPlan) -> Status:
         """Check the plan's goal on a fresh grounding (see the module's docstring)."""

@@ -123,6 +123,21 @@ def test_a_failed_grasp_re_grounds_and_goes_back(fakes):
     assert any(e.kind == "stage" and e.stage == "regrounding" for e in events)
 
 
+def test_a_failed_close_re_approaches_instead_of_closing_on_the_same_spot(fakes):
+    """The descent before the failed close is done (the tool is at the grasp point), so the step
+    back goes on to the approach: the arm rises and comes down again."""
+    env = fakes.make("mug_to_plate")
+    env.scene.fail_grasps = 1
+    prog, status, events = run(env)
+    assert status.state == "SUCCEEDED"
+    approach = next(s for s in status.subtasks if s.description.startswith("move the gripper to the approach pose"))
+    descent = status.subtasks[approach.index + 1]
+    assert descent.description.startswith("move the gripper to the handle")
+    assert approach.attempts == 2 and descent.attempts == 2
+    notes = [e for e in events if e.kind == "note" and "re-approaching" in e.message]
+    assert len(notes) == 1 and notes[0].index == approach.index
+
+
 def test_a_lost_constraint_is_re_grounded(fakes):
     env = fakes.make("mug_to_plate")
     env.scene.lose_at = (0.3, "mug/handle")
