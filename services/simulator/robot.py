@@ -295,10 +295,18 @@ class Robot:
         self.v_target = v
 
     def set_gripper(self, close: bool) -> None:
+        if bool(close) == self.gripper_closed and close:
+            return      # a repeated close keeps the fingers where they are (held at an object's width)
         self.gripper_closed = bool(close)
         target = self.desc.finger_closed if close else self.desc.finger_open
         for i in self.finger_idx:
             self.all_joints[i].set_drive_target(target)
+
+    def hold_fingers(self, opening: float) -> None:
+        """Keep the fingers at `opening` (the sum over the finger joints), closed as commanded."""
+        per = max(self.desc.finger_closed, float(opening) / len(self.finger_idx))
+        for i in self.finger_idx:
+            self.all_joints[i].set_drive_target(per)
 
     def before_physics_step(self) -> None:
         """Integrate the velocity target, apply drives and gravity compensation."""

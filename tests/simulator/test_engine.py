@@ -103,3 +103,26 @@ def test_assisted_grasp_attaches_only_while_the_fingers_close(sim, monkeypatch):
     sim.set_gripper(True)                             # closing on it: grasped
     sim.step(None)
     assert sim.attachment is not None and (sim.attachment.obj, sim.attachment.link) == lever
+
+
+def test_an_attached_object_holds_the_fingers_at_its_width(sim):
+    """The assisted grasp's drive holds the object; the fingers stop where they were when it attached
+    (else they close through it and the gripper reads as empty while it holds the object)."""
+    sim.reset("mug_to_plate", seed=0)
+    for _ in range(int(0.5 / sim.control_dt)):
+        sim.step(None)
+    sim.set_gripper(True)
+    width = sim.robot.gripper_opening
+    assert width > 0.03
+    mug = sim.objects["mug"]
+    sim._attach("mug", "body", mug.links["body"])
+    for k in range(int(1.0 / sim.control_dt)):
+        if k % 5 == 0:
+            sim.set_gripper(True)                     # the controller repeats its close command
+        sim.step(None)
+    assert sim.attachment is not None
+    assert abs(sim.robot.gripper_opening - width) < 0.004, (sim.robot.gripper_opening, width)
+    sim.set_gripper(False)
+    for _ in range(int(0.5 / sim.control_dt)):
+        sim.step(None)
+    assert sim.attachment is None and sim.robot.gripper_opening > width - 0.004
