@@ -1,14 +1,13 @@
-"""Shared test settings: no rerun files, few threads (the machine has 2 cores)."""
+"""Shared test settings: no rerun files, few threads (the machine has 2 cores), no leaked camera threads."""
 
 import os
-
-os.environ.setdefault("RESEM3D_RERUN", "0")
-os.environ.setdefault("OMP_NUM_THREADS", "1")
-
 import threading
 import time
 
 import pytest
+
+os.environ.setdefault("RESEM3D_RERUN", "0")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 # Threads that burn a core while they live: a test that leaves one behind slows every test after
 # it (a leaked camera once rendered through the rest of a CI suite and starved a timed test).
@@ -22,7 +21,7 @@ def no_leaked_heavy_threads():
     deadline = time.monotonic() + 3.0
     while True:
         left = [t for t in threading.enumerate()
-                if t not in before and t.is_alive() and t.name in HEAVY_THREADS]
+                if t not in before and t.name in HEAVY_THREADS]
         if not left or time.monotonic() > deadline:
             break
         time.sleep(0.05)

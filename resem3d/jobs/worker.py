@@ -153,7 +153,6 @@ def lower_priority(nice: int, idle: bool) -> None:
 def _child_main(url: str, job_id: str, handler: str, folder: str, worker: str, parent: int,
                 nice: int = 0, idle: bool = False) -> None:
     die_with_parent(parent)
-    lower_priority(nice, idle)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C stops the service, which stops us
     folder_p = Path(folder)
     folder_p.mkdir(parents=True, exist_ok=True)
@@ -162,6 +161,7 @@ def _child_main(url: str, job_id: str, handler: str, folder: str, worker: str, p
     root = logging.getLogger()
     root.handlers[:] = [handler_log]
     root.setLevel(logging.INFO)
+    lower_priority(nice, idle)          # after the log is set up: a refusal is written to job.log
     store = JobStore(url)
     job = store.get(job_id)
     try:

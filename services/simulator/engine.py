@@ -366,7 +366,7 @@ class SimEngine:
         drive.set_limit_cone(0, 0)
         self.attachment = Attachment(name, link, drive)
         # The drive holds the object; fingers that went on closing pushed through its compliance:
-        # on a lying pestle's handle they closed from 19 mm to 2 mm while the hand turned it end
+        # on a lying pestle's handle they closed from 19.6 mm to under 2 mm while the hand turned it end
         # down, the gripper read as empty, the program's held-check failed and it let the pestle
         # fall (seed 101). A real gripper stops at the object's width: the fingers stay there.
         self.robot.hold_fingers(self.robot.gripper_opening)

@@ -295,7 +295,7 @@ class Robot:
         self.v_target = v
 
     def set_gripper(self, close: bool) -> None:
-        if bool(close) == self.gripper_closed and close:
+        if close and self.gripper_closed:
             return      # a repeated close keeps the fingers where they are (held at an object's width)
         self.gripper_closed = bool(close)
         target = self.desc.finger_closed if close else self.desc.finger_open

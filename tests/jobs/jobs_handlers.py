@@ -43,9 +43,8 @@ def ignores_cancel(params: dict, ctx) -> dict:
 
 
 def niceness(params: dict, ctx) -> dict:
-    import os
-
     import multiprocessing as mp
+    import os
 
     with mp.get_context("spawn").Pool(1) as pool:       # as the reconstruction's CEM pool starts
         pool_policy = pool.apply(os.sched_getscheduler, (0,))
