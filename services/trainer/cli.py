@@ -1,6 +1,6 @@
 """`resem3d train`: submit training or evaluation jobs, follow them, predict with a checkpoint.
 
-    resem3d train submit --dataset synthetic --label-fraction 0.01 --method semi --epochs 20 --seed 0 --wait
+    resem3d train submit --dataset synthetic --label-fraction 0.01 --method semi --seed 0 --wait
     resem3d train submit --set batch_size=8 --set tscs=false ...         # any other TrainParams field
     resem3d train evaluate JOB_ID [--split test] [--wait]
     resem3d train predict cloud.npy "the red chair left of the table" --checkpoint JOB_ID [--out mask.npy]

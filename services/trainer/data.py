@@ -50,9 +50,18 @@ class Scene:
     rgb: np.ndarray          # (N, 3) float32 in [0, 1]
     instance: np.ndarray     # (N,) int64, already in the JSON's object_id numbering (-1 = none)
     object_class: dict[int, str] = field(default_factory=dict)
+    superpoint: np.ndarray | None = None   # (N,) int64 0..S−1: ScanNet's segments, else computed on first use
 
     def mask(self, object_id: int) -> np.ndarray:
         return self.instance == object_id
+
+    def superpoints(self) -> np.ndarray:
+        """The point → superpoint map (superpoints.py), computed once when the files had none."""
+        if self.superpoint is None:
+            from resem3d.trainer.superpoints import superpoints
+
+            self.superpoint = superpoints(self.xyz, self.rgb)
+        return self.superpoint
 
 
 @dataclass(frozen=True)
@@ -216,7 +225,9 @@ def _load_scannet_raw(root: Path, scene_id: str) -> Scene | None:
             raise ValueError(f"{agg_p}: a segGroup lacks objectId, label or segments") from None
         instance[np.isin(seg, segments)] = oid
         classes[oid] = label.strip().lower().replace(" ", "_")
-    return _scene(scene_id, xyz, rgb, instance, classes, ply_p)
+    scene = _scene(scene_id, xyz, rgb, instance, classes, ply_p)
+    scene.superpoint = np.unique(seg, return_inverse=True)[1].reshape(-1).astype(np.int64)  # the mesh's segments
+    return scene
 
 
 def _load_instance_ply(root: Path, scene_id: str) -> Scene | None:

@@ -28,6 +28,18 @@
   held-out synthetic set (seed 100, 10 % labels, 600 steps, lr 5e-3) it reached a training loss of
   0.97 vs 1.03 and a test mIoU of 13.7 vs 12.1 (200 expressions, load ~12).
 
+`backbone="superpoints"` (3D-STMN's design, reference-facts §3.2: its masks are superpoint masks)
+replaces the set abstraction by superpoint tokens (superpoints.py gives the point → superpoint map,
+an input of the model): a per-point MLP of ((xyz − the superpoint's centre)/0.3, rgb − 0.5, xyz/3),
+max- and mean-pooled over each superpoint's points, plus an MLP of the superpoint's centre, extent,
+mean colour and log point count. The fusion blocks run on these tokens (empty ones masked), the
+query attends to them, and the mask head gives one logit per superpoint (the direct path reads the
+superpoint's centre and mean colour); a point's logit is its superpoint's, so a predicted mask is a
+union of whole superpoints. A 1 % model learns which object is meant, not where its edge is: on the
+held-out synthetic set (seed 100) a 1 % point model chose the right object (the highest mean
+probability) for 17 % of 300 validation expressions, and snapping its mask to whole objects moved
+its mIoU only from 10.0 to 11.5; the superpoint model at the same steps chose 26 %.
+
 The query points may be more than the backbone points (all points of a 50k-point cloud while the
 backbone sees `num_points` of them), which is how prediction covers every point. Coordinates are
 centred inside the model (mean x, y and minimum z of the backbone points), so it sees the same frame
@@ -57,6 +69,7 @@ class ModelConfig:
     text_dim: int = 384
     sampling: str = "random"
     mask_head: str = "dot"      # "dot": ⟨q, m_p⟩/8; "cosine": scale·cos(q, m_p) (see the module docstring)
+    backbone: str = "points"    # "points": set abstraction on points; "superpoints": superpoint tokens
 
     def __post_init__(self) -> None:
         s = "model"
@@ -66,6 +79,8 @@ class ModelConfig:
         check(self.fusion_layers >= 1, s, "fusion_layers", self.fusion_layers, ">= 1")
         check(self.sampling in ("random", "fps"), s, "sampling", self.sampling, "'random' or 'fps'")
         check(self.mask_head in ("dot", "cosine"), s, "mask_head", self.mask_head, "'dot' or 'cosine'")
+        check(self.backbone in ("points", "superpoints"), s, "backbone", self.backbone,
+              "'points' or 'superpoints'")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -156,9 +171,10 @@ class FusionBlock(nn.Module):
         self.cross_attn = nn.MultiheadAttention(d, heads, batch_first=True)
         self.ffn = nn.Sequential(nn.Linear(d, 2 * d), nn.GELU(), nn.Linear(2 * d, d))
 
-    def forward(self, h: torch.Tensor, w: torch.Tensor, wpad: torch.Tensor) -> torch.Tensor:
+    def forward(self, h: torch.Tensor, w: torch.Tensor, wpad: torch.Tensor, hpad: torch.Tensor | None = None
+                ) -> torch.Tensor:
         x = self.n1(h)
-        h = h + self.self_attn(x, x, x, need_weights=False)[0]
+        h = h + self.self_attn(x, x, x, key_padding_mask=hpad, need_weights=False)[0]
         h = h + self.cross_attn(self.n2(h), w, w, key_padding_mask=wpad, need_weights=False)[0]
         return h + self.ffn(self.n3(h))
 
@@ -168,14 +184,20 @@ class RefSegModel(nn.Module):
         super().__init__()
         self.cfg = cfg = cfg or ModelConfig()
         d, p = cfg.d_model, cfg.point_dim
-        self.point_mlp = mlp(6, 32, p)
-        self.sa1 = SetAbstraction(p, d, cfg.centers1, cfg.knn)
-        self.sa2 = SetAbstraction(d, d, cfg.centers2, cfg.knn)
-        self.up = mlp(2 * d, d)
-        self.pos = mlp(3, 64, d, last_act=False)
+        if cfg.backbone == "points":
+            self.point_mlp = mlp(6, 32, p)
+            self.sa1 = SetAbstraction(p, d, cfg.centers1, cfg.knn)
+            self.sa2 = SetAbstraction(d, d, cfg.centers2, cfg.knn)
+            self.up = mlp(2 * d, d)
+            self.pos = mlp(3, 64, d, last_act=False)
+        else:
+            self.point_mlp = mlp(9, 32, p)                 # (xyz − superpoint centre)/0.3, rgb − 0.5, xyz/3
+            self.sp_mlp = mlp(2 * p, d, d)                 # [max, mean] over the superpoint's points
+            self.sp_geo = mlp(10, 64, d, last_act=False)   # centre, extent, mean colour, log(points)
         self.lang = nn.Sequential(nn.Linear(cfg.text_dim, d), nn.GELU(), nn.Linear(d, d), nn.LayerNorm(d))
         self.fusion = nn.ModuleList(FusionBlock(d, cfg.heads) for _ in range(cfg.fusion_layers))
-        self.head = nn.Sequential(*mlp(d + p, 64), nn.Linear(64, 64))     # per-point mask features
+        # per-point (superpoint) mask features
+        self.head = nn.Sequential(*mlp(d + p if cfg.backbone == "points" else d, 64), nn.Linear(64, 64))
         self.query_in = nn.Linear(d, d)
         self.query_attn = nn.MultiheadAttention(d, cfg.heads, batch_first=True)
         self.query_out = nn.Sequential(nn.LayerNorm(d), nn.Linear(d, 64))
@@ -189,16 +211,69 @@ class RefSegModel(nn.Module):
             self.log_scale = nn.Parameter(torch.tensor(5.0).log())
 
     @staticmethod
+    def _pool(values: torch.Tensor, flat: torch.Tensor, size: int, how: str) -> torch.Tensor:
+        """Per-superpoint reduction of (B, N, C) values by flat ids (B·N,) -> (size, C)."""
+        c = values.shape[-1]
+        out = values.new_zeros(size, c)
+        idx = flat.unsqueeze(-1).expand(-1, c)
+        return out.scatter_reduce(0, idx, values.reshape(-1, c), reduce=how, include_self=False)
+
+    def _superpoint_logits(self, xyz, rgb, sp, words, word_mask) -> torch.Tensor:
+        """Superpoint tokens -> one logit per superpoint (B, S); S = max id + 1, empty ones −10."""
+        B, N, _ = xyz.shape
+        S = int(sp.max()) + 1
+        flat = (sp + torch.arange(B, device=sp.device).unsqueeze(1) * S).reshape(-1)
+        count = torch.bincount(flat, minlength=B * S).reshape(B, S)
+        valid = count > 0
+        centre = self._pool(xyz, flat, B * S, "mean").reshape(B, S, 3)
+        lo = self._pool(xyz, flat, B * S, "amin").reshape(B, S, 3)
+        hi = self._pool(xyz, flat, B * S, "amax").reshape(B, S, 3)
+        colour = self._pool(rgb, flat, B * S, "mean").reshape(B, S, 3)
+        rel = (xyz - centre.reshape(B * S, 3)[flat].reshape(B, N, 3)) / 0.3
+        f0 = self.point_mlp(torch.cat([rel, rgb - 0.5, xyz / 3.0], -1))
+        pooled = torch.cat([self._pool(f0, flat, B * S, "amax"), self._pool(f0, flat, B * S, "mean")], -1)
+        geo = torch.cat([centre, hi - lo, colour - 0.5, torch.log1p(count.to(xyz.dtype)).unsqueeze(-1)], -1)
+        h = self.sp_mlp(pooled.reshape(B, S, -1)) + self.sp_geo(geo)
+        w = self.lang(words)
+        wpad, hpad = ~word_mask, ~valid
+        for block in self.fusion:
+            h = block(h, w, wpad, hpad)
+        wm = word_mask.unsqueeze(-1).to(w.dtype)
+        mean_words = (words * wm).sum(1, keepdim=True) / wm.sum(1, keepdim=True).clamp(min=1)
+        q = self.query_in((w * wm).sum(1, keepdim=True) / wm.sum(1, keepdim=True).clamp(min=1))
+        q = self.query_out(q + self.query_attn(q, h, h, key_padding_mask=hpad, need_weights=False)[0])
+        feats = self.head(h)                                               # (B, S, 64)
+        if self.cfg.mask_head == "cosine":
+            ctx = self.log_scale.exp() * (F.normalize(feats, dim=-1) * F.normalize(q, dim=-1)).sum(-1)
+        else:
+            ctx = (feats * q).sum(-1) / 8.0
+        direct = (self.direct_f(torch.cat([centre, colour - 0.5], -1)) * self.direct_q(mean_words)).sum(-1) / 8.0
+        return torch.where(valid, ctx + direct + self.bias, torch.full_like(ctx, -10.0))
+
+    @staticmethod
     def _origin(xyz: torch.Tensor) -> torch.Tensor:
         o = xyz.mean(1, keepdim=True).clone()
         o[..., 2] = xyz[..., 2].min(1).values.unsqueeze(1)
         return o
 
     def forward(self, xyz: torch.Tensor, rgb: torch.Tensor, words: torch.Tensor, word_mask: torch.Tensor,
-                query_xyz: torch.Tensor | None = None, query_rgb: torch.Tensor | None = None) -> torch.Tensor:
-        """Backbone points (B, N, 3) + colours in [0, 1], words (B, L, 384) with mask (B, L) -> logits (B, Q)."""
+                query_xyz: torch.Tensor | None = None, query_rgb: torch.Tensor | None = None,
+                sp: torch.Tensor | None = None, query_sp: torch.Tensor | None = None) -> torch.Tensor:
+        """Backbone points (B, N, 3) + colours in [0, 1], words (B, L, 384) with mask (B, L) -> logits (B, Q).
+
+        The superpoint backbone also takes the superpoint id of every backbone point, `sp` (B, N), and
+        of every query point, `query_sp` (B, Q): a point's logit is its superpoint's.
+        """
         o = self._origin(xyz)
         xyz = xyz - o
+        if self.cfg.backbone == "superpoints":
+            if sp is None or (query_xyz is not None and query_sp is None):
+                raise ValueError("the superpoint backbone needs the superpoint ids of its points")
+            logits = self._superpoint_logits(xyz, rgb, sp, words, word_mask)
+            # a query point whose superpoint has no backbone point (id >= S, or an empty one) gets −10
+            padded = torch.cat([logits, logits.new_full((logits.shape[0], 1), -10.0)], 1)
+            ids = sp if query_xyz is None else query_sp
+            return torch.gather(padded, 1, ids.clamp(max=logits.shape[1]))
         f0 = self.point_mlp(torch.cat([xyz, rgb - 0.5], -1))
         fps = self.cfg.sampling == "fps"
         c1, f1 = self.sa1(xyz, f0, fps)

@@ -7,7 +7,8 @@ draws `head_points` (4096) points of the cloud at random (a fixed seed, so the a
 repeatable); the backbone runs on the first `num_points` of them, the mask head on all of them (the
 fused features interpolated to each, as in training), and every other point takes the logit of its
 nearest head point (a k-d tree, nearest-neighbour upsampling), so a 50k-point cloud costs the model
-on 4096 points plus one tree query. Returns a bool mask (N,) = σ(logit) ≥ 0.5.
+on 4096 points plus one tree query. A superpoint model's superpoints are those of the head points
+(superpoints.py), so its mask follows them. Returns a bool mask (N,) = σ(logit) ≥ 0.5.
 
 `threads` (default 1) sets the process's torch threads when the predictor is made (the service's
 process only predicts; training runs in worker processes): on 2 shared cores one thread answered a
@@ -23,6 +24,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from resem3d.trainer.superpoints import superpoints
 from resem3d.trainer.text import encode
 from resem3d.trainer.train import _eval_weights, _pick, load_checkpoint, model_from_checkpoint
 
@@ -60,8 +62,12 @@ class Predictor:
         qx = torch.from_numpy(xyz[sub]).unsqueeze(0).to(self.device)
         qc = torch.from_numpy(rgb[sub]).unsqueeze(0).to(self.device)
         nb = self.num_points
+        sp = None
+        if self.model.cfg.backbone == "superpoints":  # the head points' own superpoints
+            sp = torch.from_numpy(superpoints(xyz[sub], rgb[sub])).unsqueeze(0).to(self.device)
         with torch.inference_mode():
-            out = self.model(qx[:, :nb], qc[:, :nb], w, wm, qx, qc)[0].float().cpu().numpy()
+            out = self.model(qx[:, :nb], qc[:, :nb], w, wm, qx, qc, sp=None if sp is None else sp[:, :nb],
+                             query_sp=sp)[0].float().cpu().numpy()
         if len(sub) == n and n > self.num_points:  # every point had its own logit
             full = np.empty(n, np.float32)
             full[sub] = out

@@ -29,17 +29,26 @@ Schedule (choices the paper leaves open; each is a parameter):
   of mean-teacher methods: an average of the student over the last ~1/(1 − m) steps). During
   burn-in there is no teacher and the student is validated. Prediction (predict.py) uses the same.
 - Defaults (chosen on the held-out synthetic set, synthetic_seed 100 and seed 100, at 1 % labels;
-  every figure there is on 100 validation / 200-300 test expressions, so ±2-3 mIoU is noise):
-  24 epochs of 20 steps, burn-in 10 epochs; the supervised run at 1 % peaks at ~300-400 steps (its
-  training loss keeps falling, 0.33 at 600 steps, while validation stays at ~11-14 %: it memorises
-  the 133 labelled expressions), so longer runs buy nothing. TSCS threshold 0.95 (the paper's
-  example): at 0.9 the promoted masks had a ground-truth IoU of 0.00-0.25 (history's
-  `tscs_promoted_gt_iou`). `pseudo_conf` stays 0.5 (the spec's rule): τ = 0.7 with λ_u = 2 was no
-  better there (val 9.3 vs 11.0 mIoU at epoch 17), nor λ_u = 4 with m = 0.995 (9.6). With these
-  defaults the held-out set gave (400 test expressions): supervised 9.41, semi 9.82; semi with
-  m = 0.999 and λ_u = 0.5 9.37, with m = 0.999 and τ = 0.9 9.05. The teacher's pseudo-labels
-  have a ground-truth IoU of ~0.1-0.18 (`pseudo_gt_iou`), and the few masks TSCS promotes are mostly wrong (`tscs_promoted_gt_iou`
-  0.0-0.6): with a 1 % teacher this weak, the semi-supervised phase does not beat the burn-in.
+  validation on 150 expressions, test on 400, so ±2-3 mIoU is noise): the superpoint backbone
+  (model.py) on 2048 points a scene, 100 epochs of 20 steps, burn-in 50 epochs, on a set of 2800
+  rooms. The set's size is a choice: ScanRefer's train split has 36,665 expressions, so the paper's
+  1 % is ~370 labels; 2800 rooms give ~36k train expressions and 374 labels at 1 % (the 1000 rooms
+  of before gave 133). Measured there (test mIoU at the best validation checkpoint):
+  - backbone: at 1000 rooms, 1 %, 480 steps, the point model 9.4 (256 points) and 10.2 (1024), the
+    superpoint model 13.1; at 10 % labels and 2000 steps the superpoint model 36.0 (the point model
+    at 480 steps 15.5, earlier): the superpoint model learns which object is meant much sooner;
+  - steps: the 10 % model still gains at 2000 steps (validation 0.31 at 480, 0.44 at 2000); the
+    1 % supervised model peaks at ~1000-1100 steps (validation 0.235 at epoch 54 of 100) and then
+    memorises its labels (training loss 0.2);
+  - 2800 rooms, 1 %, 2000 steps: supervised 25.0; semi with burn-in 20 epochs 23.2, without TSCS
+    24.0; with burn-in 50 epochs 25.5 (the burn-in ends near the supervised peak, where the
+    teacher's pseudo-labels are best: ground-truth IoU 0.23-0.29 against 0.17-0.27 after 20).
+  The semi-supervised phase does not beat the supervised model here: the 1 % teacher picks the
+  wrong object for most unlabelled expressions (`pseudo_gt_iou` ~0.25), and the masks TSCS
+  promotes have a ground-truth IoU of only 0.2-0.4 (`tscs_promoted_gt_iou`), because two superpoint
+  masks agree whenever both pick the same wrong object. Earlier, with the point model on 1000
+  rooms: τ = 0.7 with λ_u = 2 was no better (val 9.3 vs 11.0 mIoU), nor λ_u = 4 with m = 0.995
+  (9.6), m = 0.999 and λ_u = 0.5 (9.37 vs 9.82 test), m = 0.999 and τ = 0.9 (9.05).
 - Diagnostics only (history; no loss or decision reads them): `pseudo_gt_iou`, the mean IoU of
   the teacher's pseudo-labels against the unlabelled samples' ground truth, `confident_frac`, the
   fraction of points L_u counts, and `tscs_promoted_gt_iou`, the promoted masks' IoU against theirs.
@@ -98,7 +107,7 @@ SECTION = "trainer.train"
 # Settings that decide the burn-in (epochs 0 .. burn_in_epochs − 1): a run may take its burn-in from another's.
 SHARED_BURN_IN = ("dataset", "synthetic_scenes", "synthetic_seed", "label_fraction", "epochs", "iters_per_epoch",
                   "batch_size", "lr", "weight_decay", "warmup_steps", "grad_clip", "num_points", "seed", "d_model",
-                  "centers1", "centers2", "knn", "fusion_layers", "mask_head", "burn_in_epochs", "sup_augment", "weak_rot_deg",
+                  "centers1", "centers2", "knn", "fusion_layers", "mask_head", "backbone", "burn_in_epochs", "sup_augment", "weak_rot_deg",
                   "weak_scale", "weak_jitter", "eval_every", "val_max_expressions", "max_train_expressions")
 Progress = Callable[..., None]
 
@@ -106,12 +115,12 @@ Progress = Callable[..., None]
 @dataclass(kw_only=True)
 class TrainParams:
     dataset: str = "synthetic"          # "synthetic" or a folder in the ScanRefer format (data.py)
-    synthetic_scenes: int = 1000
+    synthetic_scenes: int = 2800      # ~36k train expressions, as ScanRefer's 36,665: 1 % is ~370 of them
     synthetic_seed: int = 0
     cache_dir: str = ""                 # synthetic sets and text features; "" = ~/.cache/resem3d/trainer
     label_fraction: float = 0.01
     method: str = "semi"
-    epochs: int = 24
+    epochs: int = 100
     iters_per_epoch: int = 20
     batch_size: int = 8
     unlabelled_batch_size: int = 8
@@ -119,7 +128,7 @@ class TrainParams:
     weight_decay: float = 1e-4
     warmup_steps: int = 20
     grad_clip: float = 5.0
-    num_points: int = 256
+    num_points: int = 2048
     device: str = "cpu"
     seed: int = 0
     threads: int = 0                    # torch threads per process; 0 = leave as is
@@ -130,8 +139,9 @@ class TrainParams:
     knn: int = 16
     fusion_layers: int = 2
     mask_head: str = "cosine"           # model.ModelConfig.mask_head: "dot" or "cosine"
+    backbone: str = "superpoints"       # model.ModelConfig.backbone: "points" or "superpoints"
     # semi-supervised
-    burn_in_epochs: int = 10
+    burn_in_epochs: int = 50
     ema_momentum: float = 0.99
     lambda_u: float = 1.0
     pseudo_conf: float = 0.5            # L_u counts a point only where the teacher's max(σ, 1 − σ) >= this
@@ -151,8 +161,8 @@ class TrainParams:
     strong_drop: float = 0.2
     color_jitter: float = 0.15
     # evaluation
-    eval_every: int = 2
-    val_max_expressions: int = 60
+    eval_every: int = 5
+    val_max_expressions: int = 150
     eval_teacher: bool = False          # also evaluate the other model on validation (teacher_/student_miou)
     eval_model: str = "teacher"         # semi: the model validated, kept as best and tested ("student"/"teacher")
     test_checkpoint: str = "best"
@@ -189,6 +199,7 @@ class TrainParams:
         check(1 <= self.knn <= 64, s, "knn", self.knn, "1..64")
         check(1 <= self.fusion_layers <= 8, s, "fusion_layers", self.fusion_layers, "1..8")
         check(self.mask_head in ("dot", "cosine"), s, "mask_head", self.mask_head, "'dot' or 'cosine'")
+        check(self.backbone in ("points", "superpoints"), s, "backbone", self.backbone, "'points' or 'superpoints'")
         check(self.burn_in_epochs >= 0 and (self.burn_in_epochs < self.epochs or self.method == "supervised"), s,
               "burn_in_epochs", self.burn_in_epochs, "0 <= burn_in_epochs < epochs (method 'semi')")
         check(0 <= self.ema_momentum < 1, s, "ema_momentum", self.ema_momentum, "0 <= m < 1")
@@ -228,7 +239,8 @@ class TrainParams:
 
     def model_config(self) -> ModelConfig:
         return ModelConfig(d_model=self.d_model, centers1=self.centers1, centers2=self.centers2, knn=self.knn,
-                           fusion_layers=self.fusion_layers, mask_head=self.mask_head)
+                           fusion_layers=self.fusion_layers, mask_head=self.mask_head,
+                           backbone=self.backbone)
 
     def cache_root(self) -> Path:
         return Path(self.cache_dir) if self.cache_dir else default_cache_root()
@@ -255,12 +267,16 @@ def _pick(n: int, k: int, rng: np.random.Generator) -> np.ndarray:
 
 
 def make_batch(items: list[Item], num_points: int, rng: np.random.Generator, text: TextFeatures,
-               device: torch.device) -> dict:
+               device: torch.device, superpoints: bool = False) -> dict:
+    """`num_points` random points of each item's scene (+ their superpoint ids as "sp" if asked)."""
     idx = [_pick(len(it.scene.xyz), num_points, rng) for it in items]
     xyz = torch.from_numpy(np.stack([it.scene.xyz[i] for it, i in zip(items, idx)]))
     rgb = torch.from_numpy(np.stack([it.scene.rgb[i] for it, i in zip(items, idx)]))
     words, wmask = text.batch([it.text for it in items])
-    out = {"xyz": xyz.to(device), "rgb": rgb.to(device), "words": words.to(device), "wmask": wmask.to(device)}
+    out = {"xyz": xyz.to(device), "rgb": rgb.to(device), "words": words.to(device), "wmask": wmask.to(device),
+           "sp": None}
+    if superpoints:
+        out["sp"] = torch.from_numpy(np.stack([it.scene.superpoints()[i] for it, i in zip(items, idx)])).to(device)
     if all(it.mask is not None for it in items):
         out["target"] = torch.from_numpy(np.stack([it.mask[i] for it, i in zip(items, idx)])).to(device)
     return out
@@ -301,8 +317,8 @@ def augment(xyz: torch.Tensor, rgb: torch.Tensor, p: TrainParams, kind: str, g: 
     return xyz, rgb, keep
 
 
-def _take(x: torch.Tensor, keep: torch.Tensor | None) -> torch.Tensor:
-    return x if keep is None else torch.gather(x, 1, keep)
+def _take(x: torch.Tensor | None, keep: torch.Tensor | None) -> torch.Tensor | None:
+    return x if keep is None or x is None else torch.gather(x, 1, keep)
 
 
 # ---------------------------------------------------------------- evaluation
@@ -329,13 +345,22 @@ def predict_full(model: RefSegModel, items: list[Item], p: TrainParams, text: Te
         nb = p.num_points
         allx = torch.cat([torch.stack([qx_t[k, b] for k, b in enumerate(bidx)]), qx_t], 1)
         allc = torch.cat([torch.stack([qc_t[k, b] for k, b in enumerate(bidx)]), qc_t], 1)
+        sp = qsp = None
+        if model.cfg.backbone == "superpoints":
+            qs = np.zeros((len(chunk), M), np.int64)
+            for k, it in enumerate(chunk):
+                qs[k, :sizes[k]] = it.scene.superpoints()
+                qs[k, sizes[k]:] = qs[k, 0]
+            sp = torch.from_numpy(np.stack([qs[k, b] for k, b in enumerate(bidx)])).to(device)
+            qsp = torch.from_numpy(qs).to(device)
         if kind != "none":
             # the same view for the backbone and the query points: augment them together, no dropout
             q = dataclasses.replace(p, strong_drop=0.0)
             allx, allc, _ = augment(allx, allc, q, kind, g)
         allx, allc = allx.to(device), allc.to(device)
         words, wmask = text.batch([it.text for it in chunk])
-        logits = model(allx[:, :nb], allc[:, :nb], words.to(device), wmask.to(device), allx[:, nb:], allc[:, nb:])
+        logits = model(allx[:, :nb], allc[:, :nb], words.to(device), wmask.to(device), allx[:, nb:], allc[:, nb:],
+                       sp=sp, query_sp=qsp)
         logits = logits.float().cpu().numpy()
         out += [logits[k, :n] for k, n in enumerate(sizes)]
     return out
@@ -600,6 +625,7 @@ def train(params: TrainParams, out_dir: Path, progress: Progress | None = None, 
 
     total_steps = params.epochs * params.iters_per_epoch
     semi = params.method == "semi"
+    use_sp = params.backbone == "superpoints"
     for epoch in range(start_epoch, params.epochs):
         t_ep = time.perf_counter()
         rng = np.random.default_rng([params.seed, epoch, rank])
@@ -622,11 +648,11 @@ def train(params: TrainParams, out_dir: Path, progress: Progress | None = None, 
             for group in opt.param_groups:
                 group["lr"] = _lr_at(params, step, total_steps)
             lb = make_batch([lab_items[i] for i in lab_stream.take(params.batch_size)], params.num_points, rng,
-                            text, device)
+                            text, device, use_sp)
             if unl_stream is None:
                 x, c, keep = augment(lb["xyz"], lb["rgb"], params, params.sup_augment if not semi_phase else
                                      "strong", g)
-                logits = ddp_student(x, c, lb["words"], lb["wmask"])
+                logits = ddp_student(x, c, lb["words"], lb["wmask"], sp=_take(lb["sp"], keep))
                 loss_s = seg_loss(logits, _take(lb["target"], keep)).mean()
                 loss_u = torch.zeros(())
                 loss = loss_s
@@ -637,12 +663,12 @@ def train(params: TrainParams, out_dir: Path, progress: Progress | None = None, 
                 ub = make_batch([Item(train_ds.scenes[train_ds.samples[pool[i]].scene_id],
                                       train_ds.samples[pool[i]].description, train_ds.target(pool[i]))
                                  for i in unl_stream.take(params.unlabelled_batch_size)],
-                                params.num_points, rng, text, device)
+                                params.num_points, rng, text, device, use_sp)
                 gt_u = ub.pop("target")
                 teacher.eval()
                 with torch.no_grad():
                     tx, tc, _ = augment(ub["xyz"], ub["rgb"], params, "weak", g)
-                    t_logits = teacher(tx, tc, ub["words"], ub["wmask"])
+                    t_logits = teacher(tx, tc, ub["words"], ub["wmask"], sp=ub["sp"])
                     pseudo = t_logits >= 0
                 lx, lc, lkeep = augment(lb["xyz"], lb["rgb"], params, "strong", g)
                 sx, sc, skeep = augment(ub["xyz"], ub["rgb"], params, "strong", g)
@@ -652,7 +678,8 @@ def train(params: TrainParams, out_dir: Path, progress: Progress | None = None, 
                 wmask = torch.zeros(B + sx.shape[0], L, dtype=torch.bool, device=device)
                 words[:B, : lb["words"].shape[1]], wmask[:B, : lb["wmask"].shape[1]] = lb["words"], lb["wmask"]
                 words[B:, : ub["words"].shape[1]], wmask[B:, : ub["wmask"].shape[1]] = ub["words"], ub["wmask"]
-                logits = ddp_student(torch.cat([lx, sx]), torch.cat([lc, sc]), words, wmask)
+                both_sp = None if not use_sp else torch.cat([_take(lb["sp"], lkeep), _take(ub["sp"], skeep)])
+                logits = ddp_student(torch.cat([lx, sx]), torch.cat([lc, sc]), words, wmask, sp=both_sp)
                 loss_s = seg_loss(logits[:B], _take(lb["target"], lkeep)).mean()
                 target_u = _take(pseudo, skeep)
                 conf = confident_points(_take(t_logits, skeep), params.pseudo_conf)

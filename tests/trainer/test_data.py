@@ -79,6 +79,8 @@ def test_scannet_ply_with_aggregation(tmp_path):
     ds = load_dataset(tmp_path, "train")
     assert ds.target(0).tolist() == [False, False, False, True, True]
     assert ds.samples[0].unique  # "chair" vs "office_chair"
+    # the mesh's segments are the scene's superpoints, numbered 0..S−1
+    assert ds.scenes["scene0002_00"].superpoints().tolist() == [0, 0, 1, 2, 2]
 
 
 def test_instance_ply(tmp_path):
@@ -90,6 +92,8 @@ def test_instance_ply(tmp_path):
     ds = load_dataset(tmp_path, "test")
     assert ds.target(0).tolist() == [True, True, False, False]
     assert not ds.samples[0].unique
+    # no segments in the file: computed (superpoints.py), one id per point
+    assert ds.scenes["sC"].superpoint is None and ds.scenes["sC"].superpoints().shape == (4,)
 
 
 @pytest.mark.parametrize("problem", ["missing_key", "bad_json", "length", "no_points", "no_target", "nan"])

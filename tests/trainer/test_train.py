@@ -20,6 +20,8 @@ from resem3d.trainer.train import TrainParams, _ema, augment, evaluate, load_che
 def test_params_validation_and_unknown_keys():
     with pytest.raises(ConfigError, match="method"):
         TrainParams(method="fancy")
+    with pytest.raises(ConfigError, match="backbone"):
+        TrainParams(backbone="voxels")
     with pytest.raises(ConfigError, match="label_fraction"):
         TrainParams(label_fraction=0.0)
     with pytest.raises(ConfigError, match="epochs"):
@@ -28,8 +30,8 @@ def test_params_validation_and_unknown_keys():
         TrainParams(dataset="/no/such/folder")
     with pytest.raises(ConfigError, match=r"\['bogus', 'lr_typo'\]"):
         TrainParams.from_dict({"bogus": 1, "lr_typo": 2, "epochs": 3})
-    p = TrainParams.from_dict({"epochs": "14", "qdw": "false"})  # > the burn-in (10)
-    assert p.epochs == 14 and p.qdw is False
+    p = TrainParams.from_dict({"epochs": "60", "qdw": "false"})  # > the burn-in (50)
+    assert p.epochs == 60 and p.qdw is False
     with pytest.raises(TypeError):
         TrainParams(0.01)  # keyword-only
 
@@ -86,8 +88,9 @@ def _weights(path):
     return ck["student"], ck["teacher"], ck["history"]
 
 
-def test_resume_after_kill_gives_the_same_trajectory(tiny_params, tmp_path):
-    p = tiny_params()
+@pytest.mark.parametrize("backbone", ["points", "superpoints"])
+def test_resume_after_kill_gives_the_same_trajectory(tiny_params, tmp_path, backbone):
+    p = tiny_params(backbone=backbone)
     seen = []
     straight = train(p, tmp_path / "a", progress=lambda stage, f, **d: seen.append((stage, f, d)))
     assert {s for s, _, _ in seen} >= {"load", "train", "epoch", "test"}
@@ -114,7 +117,7 @@ def test_resume_after_kill_gives_the_same_trajectory(tiny_params, tmp_path):
     assert strip(ha) == strip(hb)
     assert straight["test"] == resumed["test"]
     with pytest.raises(ValueError, match="other parameters"):
-        train(tiny_params(lr=1e-2), tmp_path / "b")
+        train(tiny_params(lr=1e-2, backbone=backbone), tmp_path / "b")
 
 
 def test_tscs_promotes_consistent_samples(tiny_params):
@@ -122,7 +125,7 @@ def test_tscs_promotes_consistent_samples(tiny_params):
     from resem3d.trainer.text import TextFeatures
     from resem3d.trainer.train import _tscs
 
-    p = tiny_params(tscs_pool=3, tscs_threshold=0.95)
+    p = tiny_params(tscs_pool=3, tscs_threshold=0.95, backbone="points")  # every point positive under a bias
     ds = load_dataset(p.dataset_root(), "train")
     text = TextFeatures.build([s.description for s in ds.samples], p.cache_root() / "text")
     torch.manual_seed(0)
@@ -138,8 +141,9 @@ def test_tscs_promotes_consistent_samples(tiny_params):
     assert new == {} and all(v == 0.0 for v in ious)
 
 
-def test_evaluate_and_predict(tiny_params, tmp_path):
-    p = tiny_params(method="supervised", epochs=1)
+@pytest.mark.parametrize("backbone", ["points", "superpoints"])
+def test_evaluate_and_predict(tiny_params, tmp_path, backbone):
+    p = tiny_params(method="supervised", epochs=1, backbone=backbone)
     train(p, tmp_path)
     ck = tmp_path / "checkpoints" / "best.pt"
     rep = evaluate(ck, "synthetic", "val")
