@@ -4,7 +4,6 @@ checkpoint, evaluation and prediction with it, and bad input refused with a clea
 from __future__ import annotations
 
 import io
-import json
 import time
 
 import numpy as np
