@@ -9,6 +9,8 @@ Programs use only the primitive API and pass the sandbox; every number comes fro
 
 from __future__ import annotations
 
+import math
+
 from dataclasses import asdict, dataclass, field
 from typing import TYPE_CHECKING, Any, Literal
 
@@ -304,13 +306,28 @@ class Builder:
                      f"ret_val = horizontal_distance(q, t) < {_v(p.goal_xy_m)} and q[2] > t[2] and "
                      f"{self.stands_on(obj_points, target)}")
 
-    def goal_standing_in(self, grip: str, target: str) -> None:
+    def goal_standing_in(self, grip: str, target: str, end: str | None = None) -> None:
         """The object stands in the target's opening: its (visible) grip point within `goal_xy_m` of
         the opening horizontally and above it. Its end, inside, is hidden from every view, so the
-        grip point is what a fresh view can check; a tube or pen that fell over lies off the opening."""
+        grip point is what a fresh view can check; a tube or pen that fell over lies off the opening.
+
+        With its `end` point as well: the object does not lean out of the opening. Standing, only its
+        top shows above the rim, so the fresh end and grip points lie within a few cm of height of
+        each other. Leaning against the rim, its side shows below the rim, and the two points span
+        more height: then the grip point may lie no further from the end horizontally than
+        tan(`goal_tilt_deg`) times the height it rises over it (only judged from `goal_tilt_rise_m`
+        of rise: two centroids 1-2 cm apart give no angle). Tuning seeds of pen_into_holder: seed
+        101's pen leant on the rim at 38 deg (the simulator failed it) with the fresh end 5.3 cm
+        under the grip point and 4.1 cm to its side; standing pens (15 and 21 deg, seeds 100 and
+        102) had them 1.0 cm apart in height or the end on top."""
         p = self.p
-        self.goal = (f"q = get_constraint('{grip}')\nt = get_constraint('{target}')\n"
-                     f"ret_val = horizontal_distance(q, t) < {_v(p.goal_xy_m)} and q[2] > t[2]")
+        code = (f"q = get_constraint('{grip}')\nt = get_constraint('{target}')\n"
+                f"ret_val = horizontal_distance(q, t) < {_v(p.goal_xy_m)} and q[2] > t[2]")
+        if end is not None and end != grip:
+            code += (f"\ne = get_constraint('{end}')\nrise = q[2] - e[2]\n"
+                     f"ret_val = ret_val and (rise < {_v(p.goal_tilt_rise_m)} or "
+                     f"horizontal_distance(q, e) <= {_v(math.tan(math.radians(p.goal_tilt_deg)))} * rise)")
+        self.goal = code
 
     def release_and_retreat(self, obj: str, up: float | None = None) -> None:
         p = self.p

@@ -380,12 +380,20 @@ def _after_the_subtasks(change):
     return orig, verify
 
 
-@pytest.mark.parametrize("case", ["slid_off", "fell_over"])
+@pytest.mark.parametrize("case", ["slid_off", "fell_over", "leans_out"])
 def test_an_end_state_not_reached_fails_the_task(fakes, case):
     """Every subtask succeeds, then the object slides off its support (the mug, 10 cm) or falls
-    on its side (the flask: its neck comes level with its body): the fresh view sees it and the
-    task ends FAILED, END_STATE. Unchanged, the same episode is verified (the test just above)."""
-    if case == "slid_off":
+    on its side (the flask: its neck comes level with its body), or an inserted pen leans on the
+    holder's rim (38 deg: its end 5.3 cm under its grip point and 4.1 cm to the side, as on tuning
+    seed 101): the fresh view sees it and the task ends FAILED, END_STATE. Unchanged, the same
+    episode is verified (the test just above, and the next ones)."""
+    if case == "leans_out":
+        env = fakes.make("pen_into_holder")
+
+        def change(scene):  # the fake grounds the body at its point + PART_OFFSET (1.5, -1, 0 cm)
+            body = scene.points["pen/body"] + np.array([0.015, -0.01, 0.0])
+            scene.points["pen/end"] = body + np.array([0.026, -0.032, -0.053])
+    elif case == "slid_off":
         env = fakes.make("mug_to_plate")
 
         def change(scene):
@@ -406,6 +414,24 @@ def test_an_end_state_not_reached_fails_the_task(fakes, case):
     assert all(s.state == "SUCCEEDED" for s in status.subtasks)
     assert status.state == "FAILED" and status.failure == "END_STATE", status.message
     assert "not reached" in status.message
+
+
+@pytest.mark.parametrize("end_offset", [None, (0.0, 0.0, 0.003), (0.004, 0.0, -0.010), (0.01, 0.0, -0.05)])
+def test_a_standing_pen_is_verified(fakes, end_offset):
+    """The fake's pen as inserted, and as the fresh views of standing pens put its points (tuning
+    seeds 100 and 102: the end 3 mm over the grip point, or 1 cm under it and 4 mm aside), and
+    upright with its end seen 5 cm under the grip point: each verified."""
+    env = fakes.make("pen_into_holder")
+    orig = TaskProgram._verify
+    if end_offset is not None:
+        orig, verify = _after_the_subtasks(lambda scene: scene.points.__setitem__(
+            "pen/end", scene.points["pen/body"] + np.array([0.015, -0.01, 0.0]) + np.array(end_offset)))
+        TaskProgram._verify = verify
+    try:
+        prog, status, events = run(env)
+    finally:
+        TaskProgram._verify = orig
+    assert status.state == "SUCCEEDED" and "verified from a fresh view" in status.message, status.message
 
 
 def test_a_placed_flask_is_verified(fakes):

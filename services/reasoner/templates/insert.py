@@ -29,4 +29,4 @@ def insert(b: Builder, intent: Intent) -> None:
     b.lower_into(f"lower the {name} into {dname}", grip, end, target, p.insert_depth_m,
                  keep_down=bool(info.tool_end), axis=True)
     b.release_and_retreat(intent.obj)
-    b.goal_standing_in(grip, target)
+    b.goal_standing_in(grip, target, end)

@@ -133,6 +133,9 @@ class TemplateParams:
     goal_xy_m: float = 0.05           # m: horizontal distance of the object's point from the target's
     goal_upright_m: float = 0.03      # m: a point this high over the table says whether its object stands
     goal_open_fraction: float = 0.5   # of pull_m: the handle's displacement along the front's normal
+    # an inserted object stands in its opening, not leaning out of it: the pen task's own bound (30 deg)
+    goal_tilt_deg: float = 30.0       # deg: the most its visible points may lean from vertical
+    goal_tilt_rise_m: float = 0.03    # m: ... judged only when they span this much height outside the opening
     # -- timeouts ---------------------------------------------------------------------------------
     move_timeout_s: float = 20.0      # s: a motion subtask's timeout (pour and hover add their hold times)
     circle_timeout_s: float = 40.0    # s: a stirring / grinding circle's timeout
@@ -164,6 +167,7 @@ class TemplateParams:
         check(self.press_min_m < self.press_m, s, "press_min_m", self.press_min_m, f"less than press_m ({self.press_m})")
         check(0.0 < self.face_normal_tol_deg < 90.0, s, "face_normal_tol_deg", self.face_normal_tol_deg,
               "degrees in (0, 90)")
+        check(0.0 < self.goal_tilt_deg < 90.0, s, "goal_tilt_deg", self.goal_tilt_deg, "degrees in (0, 90)")
 
 
 def load_params(overrides: dict | None = None) -> TemplateParams:
