@@ -47,7 +47,12 @@ carried points stand), and checks the goal on those fresh positions with the res
 their last grounding. The rest are neither grounded again nor tracked: a support under the
 placed object is partly hidden by it, which moves its part's centroid (a plate's by 4 cm, seed
 100) and pulls the tracker's feature onto the object, while its last grounding saw it in full
-view. A point the fresh view cannot ground keeps its last grounding (said in the message). False: FAILED with cause END_STATE. Open loop
+view. A point the fresh view cannot ground keeps its last grounding (said in the message). When
+the goal is not reached that way, the rest are grounded afresh too and the goal checked once more
+(a second look, said in the message): the support or container may have moved unseen (a pen holder
+pushed 17 cm with the pen standing in it, its tracker silent; tuning seed 102); a placed object
+that is not on its support is not on it from a fresh view of the support either. Still false:
+FAILED with cause END_STATE. Open loop
 (`closed_loop=False`) grounds nothing again: the goal is checked on its frozen beliefs. The
 simulator's own check stays separate and final; the program never reads it.
 
@@ -421,6 +426,13 @@ class TaskProgram:
                                              max_steps=self.config.condition_max_steps,
                                              timeout_s=self.config.condition_timeout_s)
             ok = _truthy(self._goal.run().value)
+            rest = [c.id for c in plan.constraints if c.id not in fresh and c.id not in self.prims.attached]
+            if not ok and fresh and rest:
+                # a second look before failing: the target may have moved unseen (a pen holder that the
+                # pen pushed 17 cm with the pen standing in it, tuning seed 102, the tracker silent)
+                if self._ground(rest, self.config.grounding_attempts) is None:
+                    ok = _truthy(self._goal.run().value)
+                    note += f"; checked again with {', '.join(rest)} seen afresh"
         except sandbox.SandboxError as exc:
             return self._finish("FAILED", "OTHER", f"verification: the end-state check failed to run: {exc}")
         finally:

@@ -536,14 +536,15 @@ def test_a_re_grounding_that_sees_the_tool_on_top_of_the_object_keeps_the_last_g
     assert np.allclose(prog.store.get("mortar/bowl").position, bowl + [0.02, 0.0, 0.0])
 
 
-@pytest.mark.parametrize("drift_m, state", [(0.08, "SUCCEEDED"), (1.0, "FAILED")])
-def test_the_verification_grounds_again_an_object_the_tracker_saw_move(fakes, drift_m, state):
+@pytest.mark.parametrize("drift_m, second_look", [(0.08, False), (1.0, True)])
+def test_the_verification_grounds_again_an_object_the_tracker_saw_move(fakes, drift_m, second_look):
     """The pen pushes its holder 15 cm as it comes near; the program follows the tracked opening.
     The verification grounds the holder again (it drifted from its last grounding) and finds the
-    pen in it; judged where the holder had stood (a drift threshold too large), the pen is not."""
+    pen in it. With a drift threshold too large (the tracker silent, tuning seed 102) the first
+    check judges the pen where the holder had stood and fails; the second look grounds the holder
+    afresh and finds the pen in it."""
     env = fakes.make("pen_into_holder")
     env.scene.disturb = ("pen_holder", 0.12, (0.0, 0.15, 0.0))
     prog, status, events = run(env, config=ProgramConfig(verify_drift_m=drift_m))
-    assert status.state == state, status.message
-    if state == "FAILED":
-        assert status.failure == "END_STATE"
+    assert status.state == "SUCCEEDED", status.message
+    assert ("pen_holder/opening seen afresh" in status.message) == second_look, status.message
