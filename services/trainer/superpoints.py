@@ -21,7 +21,7 @@ mesh and its normals are not there):
 
 On the held-out synthetic set (seed 100, 40 validation rooms of ~5,800 points): 61 superpoints a
 room, 98.3 % of the points in a superpoint whose majority is their own object, the largest
-superpoint of an object holds 84 % of its points on average; 20 ms a room on one core.
+superpoint of an object holds 84 % of its points on average; 14-20 ms a room on one core.
 """
 
 from __future__ import annotations

@@ -42,7 +42,8 @@ Schedule (choices the paper leaves open; each is a parameter):
     memorises its labels (training loss 0.2);
   - 2800 rooms, 1 %, 2000 steps: supervised 25.0; semi with burn-in 20 epochs 23.2, without TSCS
     24.0; with burn-in 50 epochs 25.5 (the burn-in ends near the supervised peak, where the
-    teacher's pseudo-labels are best: ground-truth IoU 0.23-0.29 against 0.17-0.27 after 20).
+    teacher's pseudo-labels are best: ground-truth IoU 0.23-0.29 against 0.17-0.27 after 20);
+    with burn-in 50 and m = 0.999 25.3, with λ_u = 2 23.7; supervised with the strong view 25.0.
   The semi-supervised phase does not beat the supervised model here: the 1 % teacher picks the
   wrong object for most unlabelled expressions (`pseudo_gt_iou` ~0.25), and the masks TSCS
   promotes have a ground-truth IoU of only 0.2-0.4 (`tscs_promoted_gt_iou`), because two superpoint
@@ -115,7 +116,7 @@ Progress = Callable[..., None]
 @dataclass(kw_only=True)
 class TrainParams:
     dataset: str = "synthetic"          # "synthetic" or a folder in the ScanRefer format (data.py)
-    synthetic_scenes: int = 2800      # ~36k train expressions, as ScanRefer's 36,665: 1 % is ~370 of them
+    synthetic_scenes: int = 2800        # ~36k train expressions, as ScanRefer's 36,665: 1 % is ~370 of them
     synthetic_seed: int = 0
     cache_dir: str = ""                 # synthetic sets and text features; "" = ~/.cache/resem3d/trainer
     label_fraction: float = 0.01
