@@ -56,7 +56,12 @@ Schedule (choices the paper leaves open; each is a parameter):
 - TSCS (`tscs`): every `tscs_every` epochs after burn-in, on `tscs_pool` unlabelled samples not yet
   promoted, teacher (weak view) and student (strong view) predict on all the scene's points; a
   sample whose IoU between the two is > `tscs_threshold` joins the labelled set with the teacher's
-  mask as its label (and leaves the unlabelled pool).
+  mask as its label (and leaves the unlabelled pool). `tscs_consistency="soft"` (a choice of ours,
+  off by default) measures the student's probabilities against the pseudo-label instead,
+  Σ min(σ_s, Ŷ) / Σ max(σ_s, Ŷ): two superpoint masks agree exactly whenever they pick the same
+  superpoints, so the hard IoU is > 0.95 for most wrong picks too. On the held-out set (defaults
+  otherwise) the promoted masks' ground-truth IoU rose from ~0.35 to ~0.45-0.5, but the test mIoU
+  did not (soft at 0.95: 24.1, soft at 0.8: 25.4, hard: 25.5).
 - Augmentation: weak = rotation about z within ±`weak_rot_deg`, isotropic scale within
   ±`weak_scale`, Gaussian jitter `weak_jitter` m; strong = ±`strong_rot_deg`, ±`strong_scale`,
   jitter `strong_jitter`, point dropout `strong_drop`, colour jitter (per-sample gain and offset
@@ -148,6 +153,7 @@ class TrainParams:
     pseudo_conf: float = 0.5            # L_u counts a point only where the teacher's max(σ, 1 − σ) >= this
     tscs: bool = True
     tscs_threshold: float = 0.95
+    tscs_consistency: str = "hard"      # "hard": IoU([σ_student ≥ 0.5], Ŷ); "soft": Σ min(σ_s, Ŷ) / Σ max(σ_s, Ŷ)
     tscs_every: int = 3
     tscs_pool: int = 64
     qdw: bool = True
@@ -208,6 +214,8 @@ class TrainParams:
         check(0.5 <= self.pseudo_conf < 1, s, "pseudo_conf", self.pseudo_conf, "in [0.5, 1)")
         check(0 <= self.tscs_threshold <= 1, s, "tscs_threshold", self.tscs_threshold, "in [0, 1]")
         check(self.tscs_every >= 1, s, "tscs_every", self.tscs_every, ">= 1")
+        check(self.tscs_consistency in ("hard", "soft"), s, "tscs_consistency", self.tscs_consistency,
+              "'hard' or 'soft'")
         check(self.tscs_pool >= 1, s, "tscs_pool", self.tscs_pool, ">= 1")
         check(self.sup_augment in ("weak", "strong", "none"), s, "sup_augment", self.sup_augment,
               "'weak', 'strong' or 'none'")
@@ -520,7 +528,11 @@ def _tscs(student: RefSegModel, teacher: RefSegModel, ds: RefDataset, pool: list
     ls = predict_full(student, items, p, text, device, rng_s, "strong", g)
     promoted, ious = {}, []
     for i, a, b in zip(cand, lt, ls):
-        iou = metrics.mask_iou(b >= 0, a >= 0)
+        if p.tscs_consistency == "soft":  # the student's probabilities against the hard pseudo-label
+            prob, y = 1.0 / (1.0 + np.exp(-b.astype(np.float64))), a >= 0
+            iou = float(np.minimum(prob, y).sum() / max(np.maximum(prob, y).sum(), 1e-6))
+        else:
+            iou = metrics.mask_iou(b >= 0, a >= 0)
         ious.append(iou)
         if iou > p.tscs_threshold and (a >= 0).any():
             promoted[i] = a >= 0

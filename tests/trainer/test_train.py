@@ -1,5 +1,6 @@
 """TrainParams, augmentation, EMA, training with resume, evaluation, prediction, torchrun."""
 
+import dataclasses
 import json
 import os
 import socket
@@ -138,6 +139,16 @@ def test_tscs_promotes_consistent_samples(tiny_params):
     student.bias.data.fill_(-50.0)  # student predicts nothing: IoU 0, nobody joins
     new, ious = _tscs(student, teacher, ds, [0, 1, 2, 3], p, text, torch.device("cpu"), 0, 0)
     assert new == {} and all(v == 0.0 for v in ious)
+    # an unsure student (σ = 0.5 everywhere) agrees in its hard mask, not in its probabilities
+    student.bias.data.fill_(0.0)
+    for param in student.parameters():
+        if param is not student.bias:
+            param.data.zero_()
+    new, ious = _tscs(student, teacher, ds, [0, 1, 2, 3], p, text, torch.device("cpu"), 0, 0)
+    assert len(new) == 3 and all(v == pytest.approx(1.0) for v in ious)
+    soft = dataclasses.replace(p, tscs_consistency="soft")
+    new, ious = _tscs(student, teacher, ds, [0, 1, 2, 3], soft, text, torch.device("cpu"), 0, 0)
+    assert new == {} and all(v == pytest.approx(0.5, abs=1e-3) for v in ious)
 
 
 @pytest.mark.parametrize("backbone", ["points", "superpoints"])
