@@ -10,7 +10,6 @@ Programs use only the primitive API and pass the sandbox; every number comes fro
 from __future__ import annotations
 
 import math
-
 from dataclasses import asdict, dataclass, field
 from typing import TYPE_CHECKING, Any, Literal
 

@@ -235,20 +235,26 @@ class RefSegModel(nn.Module):
         geo = torch.cat([centre, hi - lo, colour - 0.5, torch.log1p(count.to(xyz.dtype)).unsqueeze(-1)], -1)
         h = self.sp_mlp(pooled.reshape(B, S, -1)) + self.sp_geo(geo)
         w = self.lang(words)
-        wpad, hpad = ~word_mask, ~valid
+        hpad = ~valid
         for block in self.fusion:
-            h = block(h, w, wpad, hpad)
+            h = block(h, w, ~word_mask, hpad)
+        logits = self._mask_logits(h, w, words, word_mask, self.head(h), torch.cat([centre, colour - 0.5], -1), hpad)
+        return torch.where(valid, logits, torch.full_like(logits, -10.0))
+
+    def _mask_logits(self, h, w, words, word_mask, feats, own, hpad=None) -> torch.Tensor:
+        """The dynamic mask head and the direct path: mask features (B, Q, 64) and each query's own
+        (centre or xyz, rgb − 0.5) (B, Q, 6) -> logits (B, Q). The expression's query is its mean
+        word feature, attending to the fused tokens h (those in `hpad` masked)."""
         wm = word_mask.unsqueeze(-1).to(w.dtype)
-        mean_words = (words * wm).sum(1, keepdim=True) / wm.sum(1, keepdim=True).clamp(min=1)
-        q = self.query_in((w * wm).sum(1, keepdim=True) / wm.sum(1, keepdim=True).clamp(min=1))
-        q = self.query_out(q + self.query_attn(q, h, h, key_padding_mask=hpad, need_weights=False)[0])
-        feats = self.head(h)                                               # (B, S, 64)
+        count = wm.sum(1, keepdim=True).clamp(min=1)
+        q = self.query_in((w * wm).sum(1, keepdim=True) / count)
+        q = self.query_out(q + self.query_attn(q, h, h, key_padding_mask=hpad, need_weights=False)[0])  # (B, 1, 64)
         if self.cfg.mask_head == "cosine":
             ctx = self.log_scale.exp() * (F.normalize(feats, dim=-1) * F.normalize(q, dim=-1)).sum(-1)
         else:
             ctx = (feats * q).sum(-1) / 8.0
-        direct = (self.direct_f(torch.cat([centre, colour - 0.5], -1)) * self.direct_q(mean_words)).sum(-1) / 8.0
-        return torch.where(valid, ctx + direct + self.bias, torch.full_like(ctx, -10.0))
+        qd = self.direct_q((words * wm).sum(1, keepdim=True) / count)
+        return ctx + (self.direct_f(own) * qd).sum(-1) / 8.0 + self.bias
 
     @staticmethod
     def _origin(xyz: torch.Tensor) -> torch.Tensor:
@@ -288,18 +294,6 @@ class RefSegModel(nn.Module):
         else:
             qxyz = query_xyz - o
             qf = self.point_mlp(torch.cat([qxyz, query_rgb - 0.5], -1))
-        # the expression's query: its mean word feature, attending to the fused point tokens
-        wm = word_mask.unsqueeze(-1).to(w.dtype)
-        q = self.query_in((w * wm).sum(1, keepdim=True) / wm.sum(1, keepdim=True).clamp(min=1))
-        q = q + self.query_attn(q, h, h, need_weights=False)[0]
-        q = self.query_out(q)                                              # (B, 1, 64)
-        up = interpolate(qxyz, c1, h)
-        feats = self.head(torch.cat([up, qf], -1))                         # (B, Q, 64)
+        feats = self.head(torch.cat([interpolate(qxyz, c1, h), qf], -1))  # (B, Q, 64)
         qrgb = rgb if query_rgb is None else query_rgb
-        qd = self.direct_q((words * wm).sum(1, keepdim=True) / wm.sum(1, keepdim=True).clamp(min=1))
-        fd = self.direct_f(torch.cat([qxyz, qrgb - 0.5], -1))
-        if self.cfg.mask_head == "cosine":
-            ctx = self.log_scale.exp() * (F.normalize(feats, dim=-1) * F.normalize(q, dim=-1)).sum(-1)
-        else:
-            ctx = (feats * q).sum(-1) / 8.0
-        return ctx + (fd * qd).sum(-1) / 8.0 + self.bias
+        return self._mask_logits(h, w, words, word_mask, feats, torch.cat([qxyz, qrgb - 0.5], -1))

@@ -38,10 +38,8 @@ def superpoints(xyz: np.ndarray, rgb: np.ndarray, *, k: int = 10, radius: float 
     xyz = np.asarray(xyz, np.float64)
     rgb = np.asarray(rgb, np.float64)
     n = len(xyz)
-    if n == 0:
-        return np.zeros(0, np.int64)
-    if n == 1:
-        return np.zeros(1, np.int64)
+    if n <= 1:
+        return np.zeros(n, np.int64)
     kk = min(k, n - 1)
     _, nb = cKDTree(xyz).query(xyz, k=kk + 1, distance_upper_bound=radius)
     i = np.repeat(np.arange(n), kk)
