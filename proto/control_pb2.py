@@ -25,19 +25,19 @@ _sym_db = _symbol_database.Default()
 from resem3d.proto import common_pb2 as resem3d_dot_proto_dot_common__pb2
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x1bresem3d/proto/control.proto\x12\x07resem3d\x1a\x1aresem3d/proto/common.proto\"\x90\x01\n\x14JointVelocityCommand\x12\x1f\n\x06header\x18\x01 \x01(\x0b\x32\x0f.resem3d.Header\x12\r\n\x05robot\x18\x02 \x01(\t\x12\r\n\x05names\x18\x03 \x03(\t\x12\x10\n\x08velocity\x18\x04 \x03(\x01\x12\x19\n\x11\x64\x65\x61\x64line_sim_time\x18\x05 \x01(\x01\x12\x0c\n\x04tick\x18\x06 \x01(\x04\"h\n\x0eGripperCommand\x12\x1f\n\x06header\x18\x01 \x01(\x0b\x32\x0f.resem3d.Header\x12\r\n\x05robot\x18\x02 \x01(\t\x12&\n\x06\x61\x63tion\x18\x03 \x01(\x0e\x32\x16.resem3d.GripperAction\"b\n\rEmergencyStop\x12\x1f\n\x06header\x18\x01 \x01(\x0b\x32\x0f.resem3d.Header\x12\x0f\n\x07\x65ngaged\x18\x02 \x01(\x08\x12\x0e\n\x06reason\x18\x03 \x01(\t\x12\x0f\n\x07release\x18\x04 \x01(\x08*T\n\rGripperAction\x12\x1e\n\x1aGRIPPER_ACTION_UNSPECIFIED\x10\x00\x12\x10\n\x0cGRIPPER_OPEN\x10\x01\x12\x11\n\rGRIPPER_CLOSE\x10\x02\x62\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x1bresem3d/proto/control.proto\x12\x07resem3d\x1a\x1aresem3d/proto/common.proto\"\xa1\x01\n\x14JointVelocityCommand\x12\x1f\n\x06header\x18\x01 \x01(\x0b\x32\x0f.resem3d.Header\x12\r\n\x05robot\x18\x02 \x01(\t\x12\r\n\x05names\x18\x03 \x03(\t\x12\x10\n\x08velocity\x18\x04 \x03(\x01\x12\x19\n\x11\x64\x65\x61\x64line_sim_time\x18\x05 \x01(\x01\x12\x0c\n\x04tick\x18\x06 \x01(\x04\x12\x0f\n\x07lease_s\x18\x07 \x01(\x01\"h\n\x0eGripperCommand\x12\x1f\n\x06header\x18\x01 \x01(\x0b\x32\x0f.resem3d.Header\x12\r\n\x05robot\x18\x02 \x01(\t\x12&\n\x06\x61\x63tion\x18\x03 \x01(\x0e\x32\x16.resem3d.GripperAction\"b\n\rEmergencyStop\x12\x1f\n\x06header\x18\x01 \x01(\x0b\x32\x0f.resem3d.Header\x12\x0f\n\x07\x65ngaged\x18\x02 \x01(\x08\x12\x0e\n\x06reason\x18\x03 \x01(\t\x12\x0f\n\x07release\x18\x04 \x01(\x08*T\n\rGripperAction\x12\x1e\n\x1aGRIPPER_ACTION_UNSPECIFIED\x10\x00\x12\x10\n\x0cGRIPPER_OPEN\x10\x01\x12\x11\n\rGRIPPER_CLOSE\x10\x02\x62\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
 _builder.BuildTopDescriptorsAndMessages(DESCRIPTOR, 'resem3d.proto.control_pb2', _globals)
 if not _descriptor._USE_C_DESCRIPTORS:
   DESCRIPTOR._loaded_options = None
-  _globals['_GRIPPERACTION']._serialized_start=421
-  _globals['_GRIPPERACTION']._serialized_end=505
+  _globals['_GRIPPERACTION']._serialized_start=438
+  _globals['_GRIPPERACTION']._serialized_end=522
   _globals['_JOINTVELOCITYCOMMAND']._serialized_start=69
-  _globals['_JOINTVELOCITYCOMMAND']._serialized_end=213
-  _globals['_GRIPPERCOMMAND']._serialized_start=215
-  _globals['_GRIPPERCOMMAND']._serialized_end=319
-  _globals['_EMERGENCYSTOP']._serialized_start=321
-  _globals['_EMERGENCYSTOP']._serialized_end=419
+  _globals['_JOINTVELOCITYCOMMAND']._serialized_end=230
+  _globals['_GRIPPERCOMMAND']._serialized_start=232
+  _globals['_GRIPPERCOMMAND']._serialized_end=336
+  _globals['_EMERGENCYSTOP']._serialized_start=338
+  _globals['_EMERGENCYSTOP']._serialized_end=436
 # @@protoc_insertion_point(module_scope)

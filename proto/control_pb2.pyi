@@ -18,20 +18,22 @@ GRIPPER_OPEN: GripperAction
 GRIPPER_CLOSE: GripperAction
 
 class JointVelocityCommand(_message.Message):
-    __slots__ = ("header", "robot", "names", "velocity", "deadline_sim_time", "tick")
+    __slots__ = ("header", "robot", "names", "velocity", "deadline_sim_time", "tick", "lease_s")
     HEADER_FIELD_NUMBER: _ClassVar[int]
     ROBOT_FIELD_NUMBER: _ClassVar[int]
     NAMES_FIELD_NUMBER: _ClassVar[int]
     VELOCITY_FIELD_NUMBER: _ClassVar[int]
     DEADLINE_SIM_TIME_FIELD_NUMBER: _ClassVar[int]
     TICK_FIELD_NUMBER: _ClassVar[int]
+    LEASE_S_FIELD_NUMBER: _ClassVar[int]
     header: _common_pb2.Header
     robot: str
     names: _containers.RepeatedScalarFieldContainer[str]
     velocity: _containers.RepeatedScalarFieldContainer[float]
     deadline_sim_time: float
     tick: int
-    def __init__(self, header: _Optional[_Union[_common_pb2.Header, _Mapping]] = ..., robot: _Optional[str] = ..., names: _Optional[_Iterable[str]] = ..., velocity: _Optional[_Iterable[float]] = ..., deadline_sim_time: _Optional[float] = ..., tick: _Optional[int] = ...) -> None: ...
+    lease_s: float
+    def __init__(self, header: _Optional[_Union[_common_pb2.Header, _Mapping]] = ..., robot: _Optional[str] = ..., names: _Optional[_Iterable[str]] = ..., velocity: _Optional[_Iterable[float]] = ..., deadline_sim_time: _Optional[float] = ..., tick: _Optional[int] = ..., lease_s: _Optional[float] = ...) -> None: ...
 
 class GripperCommand(_message.Message):
     __slots__ = ("header", "robot", "action")

@@ -12,10 +12,17 @@ Per kill, from a client on the bus:
 - ``lost_s``: wall seconds from the kill to the reasoner's ``SERVICE_LOST: controller``.
 - ``exit_ms``: wall milliseconds from the kill until the process could be reaped. Its Zenoh
   links, and so the liveliness token that the simulator brakes on, close only then.
+- ``commands_lapsed`` / ``commands_expired`` / ``controller_lost``: the simulator's counters
+  over the kill: what braked the arm (the command's lease, its deadline, the liveliness token).
+- ``lapsed_while_live`` / ``expired_while_live``: the same counters from the task's start to the
+  kill, while the controller ran: each a brake that a live controller did not ask for.
+- ``renewals``, ``renewals_late``, ``renewal_gap_ms_max``: the controller's lease renewals
+  before the kill (its Health counters).
 
-The kills alternate between the controller as the launchers run it (``quick_exit``:
-`resem3d.services.QUICK_EXIT_ENV`) and the same process without those settings (``plain``), so
-both are measured in the same run, on the same machine load. `--quick`: 4 kills.
+The kills alternate between the controller as the launchers run it (``lease``:
+`resem3d.services.QUICK_EXIT_ENV` and its command lease, `controller.service.CommandLease`) and
+the same process without the lease (``no_lease``: the liveliness token and the deadline alone),
+so both are measured in the same run, on the same machine load. `--quick`: 4 kills.
 """
 
 from __future__ import annotations
@@ -37,6 +44,13 @@ from resem3d.bench import common
 MOVING = 0.05            # rad/s: the arm counts as moving above this
 STILL = 0.01             # rad/s: the issue's threshold
 TARGET_S = 0.1
+# the simulator's counters of what braked the arm, per kill: its lease lapsed, its deadline passed, the
+# controller's liveliness token went
+# the kills alternate: the controller as the launchers run it (QUICK_EXIT_ENV, its command lease), and the
+# same without the lease (the liveliness token and the deadline alone)
+VARIANTS = ("lease", "no_lease")
+NO_LEASE = ("RESEM3D_CONTROLLER_COMMAND_LEASE_S", "0")
+SIM_BRAKE_COUNTERS = ("commands_lapsed", "commands_expired", "controller_lost")
 
 
 class States:
@@ -100,7 +114,7 @@ def main(argv: list[str] | None = None) -> int:
     from resem3d import launcher
     from resem3d.bus import Bus, BusConfig, free_loopback_endpoint
     from resem3d.demo import DEMO_CONFIG, request_task
-    from resem3d.proto import keys, sensors_pb2, tasks_pb2
+    from resem3d.proto import common_pb2, health_pb2, keys, sensors_pb2, tasks_pb2
     from resem3d.services import LOOP_SERVICES, QUICK_EXIT_ENV, by_name
     from resem3d.testing import wait_for
     from resem3d.tools import monitor_counts
@@ -130,13 +144,22 @@ def main(argv: list[str] | None = None) -> int:
 
     def restart_controller(variant: str) -> None:
         """Started again (stopped first if a skipped kill left it running: one controller at a time)."""
-        env = {k: v for k, v in stack.env().items() if k not in QUICK_EXIT_ENV}
-        if variant == "quick_exit":
-            env |= by_name("controller").env
+        env = {k: v for k, v in stack.env().items() if k not in QUICK_EXIT_ENV} | by_name("controller").env
+        env.pop(NO_LEASE[0], None)
+        if variant == "no_lease":
+            env[NO_LEASE[0]] = NO_LEASE[1]
         new = stack.restart("controller", env)
         if not wait_for(lambda: keys.health("controller") in bus.alive(keys.health("controller"), 0.3)
                         or new.exited is not None, 180) or new.exited is not None:
             raise RuntimeError(f"the controller did not start again:\n{new.tail(30)}")
+
+    def sim_counts() -> dict[str, float]:
+        """The simulator's brake counters (its Health), {} when it does not answer."""
+        try:
+            h = bus.request(keys.health("simulator"), common_pb2.Header(), health_pb2.Health, timeout_s=3.0)
+        except Exception:
+            return {}
+        return {k: h.counters.get(k, 0.0) for k in SIM_BRAKE_COUNTERS}
 
     rows = []
     load_before = os.getloadavg()[0]
@@ -153,12 +176,13 @@ def main(argv: list[str] | None = None) -> int:
         states = States()
         bus.subscribe(keys.task_status("panda"), tasks_pb2.TaskStatus, on_status)
         bus.subscribe(keys.joint_state("panda"), sensors_pb2.JointState, states)
-        variant = "quick_exit"          # as the stack started it
+        variant = VARIANTS[0]           # as the stack started it
         for k in range(kills):
             if k:
-                variant = "plain" if k % 2 else "quick_exit"
+                variant = VARIANTS[k % 2]
                 restart_controller(variant)
             states.clear()
+            at_start = sim_counts()
             task_id = f"brake-{k}-{int(time.time())}"
             request_task(bus, tasks_pb2.TaskRequest(task_id=task_id, env=args.task, seed=k))
             running = wait_for(lambda: state_of(task_id) == tasks_pb2.RUNNING, 240)
@@ -170,6 +194,12 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"kill {k + 1}/{kills}: the task did not run and move ({state_of(task_id)}); skipped", flush=True)
                 continue
             time.sleep(0.5)
+            before = sim_counts()
+            try:
+                h = bus.request(keys.health("controller"), common_pb2.Header(), health_pb2.Health, timeout_s=3.0)
+                ctl_counts = {k: h.counters.get(k, 0.0) for k in ("renewals", "renewals_late", "renewal_gap_ms_max")}
+            except Exception:
+                ctl_counts = {}
             killed: dict = {}
 
             def kill_now() -> None:
@@ -198,6 +228,12 @@ def main(argv: list[str] | None = None) -> int:
             row = {"variant": variant, "brake_sim_s": round(states.stop_time(t_kill), 4),
                    "lost_s": round(lost - killed["t"], 4) if lost is not None else None,
                    "exit_ms": round(exit_ms, 1), "load": round(os.getloadavg()[0], 2)}
+            after = sim_counts()
+            row |= {k: int(after[k] - before[k]) for k in SIM_BRAKE_COUNTERS if k in before and k in after}
+            row |= ctl_counts
+            for name in ("commands_lapsed", "commands_expired"):    # a live controller's lapses and expiries
+                if name in at_start and name in before:
+                    row[name.split("_")[1] + "_while_live"] = int(before[name] - at_start[name])
             rows.append(row)
             print(f"kill {k + 1}/{kills}: {row}", flush=True)
             time.sleep(1.0)
@@ -214,19 +250,22 @@ def main(argv: list[str] | None = None) -> int:
                 "brake_sim_s_max": max(brakes) if brakes else None,
                 "within_target": sum(b <= TARGET_S + 1e-6 for b in brakes),
                 "lost_s_p50": common.percentile(lost, 50),
-                "exit_ms_p50": common.percentile([x["exit_ms"] for x in r], 50)}
+                "exit_ms_p50": common.percentile([x["exit_ms"] for x in r], 50),
+                "lapsed_while_live": sum(x.get("lapsed_while_live", 0) for x in r),
+                "expired_while_live": sum(x.get("expired_while_live", 0) for x in r)}
 
-    figures = {"quick_exit": summary("quick_exit"), "plain": summary("plain"), "target_brake_sim_s": TARGET_S,
+    figures = {v: summary(v) for v in VARIANTS} | {"target_brake_sim_s": TARGET_S,
                "kills": rows, "load_before": round(load_before, 2), "load_after": round(os.getloadavg()[0], 2),
                "wall_s": round(time.monotonic() - t_all, 1)}
     result = common.result("brake", {"kills": kills, "task": args.task, "quick": args.quick}, figures)
     path = common.write(result, args.out)
     table = []
-    for v in ("quick_exit", "plain"):
+    for v in VARIANTS:
         s = figures[v]
         table += [(f"{v}.kills", s["kills"]), (f"{v}.within_target", s["within_target"]),
                   (f"{v}.brake_sim_s_p50", s["brake_sim_s_p50"]), (f"{v}.brake_sim_s_max", s["brake_sim_s_max"]),
-                  (f"{v}.exit_ms_p50", s["exit_ms_p50"]), (f"{v}.lost_s_p50", s["lost_s_p50"])]
+                  (f"{v}.exit_ms_p50", s["exit_ms_p50"]), (f"{v}.lost_s_p50", s["lost_s_p50"]),
+                  (f"{v}.lapsed_while_live", s["lapsed_while_live"])]
     common.print_table(table)
     print(f"wrote {path}")
     return 0

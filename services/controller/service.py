@@ -46,7 +46,9 @@ compute; with no new state within 1/rate_hz the watchdog path still runs). The
 rollout step `dt` should equal how long a command is applied: 1/rate_hz in
 real time, the simulator's control period (1/control_hz) in lockstep:
 - ``resem3d/<robot>/cmd/joint_velocity`` (JointVelocityCommand), valid until the
-  joint state's sim time + `deadline_s`, `tick` = the joint state's header seq;
+  joint state's sim time + `deadline_s`, `tick` = the joint state's header seq,
+  with a lease of `command_lease_s` wall seconds that a thread of its own
+  renews every `lease_renew_s` (`CommandLease`; real time only);
 - ``resem3d/<robot>/controller/status`` (ControllerStatus).
 
 Safety: the command is the safe one of `safety.safe_command`; with no joint
@@ -154,6 +156,8 @@ class ControllerConfig:
     scene_process: bool = True         # build the field in a process of its own (scene_worker; false = a thread here)
     watchdog_s: float = 0.1
     deadline_s: float = 0.12           # the simulator refuses more than its command_max_horizon_s (0.13)
+    command_lease_s: float = 0.045     # wall s a command stays in force unless renewed (0 = no lease; see CommandLease)
+    lease_renew_s: float = 0.005       # ... renewed this often by a thread of its own (trigger "rate" only)
     base_check_m: float = 0.01         # tolerated |base·FK(q) - reported ee_pose| (0 = no check)
     compile: bool = False              # torch.compile the batched FK (~15-20 s on the first iteration; ~15% faster steps)
     threads: int = 1                   # torch threads; 1 keeps the tail short on a shared 2-core machine
@@ -199,6 +203,11 @@ class ControllerConfig:
         cfg.check(self.joint_limit_margin >= 0, s, "joint_limit_margin", self.joint_limit_margin, "rad >= 0")
         cfg.check(self.watchdog_s > 0, s, "watchdog_s", self.watchdog_s, "seconds > 0")
         cfg.check(self.deadline_s > 0, s, "deadline_s", self.deadline_s, "seconds > 0")
+        cfg.check(math.isfinite(self.command_lease_s) and 0 <= self.command_lease_s <= self.deadline_s, s,
+                  "command_lease_s", self.command_lease_s, f"0 <= seconds <= deadline_s ({self.deadline_s}); 0 = off")
+        cfg.check(self.command_lease_s == 0 or 0 < self.lease_renew_s <= self.command_lease_s / 2, s,
+                  "lease_renew_s", self.lease_renew_s,
+                  f"0 < seconds <= half of command_lease_s ({self.command_lease_s})")
         cfg.check(self.base_check_m >= 0, s, "base_check_m", self.base_check_m, "metres >= 0 (0 = off)")
         cfg.check(self.threads >= 1, s, "threads", self.threads, "an integer >= 1")
         cfg.check(len(self.base_position) == 3 and all(map(math.isfinite, self.base_position)), s,
@@ -238,6 +247,72 @@ def core_config(c: ControllerConfig):
                       scene_weight=c.scene_weight, scene_margin=c.scene_margin,
                       scene_exempt_radius=c.scene_exempt_radius, scene_margin_taper=c.scene_margin_taper,
                       compile=c.compile)
+
+
+class CommandLease:
+    """The newest joint command, and the copies that renew its lease until its deadline.
+
+    Why: a killed controller's links, and so the liveliness token the
+    simulator brakes on, close only when the kernel has torn down the
+    process's memory: 25-80 ms after SIGKILL here, more under load; and the
+    command's deadline (`deadline_s`, two control periods of simulated time)
+    may be later still. A command with a lease of L wall seconds lapses in the
+    simulator L after it arrived unless a copy renews it, and a copy comes
+    every `renew_s` from a thread of this process, which dies with it at
+    once; so the arm brakes within L of the last copy, however long the kernel
+    takes. A copy is the same command (velocities, tick, deadline, stamp) with
+    a new sequence number and wall stamp: the deadline keeps guarding against
+    a controller that is alive but no longer computing, since no copy is sent
+    once the newest joint state's sim time has passed it, or once the command is
+    older in wall time than its deadline lies after its stamp (no states come).
+
+    Chosen: L = 45 ms, renewed every 5 ms. The simulator checks the lease as
+    each control period begins (every 50 ms at 20 Hz), and a period, once
+    begun, runs its 50 ms of physics at once; so after a kill the arm brakes at
+    the start of the first period that begins more than L after the last copy.
+    Measured (`resem3d bench brake`): idle, the liveliness token still goes
+    first (the process is gone after ~25 ms); with two CPU hogs beside the stack
+    the process took 54-117 ms to go and the arm still stopped within 0.087-0.099
+    s of simulated time, 4 of 4, against 3 of 4 without the lease (0.148 s).
+    Shorter leases lapsed under a live controller: the simulator runs its
+    command callback only when its own threads release the interpreter lock
+    (the camera's read-back, the physics steps), and saw gaps of 32-45 ms with
+    L = 30 ms although the renewer's own gaps stayed under 26 ms. Such lapses
+    brake the arm for one period and are counted (``commands_lapsed``; the
+    benchmark's ``lapsed_while_live``): none idle, 1-2 a task under the hogs.
+    """
+
+    def __init__(self, lease_s: float, renew_s: float) -> None:
+        self.lease_s = float(lease_s)
+        self.renew_s = float(renew_s)
+        self.last: control_pb2.JointVelocityCommand | None = None
+        self.sent_ns = 0
+
+    def command(self, msg: control_pb2.JointVelocityCommand) -> control_pb2.JointVelocityCommand:
+        """Give `msg` its lease and keep it as the one to renew."""
+        msg.lease_s = self.lease_s
+        self.last = msg
+        self.sent_ns = msg.header.wall_time_ns or time.time_ns()
+        return msg
+
+    def renewal(self, seq: int, state_sim_time: float, now_ns: int | None = None
+                ) -> control_pb2.JointVelocityCommand | None:
+        """A copy of the newest command to send now, with header seq `seq`; None when there is
+        none, when the newest joint state (`state_sim_time`) lies past its deadline, or when it was
+        computed longer ago (wall clock, `now_ns`) than its deadline lies after its stamp."""
+        m = self.last
+        if m is None:
+            return None
+        now_ns = time.time_ns() if now_ns is None else now_ns
+        span = m.deadline_sim_time - m.header.sim_time
+        if m.deadline_sim_time > 0 and (state_sim_time > m.deadline_sim_time
+                                        or now_ns - self.sent_ns > span * 1e9):
+            return None
+        out = control_pb2.JointVelocityCommand()
+        out.CopyFrom(m)
+        out.header.seq = seq
+        out.header.wall_time_ns = now_ns
+        return out
 
 
 def joint_positions(msg: sensors_pb2.JointState, names: tuple[str, ...]) -> np.ndarray:
@@ -286,7 +361,13 @@ class ControllerService(Service):
         self.spec_error = ""
         self.seq = 0
         self.pub_lock = threading.Lock()
-        self.counts = {"rejected_states": 0, "rejected_specs": 0, "commands": 0, "stale_ticks": 0,
+        # lockstep (trigger "state") has no wall time to lease in, and a command with a lease must be renewed
+        self.lease = (CommandLease(c.command_lease_s, c.lease_renew_s)
+                      if c.command_lease_s > 0 and c.trigger == "rate" else None)
+        self._renew_stop = threading.Event()
+        self._renewer: threading.Thread | None = None
+        self.counts = {"rejected_states": 0, "rejected_specs": 0, "commands": 0, "renewals": 0, "renewals_late": 0,
+                       "renewal_gap_ms_max": 0.0, "stale_ticks": 0,
                        "base_mismatch_ticks": 0}
         self.ee_reported: np.ndarray | None = None
         self._base_warned_s = -math.inf
@@ -300,6 +381,36 @@ class ControllerService(Service):
                            self.on_constraints)
         self.bus.subscribe(keys.controller_cost(self.robot), controller_pb2.CostSpec, self.on_cost_spec)
         self.bus.subscribe(keys.estop(self.robot), control_pb2.EmergencyStop, self.on_estop)
+        if self.lease is not None:
+            self._renewer = threading.Thread(target=self._renew_loop, name="command-lease", daemon=True)
+            self._renewer.start()
+
+    def _renew_loop(self) -> None:
+        """Send a copy of the newest command every `lease_renew_s` (`CommandLease`)."""
+        period = self.lease.renew_s
+        last_sent = None
+        while not self._renew_stop.wait(period):
+            with self.lock:
+                state_sim_time = self.state_sim_time
+            with self.pub_lock:
+                msg = self.lease.renewal(self.seq, state_sim_time)
+                if msg is None:
+                    last_sent = None
+                    continue
+                self.seq += 1
+                try:
+                    self.cmd_pub.put(msg)
+                except Exception as exc:   # the bus is closing: the loop ends with the service
+                    log.debug("lease renewal not sent: %s", exc)
+                    continue
+                now = time.monotonic()
+                if last_sent is not None:  # the longest wait between two copies: the lease must outlast it
+                    gap_ms = (now - last_sent) * 1e3
+                    self.counts["renewal_gap_ms_max"] = max(self.counts["renewal_gap_ms_max"], gap_ms)
+                    if gap_ms > self.lease.lease_s * 1e3:
+                        self.counts["renewals_late"] += 1
+                last_sent = now
+                self.counts["renewals"] += 1
 
     # -- the scene distance field ------------------------------------------------
     def _start_scene(self, base) -> None:
@@ -375,6 +486,9 @@ class ControllerService(Service):
             self.counts["scene_build_ms"] = msg.build_ms
 
     def stop(self) -> None:
+        if getattr(self, "_renewer", None) is not None:
+            self._renew_stop.set()
+            self._renewer.join(timeout=1.0)
         if getattr(self, "scene_worker", None) is not None:
             self.scene_worker.stop()
         proc = getattr(self, "scene_proc", None)
@@ -479,6 +593,8 @@ class ControllerService(Service):
                 header=common_pb2.Header(sim_time=sim_time, wall_time_ns=time.time_ns(), seq=self.seq),
                 robot=self.robot, names=list(self.spec.arm_joint_names), velocity=[float(v) for v in u],
                 deadline_sim_time=sim_time + c.deadline_s, tick=tick)
+            if self.lease is not None:
+                self.lease.command(msg)
             self.seq += 1
             self.cmd_pub.put(msg)
             self.counts["commands"] += 1

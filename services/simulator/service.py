@@ -31,7 +31,10 @@ deadline more than ``command_max_horizon_s`` after the command's stamp
 (header.sim_time) or after the simulator's own time are rejected with a logged
 reason (``commands_rejected``). A command past its ``deadline_sim_time`` (or
 older than ``command_timeout_s`` of simulated time when it has none) expires
-(``commands_expired``) and the arm brakes (`Robot.brake`: the drives become
+(``commands_expired``), and so does one whose lease lapses (``lease_s`` > 0:
+wall seconds from its arrival with no renewed copy; ``commands_lapsed``; real
+time only; checked as a control period begins, not between its substeps, where the
+renewals that came meanwhile may still wait for this process's interpreter lock), and the arm brakes (`Robot.brake`: the drives become
 dampers until it is still, then hold where it stopped). The arm also brakes at
 once when the controller's liveliness token (``resem3d/health/<watch_controller>``)
 disappears, e.g. when its process is killed (``controller_lost``); its next
@@ -123,10 +126,13 @@ class SimulatorConfig(EngineConfig):
 def command_horizon_problem(msg: control_pb2.JointVelocityCommand, now: float, max_horizon_s: float) -> str:
     """Why a command's deadline is refused ('' when it is fine): a non-finite stamp or
     deadline, a stamp after `now` + `max_horizon_s` (from the future), a deadline before its
-    stamp, or a deadline more than `max_horizon_s` after the stamp or after `now`."""
+    stamp, a deadline more than `max_horizon_s` after the stamp or after `now`, or a lease
+    (`lease_s`) that is not finite or lies outside 0..`max_horizon_s`."""
     stamp, deadline = msg.header.sim_time, msg.deadline_sim_time
     if not finite(stamp, deadline):
         return f"non-finite stamp {stamp!r} or deadline {deadline!r}"
+    if not (math.isfinite(msg.lease_s) and 0.0 <= msg.lease_s <= max_horizon_s):
+        return f"lease {msg.lease_s!r} s is not in 0..{max_horizon_s:.3f} s"
     if stamp > now + max_horizon_s + 1e-9:
         return f"stamp {stamp:.3f} s lies after the simulator's time {now:.3f} s"
     if deadline == 0:
@@ -189,6 +195,7 @@ class SimulatorService(Service):
         self.frame_seq = 0
         self.command: control_pb2.JointVelocityCommand | None = None
         self.command_received_sim = 0.0
+        self._lease_until = math.inf       # monotonic time the command's lease lapses at (inf: none)
         self._cmd_lock = threading.Lock()  # command and its arrival time, set by the command callback
         self._brake_next = False           # brake at the next step (controller lost, emergency stop)
         # ... and within the step under way: set without the lock (a step holds it for its whole
@@ -197,7 +204,7 @@ class SimulatorService(Service):
         self._warned: dict[str, tuple[float, int]] = {}
         self.estop = False
         self.pending_gripper: bool | None = None
-        self.stats = {"commands_in": 0, "commands_clamped": 0, "commands_expired": 0, "commands_rejected": 0,
+        self.stats = {"commands_in": 0, "commands_clamped": 0, "commands_expired": 0, "commands_lapsed": 0, "commands_rejected": 0,
                       "lockstep_timeouts": 0, "frames_out": 0, "estop_engaged": 0, "estop_refused": 0,
                       "controller_lost": 0, "brakes": 0, "requests_refused": 0}
         self.controller_alive = False
@@ -312,6 +319,8 @@ class SimulatorService(Service):
         with self._cmd_lock:
             self.command = msg
             self.command_received_sim = now
+            self._lease_until = (time.monotonic() + msg.lease_s
+                                 if msg.lease_s > 0 and self.config.mode == "realtime" else math.inf)
         if self.config.mode == "lockstep":      # the tick waits for it (with the lock released)
             with self.cond:
                 self.cond.notify_all()
@@ -366,6 +375,10 @@ class SimulatorService(Service):
             self._brake_next = True
             self.cond.notify_all()
 
+    def _lease_lapsed(self) -> bool:
+        """The command's lease (`lease_s`, wall seconds from its arrival) has passed with no renewal."""
+        return self.command is not None and time.monotonic() > self._lease_until
+
     def _velocity_now(self) -> np.ndarray:
         n = len(self.engine.robot.arm_idx)
         with self._cmd_lock:
@@ -380,8 +393,12 @@ class SimulatorService(Service):
         now = self.engine.sim_time
         deadline = cmd.deadline_sim_time if cmd.deadline_sim_time > 0 else \
             received + self.config.command_timeout_s
-        if now > deadline + 1e-9:
-            self.stats["commands_expired"] += 1
+        lapsed = self._lease_lapsed()
+        if lapsed or now > deadline + 1e-9:
+            self.stats["commands_lapsed" if lapsed else "commands_expired"] += 1
+            if lapsed:
+                self._warn("lapse", "a command's lease lapsed, braking: no renewal for %.0f ms (lease %.0f ms)",
+                           (time.monotonic() - self._lease_until + cmd.lease_s) * 1e3, cmd.lease_s * 1e3)
             with self._cmd_lock:
                 if self.command is cmd:          # not one that came in meanwhile
                     self.command = None

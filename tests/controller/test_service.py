@@ -73,7 +73,8 @@ def test_config_is_validated():
 
 def test_service_closed_loop_watchdog_estop_and_bad_messages(buses):
     user, svc_bus = buses
-    config = ControllerConfig(samples=64, horizon=8, threads=1)
+    # no lease: this test reads "the last command" after each tick, and a renewal of the one before could be it
+    config = ControllerConfig(samples=64, horizon=8, threads=1, command_lease_s=0)
     svc = ControllerService(config, svc_bus)
     svc.start()
     cmds, status = Rec(), Rec()
@@ -198,6 +199,8 @@ def test_state_triggered_loop_answers_each_state_once(buses):
     time.sleep(config.watchdog_s)
     svc.tick()                                        # stale now: the watchdog sends zero
     assert _wait(lambda: len(cmds.items) > n) and not any(cmds.last().velocity)
+    # lockstep has no wall time to lease in: no lease, no renewal
+    assert all(m.lease_s == 0 for m in cmds.items) and svc.counts["renewals"] == 0 and svc.lease is None
     svc.stop()
 
 
@@ -364,3 +367,55 @@ def test_the_scene_worker_reads_the_touched_objects_from_the_goal():
     assert boxes == [((0.4, -0.1, 0.0), (0.5, 0.1, 0.2))]
     worker.on_cost_spec(controller_pb2.CostSpec())              # a hold: nothing touched
     assert len(worker.objects[0]) == 0 and worker.objects[1] == []
+
+
+def test_the_command_lease_renews_the_newest_command_until_its_deadline():
+    from resem3d.controller.service import CommandLease
+
+    lease = CommandLease(0.04, 0.01)
+    assert lease.renewal(5, 1.0) is None                          # nothing sent yet
+    sent = lease.command(control_pb2.JointVelocityCommand(
+        header=common_pb2.Header(sim_time=1.0, wall_time_ns=10**9, seq=4), velocity=[0.1] * 7,
+        deadline_sim_time=1.12, tick=20))
+    assert sent.lease_s == pytest.approx(0.04)
+    copy = lease.renewal(5, 1.05, now_ns=10**9 + 20_000_000)
+    assert copy.header.seq == 5 and copy.header.wall_time_ns == 10**9 + 20_000_000
+    assert (copy.tick, copy.deadline_sim_time, copy.header.sim_time, list(copy.velocity), copy.lease_s) == \
+        (20, pytest.approx(1.12), pytest.approx(1.0), [pytest.approx(0.1)] * 7, pytest.approx(0.04))
+    assert lease.renewal(6, 1.13, now_ns=10**9 + 30_000_000) is None      # the states passed its deadline
+    assert lease.renewal(6, 1.05, now_ns=10**9 + 130_000_000) is None     # no new state for its whole span
+    with pytest.raises(cfg.ConfigError, match="lease_renew_s"):
+        ControllerConfig(command_lease_s=0.04, lease_renew_s=0.03)
+    with pytest.raises(cfg.ConfigError, match="command_lease_s"):
+        ControllerConfig(command_lease_s=0.5)
+
+
+def test_the_service_renews_its_commands_lease_between_iterations(buses):
+    user, svc_bus = buses
+    config = ControllerConfig(samples=32, horizon=8, threads=1)
+    svc = ControllerService(config, svc_bus)
+    svc.start()
+    cmds = Rec()
+    user.subscribe(keys.cmd_joint_velocity("panda"), control_pb2.JointVelocityCommand, cmds)
+    state_pub = user.publisher(keys.joint_state("panda"), sensors_pb2.JointState)
+    spec_pub = user.publisher(keys.controller_cost("panda"), controller_pb2.CostSpec)
+    time.sleep(0.3)
+    p_home, _ = svc.ctl.arm.tool_pose(PANDA.home_q)
+    spec_pub.put(spec_to_proto(default_reach_spec(p_home + [0.1, 0, 0], id="g")))
+    time.sleep(0.1)
+    state_pub.put(_state(PANDA.home_q, 1))
+    assert _wait(lambda: svc.state_seq == 1)
+    svc.tick()
+    assert _wait(lambda: len(cmds.items) >= 4)                      # the command and its renewals
+    time.sleep(0.2)                                                 # past its deadline's span: no more
+    with cmds.lock:
+        got = list(cmds.items)
+    first = got[0]
+    assert first.lease_s == pytest.approx(config.command_lease_s) and any(first.velocity)
+    assert all((m.tick, list(m.velocity), m.deadline_sim_time) == (first.tick, list(first.velocity),
+                                                                    first.deadline_sim_time) for m in got)
+    assert len({m.header.seq for m in got}) == len(got)
+    span_s = config.deadline_s
+    assert 3 <= len(got) - 1 <= span_s / config.lease_renew_s + 1, len(got)
+    assert svc.counts["renewals"] == len(got) - 1
+    svc.stop()

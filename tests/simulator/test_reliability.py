@@ -29,9 +29,9 @@ HERE = Path(__file__).parent
 MOVING = np.array([0.8, -0.6, 0.6, 0.7, -0.8, 0.8, 1.2])
 
 
-def cmd(stamp, deadline, v=MOVING):
+def cmd(stamp, deadline, v=MOVING, lease=0.0):
     return control_pb2.JointVelocityCommand(header=common_pb2.Header(sim_time=stamp), robot="panda",
-                                            velocity=list(v), deadline_sim_time=deadline)
+                                            velocity=list(v), deadline_sim_time=deadline, lease_s=lease)
 
 
 def test_command_deadlines_are_bounded():
@@ -41,6 +41,9 @@ def test_command_deadlines_are_bounded():
     assert "after the simulator's time" in command_horizon_problem(cmd(5.0, 5.1), 1.0, 0.13)  # forged stamp
     assert "non-finite" in command_horizon_problem(cmd(math.inf, 1.1), 1.0, 0.13)
     assert "non-finite" in command_horizon_problem(cmd(1.0, math.nan), 1.0, 0.13)
+    assert command_horizon_problem(cmd(1.0, 1.12, lease=0.04), 1.0, 0.13) == ""
+    for lease in (math.nan, math.inf, -0.01, 0.5):
+        assert "lease" in command_horizon_problem(cmd(1.0, 1.12, lease=lease), 1.0, 0.13), lease
     with pytest.raises(Exception, match="command_timeout_s"):
         SimulatorConfig(render=False, command_timeout_s=0.25)
 
@@ -250,6 +253,60 @@ def test_lost_or_silent_controller_and_estop_over_the_bus(realtime):
     estop_pub.put(estop.release("done"))
     assert wait_for(lambda: not svc.estop)
     print(f"\nbraked after controller loss {lost_s:.3f} s, after silence {silent_s:.3f} s (sim)")
+
+
+@pytest.mark.parametrize("mode", ["realtime", "lockstep"])
+def test_a_leased_command_lapses_in_real_time_only(mode):
+    bus = Bus(BusConfig(connect=[], listen=[free_loopback_endpoint()]))
+    svc = SimulatorService(SimulatorConfig(render=False, mode=mode), bus)
+    svc.start()
+    try:
+        svc._on_velocity(cmd(0.0, 0.12, lease=0.04))
+        assert svc.command is not None and not svc._lease_lapsed()
+        time.sleep(0.06)
+        assert svc._lease_lapsed() == (mode == "realtime")
+        v = svc._velocity_now()
+        assert (not v.any()) == (mode == "realtime")
+        assert svc.stats["commands_lapsed"] == (mode == "realtime") and svc.stats["commands_expired"] == 0
+        svc._on_velocity(cmd(0.0, 0.12))                           # no lease: the deadline alone
+        time.sleep(0.06)
+        assert not svc._lease_lapsed() and svc._velocity_now().any()
+    finally:
+        svc.stop()
+        bus.close()
+
+
+def test_a_silent_leaseholder_brakes_on_its_lease_not_its_deadline(realtime):
+    """A driver that renews a leased command every 10 ms, then stops, alive: the lease lapses
+    before the deadline (0.12 s after the stamp) passes."""
+    svc, client, _ = realtime
+    states = States()
+    client.subscribe(keys.joint_state("panda"), sensors_pb2.JointState, states)
+    assert wait_for(lambda: states.items)
+    pub = client.publisher(keys.cmd_joint_velocity("panda"), control_pb2.JointVelocityCommand)
+    stop = threading.Event()
+
+    def renew():
+        while not stop.is_set():
+            t, _ = states.last()
+            pub.put(cmd(t, t + 0.12, lease=0.04))
+            time.sleep(0.01)
+
+    thread = threading.Thread(target=renew, daemon=True)
+    thread.start()
+    assert wait_for(lambda: states.last()[1] > 0.5)
+    time.sleep(0.5)
+    stop.set()
+    thread.join(2)
+    t_silent = states.last()[0]
+    expired = svc.stats["commands_expired"]
+    assert wait_for(lambda: states.last()[0] > t_silent + 0.6)
+    stopped_s = stop_time(states, t_silent)
+    assert svc.stats["commands_lapsed"] >= 1 and svc.stats["commands_expired"] == expired
+    # the bound that proves a brake (as for the deadline); the lease's own figure is the brake bench's
+    assert stopped_s <= 0.2 + 1e-6, stopped_s
+    print(f"\na silent leaseholder: arm below 0.01 rad/s after {stopped_s:.3f} s of simulated time, "
+          f"{svc.stats['commands_lapsed']} lapse(s)")
 
 
 def test_disturb_and_reset_refusals_over_the_bus(realtime):

@@ -26,9 +26,10 @@ def test_one_kill_of_each_variant(tmp_path, capsys):
     assert brake.main(["--kills", "2", "--out", str(out)]) == 0
     r = json.loads(out.read_text())
     print(capsys.readouterr().out)
-    assert [k["variant"] for k in r["kills"]] == ["quick_exit", "plain"], r["kills"]
+    assert [k["variant"] for k in r["kills"]] == ["lease", "no_lease"], r["kills"]
     for k in r["kills"]:
         assert k["brake_sim_s"] <= 0.2 + 1e-6, k
         assert k["lost_s"] is not None and k["lost_s"] <= 2.0, k
         assert 0 < k["exit_ms"] < 30_000, k
-    assert r["quick_exit"]["kills"] == r["plain"]["kills"] == 1
+    assert r["lease"]["kills"] == r["no_lease"]["kills"] == 1
+    assert r["kills"][0]["renewals"] > 0 and "renewals" not in r["kills"][1] or r["kills"][1]["renewals"] == 0
