@@ -50,7 +50,9 @@ TARGET_S = 0.1
 # same without the lease (the liveliness token and the deadline alone)
 VARIANTS = ("lease", "no_lease")
 NO_LEASE = ("RESEM3D_CONTROLLER_COMMAND_LEASE_S", "0")
-SIM_BRAKE_COUNTERS = ("commands_lapsed", "commands_expired", "controller_lost")
+SIM_BRAKE_COUNTERS = ("commands_lapsed", "commands_expired", "controller_lost", "lease_rechecks_renewed")
+WHILE_LIVE = {"commands_lapsed": "lapsed_while_live", "commands_expired": "expired_while_live",
+              "lease_rechecks_renewed": "rechecks_renewed_while_live"}
 
 
 class States:
@@ -231,9 +233,9 @@ def main(argv: list[str] | None = None) -> int:
             after = sim_counts()
             row |= {k: int(after[k] - before[k]) for k in SIM_BRAKE_COUNTERS if k in before and k in after}
             row |= ctl_counts
-            for name in ("commands_lapsed", "commands_expired"):    # a live controller's lapses and expiries
+            for name, key in WHILE_LIVE.items():                  # while the controller ran
                 if name in at_start and name in before:
-                    row[name.split("_")[1] + "_while_live"] = int(before[name] - at_start[name])
+                    row[key] = int(before[name] - at_start[name])
             rows.append(row)
             print(f"kill {k + 1}/{kills}: {row}", flush=True)
             time.sleep(1.0)

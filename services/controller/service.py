@@ -156,7 +156,7 @@ class ControllerConfig:
     scene_process: bool = True         # build the field in a process of its own (scene_worker; false = a thread here)
     watchdog_s: float = 0.1
     deadline_s: float = 0.12           # the simulator refuses more than its command_max_horizon_s (0.13)
-    command_lease_s: float = 0.045     # wall s a command stays in force unless renewed (0 = no lease; see CommandLease)
+    command_lease_s: float = 0.03      # wall s a command stays in force unless renewed (0 = no lease; see CommandLease)
     lease_renew_s: float = 0.005       # ... renewed this often by a thread of its own (trigger "rate" only)
     base_check_m: float = 0.01         # tolerated |base·FK(q) - reported ee_pose| (0 = no check)
     compile: bool = False              # torch.compile the batched FK (~15-20 s on the first iteration; ~15% faster steps)
@@ -266,20 +266,23 @@ class CommandLease:
     once the newest joint state's sim time has passed it, or once the command is
     older in wall time than its deadline lies after its stamp (no states come).
 
-    Chosen: L = 45 ms, renewed every 5 ms. The simulator checks the lease as
+    Chosen: L = 30 ms, renewed every 5 ms. The simulator checks the lease as
     each control period begins (every 50 ms at 20 Hz), and a period, once
     begun, runs its 50 ms of physics at once; so after a kill the arm brakes at
     the start of the first period that begins more than L after the last copy.
-    Measured (`resem3d bench brake`): idle, the liveliness token still goes
-    first (the process is gone after ~25 ms); with two CPU hogs beside the stack
-    the process took 54-117 ms to go and the arm still stopped within 0.087-0.099
-    s of simulated time, 4 of 4, against 3 of 4 without the lease (0.148 s).
-    Shorter leases lapsed under a live controller: the simulator runs its
-    command callback only when its own threads release the interpreter lock
-    (the camera's read-back, the physics steps), and saw gaps of 32-45 ms with
-    L = 30 ms although the renewer's own gaps stayed under 26 ms. Such lapses
-    brake the arm for one period and are counted (``commands_lapsed``; the
-    benchmark's ``lapsed_while_live``): none idle, 1-2 a task under the hogs.
+    The simulator runs its command callback only when its own threads release
+    the interpreter lock (the camera's read-back holds it): with L = 30 ms it
+    saw gaps of 32-45 ms between renewals that the renewer had sent at most 26
+    ms apart. So a lease that looks lapsed is believed only after a 5 ms wait
+    that lets such a callback run (`simulator.service.LEASE_RECHECK_S`).
+    Measured with two CPU hogs beside the stack (`resem3d bench brake`, 8 kills
+    alternating, load 3.2-5.0): with the lease the arm stopped within 0.039-0.050
+    s of simulated time, 4 of 4, while the killed process took 37-89 ms to go;
+    without it 3 of 4 within 0.1 s (max 0.142 s). No lease lapsed under a live
+    controller (``commands_lapsed``; the benchmark's ``lapsed_while_live``), the
+    wait saved 1-2 a task (``lease_rechecks_renewed``). L = 45 ms without the
+    wait: 4 of 4 within 0.1 s but only just (0.087-0.099 s), and 1-2 lapses a
+    task; L = 25-30 ms without it: 1-5 lapses a task even idle.
     """
 
     def __init__(self, lease_s: float, renew_s: float) -> None:

@@ -123,6 +123,10 @@ class SimulatorConfig(EngineConfig):
                   self.max_disturb_m, "0 < metres <= 2")
 
 
+# how long a lease that looks lapsed waits for a renewal stuck behind this process's interpreter lock
+LEASE_RECHECK_S = 0.005
+
+
 def command_horizon_problem(msg: control_pb2.JointVelocityCommand, now: float, max_horizon_s: float) -> str:
     """Why a command's deadline is refused ('' when it is fine): a non-finite stamp or
     deadline, a stamp after `now` + `max_horizon_s` (from the future), a deadline before its
@@ -204,7 +208,8 @@ class SimulatorService(Service):
         self._warned: dict[str, tuple[float, int]] = {}
         self.estop = False
         self.pending_gripper: bool | None = None
-        self.stats = {"commands_in": 0, "commands_clamped": 0, "commands_expired": 0, "commands_lapsed": 0, "commands_rejected": 0,
+        self.stats = {"commands_in": 0, "commands_clamped": 0, "commands_expired": 0, "commands_lapsed": 0, "lease_rechecks_renewed": 0,
+                      "commands_rejected": 0,
                       "lockstep_timeouts": 0, "frames_out": 0, "estop_engaged": 0, "estop_refused": 0,
                       "controller_lost": 0, "brakes": 0, "requests_refused": 0}
         self.controller_alive = False
@@ -394,6 +399,19 @@ class SimulatorService(Service):
         deadline = cmd.deadline_sim_time if cmd.deadline_sim_time > 0 else \
             received + self.config.command_timeout_s
         lapsed = self._lease_lapsed()
+        if lapsed:
+            # a renewal may have come and wait for this process's interpreter lock (the camera's read-back
+            # holds it): let the command callback run before the lapse is believed
+            time.sleep(LEASE_RECHECK_S)
+            lapsed = self._lease_lapsed()
+            if not lapsed:
+                self.stats["lease_rechecks_renewed"] += 1
+                with self._cmd_lock:
+                    cmd, received = self.command, self.command_received_sim
+                if cmd is None:                           # the controller was lost meanwhile, or an e-stop
+                    return np.zeros(n)
+                deadline = cmd.deadline_sim_time if cmd.deadline_sim_time > 0 else \
+                    received + self.config.command_timeout_s
         if lapsed or now > deadline + 1e-9:
             self.stats["commands_lapsed" if lapsed else "commands_expired"] += 1
             if lapsed:

@@ -14,7 +14,7 @@ from resem3d.bus import Bus, BusConfig
 from resem3d.proto import common_pb2, control_pb2, keys, sensors_pb2
 
 VELOCITY = [0.8, -0.6, 0.6, 0.7, -0.8, 0.8, 1.2]
-LEASE_S = 0.045
+LEASE_S = 0.03
 RENEW_S = 0.005
 
 
