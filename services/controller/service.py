@@ -277,9 +277,9 @@ class CommandLease:
     that lets such a callback run (`simulator.service.LEASE_RECHECK_S`).
     Measured with two CPU hogs beside the stack (`resem3d bench brake`, kills
     alternating with and without the lease, load 2.8-5.0): with it the arm
-    stopped within 0.1 s of simulated time in 10 of 10 kills (p50 0.049 s),
-    while the killed process took 37-89 ms to go; without it 9 of 10 (p50
-    0.097 s, max 0.142 s). A lease lapsed under a live controller once in 10
+    stopped within 0.1 s of simulated time in 10 of 10 kills over two runs (p50
+    0.049 s in each), while the killed process took 37-89 ms to go; without it
+    9 of 10 (p50 0.069 and 0.097 s, max 0.142 s). A lease lapsed under a live controller once in 10
     tasks (``commands_lapsed``; the benchmark's ``lapsed_while_live``), the wait
     saved 1-2 a task (``lease_rechecks_renewed``). L = 45 ms without the wait:
     4 of 4 within 0.1 s but only just (0.087-0.099 s), and 1-2 lapses a task;
