@@ -172,9 +172,9 @@ def test_service_closed_loop_watchdog_estop_and_bad_messages(buses):
     svc.stop()
 
 
-def test_state_triggered_loop_answers_each_state_once(buses):
+def _reaching_service(buses, config):
+    """A started service with a goal 10 cm from home: (service, its commands, the joint-state publisher)."""
     user, svc_bus = buses
-    config = ControllerConfig(samples=32, horizon=8, threads=1, trigger="state", rate_hz=20)
     svc = ControllerService(config, svc_bus)
     svc.start()
     cmds = Rec()
@@ -185,6 +185,12 @@ def test_state_triggered_loop_answers_each_state_once(buses):
     p_home, _ = svc.ctl.arm.tool_pose(PANDA.home_q)
     spec_pub.put(spec_to_proto(default_reach_spec(p_home + [0.1, 0, 0], id="g")))
     time.sleep(0.1)
+    return svc, cmds, state_pub
+
+
+def test_state_triggered_loop_answers_each_state_once(buses):
+    config = ControllerConfig(samples=32, horizon=8, threads=1, trigger="state", rate_hz=20)
+    svc, cmds, state_pub = _reaching_service(buses, config)
     for k in (1, 2, 3):
         state_pub.put(_state(PANDA.home_q, k))
         svc.tick()                                    # waits for the state, then answers it
@@ -391,18 +397,8 @@ def test_the_command_lease_renews_the_newest_command_until_its_deadline():
 
 
 def test_the_service_renews_its_commands_lease_between_iterations(buses):
-    user, svc_bus = buses
     config = ControllerConfig(samples=32, horizon=8, threads=1)
-    svc = ControllerService(config, svc_bus)
-    svc.start()
-    cmds = Rec()
-    user.subscribe(keys.cmd_joint_velocity("panda"), control_pb2.JointVelocityCommand, cmds)
-    state_pub = user.publisher(keys.joint_state("panda"), sensors_pb2.JointState)
-    spec_pub = user.publisher(keys.controller_cost("panda"), controller_pb2.CostSpec)
-    time.sleep(0.3)
-    p_home, _ = svc.ctl.arm.tool_pose(PANDA.home_q)
-    spec_pub.put(spec_to_proto(default_reach_spec(p_home + [0.1, 0, 0], id="g")))
-    time.sleep(0.1)
+    svc, cmds, state_pub = _reaching_service(buses, config)
     state_pub.put(_state(PANDA.home_q, 1))
     assert _wait(lambda: svc.state_seq == 1)
     svc.tick()
