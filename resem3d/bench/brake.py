@@ -2,8 +2,9 @@
 
 Starts the loop as processes (`launcher.Stack`: router, simulator, perception, controller,
 reasoner; the demo's settings, rerun off). Then, `--kills` times: a task (`--task`, seed k) is
-started; once it runs and the arm moves, the controller's process group gets SIGKILL from the
-joint-state callback, as a state of the moving arm arrives; the controller is started again.
+started; once it runs and the arm moves, the controller's process group gets SIGKILL at a random
+time within one control period (50 ms) after a state of the moving arm arrives (``after_state_ms``;
+a crash comes at any phase of the simulator's period); the controller is started again.
 Per kill, from a client on the bus:
 
 - ``brake_sim_s``: simulated seconds from the death to the first joint state below 0.01 rad/s
@@ -44,6 +45,7 @@ from resem3d.bench import common
 MOVING = 0.05            # rad/s: the arm counts as moving above this
 STILL = 0.01             # rad/s: the threshold
 TARGET_S = 0.1
+PERIOD_S = 0.05          # the simulator's control period (control_hz 20): the kill comes this much at most after a state
 # the simulator's counters of what braked the arm, per kill: its lease lapsed, its deadline passed, the
 # controller's liveliness token went
 # the kills alternate: the controller as the launchers run it (QUICK_EXIT_ENV, its command lease), and the
@@ -164,6 +166,7 @@ def main(argv: list[str] | None = None) -> int:
         return {k: h.counters.get(k, 0.0) for k in SIM_BRAKE_COUNTERS}
 
     rows = []
+    phase_rng = np.random.default_rng(0)
     load_before = os.getloadavg()[0]
     t_all = time.monotonic()
     bus = None
@@ -215,7 +218,10 @@ def main(argv: list[str] | None = None) -> int:
                     killed["reaped"] = time.monotonic()
                 threading.Thread(target=reap, daemon=True).start()
 
-            states.on_moving = kill_now
+            # at a random phase of the simulator's 50 ms control period: a kill that comes as a state arrives
+            # is the kindest case (the next period begins ~50 ms later), a real crash comes at any time
+            delay_s = float(phase_rng.uniform(0.0, PERIOD_S))
+            states.on_moving = lambda: threading.Timer(delay_s, kill_now).start()
             if not wait_for(lambda: "t" in killed, 60):
                 states.on_moving = None
                 print(f"kill {k + 1}/{kills}: the arm did not move again; skipped", flush=True)
@@ -229,7 +235,8 @@ def main(argv: list[str] | None = None) -> int:
             lost = lost_at(task_id)
             row = {"variant": variant, "brake_sim_s": round(states.stop_time(t_kill), 4),
                    "lost_s": round(lost - killed["t"], 4) if lost is not None else None,
-                   "exit_ms": round(exit_ms, 1), "load": round(os.getloadavg()[0], 2)}
+                   "exit_ms": round(exit_ms, 1), "load": round(os.getloadavg()[0], 2),
+                   "after_state_ms": round(delay_s * 1e3, 1)}
             after = sim_counts()
             row |= {k: int(after[k] - before[k]) for k in SIM_BRAKE_COUNTERS if k in before and k in after}
             row |= ctl_counts
