@@ -275,15 +275,17 @@ class CommandLease:
     saw gaps of 32-45 ms between renewals that the renewer had sent at most 26
     ms apart. So a lease that looks lapsed is believed only after a 5 ms wait
     that lets such a callback run (`simulator.service.LEASE_RECHECK_S`).
-    Measured with two CPU hogs beside the stack (`resem3d bench brake`, kills
-    alternating with and without the lease, load 2.8-5.0): with it the arm
-    stopped within 0.1 s of simulated time in 10 of 10 kills over two runs (p50
-    0.049 s in each), while the killed process took 37-89 ms to go; without it
-    9 of 10 (p50 0.069 and 0.097 s, max 0.142 s). A lease lapsed under a live controller once in 10
-    tasks (``commands_lapsed``; the benchmark's ``lapsed_while_live``), the wait
-    saved 1-2 a task (``lease_rechecks_renewed``). L = 45 ms without the wait:
-    4 of 4 within 0.1 s but only just (0.087-0.099 s), and 1-2 lapses a task;
-    L = 25-30 ms without it: 1-5 lapses a task even idle.
+    Measured (`resem3d bench brake`, kills at random phases of the period,
+    alternating with and without the lease, commit 9fc4ee9): idle, 6 of 6 within
+    0.1 s of simulated time with it (max 0.068 s) against 5 of 6 (max 0.112 s);
+    beside two CPU hogs 8 of 8 (max 0.066 s) against 8 of 8 (max 0.095 s), the
+    process taking 41-48 ms (p50) to go. A lease lapsed under a live controller
+    once in those 14 tasks (``commands_lapsed``; the benchmark's
+    ``lapsed_while_live``); the wait saved 9 under the hogs
+    (``lease_rechecks_renewed``). In tuning runs that killed as a state arrived:
+    L = 45 ms without the wait gave stops of 0.087-0.099 s under the hogs, just
+    inside the target, and 1-2 lapses a task; L = 25-30 ms without it, 1-5
+    lapses a task even idle.
     """
 
     def __init__(self, lease_s: float, renew_s: float) -> None:
