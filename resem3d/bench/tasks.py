@@ -37,7 +37,9 @@ segmenter, clock, seeds, limit, machine load); `results[variant][setting][catego
 in the paper's classes (see `classify`); `verdict_agreement`; `episode_wall_s_p50` (one episode's
 process, start-up included: what an episode costs); `contact_free_rate`; `controller_step_ms_p50`,
 `controller_step_ms_p90` and `controller_rate_hz_p50` (while it ran a goal, from its status messages:
-the median of the episodes' medians); `runs` (every episode with its cause). A PNG
+the median of the episodes' medians); `episodes_with_unasked_brakes` and `lease_lapses_total` (a
+command's lease lapsed or its deadline passed while the controller ran: the simulator's counters);
+`runs` (every episode with its cause). A PNG
 plot (`plot`) is written beside it.
 """
 
@@ -45,7 +47,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import re
 import subprocess
@@ -445,6 +446,8 @@ def slim(record: dict, cause: str | None, rule: str) -> dict:
     if clutter is not None:                      # distractors and the arm's touches of each
         out["distractors"] = list(clutter.get("distractors", []))
         out["arm_contacts"] = dict(clutter.get("arm_contacts", {}))
+    if record.get("brakes") is not None:        # the simulator's brake counters over the episode
+        out["brakes"] = dict(record["brakes"])
     out["message"] = str(record.get("message", ""))[:300]
     out["cause"], out["cause_rule"] = cause, rule
     return out
@@ -495,6 +498,7 @@ def aggregate(records: list[dict]) -> dict:
         "episode_wall_s_p50": _p50(r.get("process_wall_s", r.get("wall_s")) for r in records),
         **contact_figures(records),
         **controller_figures(records),
+        **brake_figures(records),
         "runs": runs,
     }
 
@@ -509,6 +513,18 @@ def contact_figures(records: list[dict]) -> dict:
     touches = [sum((r["clutter"].get("arm_contacts") or {}).values()) for r in with_clutter]
     return {"contact_free_rate": round(sum(t == 0 for t in touches) / len(touches), 4),
             "arm_contacts_total": int(sum(touches)), "episodes_with_distractors": len(with_clutter)}
+
+
+def brake_figures(records: list[dict]) -> dict:
+    """Brakes nobody asked for: the episodes in which a command's lease lapsed or its deadline passed
+    while the controller ran (the simulator's `commands_lapsed` / `commands_expired`; the episode ends
+    before its controller stops), and the lapses in all. None when no record has the counters."""
+    got = [r["brakes"] for r in records if r.get("brakes") is not None]
+    if not got:
+        return {"episodes_with_unasked_brakes": None, "lease_lapses_total": None}
+    return {"episodes_with_unasked_brakes": sum(b.get("commands_lapsed", 0) + b.get("commands_expired", 0) > 0
+                                                for b in got),
+            "lease_lapses_total": int(sum(b.get("commands_lapsed", 0) for b in got))}
 
 
 def controller_figures(records: list[dict]) -> dict:
