@@ -37,8 +37,8 @@ segmenter, clock, seeds, limit, machine load); `results[variant][setting][catego
 in the paper's classes (see `classify`); `verdict_agreement`; `episode_wall_s_p50` (one episode's
 process, start-up included: what an episode costs); `contact_free_rate`; `controller_step_ms_p50`,
 `controller_step_ms_p90` and `controller_rate_hz_p50` (while it ran a goal, from its status messages:
-the median of the episodes' medians); `episodes_with_unasked_brakes` and `lease_lapses_total` (a
-command's lease lapsed or its deadline passed while the controller ran: the simulator's counters);
+the median of the episodes' medians); `episodes_with_lease_lapses`, `lease_lapses_total` and
+`deadline_expiries_total` (brakes the controller did not ask for: the simulator's counters);
 `runs` (every episode with its cause). A PNG
 plot (`plot`) is written beside it.
 """
@@ -516,15 +516,16 @@ def contact_figures(records: list[dict]) -> dict:
 
 
 def brake_figures(records: list[dict]) -> dict:
-    """Brakes nobody asked for: the episodes in which a command's lease lapsed or its deadline passed
-    while the controller ran (the simulator's `commands_lapsed` / `commands_expired`; the episode ends
-    before its controller stops), and the lapses in all. None when no record has the counters."""
+    """Brakes the controller did not ask for (the simulator's counters over each episode, which ends
+    before its controller stops): the episodes in which a command's lease lapsed, and the lapses in
+    all; and the commands whose deadline passed (the controller sent nothing for 0.12 s of sim time).
+    None when no record has the counters."""
     got = [r["brakes"] for r in records if r.get("brakes") is not None]
     if not got:
-        return {"episodes_with_unasked_brakes": None, "lease_lapses_total": None}
-    return {"episodes_with_unasked_brakes": sum(b.get("commands_lapsed", 0) + b.get("commands_expired", 0) > 0
-                                                for b in got),
-            "lease_lapses_total": int(sum(b.get("commands_lapsed", 0) for b in got))}
+        return {"episodes_with_lease_lapses": None, "lease_lapses_total": None, "deadline_expiries_total": None}
+    return {"episodes_with_lease_lapses": sum(b.get("commands_lapsed", 0) > 0 for b in got),
+            "lease_lapses_total": int(sum(b.get("commands_lapsed", 0) for b in got)),
+            "deadline_expiries_total": int(sum(b.get("commands_expired", 0) for b in got))}
 
 
 def controller_figures(records: list[dict]) -> dict:

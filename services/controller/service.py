@@ -273,7 +273,7 @@ class CommandLease:
     The simulator runs its command callback only when its own threads release
     the interpreter lock (the camera's read-back holds it): with L = 30 ms it
     saw gaps of 32-45 ms between renewals that the renewer had sent at most 26
-    ms apart. So a lease that looks lapsed is believed only after a 5 ms wait
+    ms apart. So a lease that looks lapsed is believed only after a 15 ms wait
     that lets such a callback run (`simulator.service.LEASE_RECHECK_S`).
     Measured (`resem3d bench brake`, kills at random phases of the period,
     alternating with and without the lease, commit 9fc4ee9): idle, 6 of 6 within

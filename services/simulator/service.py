@@ -123,8 +123,9 @@ class SimulatorConfig(EngineConfig):
                   self.max_disturb_m, "0 < metres <= 2")
 
 
-# how long a lease that looks lapsed waits for a renewal stuck behind this process's interpreter lock
-LEASE_RECHECK_S = 0.005
+# how long a lease that looks lapsed waits for a renewal stuck behind this process's interpreter lock. It
+# costs no simulated time: the period it decides has not begun (its wall schedule slips by this, once)
+LEASE_RECHECK_S = 0.015
 
 
 def command_horizon_problem(msg: control_pb2.JointVelocityCommand, now: float, max_horizon_s: float) -> str:

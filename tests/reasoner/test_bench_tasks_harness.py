@@ -445,13 +445,14 @@ def test_the_episode_passes_the_controller_its_exact_settings():
 def test_brakes_nobody_asked_for_are_counted_over_episodes():
     from resem3d.bench.tasks import aggregate
 
-    assert aggregate([rec("mug_to_plate", 0)])["episodes_with_unasked_brakes"] is None   # older records
+    assert aggregate([rec("mug_to_plate", 0)])["episodes_with_lease_lapses"] is None   # older records
     quiet = {"commands_lapsed": 0, "commands_expired": 0, "lease_rechecks_renewed": 3, "controller_lost": 0,
              "brakes": 0}
     rs = [rec("mug_to_plate", 0, brakes=quiet), rec("mug_to_plate", 1, brakes=quiet | {"commands_lapsed": 2}),
           rec("mug_to_plate", 2, brakes=quiet | {"commands_expired": 1})]
     res = aggregate(rs)
-    assert res["episodes_with_unasked_brakes"] == 2 and res["lease_lapses_total"] == 2
+    assert res["episodes_with_lease_lapses"] == 1 and res["lease_lapses_total"] == 2
+    assert res["deadline_expiries_total"] == 1
     run = next(r for r in res["runs"] if r["seed"] == 1)
     assert run["brakes"]["commands_lapsed"] == 2 and run["brakes"]["lease_rechecks_renewed"] == 3
 
