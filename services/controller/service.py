@@ -276,13 +276,15 @@ class CommandLease:
     ms apart. So a lease that looks lapsed is believed only after a 15 ms wait
     that lets such a callback run (`simulator.service.LEASE_RECHECK_S`).
     Measured (`resem3d bench brake`, kills at random phases of the period,
-    alternating with and without the lease, commit 9fc4ee9): idle, 6 of 6 within
-    0.1 s of simulated time with it (max 0.068 s) against 5 of 6 (max 0.112 s);
-    beside two CPU hogs 8 of 8 (max 0.066 s) against 8 of 8 (max 0.095 s), the
-    process taking 41-48 ms (p50) to go. A lease lapsed under a live controller
-    once in those 14 tasks (``commands_lapsed``; the benchmark's
-    ``lapsed_while_live``); the wait saved 9 under the hogs
-    (``lease_rechecks_renewed``). In tuning runs that killed as a state arrived:
+    alternating with and without the lease, commit a9addc1): idle, 6 of 6 within
+    0.1 s of simulated time with it (max 0.059 s) and 6 of 6 without (max 0.062 s);
+    beside two CPU hogs 8 of 8 (max 0.067 s) against 8 of 8 (max 0.089 s), the
+    process taking 30-37 ms (p50) to go; no lease lapsed while the controller
+    ran (``commands_lapsed``; the benchmark's ``lapsed_while_live``). In the
+    earlier runs of the same lease with a 5 ms wait the process took up to 89
+    ms to go, and every kill with the lease was within 0.1 s (36 of 36);
+    without it the worst were 0.112 s idle and 0.142 s under the hogs. In the task suite on seed 101, 3 of 10
+    episodes had one lapse each. In tuning runs that killed as a state arrived:
     L = 45 ms without the wait gave stops of 0.087-0.099 s under the hogs, just
     inside the target, and 1-2 lapses a task; L = 25-30 ms without it, 1-5
     lapses a task even idle.
