@@ -13,8 +13,9 @@ Per kill, from a client on the bus:
 - ``lost_s``: wall seconds from the kill to the reasoner's ``SERVICE_LOST: controller``.
 - ``exit_ms``: wall milliseconds from the kill until the process could be reaped. Its Zenoh
   links, and so the liveliness token that the simulator brakes on, close only then.
-- ``commands_lapsed`` / ``commands_expired`` / ``controller_lost``: the simulator's counters
-  over the kill: what braked the arm (the command's lease, its deadline, the liveliness token).
+- ``commands_lapsed`` / ``commands_expired`` / ``controller_lost`` / ...: the simulator's
+  `BRAKE_COUNTERS` over the kill: what braked the arm (the command's lease, its deadline, the
+  liveliness token).
 - ``lapsed_while_live`` / ``expired_while_live``: the same counters from the task's start to the
   kill, while the controller ran: each a brake that a live controller did not ask for.
 - ``renewals``, ``renewals_late``, ``renewal_gap_ms_max``: the controller's lease renewals
@@ -45,14 +46,13 @@ from resem3d.bench import common
 MOVING = 0.05            # rad/s: the arm counts as moving above this
 STILL = 0.01             # rad/s: the issue's threshold
 TARGET_S = 0.1
-PERIOD_S = 0.05          # the simulator's control period (control_hz 20): the kill comes this much at most after a state
-# the simulator's counters of what braked the arm, per kill: its lease lapsed, its deadline passed, the
-# controller's liveliness token went
+PERIOD_S = 0.05          # the simulator's control period (control_hz 20): a kill comes at most this long after a state
 # the kills alternate: the controller as the launchers run it (QUICK_EXIT_ENV, its command lease), and the
 # same without the lease (the liveliness token and the deadline alone)
 VARIANTS = ("lease", "no_lease")
 NO_LEASE = ("RESEM3D_CONTROLLER_COMMAND_LEASE_S", "0")
-SIM_BRAKE_COUNTERS = ("commands_lapsed", "commands_expired", "controller_lost", "lease_rechecks_renewed")
+RENEWAL_COUNTERS = ("renewals", "renewals_late", "renewal_gap_ms_max")     # the controller's, before the kill
+# the simulator's brake counters (simulator.service.BRAKE_COUNTERS) from the task's start to the kill
 WHILE_LIVE = {"commands_lapsed": "lapsed_while_live", "commands_expired": "expired_while_live",
               "lease_rechecks_renewed": "rechecks_renewed_while_live"}
 
@@ -120,6 +120,7 @@ def main(argv: list[str] | None = None) -> int:
     from resem3d.demo import DEMO_CONFIG, request_task
     from resem3d.proto import common_pb2, health_pb2, keys, sensors_pb2, tasks_pb2
     from resem3d.services import LOOP_SERVICES, QUICK_EXIT_ENV, by_name
+    from resem3d.simulator.service import BRAKE_COUNTERS
     from resem3d.testing import wait_for
     from resem3d.tools import monitor_counts
 
@@ -157,13 +158,16 @@ def main(argv: list[str] | None = None) -> int:
                         or new.exited is not None, 180) or new.exited is not None:
             raise RuntimeError(f"the controller did not start again:\n{new.tail(30)}")
 
-    def sim_counts() -> dict[str, float]:
-        """The simulator's brake counters (its Health), {} when it does not answer."""
+    def health_counts(service: str, names) -> dict[str, float]:
+        """The service's Health counters `names`, {} when it does not answer."""
         try:
-            h = bus.request(keys.health("simulator"), common_pb2.Header(), health_pb2.Health, timeout_s=3.0)
+            h = bus.request(keys.health(service), common_pb2.Header(), health_pb2.Health, timeout_s=3.0)
         except Exception:
             return {}
-        return {k: h.counters.get(k, 0.0) for k in SIM_BRAKE_COUNTERS}
+        return {k: h.counters.get(k, 0.0) for k in names}
+
+    def sim_counts() -> dict[str, float]:
+        return health_counts("simulator", BRAKE_COUNTERS)
 
     rows = []
     phase_rng = np.random.default_rng(0)
@@ -200,11 +204,7 @@ def main(argv: list[str] | None = None) -> int:
                 continue
             time.sleep(0.5)
             before = sim_counts()
-            try:
-                h = bus.request(keys.health("controller"), common_pb2.Header(), health_pb2.Health, timeout_s=3.0)
-                ctl_counts = {k: h.counters.get(k, 0.0) for k in ("renewals", "renewals_late", "renewal_gap_ms_max")}
-            except Exception:
-                ctl_counts = {}
+            ctl_counts = health_counts("controller", RENEWAL_COUNTERS)
             killed: dict = {}
 
             def kill_now() -> None:
@@ -238,7 +238,7 @@ def main(argv: list[str] | None = None) -> int:
                    "exit_ms": round(exit_ms, 1), "load": round(os.getloadavg()[0], 2),
                    "after_state_ms": round(delay_s * 1e3, 1)}
             after = sim_counts()
-            row |= {k: int(after[k] - before[k]) for k in SIM_BRAKE_COUNTERS if k in before and k in after}
+            row |= {k: int(after[k] - before[k]) for k in BRAKE_COUNTERS if k in before and k in after}
             row |= ctl_counts
             for name, key in WHILE_LIVE.items():                  # while the controller ran
                 if name in at_start and name in before:

@@ -156,7 +156,7 @@ class ControllerConfig:
     scene_process: bool = True         # build the field in a process of its own (scene_worker; false = a thread here)
     watchdog_s: float = 0.1
     deadline_s: float = 0.12           # the simulator refuses more than its command_max_horizon_s (0.13)
-    command_lease_s: float = 0.03      # wall s a command stays in force unless renewed (0 = no lease; see CommandLease)
+    command_lease_s: float = 0.03      # wall s a command stays in force unless renewed (0 = none; CommandLease)
     lease_renew_s: float = 0.005       # ... renewed this often by a thread of its own (trigger "rate" only)
     base_check_m: float = 0.01         # tolerated |base·FK(q) - reported ee_pose| (0 = no check)
     compile: bool = False              # torch.compile the batched FK (~15-20 s on the first iteration; ~15% faster steps)
@@ -254,7 +254,8 @@ class CommandLease:
 
     Why: a killed controller's links, and so the liveliness token the
     simulator brakes on, close only when the kernel has torn down the
-    process's memory: 25-80 ms after SIGKILL here, more under load; and the
+    process's memory: 12-117 ms after SIGKILL in the brake benchmark's runs,
+    the longer ones under load; and the
     command's deadline (`deadline_s`, two control periods of simulated time)
     may be later still. A command with a lease of L wall seconds lapses in the
     simulator L after it arrived unless a copy renews it, and a copy comes
@@ -283,8 +284,9 @@ class CommandLease:
     ran (``commands_lapsed``; the benchmark's ``lapsed_while_live``). In the
     earlier runs of the same lease with a 5 ms wait the process took up to 89
     ms to go, and every kill with the lease was within 0.1 s (36 of 36);
-    without it the worst were 0.112 s idle and 0.142 s under the hogs. In the task suite on seed 101, 3 of 10
-    episodes had one lapse each. In tuning runs that killed as a state arrived:
+    without it the worst were 0.112 s idle and 0.142 s under the hogs. In the
+    task suite on seed 101, 3 of 10 episodes had one lapse each. In tuning runs
+    that killed as a state arrived:
     L = 45 ms without the wait gave stops of 0.087-0.099 s under the hogs, just
     inside the target, and 1-2 lapses a task; L = 25-30 ms without it, 1-5
     lapses a task even idle.

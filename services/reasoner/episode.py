@@ -41,9 +41,6 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-BRAKE_COUNTERS = ("commands_lapsed", "commands_expired", "lease_rechecks_renewed", "controller_lost", "brakes")
-
-
 def run_episode(task: str, seed: int = 0, *, limit_s: float = 180.0, reasoner_overrides: dict | None = None,
                 options: dict[str, str] | None = None, verbose: bool = False, printer=print,
                 mode: str = "realtime", robot: str = "panda", sim_overrides: dict | None = None,
@@ -362,9 +359,9 @@ class _Recorder:
                 believed = None
             final.append({"id": g.id, "object": g.object, "part": g.part, "region": g.region, "kind": g.kind,
                           "position": believed, "regions": regions.get(g.object)})
-        # what braked the arm in the episode, by the simulator's counters: a lease lapse or an expiry while the
-        # controller ran is a brake it did not ask for
-        brakes = {k: int(self.sim.stats.get(k, 0)) for k in BRAKE_COUNTERS}
+        from resem3d.simulator.service import BRAKE_COUNTERS
+
+        brakes = {k: int(self.sim.stats.get(k, 0)) for k in BRAKE_COUNTERS}   # what braked the arm
         return {"groundings": self.groundings, "final": {"constraints": final, "held": held or "", "check": details},
                 "clutter": clutter, "brakes": brakes,
                 "disturbance": json.loads(json.dumps(disturbance, default=float)) if disturbance else None}

@@ -33,9 +33,10 @@ reason (``commands_rejected``). A command past its ``deadline_sim_time`` (or
 older than ``command_timeout_s`` of simulated time when it has none) expires
 (``commands_expired``), and so does one whose lease lapses (``lease_s`` > 0:
 wall seconds from its arrival with no renewed copy; ``commands_lapsed``; real
-time only; checked as a control period begins, not between its substeps, where the
-renewals that came meanwhile may still wait for this process's interpreter lock), and the arm brakes (`Robot.brake`: the drives become
-dampers until it is still, then hold where it stopped). The arm also brakes at
+time only; checked as a control period begins, not between its substeps, where
+the renewals that came meanwhile may still wait for this process's interpreter
+lock), and the arm brakes (`Robot.brake`: the drives become dampers until it is
+still, then hold where it stopped). The arm also brakes at
 once when the controller's liveliness token (``resem3d/health/<watch_controller>``)
 disappears, e.g. when its process is killed (``controller_lost``); its next
 command, from a restarted controller, is taken as usual. That notice needs
@@ -123,6 +124,10 @@ class SimulatorConfig(EngineConfig):
                   self.max_disturb_m, "0 < metres <= 2")
 
 
+# the counters that say what braked the arm: a lease lapsed, a deadline passed (either while the controller ran
+# is a brake it did not ask for), a renewal that came in the wait below, the controller's liveliness token went
+BRAKE_COUNTERS = ("commands_lapsed", "commands_expired", "lease_rechecks_renewed", "controller_lost", "brakes")
+
 # how long a lease that looks lapsed waits for a renewal stuck behind this process's interpreter lock. It
 # costs no simulated time: the period it decides has not begun (its wall schedule slips by this, once)
 LEASE_RECHECK_S = 0.015
@@ -209,8 +214,8 @@ class SimulatorService(Service):
         self._warned: dict[str, tuple[float, int]] = {}
         self.estop = False
         self.pending_gripper: bool | None = None
-        self.stats = {"commands_in": 0, "commands_clamped": 0, "commands_expired": 0, "commands_lapsed": 0, "lease_rechecks_renewed": 0,
-                      "commands_rejected": 0,
+        self.stats = {"commands_in": 0, "commands_clamped": 0, "commands_expired": 0, "commands_lapsed": 0,
+                      "lease_rechecks_renewed": 0, "commands_rejected": 0,
                       "lockstep_timeouts": 0, "frames_out": 0, "estop_engaged": 0, "estop_refused": 0,
                       "controller_lost": 0, "brakes": 0, "requests_refused": 0}
         self.controller_alive = False
@@ -385,10 +390,18 @@ class SimulatorService(Service):
         """The command's lease (`lease_s`, wall seconds from its arrival) has passed with no renewal."""
         return self.command is not None and time.monotonic() > self._lease_until
 
-    def _velocity_now(self) -> np.ndarray:
-        n = len(self.engine.robot.arm_idx)
+    def _command_and_deadline(self) -> tuple[control_pb2.JointVelocityCommand | None, float]:
+        """The command in force and the sim time it expires at (its deadline, or `command_timeout_s`
+        after its arrival when it has none)."""
         with self._cmd_lock:
             cmd, received = self.command, self.command_received_sim
+        if cmd is None:
+            return None, 0.0
+        return cmd, (cmd.deadline_sim_time if cmd.deadline_sim_time > 0 else received + self.config.command_timeout_s)
+
+    def _velocity_now(self) -> np.ndarray:
+        n = len(self.engine.robot.arm_idx)
+        cmd, deadline = self._command_and_deadline()
         if self._brake_next:
             self._brake_next = False
             self._brake_now.clear()
@@ -397,8 +410,6 @@ class SimulatorService(Service):
         if self.estop or cmd is None:
             return np.zeros(n)
         now = self.engine.sim_time
-        deadline = cmd.deadline_sim_time if cmd.deadline_sim_time > 0 else \
-            received + self.config.command_timeout_s
         lapsed = self._lease_lapsed()
         if lapsed:
             # a renewal may have come and wait for this process's interpreter lock (the camera's read-back
@@ -407,12 +418,9 @@ class SimulatorService(Service):
             lapsed = self._lease_lapsed()
             if not lapsed:
                 self.stats["lease_rechecks_renewed"] += 1
-                with self._cmd_lock:
-                    cmd, received = self.command, self.command_received_sim
+                cmd, deadline = self._command_and_deadline()
                 if cmd is None:                           # the controller was lost meanwhile, or an e-stop
                     return np.zeros(n)
-                deadline = cmd.deadline_sim_time if cmd.deadline_sim_time > 0 else \
-                    received + self.config.command_timeout_s
         if lapsed or now > deadline + 1e-9:
             self.stats["commands_lapsed" if lapsed else "commands_expired"] += 1
             if lapsed:

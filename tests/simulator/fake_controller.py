@@ -1,7 +1,8 @@
 """A stand-in controller process (tests only): announces resem3d/health/controller like
 a service and answers every joint state with a fixed joint velocity, stamped, with
 a deadline and a lease as the real controller sends them, and renews the newest command's
-lease every 5 ms from a thread of its own, as the real one does (`CommandLease`).
+lease every 5 ms from a thread of its own, as the real one does (`CommandLease`; this one renews
+until it dies, with no stop at the deadline).
 Prints "ready" after its first command."""
 
 import sys

@@ -32,4 +32,4 @@ def test_one_kill_of_each_variant(tmp_path, capsys):
         assert k["lost_s"] is not None and k["lost_s"] <= 2.0, k
         assert 0 < k["exit_ms"] < 30_000, k
     assert r["lease"]["kills"] == r["no_lease"]["kills"] == 1
-    assert r["kills"][0]["renewals"] > 0 and "renewals" not in r["kills"][1] or r["kills"][1]["renewals"] == 0
+    assert r["kills"][0].get("renewals", 0) > 0 and r["kills"][1].get("renewals", 0) == 0, r["kills"]
