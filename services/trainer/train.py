@@ -47,7 +47,14 @@ Schedule (choices the paper leaves open; each is a parameter):
   The semi-supervised phase does not beat the supervised model here: the 1 % teacher picks the
   wrong object for most unlabelled expressions (`pseudo_gt_iou` ~0.25), and the masks TSCS
   promotes have a ground-truth IoU of only 0.2-0.4 (`tscs_promoted_gt_iou`), because two superpoint
-  masks agree whenever both pick the same wrong object. Earlier, with the point model on 1000
+  masks agree whenever both pick the same wrong object. The 1 % model does not even know the
+  classes well: on 600 test expressions its most probable object was the target for 34 % and of
+  the target's class for 59 % (unique-class expressions: 37.5 % right). Its confidence ranks its
+  picks poorly: the tenth with the widest margin between the two most probable objects is right
+  for 59 %. Longer runs widen the gap a little (whole test split, 4698 expressions, defaults
+  otherwise): at 100 epochs supervised 23.2, semi 23.8; at 200 epochs (4000 steps) supervised
+  23.4, semi 25.4, its teacher's validation still rising at the end; the 200-epoch benchmark would
+  take about 20 minutes at 0.01 on this machine, its time target, for +2. Earlier, with the point model on 1000
   rooms: τ = 0.7 with λ_u = 2 was no better (val 9.3 vs 11.0 mIoU), nor λ_u = 4 with m = 0.995
   (9.6), m = 0.999 and λ_u = 0.5 (9.37 vs 9.82 test), m = 0.999 and τ = 0.9 (9.05).
 - Diagnostics only (history; no loss or decision reads them): `pseudo_gt_iou`, the mean IoU of
