@@ -129,8 +129,24 @@ class GridLabel(_message.Message):
     has_position: bool
     def __init__(self, number: _Optional[int] = ..., row: _Optional[int] = ..., col: _Optional[int] = ..., canvas_x: _Optional[float] = ..., canvas_y: _Optional[float] = ..., u: _Optional[float] = ..., v: _Optional[float] = ..., position: _Optional[_Union[_common_pb2.Vec3, _Mapping]] = ..., has_position: _Optional[bool] = ...) -> None: ...
 
+class GridMap(_message.Message):
+    __slots__ = ("left", "top", "scale_x", "scale_y", "offset_x", "offset_y")
+    LEFT_FIELD_NUMBER: _ClassVar[int]
+    TOP_FIELD_NUMBER: _ClassVar[int]
+    SCALE_X_FIELD_NUMBER: _ClassVar[int]
+    SCALE_Y_FIELD_NUMBER: _ClassVar[int]
+    OFFSET_X_FIELD_NUMBER: _ClassVar[int]
+    OFFSET_Y_FIELD_NUMBER: _ClassVar[int]
+    left: float
+    top: float
+    scale_x: float
+    scale_y: float
+    offset_x: float
+    offset_y: float
+    def __init__(self, left: _Optional[float] = ..., top: _Optional[float] = ..., scale_x: _Optional[float] = ..., scale_y: _Optional[float] = ..., offset_x: _Optional[float] = ..., offset_y: _Optional[float] = ...) -> None: ...
+
 class RefineReply(_message.Message):
-    __slots__ = ("ok", "error", "extraction_id", "label", "mode", "grid_prompt", "extracted_grid_label", "grid_labels", "points", "stages_ms")
+    __slots__ = ("ok", "error", "extraction_id", "label", "mode", "grid_prompt", "extracted_grid_label", "grid_labels", "points", "stages_ms", "grid_map")
     class StagesMsEntry(_message.Message):
         __slots__ = ("key", "value")
         KEY_FIELD_NUMBER: _ClassVar[int]
@@ -148,6 +164,7 @@ class RefineReply(_message.Message):
     GRID_LABELS_FIELD_NUMBER: _ClassVar[int]
     POINTS_FIELD_NUMBER: _ClassVar[int]
     STAGES_MS_FIELD_NUMBER: _ClassVar[int]
+    GRID_MAP_FIELD_NUMBER: _ClassVar[int]
     ok: bool
     error: str
     extraction_id: int
@@ -158,7 +175,8 @@ class RefineReply(_message.Message):
     grid_labels: _containers.RepeatedCompositeFieldContainer[GridLabel]
     points: _containers.RepeatedCompositeFieldContainer[_constraints_pb2.ConstraintPoint]
     stages_ms: _containers.ScalarMap[str, float]
-    def __init__(self, ok: _Optional[bool] = ..., error: _Optional[str] = ..., extraction_id: _Optional[int] = ..., label: _Optional[int] = ..., mode: _Optional[_Union[RefineMode, str]] = ..., grid_prompt: _Optional[_Union[_common_pb2.Image, _Mapping]] = ..., extracted_grid_label: _Optional[int] = ..., grid_labels: _Optional[_Iterable[_Union[GridLabel, _Mapping]]] = ..., points: _Optional[_Iterable[_Union[_constraints_pb2.ConstraintPoint, _Mapping]]] = ..., stages_ms: _Optional[_Mapping[str, float]] = ...) -> None: ...
+    grid_map: GridMap
+    def __init__(self, ok: _Optional[bool] = ..., error: _Optional[str] = ..., extraction_id: _Optional[int] = ..., label: _Optional[int] = ..., mode: _Optional[_Union[RefineMode, str]] = ..., grid_prompt: _Optional[_Union[_common_pb2.Image, _Mapping]] = ..., extracted_grid_label: _Optional[int] = ..., grid_labels: _Optional[_Iterable[_Union[GridLabel, _Mapping]]] = ..., points: _Optional[_Iterable[_Union[_constraints_pb2.ConstraintPoint, _Mapping]]] = ..., stages_ms: _Optional[_Mapping[str, float]] = ..., grid_map: _Optional[_Union[GridMap, _Mapping]] = ...) -> None: ...
 
 class TrackRequest(_message.Message):
     __slots__ = ("task_id", "points", "extraction_id", "stop")

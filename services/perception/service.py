@@ -460,6 +460,9 @@ class PerceptionService(Service):
             reply.stages_ms["refine_geometric"] = (time.perf_counter() - t0) * 1e3
             reply.grid_prompt.CopyFrom(png_image(g.prompt))
             reply.extracted_grid_label = g.extracted_label or 0
+            n = g.norm
+            reply.grid_map.CopyFrom(perception_pb2.GridMap(left=n.left, top=n.top, scale_x=n.scale_x, scale_y=n.scale_y,
+                                                           offset_x=n.top_left_x, offset_y=n.top_left_y))
             for cell in g.cells:
                 has = cell.position is not None and bool(np.isfinite(cell.position).all())
                 gl = reply.grid_labels.add(number=cell.number, row=cell.row, col=cell.col, canvas_x=cell.canvas_x,

@@ -188,16 +188,48 @@ def status_to_proto(status: Status, sim_time: float = 0.0, success_check: bool =
     return msg
 
 
+GRID_AXIS_MIN_SPAN_PX = 80.0   # canvas px: half a 160 px cell, so two rows (or columns) of cells
+
+
 def fit_affine(cells: Sequence[perception_pb2.GridLabel]) -> GridAffine | None:
-    """The canvas -> image map of a label grid, fitted per axis from the grid
-    labels' canvas and image centroids (None with fewer than 2 distinct x or y)."""
-    xs = np.array([[c.canvas_x, c.u] for c in cells], dtype=float)
-    ys = np.array([[c.canvas_y, c.v] for c in cells], dtype=float)
-    if len(cells) < 2 or np.ptp(xs[:, 0]) < 1e-6 or np.ptp(ys[:, 0]) < 1e-6:
+    """The canvas -> image map of a label grid, fitted per axis from the grid labels' canvas and
+    image centroids.
+
+    An axis whose canvas centroids span less than `GRID_AXIS_MIN_SPAN_PX` (one row or one column of
+    cells: a thin lever seen along its length) cannot be fitted alone; it takes the other axis's
+    scale, because the canvas keeps the mask's aspect ratio (perception's `normalize_mask`: the two
+    scales agree to within one canvas pixel in the new size), and its offset from the centroids'
+    means. When neither axis spans that far, one scale is fitted over both axes at once. None with
+    fewer than 2 labels or all at one canvas point. (The per-axis fit alone gave None for a single
+    row, and the refinement failed with "the grid's affine map" missing.) Perception's replies carry
+    the exact map (`RefineReply.grid_map`, `grid_affine`); this fit serves replies without it."""
+    if len(cells) < 2:
         return None
-    ax, bx = np.polyfit(xs[:, 0], xs[:, 1], 1)
-    ay, by = np.polyfit(ys[:, 0], ys[:, 1], 1)
-    return GridAffine(left=float(bx), top=float(by), scale_x=float(ax), scale_y=float(ay), offset_x=0.0, offset_y=0.0)
+    canvas = np.array([[c.canvas_x, c.canvas_y] for c in cells], dtype=float)
+    image = np.array([[c.u, c.v] for c in cells], dtype=float)
+    scale: list[float | None] = [None, None]
+    for k in (0, 1):
+        if np.ptp(canvas[:, k]) >= GRID_AXIS_MIN_SPAN_PX:
+            scale[k] = float(np.polyfit(canvas[:, k], image[:, k], 1)[0])
+    if scale[0] is None and scale[1] is None:
+        d, e = canvas - canvas.mean(0), image - image.mean(0)
+        den = float((d * d).sum())
+        if den < 1e-6:
+            return None
+        scale = [float((d * e).sum()) / den] * 2
+    sx = scale[0] if scale[0] is not None else scale[1]
+    sy = scale[1] if scale[1] is not None else scale[0]
+    left, top = image.mean(0) - np.array([sx, sy]) * canvas.mean(0)
+    return GridAffine(left=float(left), top=float(top), scale_x=float(sx), scale_y=float(sy), offset_x=0.0, offset_y=0.0)
+
+
+def grid_affine(reply: perception_pb2.RefineReply) -> GridAffine | None:
+    """The reply's exact grid map when it has one, else the map fitted from its labels."""
+    if reply.HasField("grid_map"):
+        m = reply.grid_map
+        return GridAffine(left=m.left, top=m.top, scale_x=m.scale_x, scale_y=m.scale_y, offset_x=m.offset_x,
+                          offset_y=m.offset_y)
+    return fit_affine(reply.grid_labels)
 
 
 def _decode_mask(img: common_pb2.Image) -> np.ndarray | None:
@@ -616,7 +648,7 @@ class BusPerception:
         reply = self._refine(frame_id, label, perception_pb2.GEOMETRIC, more=more)
         cells = {g.number: (g.canvas_x, g.canvas_y) for g in reply.grid_labels}
         images = [self.last_prompt] if self.last_prompt else []
-        return GridLabels(frame_id, label, cells, reply.extracted_grid_label or None, fit_affine(reply.grid_labels),
+        return GridLabels(frame_id, label, cells, reply.extracted_grid_label or None, grid_affine(reply),
                           image=bytes(reply.grid_prompt.data) or None, images=images)
 
     def grid_point(self, frame_id: str, label: int, cells: Sequence[int], more: Sequence[int] = ()) -> np.ndarray | None:

@@ -18,7 +18,7 @@ from resem3d.proto import sensors_pb2, sim_pb2, tasks_pb2
 from resem3d.reasoner.costs import CostSpec, axis_cost, orientation_cost, reach_cost
 from resem3d.reasoner.program import Status, SubtaskState
 from resem3d.reasoner.service import (ReasonerConfig, ReasonerService, SimGroundTruth, cost_spec_to_proto,
-                                      fit_affine, status_to_proto, task_options)
+                                      fit_affine, grid_affine, status_to_proto, task_options)
 from resem3d import config as cfg
 
 
@@ -53,6 +53,37 @@ def test_fit_affine():
     a = fit_affine(cells)
     assert np.allclose(a.to_image(80, 80), (10, 20)) and np.allclose(a.to_image(240, 400), (14, 28))
     assert fit_affine(cells[:1]) is None
+
+
+def _cells(canvas, scale=(0.1, 0.1), offset=(50.0, 20.0)):
+    return [perception_pb2.GridLabel(number=i + 1, canvas_x=x, canvas_y=y, u=scale[0] * x + offset[0],
+                                     v=scale[1] * y + offset[1]) for i, (x, y) in enumerate(canvas)]
+
+
+def test_fit_affine_of_one_row_of_cells_takes_the_other_axis_scale():
+    """A thin lever seen along its length: its labels lie in one row, all at one canvas y (the
+    per-axis fit had no y scale and the refinement failed on the missing map)."""
+    a = fit_affine(_cells([(80, 300), (240, 300), (400, 300)]))
+    assert a is not None and np.isclose(a.scale_y, 0.1) and np.isclose(a.scale_x, 0.1)
+    for x, y in [(80, 300), (560, 620), (0, 0)]:
+        assert np.allclose(a.to_image(x, y), (0.1 * x + 50, 0.1 * y + 20))
+    col = fit_affine(_cells([(320, 100), (320, 260), (320, 420)]))    # one column
+    assert np.allclose(col.to_image(100, 500), (60, 70))
+
+
+def test_grid_affine_takes_the_replys_exact_map_even_for_a_single_label():
+    one = _cells([(320, 300)])
+    reply = perception_pb2.RefineReply(ok=True, grid_labels=one, grid_map=perception_pb2.GridMap(
+        left=200, top=100, scale_x=0.1, scale_y=0.12, offset_x=20, offset_y=245))
+    a = grid_affine(reply)
+    assert np.allclose(a.to_image(20, 245), (200, 100)) and np.allclose(a.to_image(120, 345), (210, 112))
+    assert grid_affine(perception_pb2.RefineReply(ok=True, grid_labels=one)) is None   # no map, one label
+
+
+def test_fit_affine_of_labels_close_together_fits_one_scale_over_both_axes():
+    a = fit_affine(_cells([(150, 300), (170, 330)]))    # two labels either side of a cell border
+    assert np.allclose(a.to_image(400, 100), (90, 30))
+    assert fit_affine(_cells([(150, 300), (150, 300)])) is None
 
 
 def test_config_needs_an_endpoint_for_openai():
