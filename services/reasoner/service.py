@@ -220,7 +220,8 @@ def fit_affine(cells: Sequence[perception_pb2.GridLabel]) -> GridAffine | None:
     sx = scale[0] if scale[0] is not None else scale[1]
     sy = scale[1] if scale[1] is not None else scale[0]
     left, top = image.mean(0) - np.array([sx, sy]) * canvas.mean(0)
-    return GridAffine(left=float(left), top=float(top), scale_x=float(sx), scale_y=float(sy), offset_x=0.0, offset_y=0.0)
+    return GridAffine(left=float(left), top=float(top), scale_x=float(sx), scale_y=float(sy),
+                      offset_x=0.0, offset_y=0.0)
 
 
 def grid_affine(reply: perception_pb2.RefineReply) -> GridAffine | None:

@@ -102,8 +102,8 @@ def test_extract_refine_track_and_bad_input(running):
     m = geo.grid_map
     assert geo.HasField("grid_map") and m.scale_x > 0 and m.scale_y > 0
     for g in geo.grid_labels:
-        assert np.allclose([(g.canvas_x - m.offset_x) * m.scale_x + m.left, (g.canvas_y - m.offset_y) * m.scale_y + m.top],
-                           [g.u, g.v], atol=1e-6)
+        back = [(g.canvas_x - m.offset_x) * m.scale_x + m.left, (g.canvas_y - m.offset_y) * m.scale_y + m.top]
+        assert np.allclose(back, [g.u, g.v], atol=1e-6)
     bad = client.request(keys.perception("refine"), perception_pb2.RefineRequest(label=999, mode=1),
                          perception_pb2.RefineReply)
     assert not bad.ok and "no label 999" in bad.error
