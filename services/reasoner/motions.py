@@ -249,33 +249,53 @@ class Builder:
                        f"if 0.0 < r < {_v(self.p.lying_axis_max_m)}:\n"
                        "    q = q + r * ee_vector_in_world(vector_in_ee_frame([0.0, 0.0, -1.0], grasp_ee_quat()))\n")
 
+    @staticmethod
+    def _target_point(target: str, var: str, resting: bool) -> str:
+        """Code setting `var` to the `target` point; with `resting`, at the height of its first
+        grounding (only its place on the table from tracking and re-groundings).
+
+        For a container that stays on the table (a mortar, a beaker being stirred): the tool
+        brought over it lifts both its tracked point and a re-grounding's point onto the tool, and
+        a goal below that point then lies above the rim (grind, tuning seed 103: a re-grounding
+        2.3 cm up, the head circled over the rim while the postcondition held; measuring seed 1:
+        the tracked bowl rose to 32 cm with the pestle). Nothing in the tasks lifts such a target
+        (a disturbance pushes it along the table), and the first grounding saw it unoccluded."""
+        code = f"{var} = get_constraint('{target}')\n"
+        if resting:
+            code += f"{var}[2] = get_constraint_first('{target}')[2]\n"
+        return code
+
     def carry(self, what: str, grip: str, point: str, target: str, dz: float, tol: float, zband: tuple[float, float],
-              keep_down: bool, timeout: float | None = None, axis: bool = False) -> None:
-        """Move the carried `point` to `target` + dz (compensating the point's offset from the tool)."""
+              keep_down: bool, timeout: float | None = None, axis: bool = False, resting: bool = False) -> None:
+        """Move the carried `point` to `target` + dz (compensating the point's offset from the tool);
+        `resting`: see `_target_point`."""
         p = self.p
         keep = self._keep_orientation(point, keep_down)
         qc = self._carried_point(point, axis)
+        t = self._target_point(target, "t", resting)
         self.add(SubtaskSpec(
             what, "move", f"ret_val = {self._held(grip)}",
-            f"{qc}t = get_constraint('{target}')\n"
+            f"{qc}{t}"
             f"ret_val = horizontal_distance(q, t) < {_v(tol)} and {_v(zband[0])} < q[2] - t[2] < {_v(zband[1])}",
-            cost=f"{qc}goal = get_constraint('{target}') + np.array([0.0, 0.0, {_v(dz)}])\n"
+            cost=f"{qc}{t}goal = t + np.array([0.0, 0.0, {_v(dz)}])\n"
                  f"ee_goal = goal + (get_ee_pos() - q)\n"
                  f"ret_val = {_v(p.reach_w)} * reach_cost(ee_goal)\n" + keep,
             timeout_s=timeout or p.move_timeout_s, constraints=[grip, point, target]))
 
     def lower_into(self, what: str, grip: str, point: str, target: str, depth: float, keep_down: bool,
-                   axis: bool = False) -> None:
+                   axis: bool = False, resting: bool = False) -> None:
+        """Lower the carried `point` `depth` under `target`; `resting`: see `_target_point`."""
         p = self.p
         keep = self._keep_orientation(point, keep_down)
         qc = self._carried_point(point, axis)
+        t = self._target_point(target, "t", resting)
         self.add(SubtaskSpec(
             what, "move", f"ret_val = {self._held(grip)}",
-            f"{qc}t = get_constraint('{target}')\n"
+            f"{qc}{t}"
             f"deep = q[2] < t[2] - {_v(0.6 * depth)}\n"
             f"{self.stall_code()}"
             f"ret_val = horizontal_distance(q, t) < {_v(1.5 * p.pos_tol_m)} and (deep or stalled)",
-            cost=f"{qc}goal = get_constraint('{target}') - np.array([0.0, 0.0, {_v(depth)}])\n"
+            cost=f"{qc}{t}goal = t - np.array([0.0, 0.0, {_v(depth)}])\n"
                  f"ee_goal = goal + (get_ee_pos() - q)\n"
                  f"ret_val = {_v(p.reach_w)} * reach_cost(ee_goal)\n" + keep,
             timeout_s=p.move_timeout_s, constraints=[grip, point, target]))
@@ -341,14 +361,16 @@ class Builder:
             timeout_s=p.move_timeout_s))
 
     def circle(self, what: str, grip: str, point: str, center: str, depth: float, radius: float,
-               degrees: float, rad_s: float | None = None) -> None:
+               degrees: float, rad_s: float | None = None, resting: bool = False) -> None:
+        """Circle the carried `point` `depth` under `center`; `resting`: see `_target_point`."""
         p = self.p
         rad_s = p.circle_rad_s if rad_s is None else rad_s
+        c = self._target_point(center, "c", resting)
         self.add(SubtaskSpec(
             what, "move", f"ret_val = {self._held(grip)}",
-            f"c = get_constraint('{center}')\nq = get_constraint('{point}')\n"
+            f"{c}q = get_constraint('{point}')\n"
             f"ret_val = q[2] < c[2] and swept_angle('{point}', c) >= {_v(degrees)}",
-            cost=f"c = get_constraint('{center}')\na = elapsed() * {_v(rad_s)}\n"
+            cost=f"{c}a = elapsed() * {_v(rad_s)}\n"
                  f"goal = c + np.array([{_v(radius)} * np.cos(a), {_v(radius)} * np.sin(a), -{_v(depth)}])\n"
                  f"ee_goal = goal + (get_ee_pos() - get_constraint('{point}'))\n"
                  f"ret_val = {_v(p.reach_w)} * reach_cost(ee_goal)\n"

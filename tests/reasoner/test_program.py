@@ -548,3 +548,25 @@ def test_the_verification_grounds_again_an_object_the_tracker_saw_move(fakes, dr
     prog, status, events = run(env, config=ProgramConfig(verify_drift_m=drift_m))
     assert status.state == "SUCCEEDED", status.message
     assert ("pen_holder/opening seen afresh" in status.message) == second_look, status.message
+
+
+@pytest.mark.parametrize("task, tool, container", [("grind_in_mortar", "pestle/head", "mortar/bowl"),
+                                                    ("stir_beaker", "glass_rod/end", "beaker/opening")])
+def test_a_container_s_tracked_point_lifted_by_the_tool_does_not_lift_the_circle(fakes, task, tool, container):
+    """Once the tool is held, the tracker reports the container's point 8 cm up (its features on the
+    tool, as the tracked mortar bowl rose with the pestle): the tool still goes in and circles
+    below the container's first-grounded height, as the task needs."""
+    env = fakes.make(task)
+    start = {k: v.copy() for k, v in env.scene.points.items()}
+    orig = env.scene.constraint
+
+    def constraint(cid):
+        obs = orig(cid)
+        if obs is not None and cid == container and env.scene.attached == tool.split("/")[0]:
+            return type(obs)(cid, np.asarray(obs.position) + np.array([0.0, 0.0, 0.08]), obs.state)
+        return obs
+
+    env.scene.constraint = constraint
+    prog, status, events = run(env)
+    assert status.state == "SUCCEEDED", status.message
+    assert sweep(env.scene.trace, tool, container, start[container][2]) >= 720

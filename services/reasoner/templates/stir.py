@@ -10,7 +10,9 @@ from resem3d.reasoner.vocabulary import OBJECTS, PartRef
 
 
 def circle_in(b: Builder, intent: Intent, kind: str) -> None:
-    """The stir and grind templates: they differ in depth, radius, sweep and speed."""
+    """The stir and grind templates: they differ in depth, radius, sweep and speed. The
+    container stays on the table: its opening is taken at the height of its first grounding
+    (`Builder._target_point`, resting), so the tool over it cannot lift the goal."""
     p = b.p
     info = OBJECTS[intent.obj]
     name = intent.obj.replace("_", " ")
@@ -23,19 +25,19 @@ def circle_in(b: Builder, intent: Intent, kind: str) -> None:
     b.point_down(intent.obj, grip, end)
     b.carry(f"move the end of the {name} above {dname}", grip, end, center, p.circle_above_m, p.pos_tol_m,
             (p.circle_above_min_m, p.circle_above_max_m),
-            keep_down=True)
+            keep_down=True, resting=True)
     # how far the tool's end goes below the opening: a pestle's head point (its lying top
     # surface, now its side) is ~1.6 cm over its bottom; 2 cm below a mortar's rim keeps the head
     # off the floor, where pressing down jammed it against the wall (measured, seed 0)
     depth = p.stir_depth_m if kind == "stir" else p.grind_depth_m
     b.lower_into(f"lower the end of the {name} into the {intent.dst.replace('_', ' ')}", grip, end, center,
-                 depth, keep_down=True)
+                 depth, keep_down=True, resting=True)
     if kind == "stir":
         b.circle(f"stir the {intent.dst.replace('_', ' ')} with the {name}", grip, end, center, depth,
-                 p.stir_radius_m, p.stir_deg)
+                 p.stir_radius_m, p.stir_deg, resting=True)
     else:
         b.circle(f"grind in the {intent.dst.replace('_', ' ')} with the {name}", grip, end, center, depth,
-                 p.grind_radius_m, p.grind_deg, p.grind_rad_s)
+                 p.grind_radius_m, p.grind_deg, p.grind_rad_s, resting=True)
     # the tool stays in the container at the end: stirring or grinding leaves it there
 
 
