@@ -213,9 +213,42 @@ class Builder:
         return f"is_object_grasped(get_constraint('{grip}'), {_v(2.5 * self.p.grasp_tol_m + self.below.get(grip, 0.0))})"
 
     def point_down(self, obj: str, grip: str, end: str) -> None:
+        """Turn a held tool's `end` down, after turning it (about the vertical, in place) to point
+        out from the robot's base.
+
+        Why the first turn: with the end towards the base, bringing it down pitches the hand
+        forward, and the Panda's wrist (joint 6) reached its upper limit with the end 45 deg
+        from down (grind, tuning seed 102: joint 6 at 3.72 of 3.75 rad; the controller reported
+        no progress four times). In the stir and grind records (seeds 0-9 and 100-105, commits
+        035b49b and c927635), 9 of the 10 turns with the end out from the base succeeded at the
+        first try (the tenth was undone by a failed re-grasp); of the 12 with it towards the base
+        (within 60 deg), 9 needed 2-4 tries or failed. Turned out, the hand pitches back, where
+        the wrist has room. The first turn's postcondition holds at once when the end is already
+        within `end_away_deg` of out, or already within 30 deg of down."""
         p = self.p
+        name = obj.replace('_', ' ')
+        out = ("out = get_ee_pos() - robot_base()\nout = np.array([out[0], out[1], 0.0])\n"
+               "out = out / max(np.linalg.norm(out), 1e-9)\n")
         self.add(SubtaskSpec(
-            f"turn the {obj.replace('_', ' ')} so that its end points down", "move",
+            f"turn the {name} so that its end points away from the robot", "move",
+            f"ret_val = {self._held(grip)}",
+            f"v = get_constraint('{end}') - get_ee_pos()\n{out}"
+            "h = np.array([v[0], v[1], 0.0])\n"
+            f"ret_val = (np.linalg.norm(v) < {_v(p.tool_end_min_m)} or np.linalg.norm(h) < 0.5 * np.linalg.norm(v) "
+            f"or np.dot(h, out) > {_v(math.cos(math.radians(p.end_away_deg)))} * np.linalg.norm(h))",
+            # the goal direction: the end's own, turned about the vertical by at most
+            # `end_turn_step_deg` towards `out`, its tilt kept (a goal farther round draws the
+            # shortest rotation, which tips the end down on the base's side on the way)
+            cost=f"u = point_in_ee_frame(get_constraint('{end}'))\nv = ee_vector_in_world(u)\n{out}"
+                 f"ret_val = {_v(p.reach_w)} * reach_cost(start_ee_pos())\n"
+                 f"if np.linalg.norm(u) > {_v(p.tool_end_min_m)}:\n"
+                 "    a = np.arctan2(v[0] * out[1] - v[1] * out[0], v[0] * out[0] + v[1] * out[1])\n"
+                 f"    s = float(np.clip(a, -np.radians({_v(p.end_turn_step_deg)}), np.radians({_v(p.end_turn_step_deg)})))\n"
+                 "    goal = np.array([np.cos(s) * v[0] - np.sin(s) * v[1], np.sin(s) * v[0] + np.cos(s) * v[1], v[2]])\n"
+                 f"    ret_val = ret_val + {_v(p.axis_w)} * axis_cost(u, goal)",
+            timeout_s=p.move_timeout_s, constraints=[grip, end]))
+        self.add(SubtaskSpec(
+            f"turn the {name} so that its end points down", "move",
             f"ret_val = {self._held(grip)}",
             f"v = get_constraint('{end}') - get_ee_pos()\n"
             f"ret_val = np.linalg.norm(v) < {_v(p.tool_end_min_m)} or compute_vector_diff(v, {DOWN}, {_v(1.5 * p.axis_tol_deg)})",

@@ -570,3 +570,25 @@ def test_a_container_s_tracked_point_lifted_by_the_tool_does_not_lift_the_circle
     prog, status, events = run(env)
     assert status.state == "SUCCEEDED", status.message
     assert sweep(env.scene.trace, tool, container, start[container][2]) >= 720
+
+
+@pytest.mark.parametrize("end_xy", [(0.33, 0.165), (0.47, 0.235)])   # towards the base, out from it
+def test_a_tool_s_end_is_turned_out_from_the_base_before_it_is_turned_down(fakes, end_xy):
+    """The pen lies along the line from the base; its end towards the base first turns out (in
+    place about the vertical), so that bringing it down pitches the hand back, where the Panda's
+    wrist has room. An end already out is turned down at once."""
+    env = fakes.make("pen_lying")
+    env.scene.points["pen/end"] = np.array([*end_xy, 0.01])
+    prog, status, events = run(env)
+    assert status.state == "SUCCEEDED", status.message
+    base = prog.prims.robot_base()
+    grasp = prog.prims.grasp_ee_pos()
+    turning = [(ee, pts) for _, ee, pts in env.scene.trace          # lifted, 30+ deg down, not yet carried off
+               if pts["pen/body"][2] > grasp[2] + 0.05 and horiz(ee, grasp) < 0.03
+               and pts["pen/end"][2] < ee[2] - 0.5 * np.linalg.norm(pts["pen/end"] - ee)]
+    assert turning
+    for ee, pts in turning:                                          # the end went down on the outer side
+        assert np.dot((pts["pen/end"] - ee)[:2], (ee - base)[:2]) > 0.0
+    turns = [s for s in status.subtasks if "points away from the robot" in s.description]
+    assert len(turns) == 1 and turns[0].state == "SUCCEEDED"
+    assert any(s.description.startswith("turn the pen so that its end points down") for s in status.subtasks)

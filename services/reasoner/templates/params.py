@@ -50,6 +50,10 @@ class TemplateParams:
     stall_hold_s: float = 0.5         # s: ... for at least this long
     # -- carrying a tool ------------------------------------------------------------------------
     tool_end_min_m: float = 0.02      # m: a tool's end closer than this to the tool centre gives no direction
+    # deg: before a held tool's end is turned down, its horizontal direction is turned to within this
+    # of the line from the robot's base out through the hand (Builder.point_down)
+    end_away_deg: float = 60.0
+    end_turn_step_deg: float = 20.0   # deg: that turn's goal leads the end's direction by at most this
     lying_axis_max_m: float = 0.02    # m: a carried point this low over the table at the start was on a lying
                                       # tool's top: it is moved onto the tool's axis (half its height)
     # -- place ----------------------------------------------------------------------------------
@@ -168,6 +172,9 @@ class TemplateParams:
         check(0.0 < self.face_normal_tol_deg < 90.0, s, "face_normal_tol_deg", self.face_normal_tol_deg,
               "degrees in (0, 90)")
         check(0.0 < self.goal_tilt_deg < 90.0, s, "goal_tilt_deg", self.goal_tilt_deg, "degrees in (0, 90)")
+        check(0.0 < self.end_away_deg < 90.0, s, "end_away_deg", self.end_away_deg, "degrees in (0, 90)")
+        check(0.0 < self.end_turn_step_deg <= 90.0, s, "end_turn_step_deg", self.end_turn_step_deg,
+              "degrees in (0, 90]")
 
 
 def load_params(overrides: dict | None = None) -> TemplateParams:
