@@ -163,6 +163,21 @@ def test_the_press_lands_out_from_the_lever_along_the_face_normal(fakes, normal,
     assert np.hypot(*(low[:2] - expected)) < 0.004, (low, expected)
 
 
+def test_the_press_follows_a_toaster_pushed_while_the_hand_comes(fakes):
+    """The toaster is pushed 6 cm as the hand comes near: the push goes down at the tracked lever,
+    not where it was grounded (the table beside the toaster)."""
+    env = fakes.make("press_toaster_lever")
+    env.scene.disturb = ("toaster", 0.15, (0.0, 0.06, 0.0))
+    lever = env.scene.points["toaster/lever_top"].copy()
+    prog, status, events = run(env)
+    assert env.scene.disturb is None, "the disturbance should have happened"
+    assert status.state == "SUCCEEDED", status.message
+    low = min(env.scene.trace, key=lambda t: t[1][2])[1]
+    expected = lever[:2] + np.array([0.0, 0.06]) + TemplateParams().press_out_m * np.array([-1.0, 0.0])
+    assert np.hypot(*(low[:2] - expected)) < 0.004, (low, expected)
+    assert low[2] < lever[2] - 0.045
+
+
 def test_retry_budget_exhaustion_names_the_cause(fakes):
     env = fakes.make("press_toaster_lever")
     env.scene.moving = False

@@ -21,6 +21,12 @@ def press(b: Builder, intent: Intent) -> None:
     # where it agrees with the line from the body's point out to the lever (within
     # `face_normal_tol_deg`); otherwise that line, whose error is the lever's offset along the face
     # (about 24 deg) plus the body point's bias to the visible side.
+    # The push and the way back up follow the tracked lever (as the move above it does; the point
+    # keeps its last place while the hand hides it) and take only the height from its grounding,
+    # which the push itself moves. Pushing down
+    # at the grounded place pressed the table beside a toaster the disturbance had moved, and the
+    # push's postcondition held (6 of the 10 press episodes in the disturbance part, seeds 0-9,
+    # reported SUCCEEDED with the lever untouched).
     lever = intent.target_part or info.parts["lever"]
     cid = b.ref("toaster", lever)
     body = b.ref("toaster", PartRef())
@@ -44,14 +50,17 @@ def press(b: Builder, intent: Intent) -> None:
         f"low = get_constraint_init('{cid}')[2] - get_ee_pos()[2]\n"
         f"{b.stall_code()}"
         f"ret_val = low > {_v(p.press_m - p.pos_tol_m)} or (stalled and low > {_v(p.press_min_m)})",
-        cost=f"{setup}goal = get_constraint_init('{cid}') + {_v(p.press_out_m)} * n - np.array([0.0, 0.0, {_v(p.press_m)}])\n"
+        cost=f"{setup}goal = get_constraint('{cid}') + {_v(p.press_out_m)} * n\n"
+             f"goal[2] = get_constraint_init('{cid}')[2] - {_v(p.press_m)}\n"
              f"ret_val = {_v(p.reach_w)} * reach_cost(goal) + {orient_cost}\n{extra}",
         timeout_s=p.move_timeout_s, constraints=[cid]))
     b.add(SubtaskSpec(
         "move the gripper up from the lever", "move", "ret_val = True",
-        f"{setup}target = get_constraint_init('{cid}') + {_v(p.press_out_m)} * n + np.array([0.0, 0.0, {_v(p.approach_m)}])\n"
+        f"{setup}target = get_constraint('{cid}') + {_v(p.press_out_m)} * n\n"
+        f"target[2] = get_constraint_init('{cid}')[2] + {_v(p.approach_m)}\n"
         f"ret_val = compute_pos_diff(get_ee_pos(), target, {_v(2 * p.pos_tol_m)})",
-        cost=f"{setup}target = get_constraint_init('{cid}') + {_v(p.press_out_m)} * n + np.array([0.0, 0.0, {_v(p.approach_m)}])\n"
+        cost=f"{setup}target = get_constraint('{cid}') + {_v(p.press_out_m)} * n\n"
+             f"target[2] = get_constraint_init('{cid}')[2] + {_v(p.approach_m)}\n"
              f"ret_val = {_v(p.reach_w)} * reach_cost(target) + {orient_cost}\n{extra}",
         timeout_s=p.move_timeout_s, constraints=[cid]))
     # No end-state check from a fresh view: one of the lever, seen again down in its slot, was tried
