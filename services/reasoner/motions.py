@@ -224,7 +224,9 @@ class Builder:
         first try (the tenth was undone by a failed re-grasp); of the 12 with it towards the base
         (within 60 deg), 9 needed 2-4 tries or failed. Turned out, the hand pitches back, where
         the wrist has room. The first turn's postcondition holds at once when the end is already
-        within `end_away_deg` of out, or already within 30 deg of down."""
+        within `end_away_deg` of out, or already within 30 deg of down. Measured in lockstep on
+        tuning seeds (grind and stir 100-103, pen, tube and dropper 100-101; 14 episodes a side):
+        turns down that failed, 0 against 4 before; successes 3 against 1."""
         p = self.p
         name = obj.replace('_', ' ')
         out = ("out = get_ee_pos() - robot_base()\nout = np.array([out[0], out[1], 0.0])\n"

@@ -23,10 +23,11 @@ def press(b: Builder, intent: Intent) -> None:
     # (about 24 deg) plus the body point's bias to the visible side.
     # The push and the way back up follow the tracked lever (as the move above it does; the point
     # keeps its last place while the hand hides it) and take only the height from its grounding,
-    # which the push itself moves. Pushing down
-    # at the grounded place pressed the table beside a toaster the disturbance had moved, and the
-    # push's postcondition held (6 of the 10 press episodes in the disturbance part, seeds 0-9,
-    # reported SUCCEEDED with the lever untouched).
+    # which the push itself moves. Pushing down at the grounded place pressed the table beside a
+    # toaster the disturbance had moved, and the push's postcondition held (6 of the 10 press
+    # episodes in the disturbance part, seeds 0-9, reported SUCCEEDED with the lever untouched).
+    # Tuning seeds 100-104, disturbance: 1/5 against 0/5 before; the other four still pressed
+    # beside the lever, where the tracked point had stayed (the tracker did not follow the push).
     lever = intent.target_part or info.parts["lever"]
     cid = b.ref("toaster", lever)
     body = b.ref("toaster", PartRef())
