@@ -229,6 +229,7 @@ class Builder:
         turns down that failed, 0 against 4 before; successes 3 against 1."""
         p = self.p
         name = obj.replace('_', ' ')
+        step = p.end_turn_step_deg
         out = ("out = get_ee_pos() - robot_base()\nout = np.array([out[0], out[1], 0.0])\n"
                "out = out / max(np.linalg.norm(out), 1e-9)\n")
         self.add(SubtaskSpec(
@@ -245,8 +246,9 @@ class Builder:
                  f"ret_val = {_v(p.reach_w)} * reach_cost(start_ee_pos())\n"
                  f"if np.linalg.norm(u) > {_v(p.tool_end_min_m)}:\n"
                  "    a = np.arctan2(v[0] * out[1] - v[1] * out[0], v[0] * out[0] + v[1] * out[1])\n"
-                 f"    s = float(np.clip(a, -np.radians({_v(p.end_turn_step_deg)}), np.radians({_v(p.end_turn_step_deg)})))\n"
-                 "    goal = np.array([np.cos(s) * v[0] - np.sin(s) * v[1], np.sin(s) * v[0] + np.cos(s) * v[1], v[2]])\n"
+                 f"    s = float(np.clip(a, -np.radians({_v(step)}), np.radians({_v(step)})))\n"
+                 "    goal = np.array([np.cos(s) * v[0] - np.sin(s) * v[1], "
+                 "np.sin(s) * v[0] + np.cos(s) * v[1], v[2]])\n"
                  f"    ret_val = ret_val + {_v(p.axis_w)} * axis_cost(u, goal)",
             timeout_s=p.move_timeout_s, constraints=[grip, end]))
         self.add(SubtaskSpec(

@@ -54,9 +54,9 @@ Schedule (choices the paper leaves open; each is a parameter):
   for 59 %. Longer runs widen the gap a little (whole test split, 4698 expressions, defaults
   otherwise): at 100 epochs supervised 23.2, semi 23.8; at 200 epochs (4000 steps) supervised
   23.4, semi 25.4, its teacher's validation still rising at the end; the 200-epoch benchmark would
-  take about 20 minutes at 0.01 on this machine, its time target, for +2. Earlier, with the point model on 1000
-  rooms: τ = 0.7 with λ_u = 2 was no better (val 9.3 vs 11.0 mIoU), nor λ_u = 4 with m = 0.995
-  (9.6), m = 0.999 and λ_u = 0.5 (9.37 vs 9.82 test), m = 0.999 and τ = 0.9 (9.05).
+  take about 20 minutes at 0.01 on this machine, its time target, for +2. Earlier, with the point
+  model on 1000 rooms: τ = 0.7 with λ_u = 2 was no better (val 9.3 vs 11.0 mIoU), nor λ_u = 4 with
+  m = 0.995 (9.6), m = 0.999 and λ_u = 0.5 (9.37 vs 9.82 test), m = 0.999 and τ = 0.9 (9.05).
 - Diagnostics only (history; no loss or decision reads them): `pseudo_gt_iou`, the mean IoU of
   the teacher's pseudo-labels against the unlabelled samples' ground truth, `confident_frac`, the
   fraction of points L_u counts, and `tscs_promoted_gt_iou`, the promoted masks' IoU against theirs.

@@ -591,7 +591,7 @@ def test_a_container_s_tracked_point_lifted_by_the_tool_does_not_lift_the_circle
 def test_a_tool_s_end_is_turned_out_from_the_base_before_it_is_turned_down(fakes, end_xy):
     """The pen lies along the line from the base; its end towards the base first turns out (in
     place about the vertical), so that bringing it down pitches the hand back, where the Panda's
-    wrist has room. An end already out is turned down at once."""
+    wrist has room. An end already out goes down on the outer side too."""
     env = fakes.make("pen_lying")
     env.scene.points["pen/end"] = np.array([*end_xy, 0.01])
     prog, status, events = run(env)
