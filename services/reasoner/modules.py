@@ -31,8 +31,8 @@ from resem3d.reasoner.vocabulary import PartRef, canonical, constraint_id
 MODULES = ("task_planner", "constraint_extraction", "constraint_refinement", "preconditions_building",
            "cost_function_building", "subtask_execution", "postconditions_building")
 PROMPT_VERSION = "v1"
-CONSTRAINT_FUNCTIONS = ("get_constraint", "get_constraint_init", "get_constraint_first", "get_constraint_normal",
-                        "constraint_tracked", "swept_angle")
+CONSTRAINT_FUNCTIONS = ("get_constraint", "get_constraint_init", "get_constraint_first", "get_constraint_grasped",
+                        "get_constraint_normal", "constraint_tracked", "swept_angle")
 # The pseudo-subtask PostconditionsBuilding is asked about for the task's end state.
 GOAL_SUBTASK = ("the end state the whole instruction asks for, checked from a fresh view after the last subtask "
                 "(for example: the object rests upright on the target)")

@@ -26,6 +26,7 @@ Queries (positions in metres, world frame; quaternions w, x, y, z):
 | get_constraint(cid) | tracked position of constraint "object/name" (grounded position when not tracked) |
 | get_constraint_init(cid) | its position when it was grounded |
 | get_constraint_first(cid) | its position when the task first grounded it (before any re-grounding) |
+| get_constraint_grasped(cid) | its position just before the gripper first closed on its object (its current position until then) |
 | get_constraint_normal(cid) | unit normal of its part's surface when grounded (plane fit, towards the camera) |
 | constraint_tracked(cid) | the tracker has not lost it (a point within occlusion_radius_m of the tool or of a carried point, or carried, counts as tracked: the gripper or the tool hides it) |
 | is_gripper_closed() | the last gripper command was close |
@@ -63,7 +64,7 @@ ProgramKind = Literal["condition", "cost", "action"]
 QUERY_NAMES = (
     "get_ee_pose", "get_ee_pos", "get_ee_quat", "get_ee_axis", "start_ee_pos", "start_ee_quat",
     "vector_in_ee_frame", "ee_vector_in_world", "point_in_ee_frame", "get_constraint", "get_constraint_init",
-    "get_constraint_first", "constraint_tracked", "is_gripper_closed", "is_object_grasped", "compute_pos_diff",
+    "get_constraint_first", "get_constraint_grasped", "constraint_tracked", "is_gripper_closed", "is_object_grasped", "compute_pos_diff",
     "compute_orientation_diff", "compute_vector_diff", "horizontal_distance", "vector_angle",
     "quat_angle", "quat_from_euler", "rotate_quat", "robot_base", "elapsed", "swept_angle", "holds_for",
     "ee_speed", "grasp_ee_pos", "grasp_ee_quat", "table_height", "get_constraint_normal",
@@ -143,6 +144,7 @@ class Primitives:
         self.fusion_gate_m = fusion_gate_m
         self.grounded_view: set[str] = set()       # ids read at their (fresh) grounded position
         self.handled: set[str] = set()             # objects the gripper closed on during the task
+        self.first_grasped: dict[str, np.ndarray] = {}   # cid -> position before its object's first grasp
         self.occlusion_radius_m = occlusion_radius_m
         self.attached: dict[str, np.ndarray] = {}    # cid -> point in the tool frame at the grasp
         self.released: dict[str, np.ndarray] = {}    # cid -> where a carried point was let go (open loop)
@@ -188,6 +190,7 @@ class Primitives:
             for c in self.store.all():
                 if c.object == best.object and c.id in snap:
                     self.attached[c.id] = r.T @ (snap[c.id] - pose.position)
+                    self.first_grasped.setdefault(c.id, snap[c.id].copy())
 
     def note_gripper_opened(self) -> None:
         pose = self.world.ee_pose()
@@ -293,6 +296,16 @@ class Primitives:
     def get_constraint_first(self, cid: str) -> np.ndarray:
         self.store.get(cid)
         return self.store.first[cid].copy()
+
+    def get_constraint_grasped(self, cid: str) -> np.ndarray:
+        """Where the point was when its object was first grasped: a drawer's closed place even when
+        the cabinet was pushed between grounding and grasp (7 cm out along the front's normal, so
+        that a pull counted from the grounding stopped at 56 % of the travel, disturbance seeds 6
+        and 8), and after a slip and re-grasp mid-pull."""
+        if cid in self.first_grasped:
+            self.store.get(cid)
+            return self.first_grasped[cid].copy()
+        return self.get_constraint(cid)
 
     def get_constraint_normal(self, cid: str) -> np.ndarray:
         c = self.store.get(cid)

@@ -178,6 +178,46 @@ def test_the_press_follows_a_toaster_pushed_while_the_hand_comes(fakes):
     assert low[2] < lever[2] - 0.045
 
 
+def test_the_drawer_is_pulled_from_where_its_handle_was_grasped(fakes):
+    """The cabinet is pushed 7 cm out along the front's normal as the hand comes: the pull is
+    counted from the handle's place at the grasp, not from its grounding (which would stop it
+    7 cm short and still report the drawer open)."""
+    env = fakes.make("open_drawer")
+    push = np.array([-0.07, 0.0, 0.0])
+    env.scene.disturb = ("drawer", 0.15, push)
+    closed = env.scene.points["drawer/handle"] + push
+    prog, status, events = run(env)
+    assert env.scene.disturb is None, "the disturbance should have happened"
+    assert status.state == "SUCCEEDED", status.message
+    pulled = closed[0] - env.scene.points["drawer/handle"][0]
+    assert pulled > 0.8 * TemplateParams().pull_m, pulled
+
+
+def test_a_drawer_re_grasped_after_a_slip_is_pulled_to_the_same_end(fakes):
+    """The handle slips out mid-pull; after the re-grasp the pull still ends 0.8 pull_m from where
+    the drawer was first grasped (its closed place), not that far again from the slip."""
+    env = fakes.make("open_drawer")
+    closed = env.scene.points["drawer/handle"].copy()
+    env.scene.slip_at = 0.0
+    slipped = {}
+
+    def on_event(e):
+        # arm the slip once the pull has begun
+        if e.kind == "subtask" and e.state == "RUNNING" and "pull" in e.description and not slipped:
+            slipped["t"] = env.scene.t
+            env.scene.slip_at = env.scene.t + 0.25
+
+    env.scene.slip_at = None
+    prog = TaskProgram(TaskModules(env.vision), env.perception, env.controller, env.scene, vision=env.vision,
+                       on_event=on_event, task_id="t1")
+    status = prog.run(env.instruction)
+    assert slipped, "the pull should have started"
+    assert status.state == "SUCCEEDED", status.message
+    assert sum(s.attempts for s in status.subtasks if "pull" in s.description) >= 2
+    pulled = closed[0] - env.scene.points["drawer/handle"][0]
+    assert 0.8 * TemplateParams().pull_m < pulled < TemplateParams().pull_m + 0.02, pulled
+
+
 def test_retry_budget_exhaustion_names_the_cause(fakes):
     env = fakes.make("press_toaster_lever")
     env.scene.moving = False
