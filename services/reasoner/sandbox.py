@@ -31,10 +31,14 @@ At run time:
 * ``range``, ``list``, numpy allocation functions check their sizes;
 * a step budget: the program's frames (and only them) are traced opcode by
   opcode with ``sys.settrace`` (``frame.f_trace_opcodes``); when the budget
-  (default 200 000 opcodes) or the wall-clock limit (default 1 s) is spent the
+  (default 200 000 opcodes) or the time limit (default 1 s) is spent the
   trace function raises `SandboxLimit` inside the program, which cannot catch it
   (no ``try``). This stops ``while True: pass``. Work inside C functions is not
-  counted; that is why their sizes are bounded instead.
+  counted; that is why their sizes are bounded instead. The time limit counts the
+  running thread's CPU time (``time.thread_time``), not wall time: what it bounds is
+  the program's own work, and on a loaded machine a wall-clock 0.5 s stopped a
+  one-line postcondition whose thread had waited for a core (a lockstep episode at
+  nice 19 beside a realtime one on 2 cores, pour, tuning seed 100).
 
 The result of a program is the variable ``ret_val`` (the reference's
 convention); ``return`` is not allowed at top level.
@@ -473,6 +477,9 @@ def _nbytes(x: Any) -> int:
     return 32
 
 
+_clock = time.thread_time      # the time limit's clock: this thread's CPU seconds (see the docstring)
+
+
 class _Budget:
     """Step, time and allocation accounting for one run."""
 
@@ -483,7 +490,7 @@ class _Budget:
         self.max_elements = max_elements
         self.steps = 0
         self.bytes = 0
-        self.deadline = time.monotonic() + timeout_s
+        self.deadline = _clock() + timeout_s
         self.line = None
 
     def allocate(self, value: Any) -> Any:
@@ -636,7 +643,7 @@ def _make_builtins(budget: _Budget, log: list[str]) -> dict[str, Any]:
             if isinstance(v, (list, tuple, str, dict)):
                 raise SandboxError("sum() of sequences is not allowed", construct="sum")
             total = add("add", total, v)
-            if (k & 1023) == 1023 and time.monotonic() > budget.deadline:
+            if (k & 1023) == 1023 and _clock() > budget.deadline:
                 raise SandboxLimit(f"time limit of {budget.timeout_s:g} s exceeded", construct="time")
         return total
 
@@ -771,7 +778,7 @@ class _Tracer:
             if b.steps > b.max_steps:
                 raise SandboxLimit(f"step budget of {b.max_steps} exhausted (an endless loop?)",
                                    line=frame.f_lineno, construct="steps")
-            if time.monotonic() > b.deadline:
+            if _clock() > b.deadline:
                 raise SandboxLimit(f"time limit of {b.timeout_s:g} s exceeded", line=frame.f_lineno,
                                    construct="time")
         return self.local_trace

@@ -143,6 +143,13 @@ def test_time_limit_stops_slow_loops():
     assert "time limit" in str(info.value)
 
 
+def test_time_limit_counts_the_program_s_work_not_its_waits():
+    """A thread that waits (for a core on a loaded machine; here in a primitive that sleeps)
+    spends no CPU time: the limit does not stop it, while the same budget stops a busy loop."""
+    api = dict(API, nap=lambda: time.sleep(0.3) or 1.0)
+    assert sb.run("ret_val = nap()", api, timeout_s=0.2) == 1.0
+
+
 def test_runtime_errors_are_reported_with_line():
     with pytest.raises(sb.SandboxRuntimeError) as info:
         sb.run("x = 1\ny = x / 0\n", API)
