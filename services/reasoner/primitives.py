@@ -135,8 +135,11 @@ class Primitives:
     def __init__(self, world: WorldView, store: ConstraintStore, *,
                  grasp_distance_m: float = GRASP_DISTANCE_M, closed_loop: bool = True,
                  attach_distance_m: float = 0.05, fusion_gate_m: float = 0.015,
-                 occlusion_radius_m: float = 0.06) -> None:
+                 occlusion_radius_m: float = 0.06, left_behind_m: float = 0.02,
+                 left_behind_moved_m: float = 0.06) -> None:
         self.world = world
+        self.left_behind_m = left_behind_m
+        self.left_behind_moved_m = left_behind_moved_m
         self.store = store
         self.grasp_distance_m = grasp_distance_m
         self.closed_loop = closed_loop
@@ -145,6 +148,8 @@ class Primitives:
         self.grounded_view: set[str] = set()       # ids read at their (fresh) grounded position
         self.handled: set[str] = set()             # objects the gripper closed on during the task
         self.first_grasped: dict[str, np.ndarray] = {}   # cid -> position before its object's first grasp
+        self.at_grasp: dict[str, np.ndarray] = {}        # cid -> position before the last close (attached ids)
+        self.left_behind: list[str] = []                  # what `get_constraint` found not in the hand (said once)
         self.occlusion_radius_m = occlusion_radius_m
         self.attached: dict[str, np.ndarray] = {}    # cid -> point in the tool frame at the grasp
         self.released: dict[str, np.ndarray] = {}    # cid -> where a carried point was let go (open loop)
@@ -190,6 +195,7 @@ class Primitives:
             for c in self.store.all():
                 if c.object == best.object and c.id in snap:
                     self.attached[c.id] = r.T @ (snap[c.id] - pose.position)
+                    self.at_grasp[c.id] = snap[c.id].copy()
                     self.first_grasped.setdefault(c.id, snap[c.id].copy())
 
     def note_gripper_opened(self) -> None:
@@ -279,9 +285,14 @@ class Primitives:
         obs = self.world.constraint(cid)
         if cid in self.attached and self.world.grasped() is not False:
             predicted = self._carried(cid)
-            if (obs is not None and obs.state == "tracked"
-                    and float(np.linalg.norm(np.asarray(obs.position) - predicted)) < self.fusion_gate_m):
-                return np.asarray(obs.position, dtype=float).copy()
+            if obs is not None and obs.state == "tracked":
+                seen = np.asarray(obs.position, dtype=float)
+                if float(np.linalg.norm(seen - predicted)) < self.fusion_gate_m:
+                    return seen.copy()
+                if self._left_behind(cid, seen, predicted):
+                    self._drop(grounded.object, float(np.linalg.norm(predicted - self.at_grasp[cid])))
+                    self.trusted[cid] = seen.copy()
+                    return seen.copy()
             return predicted
         if obs is None:
             return np.asarray(grounded.position, dtype=float).copy()
@@ -289,6 +300,25 @@ class Primitives:
             return self.trusted[cid].copy()
         self.trusted[cid] = np.asarray(obs.position, dtype=float).copy()
         return self.trusted[cid].copy()
+
+    def _left_behind(self, cid: str, seen: np.ndarray, predicted: np.ndarray) -> bool:
+        """The tracker sees the carried point still where it was when the gripper closed (within
+        `left_behind_m`) while its prediction has gone `left_behind_moved_m` with the hand: what the
+        fingers hold is not this object. The fingers had closed on a test-tube rack beside a beaker
+        knocked over by the approach; its carried points followed the hand, so every 'held' check
+        passed and the rack was poured (pour, tuning seed 100). An object really lifted leaves no
+        surface at its old depth for the tracker to stay on: the table behind lies deeper."""
+        start = self.at_grasp.get(cid)
+        return (start is not None and float(np.linalg.norm(seen - start)) < self.left_behind_m
+                and float(np.linalg.norm(predicted - start)) > self.left_behind_moved_m)
+
+    def _drop(self, obj: str, moved: float) -> None:
+        """Stop carrying `obj`'s points: the tracker reads them again, so the 'held' checks fail."""
+        for c in self.store.all():
+            if c.object == obj and c.id in self.attached:
+                del self.attached[c.id]
+        self.left_behind.append(f"{obj}'s points stayed where the gripper closed while the hand moved "
+                                f"{100 * moved:.0f} cm: it is not in the hand")
 
     def get_constraint_init(self, cid: str) -> np.ndarray:
         return np.asarray(self.store.get(cid).position, dtype=float).copy()

@@ -100,6 +100,11 @@ class ProgramConfig:
     # stands (the mortar's bowl re-grounded 7 cm up on the pestle grinding in it, seed 102). An object
     # on the table that really moved (a push) does not rise.
     reground_rise_m: float = 0.03
+    # m: a carried point that the tracker sees within left_behind_m of where it was when the gripper
+    # closed, while the hand has carried its prediction left_behind_moved_m away, was not picked up
+    # (the fingers hold something else): it is no longer carried, and the 'held' checks fail
+    left_behind_m: float = 0.02
+    left_behind_moved_m: float = 0.06
     # m: the verification grounds again an object whose tracked point lies this far from its last
     # grounding (it was pushed); nearer, its last grounding stands (a plate's tracked feature slides
     # onto the mug placed on it by a few cm)
@@ -126,6 +131,9 @@ class ProgramConfig:
         check(self.max_regrounds >= 0, "reasoner", "max_regrounds", self.max_regrounds, "an integer >= 0")
         check(self.reground_rise_m > 0, "reasoner", "reground_rise_m", self.reground_rise_m, "metres > 0")
         check(self.verify_drift_m > 0, "reasoner", "verify_drift_m", self.verify_drift_m, "metres > 0")
+        check(self.left_behind_m > 0, "reasoner", "left_behind_m", self.left_behind_m, "metres > 0")
+        check(self.left_behind_moved_m > self.left_behind_m, "reasoner", "left_behind_moved_m",
+              self.left_behind_moved_m, "metres > left_behind_m")
         check(self.grounding_attempts >= 1, "reasoner", "grounding_attempts", self.grounding_attempts,
               "an integer >= 1")
         check(self.control_period_s > 0, "reasoner", "control_period_s", self.control_period_s, "seconds > 0")
@@ -198,7 +206,9 @@ class TaskProgram:
         self.grounder = Grounder(perception, vision or modules.backend)
         self.store = ConstraintStore()
         self.prims = Primitives(world, self.store, closed_loop=self.config.closed_loop,
-                                occlusion_radius_m=self.config.occlusion_radius_m)
+                                occlusion_radius_m=self.config.occlusion_radius_m,
+                                left_behind_m=self.config.left_behind_m,
+                                left_behind_moved_m=self.config.left_behind_moved_m)
         self.on_event = on_event or (lambda e: None)
         self.task_id = task_id
         self.plan: TaskPlan | None = None
@@ -536,7 +546,9 @@ class _Runner:
         p.controller.hold()
         if p.config.open_on_precondition_failure and p.world.gripper_closed():
             p.gripper("open")
-        return self._done(Outcome(False, "precondition", "precondition is false"))
+        why = "".join(f"; {n}" for n in p.prims.left_behind)
+        p.prims.left_behind.clear()
+        return self._done(Outcome(False, "precondition", f"precondition is false{why}"))
 
     def _exemption(self) -> tuple[list[np.ndarray], list[tuple[np.ndarray, np.ndarray]]]:
         """(points, boxes) of the objects this subtask names (the object it grasps or pushes, the one it

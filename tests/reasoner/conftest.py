@@ -41,6 +41,8 @@ class FakeScene:
         self.tracked = set()
         self.lost = set()
         self.fail_grasps = 0
+        self.grasp_other = 0             # closes that catch something else: grasped, the object stays
+        self.holding_other = False
         self.slip_at = None              # sim time at which a held object slips out
         self.lose_at = None              # (sim time, constraint id) the tracker loses
         self.disturb = None              # (object, radius, displacement): moved once the tool comes near
@@ -82,7 +84,7 @@ class FakeScene:
         return self.closed
 
     def grasped(self):
-        return self.attached is not None if self.closed else None
+        return (self.attached is not None or self.holding_other) if self.closed else None
 
     def base_position(self):
         return self.base.copy()
@@ -135,6 +137,10 @@ class FakeScene:
         if self.fail_grasps > 0:
             self.fail_grasps -= 1
             return
+        if self.grasp_other > 0:
+            self.grasp_other -= 1
+            self.holding_other = True
+            return
         for k, p in self.points.items():
             if np.linalg.norm(p - self.ee) < 0.02:
                 self.attached = k.split("/")[0]
@@ -166,6 +172,7 @@ class FakeController:
         else:
             self.scene.closed = False
             self.scene.attached = None
+            self.scene.holding_other = False
         self.scene.t += 0.3
         return True
 

@@ -218,6 +218,31 @@ def test_a_drawer_re_grasped_after_a_slip_is_pulled_to_the_same_end(fakes):
     assert 0.8 * TemplateParams().pull_m < pulled < TemplateParams().pull_m + 0.02, pulled
 
 
+def test_an_object_left_behind_by_the_lift_is_grasped_again(fakes):
+    """The first close catches something beside the mug (the gripper reports a grasp) and the mug
+    stays put in the tracker's view while the hand lifts: the lift's 'held' check fails, saying
+    why, and the mug is grasped again and placed; it is not carried in belief only."""
+    env = fakes.make("mug_to_plate")
+    env.scene.tracked = set(env.scene.points)
+    env.scene.grasp_other = 1
+    prog, status, events = run(env)
+    assert status.state == "SUCCEEDED", status.message
+    said = [e.message for e in events if e.kind == "subtask" and e.state == "FAILED"]
+    assert any("mug's points stayed where the gripper closed" in m and "not in the hand" in m for m in said), said
+    assert env.controller.gripper_calls.count("close") >= 2
+    assert horiz(env.scene.points["mug/body"], env.scene.points["plate/body"]) < 0.015
+
+
+def test_a_carried_object_the_tracker_sees_with_the_hand_stays_carried(fakes):
+    """Tracked throughout and really lifted, the mug is never taken for left behind."""
+    env = fakes.make("mug_to_plate")
+    env.scene.tracked = set(env.scene.points)
+    prog, status, events = run(env)
+    assert status.state == "SUCCEEDED", status.message
+    assert all(s.attempts == 1 for s in status.subtasks)
+    assert not prog.prims.left_behind
+
+
 def test_retry_budget_exhaustion_names_the_cause(fakes):
     env = fakes.make("press_toaster_lever")
     env.scene.moving = False
