@@ -150,6 +150,7 @@ class Primitives:
         self.first_grasped: dict[str, np.ndarray] = {}   # cid -> position before its object's first grasp
         self.at_grasp: dict[str, np.ndarray] = {}        # cid -> position before the last close (attached ids)
         self.left_behind: list[str] = []                  # what `get_constraint` found not in the hand (said once)
+        self.looked = False                                # the held object was looked at again since the close
         self.occlusion_radius_m = occlusion_radius_m
         self.attached: dict[str, np.ndarray] = {}    # cid -> point in the tool frame at the grasp
         self.released: dict[str, np.ndarray] = {}    # cid -> where a carried point was let go (open loop)
@@ -181,6 +182,7 @@ class Primitives:
         at positions taken by `before_close`)."""
         pose = self.world.ee_pose()
         self.grasp_pose = (pose.position.copy(), pose.quat.copy())
+        self.looked = False
         r = geometry.quat_to_matrix(pose.quat)
         snap = getattr(self, "_pre_grasp", None) or {c.id: self.get_constraint(c.id) for c in self.store.all()}
         self._pre_grasp = {}
@@ -197,6 +199,12 @@ class Primitives:
                     self.attached[c.id] = r.T @ (snap[c.id] - pose.position)
                     self.at_grasp[c.id] = snap[c.id].copy()
                     self.first_grasped.setdefault(c.id, snap[c.id].copy())
+
+    def reattach(self, cid: str, position: Any) -> None:
+        """Carry `cid` from `position` (seen now, the gripper closed) instead of its offset at the close."""
+        pose = self.world.ee_pose()
+        self.attached[cid] = geometry.quat_to_matrix(pose.quat).T @ (_v3(position, "position") - pose.position)
+        self.trusted.pop(cid, None)
 
     def note_gripper_opened(self) -> None:
         pose = self.world.ee_pose()

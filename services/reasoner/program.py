@@ -105,6 +105,11 @@ class ProgramConfig:
     # (the fingers hold something else): it is no longer carried, and the 'held' checks fail
     left_behind_m: float = 0.02
     left_behind_moved_m: float = 0.06
+    # m: once per grasp, a held object lifted this far above where the gripper closed is grounded
+    # again and carried from there (0: never); a fresh point farther than look_max_m from its
+    # prediction is not taken (see `TaskProgram._look_at_the_lifted`)
+    look_lift_m: float = 0.05
+    look_max_m: float = 0.1
     # m: the verification grounds again an object whose tracked point lies this far from its last
     # grounding (it was pushed); nearer, its last grounding stands (a plate's tracked feature slides
     # onto the mug placed on it by a few cm)
@@ -132,6 +137,8 @@ class ProgramConfig:
         check(self.reground_rise_m > 0, "reasoner", "reground_rise_m", self.reground_rise_m, "metres > 0")
         check(self.verify_drift_m > 0, "reasoner", "verify_drift_m", self.verify_drift_m, "metres > 0")
         check(self.left_behind_m > 0, "reasoner", "left_behind_m", self.left_behind_m, "metres > 0")
+        check(self.look_lift_m >= 0, "reasoner", "look_lift_m", self.look_lift_m, "metres >= 0 (0: never)")
+        check(self.look_max_m > 0, "reasoner", "look_max_m", self.look_max_m, "metres > 0")
         check(self.left_behind_moved_m > self.left_behind_m, "reasoner", "left_behind_moved_m",
               self.left_behind_moved_m, "metres > left_behind_m")
         check(self.grounding_attempts >= 1, "reasoner", "grounding_attempts", self.grounding_attempts,
@@ -322,6 +329,54 @@ class TaskProgram:
         new = np.asarray(g.position, dtype=float)
         return bool(new[2] - old[2] > self.config.reground_rise_m and self.prims.hidden_by_tool(new))
 
+    def _look_at_the_lifted(self) -> None:
+        """Once per grasp, when a move has lifted the held object `look_lift_m` above where the
+        gripper closed: ground its points again and carry them from there.
+
+        Its carried points are rigid offsets taken from the tracker just before the fingers
+        closed, when the hand hid the part and had often nudged the object: in the task suite
+        (seeds 0-9, both settings, 035b49b) the carried opening of a beaker held to the end lay
+        more than 2 cm from the true one in 12 of 17 pours (median 4.2 cm), and the lip was led
+        over the flask in belief only. Lifted, the object stands
+        clear of its support and of the clutter. Only the refined points are carried from the new
+        view (an opening's centre, a tool's end: features of the object's shape); a part's point is
+        the centroid of what the view shows of it, which the hand now covers in part. A fresh point
+        farther than `look_max_m` from its prediction is taken for a view the hand spoiled, and the
+        prediction stands."""
+        p = self.prims
+        if (not self.config.closed_loop or self.config.look_lift_m <= 0 or p.looked or not p.attached
+                or not self.world.grasped()):
+            return
+        if self.world.ee_pose().position[2] - p.grasp_ee_pos()[2] < self.config.look_lift_m:
+            return
+        p.looked = True
+        assert self.plan is not None
+        held = {c.object for c in self.plan.constraints if c.id in p.attached}
+        queries = [c for c in self.plan.constraints if c.object in held]
+        self.controller.hold()
+        try:
+            grounded = self.grounder.ground(self.status.instruction, queries)
+        except GroundingError as exc:
+            self._emit(Event("note", state="RUNNING", stage=self.status.stage,
+                             message=f"could not look again at the lifted {', '.join(sorted(held))}: {exc}"))
+            return
+        moved, seen = [], {}
+        for g in grounded:
+            if g.id not in p.attached or g.kind != "region":
+                continue
+            shift = float(np.linalg.norm(np.asarray(g.position, dtype=float) - p.get_constraint(g.id)))
+            if shift > self.config.look_max_m:
+                moved.append(f"{g.id} kept (the view put it {100 * shift:.0f} cm off)")
+                continue
+            p.reattach(g.id, g.position)
+            seen[g.id] = g
+            moved.append(f"{g.id} by {100 * shift:.1f} cm")
+        # the store keeps the groundings at rest (the templates read an object's height above its
+        # support from them); the tracker starts again on what this view saw
+        self.perception.track([seen.get(c.id, c) for c in self.store.all()])
+        self._emit(Event("note", state="RUNNING", stage=self.status.stage,
+                         message=f"looked again at the lifted {', '.join(sorted(held))}: {'; '.join(moved)}"))
+
     def _loop(self, plan: TaskPlan) -> Status:
         cfg = self.config
         n = len(plan.subtasks)
@@ -352,6 +407,8 @@ class TaskProgram:
                 sub.state, sub.message = "SUCCEEDED", outcome.message
                 self._emit(Event("subtask", state="SUCCEEDED", stage="execution", index=i,
                                  description=sub.description, attempts=sub.attempts))
+                if plan.subtasks[i].action == "move":
+                    self._look_at_the_lifted()
                 i += 1
                 continue
             if outcome.kind == "cancelled":

@@ -42,6 +42,7 @@ class FakeScene:
         self.lost = set()
         self.fail_grasps = 0
         self.grasp_other = 0             # closes that catch something else: grasped, the object stays
+        self.bias = {}                   # cid -> offset of the tracker's reports (the groundings are exact)
         self.holding_other = False
         self.slip_at = None              # sim time at which a held object slips out
         self.lose_at = None              # (sim time, constraint id) the tracker loses
@@ -97,7 +98,8 @@ class FakeScene:
             return None
         if self.hidden_while_held and self.attached == cid.split("/")[0]:
             return ConstraintObservation(cid, self.points[cid] + 0.05, "lost")   # a stale, wrong position
-        return ConstraintObservation(cid, self.points[cid].copy(), "lost" if cid in self.lost else "tracked")
+        return ConstraintObservation(cid, self.points[cid] + self.bias.get(cid, 0.0),
+                                     "lost" if cid in self.lost else "tracked")
 
     # motion --------------------------------------------------------------------
     def _orientation_cost(self, q):

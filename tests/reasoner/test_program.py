@@ -94,7 +94,8 @@ def test_refined_points_are_used_and_handed_to_the_tracker(fakes):
     assert np.allclose(body.position - fakes.SCENES["mug_to_plate"][1]["mug/body"], fakes.PART_OFFSET)  # part level
     assert sorted(env.perception.track_calls[0]) == ["mug/body", "mug/handle", "plate/body"]
     kinds = [r.kind for r in env.vision.requests]
-    assert kinds.count("extract") == 2 and kinds.count("refine") == 2      # the task's, the verification's
+    # the task's, the look at the lifted mug's, the verification's
+    assert kinds.count("extract") == 3 and kinds.count("refine") == 3
     for m in ("task_planner", "constraint_extraction", "constraint_refinement", "preconditions_building",
               "cost_function_building", "subtask_execution", "postconditions_building"):
         assert m in kinds
@@ -117,7 +118,7 @@ def test_a_failed_grasp_re_grounds_and_goes_back(fakes):
     env.scene.fail_grasps = 1
     prog, status, events = run(env)
     assert status.state == "SUCCEEDED"
-    assert env.perception.extractions == 3                    # the task's, the re-grounding's, the verification's
+    assert env.perception.extractions == 4      # the task's, the re-grounding's, the look's, the verification's
     failed = [e for e in events if e.kind == "subtask" and e.state == "FAILED"]
     assert failed[0].description.startswith("close the gripper") and failed[0].cause == "OTHER"
     assert any(e.kind == "stage" and e.stage == "regrounding" for e in events)
@@ -143,7 +144,7 @@ def test_a_lost_constraint_is_re_grounded(fakes):
     env.scene.lose_at = (0.3, "mug/handle")
     prog, status, events = run(env)
     assert status.state == "SUCCEEDED"
-    assert env.perception.extractions == 3                    # the task's, the re-grounding's, the verification's
+    assert env.perception.extractions == 4      # the task's, the re-grounding's, the look's, the verification's
     lost = [e for e in events if e.kind == "subtask" and e.cause == "TRACKING"]
     assert lost and "mug/handle" in lost[0].message
     regrounded = [e for e in events if e.kind == "constraints" and e.stage == "regrounding"]
@@ -241,6 +242,37 @@ def test_a_carried_object_the_tracker_sees_with_the_hand_stays_carried(fakes):
     assert status.state == "SUCCEEDED", status.message
     assert all(s.attempts == 1 for s in status.subtasks)
     assert not prog.prims.left_behind
+
+
+def test_a_lifted_object_is_looked_at_again_and_carried_from_there(fakes):
+    """The tracker reports the pen's end 3 cm off when the fingers close, so its carried point is
+    off too; once lifted, the pen is grounded again and put in by its true end."""
+    def scene():
+        env = fakes.make("pen_into_holder")
+        env.scene.tracked = set(env.scene.points)
+        env.scene.bias = {"pen/end": np.array([0.03, 0.0, 0.0])}
+        return env
+
+    env = scene()
+    prog, status, events = run(env)
+    assert status.state == "SUCCEEDED", status.message
+    looks = [e.message for e in events if e.kind == "note" and "looked again" in e.message]
+    assert len(looks) == 1 and "pen/end by 3.0 cm" in looks[0], looks
+    assert horiz(env.scene.points["pen/end"], env.scene.points["pen_holder/opening"]) < 0.01
+    env = scene()                                   # without the look: put in by the biased point
+    run(env, config=ProgramConfig(look_lift_m=0.0))
+    assert horiz(env.scene.points["pen/end"], env.scene.points["pen_holder/opening"]) > 0.02
+
+
+def test_no_second_look_without_a_lift_or_in_open_loop(fakes):
+    """A drawer pulled out is never lifted: no look. The open loop never grounds again."""
+    env = fakes.make("open_drawer")
+    prog, status, events = run(env)
+    assert status.state == "SUCCEEDED", status.message
+    assert not [e for e in events if e.kind == "note" and "looked again" in e.message]
+    env = fakes.make("mug_to_plate")
+    prog, status, events = run(env, config=ProgramConfig(closed_loop=False))
+    assert not [e for e in events if e.kind == "note" and "looked again" in e.message]
 
 
 def test_retry_budget_exhaustion_names_the_cause(fakes):
@@ -398,7 +430,7 @@ def test_a_point_hidden_by_the_arriving_gripper_is_not_re_grounded(fakes):
     env.scene.constraint = constraint
     prog, status, events = run(env)
     assert status.state == "SUCCEEDED"
-    assert env.perception.extractions == 2                    # the task's and the verification's
+    assert env.perception.extractions == 3      # the task's, the look at the lifted object's, the verification's
     assert not [e for e in events if e.cause == "TRACKING"]
 
 
