@@ -337,9 +337,9 @@ class Primitives:
 
     def get_constraint_grasped(self, cid: str) -> np.ndarray:
         """Where the point was when its object was first grasped: a drawer's closed place even when
-        the cabinet was pushed between grounding and grasp (7 cm out along the front's normal, so
-        that a pull counted from the grounding stopped at 56 % of the travel, disturbance seeds 6
-        and 8), and after a slip and re-grasp mid-pull."""
+        the cabinet was pushed between grounding and grasp (6-7 cm out along the front's normal,
+        so that a pull counted from the grounding stopped at 56-58 % of the travel, disturbance
+        seeds 6 and 8), and after a slip and re-grasp mid-pull."""
         if cid in self.first_grasped:
             self.store.get(cid)
             return self.first_grasped[cid].copy()
