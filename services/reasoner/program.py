@@ -337,12 +337,12 @@ class TaskProgram:
         closed, when the hand hid the part and had often nudged the object: in the task suite
         (seeds 0-9, both settings, 035b49b) the carried opening of a beaker held to the end lay
         more than 2 cm from the true one in 12 of 17 pours (median 4.2 cm), and the lip was led
-        over the flask in belief only. Lifted, the object stands
-        clear of its support and of the clutter. Only the refined points are carried from the new
-        view (an opening's centre, a tool's end: features of the object's shape); a part's point is
-        the centroid of what the view shows of it, which the hand now covers in part. A fresh point
-        farther than `look_max_m` from its prediction is taken for a view the hand spoiled, and the
-        prediction stands."""
+        over the flask in belief only. Lifted, the object stands clear of its support and of the
+        clutter. Only the refined points are carried from the new view (an opening's centre, a
+        tool's end: features of the object's shape); a part's point is the centroid of what the
+        view shows of it, which the hand now covers in part. A fresh point farther than
+        `look_max_m` from its prediction is taken for a view the hand spoiled, and the prediction
+        stands."""
         p = self.prims
         if (not self.config.closed_loop or self.config.look_lift_m <= 0 or p.looked or not p.attached
                 or not self.world.grasped()):
