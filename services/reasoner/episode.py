@@ -60,7 +60,8 @@ def run_episode(task: str, seed: int = 0, *, limit_s: float = 180.0, reasoner_ov
     `config` (the resolved settings of the four services, as they ran), `groundings` (every
     constraint point as grounded, with the simulator's regions of its object at that moment),
     `final` (each constraint's believed position at the end with its object's regions then, the
-    held object, the check's details) and `disturbance` (what the disturbance moved, if it did)."""
+    held object, the check's details), `disturbance` (what the disturbance moved, if it did) and
+    `subtask_log` (each subtask attempt's end as the task status said it: state, cause, message)."""
     os.environ.setdefault("RESEM3D_RERUN", "0")
     from resem3d.bus import Bus, BusConfig
     from resem3d.controller.service import ControllerConfig, ControllerService
@@ -125,7 +126,18 @@ def run_episode(task: str, seed: int = 0, *, limit_s: float = 180.0, reasoner_ov
         done = threading.Event()
         last: dict = {}
 
+        said: dict[tuple[int, int], tuple[str, str]] = {}   # (subtask, attempt) -> (state, message) last logged
+        subtask_log: list[dict] = []
+
         def on_status(m) -> None:
+            for s in m.subtasks:
+                # each attempt's end, with what it said (a failure's reason, a look at a lifted object)
+                entry = (tasks_pb2.RunState.Name(s.state), s.message)
+                if s.state in (tasks_pb2.SUCCEEDED, tasks_pb2.FAILED) and said.get((s.index, s.attempts)) != entry:
+                    said[(s.index, s.attempts)] = entry
+                    subtask_log.append({"index": s.index, "attempt": s.attempts, "state": entry[0],
+                                        "failure": tasks_pb2.FailureCause.Name(s.failure) if s.failure else "",
+                                        "message": s.message, "sim_time": round(m.header.sim_time, 2)})
             key = (m.state, m.stage, tuple((s.state, s.attempts) for s in m.subtasks))
             if verbose and last.get("key") != key:
                 running = [s for s in m.subtasks if s.state == tasks_pb2.RUNNING]
@@ -152,6 +164,7 @@ def run_episode(task: str, seed: int = 0, *, limit_s: float = 180.0, reasoner_ov
                  "subtasks": [{"index": s.index, "state": tasks_pb2.RunState.Name(s.state), "attempts": s.attempts,
                                "failure": tasks_pb2.FailureCause.Name(s.failure) if s.failure else ""}
                               for s in m.subtasks] if m else [],
+                 "subtask_log": subtask_log,
                  "mode": mode, "timed_out": not done.is_set(),
                  "config": {svc.name: _settings(svc.config) for svc in (sim, perception, controller, reasoner)},
                  "controller": {"process": controller_process, **steps.summary()}}

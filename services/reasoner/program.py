@@ -329,7 +329,7 @@ class TaskProgram:
         new = np.asarray(g.position, dtype=float)
         return bool(new[2] - old[2] > self.config.reground_rise_m and self.prims.hidden_by_tool(new))
 
-    def _look_at_the_lifted(self) -> None:
+    def _look_at_the_lifted(self, sub: SubtaskState) -> None:
         """Once per grasp, when a move has lifted the held object `look_lift_m` above where the
         gripper closed: ground its points again and carry them from there.
 
@@ -357,8 +357,9 @@ class TaskProgram:
         try:
             grounded = self.grounder.ground(self.status.instruction, queries)
         except GroundingError as exc:
-            self._emit(Event("note", state="RUNNING", stage=self.status.stage,
-                             message=f"could not look again at the lifted {', '.join(sorted(held))}: {exc}"))
+            note = f"could not look again at the lifted {', '.join(sorted(held))}: {exc}"
+            sub.message = f"{sub.message}; {note}" if sub.message else note
+            self._emit(Event("note", state="RUNNING", stage=self.status.stage, message=note))
             return
         moved, seen = [], {}
         for g in grounded:
@@ -374,8 +375,9 @@ class TaskProgram:
         # the store keeps the groundings at rest (the templates read an object's height above its
         # support from them); the tracker starts again on what this view saw
         self.perception.track([seen.get(c.id, c) for c in self.store.all()])
-        self._emit(Event("note", state="RUNNING", stage=self.status.stage,
-                         message=f"looked again at the lifted {', '.join(sorted(held))}: {'; '.join(moved)}"))
+        note = f"looked again at the lifted {', '.join(sorted(held))}: {'; '.join(moved) or 'no refined point'}"
+        sub.message = f"{sub.message}; {note}" if sub.message else note      # said in the task status
+        self._emit(Event("note", state="RUNNING", stage=self.status.stage, message=note))
 
     def _loop(self, plan: TaskPlan) -> Status:
         cfg = self.config
@@ -408,7 +410,7 @@ class TaskProgram:
                 self._emit(Event("subtask", state="SUCCEEDED", stage="execution", index=i,
                                  description=sub.description, attempts=sub.attempts))
                 if plan.subtasks[i].action == "move":
-                    self._look_at_the_lifted()
+                    self._look_at_the_lifted(sub)
                 i += 1
                 continue
             if outcome.kind == "cancelled":

@@ -258,6 +258,8 @@ def test_a_lifted_object_is_looked_at_again_and_carried_from_there(fakes):
     assert status.state == "SUCCEEDED", status.message
     looks = [e.message for e in events if e.kind == "note" and "looked again" in e.message]
     assert len(looks) == 1 and "pen/end by 3.0 cm" in looks[0], looks
+    lift = next(s for s in status.subtasks if s.description.startswith("lift the pen"))
+    assert "looked again at the lifted pen" in lift.message, lift.message      # said in the task status
     assert horiz(env.scene.points["pen/end"], env.scene.points["pen_holder/opening"]) < 0.01
     env = scene()                                   # without the look: put in by the biased point
     run(env, config=ProgramConfig(look_lift_m=0.0))
