@@ -151,6 +151,7 @@ class Primitives:
         self.at_grasp: dict[str, np.ndarray] = {}        # cid -> position before the last close (attached ids)
         self.left_behind: list[str] = []                  # what `get_constraint` found not in the hand (said once)
         self.looked = False                                # the held object was looked at again since the close
+        self.grip: str | None = None                       # the constraint the fingers closed on (nearest the tool)
         self.occlusion_radius_m = occlusion_radius_m
         self.attached: dict[str, np.ndarray] = {}    # cid -> point in the tool frame at the grasp
         self.released: dict[str, np.ndarray] = {}    # cid -> where a carried point was let go (open loop)
@@ -192,6 +193,7 @@ class Primitives:
             if d < best_d:
                 best, best_d = c, d
         self.attached = {}
+        self.grip = best.id if best is not None else None
         if best is not None:
             self.handled.add(best.object)
             for c in self.store.all():
@@ -315,9 +317,14 @@ class Primitives:
         fingers hold is not this object. The fingers had closed on a test-tube rack beside a beaker
         knocked over by the approach; its carried points followed the hand, so every 'held' check
         passed and the rack was poured (pour, tuning seed 100). An object really lifted leaves no
-        surface at its old depth for the tracker to stay on: the table behind lies deeper."""
+        surface at its old depth for the tracker to stay on: the table behind lies deeper.
+
+        Only the point the fingers closed on counts: a held tool may pivot in the grasp, its far
+        end left on the table while the hand lifts its handle (a pestle's head, seen 6 cm behind
+        its prediction, was taken for not held, tuning seed 100)."""
         start = self.at_grasp.get(cid)
-        return (start is not None and float(np.linalg.norm(seen - start)) < self.left_behind_m
+        return (cid == self.grip and start is not None
+                and float(np.linalg.norm(seen - start)) < self.left_behind_m
                 and float(np.linalg.norm(predicted - start)) > self.left_behind_moved_m)
 
     def _drop(self, obj: str, moved: float) -> None:

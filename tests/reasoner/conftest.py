@@ -43,6 +43,7 @@ class FakeScene:
         self.fail_grasps = 0
         self.grasp_other = 0             # closes that catch something else: grasped, the object stays
         self.bias = {}                   # cid -> offset of the tracker's reports (the groundings are exact)
+        self.stays = set()               # points of a held object that stay put (it pivots in the grasp)
         self.holding_other = False
         self.slip_at = None              # sim time at which a held object slips out
         self.lose_at = None              # (sim time, constraint id) the tracker loses
@@ -131,7 +132,7 @@ class FakeScene:
         if self.attached:
             r = quat_to_matrix(self.quat) @ quat_to_matrix(old_q).T
             for k in self.points:
-                if k.split("/")[0] == self.attached:
+                if k.split("/")[0] == self.attached and k not in self.stays:
                     self.points[k] = self.ee + r @ (self.points[k] - old_ee)
 
     def close_gripper(self):

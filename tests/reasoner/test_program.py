@@ -234,6 +234,18 @@ def test_an_object_left_behind_by_the_lift_is_grasped_again(fakes):
     assert horiz(env.scene.points["mug/body"], env.scene.points["plate/body"]) < 0.015
 
 
+def test_a_tool_pivoting_in_the_grasp_is_not_taken_for_left_behind(fakes):
+    """The pestle's head stays on the table while the hand lifts its handle: the handle, which the
+    fingers closed on, goes with the hand, so the pestle is still held."""
+    env = fakes.make("grind_in_mortar")
+    env.scene.tracked = set(env.scene.points)
+    env.scene.stays = {"pestle/head"}
+    prog, status, events = run(env)
+    lift = next(s for s in status.subtasks if s.description.startswith("lift the pestle"))
+    assert lift.attempts == 1 and "not in the hand" not in lift.message, lift.message
+    assert not prog.prims.left_behind
+
+
 def test_a_carried_object_the_tracker_sees_with_the_hand_stays_carried(fakes):
     """Tracked throughout and really lifted, the mug is never taken for left behind."""
     env = fakes.make("mug_to_plate")
