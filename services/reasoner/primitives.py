@@ -321,9 +321,18 @@ class Primitives:
 
         Only the point the fingers closed on counts: a held tool may pivot in the grasp, its far
         end left on the table while the hand lifts its handle (a pestle's head, seen 6 cm behind
-        its prediction, was taken for not held, tuning seed 100)."""
+        its prediction, was taken for not held, tuning seed 100). And only a point grounded at
+        least 2·`left_behind_m` above the table: under a thin lying object the table is as near
+        as its own surface (a pestle's handle 1.2 cm high, lifted, was taken for left behind,
+        tuning seed 100)."""
         start = self.at_grasp.get(cid)
-        return (cid == self.grip and start is not None
+        if cid != self.grip or start is None:
+            return False
+        try:
+            height = float(self.store.get(cid).position[2]) - self.table_height()
+        except RuntimeError:
+            return False
+        return (height >= 2 * self.left_behind_m
                 and float(np.linalg.norm(seen - start)) < self.left_behind_m
                 and float(np.linalg.norm(predicted - start)) > self.left_behind_moved_m)
 

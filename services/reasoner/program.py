@@ -106,9 +106,11 @@ class ProgramConfig:
     left_behind_m: float = 0.02
     left_behind_moved_m: float = 0.06
     # m: once per grasp, a held object lifted this far above where the gripper closed is grounded
-    # again and carried from there (0: never); a fresh point farther than look_max_m from its
-    # prediction is not taken (see `TaskProgram._look_at_the_lifted`)
-    look_lift_m: float = 0.05
+    # again and carried from there (0, the default: never); a fresh point farther than look_max_m
+    # from its prediction is not taken (see `TaskProgram._look_at_the_lifted`). Off: on tuning seed
+    # 100 (lockstep) the view of the held beaker moved its opening 9.7 cm, after which the 'held'
+    # check failed and the beaker was let go, and the view of the held pestle's head lay 11 cm off
+    look_lift_m: float = 0.0
     look_max_m: float = 0.1
     # m: the verification grounds again an object whose tracked point lies this far from its last
     # grounding (it was pushed); nearer, its last grounding stands (a plate's tracked feature slides

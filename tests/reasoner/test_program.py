@@ -94,8 +94,7 @@ def test_refined_points_are_used_and_handed_to_the_tracker(fakes):
     assert np.allclose(body.position - fakes.SCENES["mug_to_plate"][1]["mug/body"], fakes.PART_OFFSET)  # part level
     assert sorted(env.perception.track_calls[0]) == ["mug/body", "mug/handle", "plate/body"]
     kinds = [r.kind for r in env.vision.requests]
-    # the task's, the look at the lifted mug's, the verification's
-    assert kinds.count("extract") == 3 and kinds.count("refine") == 3
+    assert kinds.count("extract") == 2 and kinds.count("refine") == 2      # the task's, the verification's
     for m in ("task_planner", "constraint_extraction", "constraint_refinement", "preconditions_building",
               "cost_function_building", "subtask_execution", "postconditions_building"):
         assert m in kinds
@@ -118,7 +117,7 @@ def test_a_failed_grasp_re_grounds_and_goes_back(fakes):
     env.scene.fail_grasps = 1
     prog, status, events = run(env)
     assert status.state == "SUCCEEDED"
-    assert env.perception.extractions == 4      # the task's, the re-grounding's, the look's, the verification's
+    assert env.perception.extractions == 3                    # the task's, the re-grounding's, the verification's
     failed = [e for e in events if e.kind == "subtask" and e.state == "FAILED"]
     assert failed[0].description.startswith("close the gripper") and failed[0].cause == "OTHER"
     assert any(e.kind == "stage" and e.stage == "regrounding" for e in events)
@@ -144,7 +143,7 @@ def test_a_lost_constraint_is_re_grounded(fakes):
     env.scene.lose_at = (0.3, "mug/handle")
     prog, status, events = run(env)
     assert status.state == "SUCCEEDED"
-    assert env.perception.extractions == 4      # the task's, the re-grounding's, the look's, the verification's
+    assert env.perception.extractions == 3                    # the task's, the re-grounding's, the verification's
     lost = [e for e in events if e.kind == "subtask" and e.cause == "TRACKING"]
     assert lost and "mug/handle" in lost[0].message
     regrounded = [e for e in events if e.kind == "constraints" and e.stage == "regrounding"]
@@ -246,6 +245,16 @@ def test_a_tool_pivoting_in_the_grasp_is_not_taken_for_left_behind(fakes):
     assert not prog.prims.left_behind
 
 
+def test_a_thin_lying_object_is_not_taken_for_left_behind(fakes):
+    """Under a pen lying on the table (1 cm high) the table is as near as the pen: its point seen
+    where it was says nothing, so no 'not in the hand' (even when the fingers hold something else)."""
+    env = fakes.make("pen_lying")
+    env.scene.tracked = set(env.scene.points)
+    env.scene.grasp_other = 1
+    prog, status, events = run(env)
+    assert not [e for e in events if e.kind == "subtask" and "not in the hand" in (e.message or "")]
+
+
 def test_a_carried_object_the_tracker_sees_with_the_hand_stays_carried(fakes):
     """Tracked throughout and really lifted, the mug is never taken for left behind."""
     env = fakes.make("mug_to_plate")
@@ -258,7 +267,8 @@ def test_a_carried_object_the_tracker_sees_with_the_hand_stays_carried(fakes):
 
 def test_a_lifted_object_is_looked_at_again_and_carried_from_there(fakes):
     """The tracker reports the pen's end 3 cm off when the fingers close, so its carried point is
-    off too; once lifted, the pen is grounded again and put in by its true end."""
+    off too; with the look on (look_lift_m, off by default), once lifted the pen is grounded again
+    and put in by its true end."""
     def scene():
         env = fakes.make("pen_into_holder")
         env.scene.tracked = set(env.scene.points)
@@ -266,26 +276,26 @@ def test_a_lifted_object_is_looked_at_again_and_carried_from_there(fakes):
         return env
 
     env = scene()
-    prog, status, events = run(env)
+    prog, status, events = run(env, config=ProgramConfig(look_lift_m=0.05))
     assert status.state == "SUCCEEDED", status.message
     looks = [e.message for e in events if e.kind == "note" and "looked again" in e.message]
     assert len(looks) == 1 and "pen/end by 3.0 cm" in looks[0], looks
     lift = next(s for s in status.subtasks if s.description.startswith("lift the pen"))
     assert "looked again at the lifted pen" in lift.message, lift.message      # said in the task status
     assert horiz(env.scene.points["pen/end"], env.scene.points["pen_holder/opening"]) < 0.01
-    env = scene()                                   # without the look: put in by the biased point
-    run(env, config=ProgramConfig(look_lift_m=0.0))
+    env = scene()                                   # without the look (the default): put in by the biased point
+    run(env)
     assert horiz(env.scene.points["pen/end"], env.scene.points["pen_holder/opening"]) > 0.02
 
 
 def test_no_second_look_without_a_lift_or_in_open_loop(fakes):
     """A drawer pulled out is never lifted: no look. The open loop never grounds again."""
     env = fakes.make("open_drawer")
-    prog, status, events = run(env)
+    prog, status, events = run(env, config=ProgramConfig(look_lift_m=0.05))
     assert status.state == "SUCCEEDED", status.message
     assert not [e for e in events if e.kind == "note" and "looked again" in e.message]
     env = fakes.make("mug_to_plate")
-    prog, status, events = run(env, config=ProgramConfig(closed_loop=False))
+    prog, status, events = run(env, config=ProgramConfig(closed_loop=False, look_lift_m=0.05))
     assert not [e for e in events if e.kind == "note" and "looked again" in e.message]
 
 
@@ -444,7 +454,7 @@ def test_a_point_hidden_by_the_arriving_gripper_is_not_re_grounded(fakes):
     env.scene.constraint = constraint
     prog, status, events = run(env)
     assert status.state == "SUCCEEDED"
-    assert env.perception.extractions == 3      # the task's, the look at the lifted object's, the verification's
+    assert env.perception.extractions == 2                    # the task's and the verification's
     assert not [e for e in events if e.cause == "TRACKING"]
 
 
