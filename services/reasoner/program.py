@@ -32,10 +32,15 @@ Carried points: when the gripper closes, the constraints of the object nearest
 the tool are attached to it; while the gripper does not report an empty grasp
 they are predicted by their rigid motion with the tool, and the tracker's
 estimate is used only while it is within a gate of that prediction (near the
-fingers it is often occluded or jumps); their loss does not trigger re-grounding. Ablations (benchmarks.md): ``refine=False`` grounds
-part-level points only (CoPa-like); ``closed_loop=False`` freezes constraints at
-extraction, moves carried points with the tool, never tracks and never grounds
-again (ReKep-like without re-perception).
+fingers it is often occluded or jumps); their loss does not trigger re-grounding.
+When the tracker sees the grip point still where the fingers closed while the hand
+has moved on, the object is not in the hand and is no longer carried
+(`Primitives._left_behind`).
+
+Ablations (benchmarks.md): ``refine=False`` grounds part-level points only
+(CoPa-like); ``closed_loop=False`` freezes constraints at extraction, moves
+carried points with the tool, never tracks and never grounds again (ReKep-like
+without re-perception).
 
 Verification: when every subtask has succeeded and the plan has a goal (the end state the
 instruction asks for, from PostconditionsBuilding), the program moves the arm home (out of the
