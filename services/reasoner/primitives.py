@@ -64,9 +64,9 @@ ProgramKind = Literal["condition", "cost", "action"]
 QUERY_NAMES = (
     "get_ee_pose", "get_ee_pos", "get_ee_quat", "get_ee_axis", "start_ee_pos", "start_ee_quat",
     "vector_in_ee_frame", "ee_vector_in_world", "point_in_ee_frame", "get_constraint", "get_constraint_init",
-    "get_constraint_first", "get_constraint_grasped", "constraint_tracked", "is_gripper_closed", "is_object_grasped", "compute_pos_diff",
-    "compute_orientation_diff", "compute_vector_diff", "horizontal_distance", "vector_angle",
-    "quat_angle", "quat_from_euler", "rotate_quat", "robot_base", "elapsed", "swept_angle", "holds_for",
+    "get_constraint_first", "get_constraint_grasped", "constraint_tracked", "is_gripper_closed",
+    "is_object_grasped", "compute_pos_diff", "compute_orientation_diff", "compute_vector_diff",
+    "horizontal_distance", "vector_angle", "quat_angle", "quat_from_euler", "rotate_quat", "robot_base", "elapsed", "swept_angle", "holds_for",
     "ee_speed", "grasp_ee_pos", "grasp_ee_quat", "table_height", "get_constraint_normal",
 )
 COST_NAMES = ("reach_cost", "orientation_cost", "axis_cost")
@@ -138,8 +138,6 @@ class Primitives:
                  occlusion_radius_m: float = 0.06, left_behind_m: float = 0.02,
                  left_behind_moved_m: float = 0.06) -> None:
         self.world = world
-        self.left_behind_m = left_behind_m
-        self.left_behind_moved_m = left_behind_moved_m
         self.store = store
         self.grasp_distance_m = grasp_distance_m
         self.closed_loop = closed_loop
@@ -153,6 +151,8 @@ class Primitives:
         self.looked = False                                # the held object was looked at again since the close
         self.grip: str | None = None                       # the constraint the fingers closed on (nearest the tool)
         self.occlusion_radius_m = occlusion_radius_m
+        self.left_behind_m = left_behind_m
+        self.left_behind_moved_m = left_behind_moved_m
         self.attached: dict[str, np.ndarray] = {}    # cid -> point in the tool frame at the grasp
         self.released: dict[str, np.ndarray] = {}    # cid -> where a carried point was let go (open loop)
         self.trusted: dict[str, np.ndarray] = {}     # cid -> last position not hidden by the tool

@@ -146,8 +146,10 @@ def test_time_limit_stops_slow_loops():
 def test_time_limit_counts_the_program_s_work_not_its_waits():
     """A thread that waits (for a core on a loaded machine; here in a primitive that sleeps)
     spends no CPU time: the limit does not stop it, while the same budget stops a busy loop."""
-    api = dict(API, nap=lambda: time.sleep(0.3) or 1.0)
-    assert sb.run("ret_val = nap()", api, timeout_s=0.2) == 1.0
+    # the nap is twice the limit, which leaves room for CPU the thread spends itself: with a 0.2 s
+    # limit and a 0.3 s nap this failed in a run of the whole reasoner suite, never alone
+    api = dict(API, nap=lambda: time.sleep(1.0) or 1.0)
+    assert sb.run("ret_val = nap()", api, timeout_s=0.5) == 1.0
 
 
 def test_runtime_errors_are_reported_with_line():
