@@ -173,7 +173,15 @@ class Builder:
         # the descent comes straight down: the goal is a point a little below the tool on the vertical
         # line through the grasp point (aimed at the point itself, the sampled path bent 2 cm sideways
         # at a beaker's rim and a finger tipped it, measured)
-        carrot = f"g = np.array([g[0], g[1], max(g[2], get_ee_pos()[2] - {_v(p.descent_step_m)})])\n"
+        step = _v(p.descent_step_m)
+        if below:
+            # fingers that straddle the object come down only as they centre over it: with the goal
+            # 3 cm under the tool the error is mostly vertical and the arm kept its hover's lateral
+            # 0.8-1.4 cm all the way down; a finger landed on a beaker's rim and pushed it 5 cm
+            # (pour, tuning seed 100)
+            step = (f"{step} * max(0.0, 1.0 - horizontal_distance(get_ee_pos(), g) / "
+                    f"{_v(p.straddle_centre_m)})")
+        carrot = f"g = np.array([g[0], g[1], max(g[2], get_ee_pos()[2] - {step})])\n"
         off = f"np.array([0.0, 0.0, {_v(p.approach_m)}])"
         self.open_gripper()
         self.add(SubtaskSpec(

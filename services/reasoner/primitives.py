@@ -51,6 +51,7 @@ Queries (positions in metres, world frame; quaternions w, x, y, z):
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Any, Callable, Literal
 
@@ -136,7 +137,8 @@ class Primitives:
                  grasp_distance_m: float = GRASP_DISTANCE_M, closed_loop: bool = True,
                  attach_distance_m: float = 0.05, fusion_gate_m: float = 0.015,
                  occlusion_radius_m: float = 0.06, left_behind_m: float = 0.02,
-                 left_behind_moved_m: float = 0.06) -> None:
+                 left_behind_moved_m: float = 0.06, hidden_median_n: int = 5,
+                 hidden_jump_m: float = 0.03) -> None:
         self.world = world
         self.store = store
         self.grasp_distance_m = grasp_distance_m
@@ -155,7 +157,10 @@ class Primitives:
         self.left_behind_moved_m = left_behind_moved_m
         self.attached: dict[str, np.ndarray] = {}    # cid -> point in the tool frame at the grasp
         self.released: dict[str, np.ndarray] = {}    # cid -> where a carried point was let go (open loop)
-        self.trusted: dict[str, np.ndarray] = {}     # cid -> last position not hidden by the tool
+        self.trusted: dict[str, np.ndarray] = {}     # cid -> where a point hidden by the tool is taken to be
+        self.hidden_median_n = hidden_median_n
+        self.hidden_jump_m = hidden_jump_m
+        self.seen: dict[str, deque[np.ndarray]] = {}  # cid -> its last distinct observations not hidden
         self.state = _SubtaskState()
         self.actions: dict[str, Callable[[], bool]] = {}
         self.history: list[tuple[float, np.ndarray]] = []
@@ -207,12 +212,14 @@ class Primitives:
         pose = self.world.ee_pose()
         self.attached[cid] = geometry.quat_to_matrix(pose.quat).T @ (_v3(position, "position") - pose.position)
         self.trusted.pop(cid, None)
+        self.seen.pop(cid, None)
 
     def note_gripper_opened(self) -> None:
         pose = self.world.ee_pose()
         r = geometry.quat_to_matrix(pose.quat)
         for cid, local in self.attached.items():
-            self.released[cid] = self.trusted[cid] = pose.position + r @ local
+            self.released[cid] = pose.position + r @ local
+            self._trust(cid, self.released[cid])
         self.attached = {}
 
     def forget(self, cid: str) -> None:
@@ -220,6 +227,7 @@ class Primitives:
         self.released.pop(cid, None)
         self.attached.pop(cid, None)
         self.trusted.pop(cid, None)
+        self.seen.pop(cid, None)
 
     def hidden_by_tool(self, position: Any) -> bool:
         """`position` is within `occlusion_radius_m` of the tool or of a carried point (a pestle
@@ -227,6 +235,9 @@ class Primitives:
         p = _v3(position, "position")
         near = [self.world.ee_pose().position] + [self._carried(c) for c in self.attached]
         return any(float(np.linalg.norm(p - q)) <= self.occlusion_radius_m for q in near)
+
+    def _under_the_hand(self, position: np.ndarray) -> bool:
+        return float(np.linalg.norm(position - self.world.ee_pose().position)) <= self.occlusion_radius_m
 
     def _carried(self, cid: str) -> np.ndarray:
         pose = self.world.ee_pose()
@@ -281,9 +292,18 @@ class Primitives:
         predicted by its rigid motion with the tool; the tracker's estimate is used only
         while it is tracked and within `fusion_gate_m` of that prediction (near the fingers
         the tracker is often occluded or jumps to the gripper). Any other point reported
-        within `occlusion_radius_m` of the tool or of a carried point keeps its last position
-        from before (the tracker's features jump onto the tool passing over it: a mortar's
-        centre followed the grinding pestle by 3 cm, measured).
+        within `occlusion_radius_m` of the tool or of a carried point keeps its position from
+        before (the tracker's features jump onto the tool passing over it: a mortar's centre
+        followed the grinding pestle by 3 cm, measured): the per-axis median of its last
+        `hidden_median_n` distinct observations, not the last one alone (a beaker's rim, seen with
+        depth noise, came at 0.41-0.43 m in x from frame to frame, and the one frame taken as the
+        descent began was 9 mm off; tuning seed 100). A view farther than `hidden_jump_m` from that
+        median (beyond the noise: the object was pushed) starts the window again. The point counts
+        as hidden when its view is near the tool or a carried point, or its kept position near the
+        tool itself: with the fingers round a beaker the tracker's rim jumped 7 cm off, out of the
+        tool's reach, and the descent followed it into the beaker's side (tuning seed 100). (Not
+        near a carried point: a pen's tip over its holder hides the old place of a holder pushed
+        away, and the push must still be seen.)
         Open loop: the grounded position, moved rigidly with the tool while carried."""
         grounded = self.store.get(cid)
         if cid in self.grounded_view:                # the program's verification: the fresh grounding
@@ -301,15 +321,26 @@ class Primitives:
                     return seen.copy()
                 if self._left_behind(cid, seen, predicted):
                     self._drop(grounded.object, float(np.linalg.norm(predicted - self.at_grasp[cid])))
-                    self.trusted[cid] = seen.copy()
+                    self._trust(cid, seen)
                     return seen.copy()
             return predicted
         if obs is None:
             return np.asarray(grounded.position, dtype=float).copy()
-        if cid in self.trusted and self.hidden_by_tool(obs.position):
+        if cid in self.trusted and (self.hidden_by_tool(obs.position) or self._under_the_hand(self.trusted[cid])):
             return self.trusted[cid].copy()
-        self.trusted[cid] = np.asarray(obs.position, dtype=float).copy()
-        return self.trusted[cid].copy()
+        position = np.asarray(obs.position, dtype=float).copy()
+        window = self.seen.get(cid)
+        if window is None or float(np.linalg.norm(position - self.trusted[cid])) > self.hidden_jump_m:
+            self._trust(cid, position)             # first seen, or moved (pushed): start again from here
+        elif not np.array_equal(window[-1], position):
+            window.append(position)
+            self.trusted[cid] = np.median(np.stack(window), axis=0)
+        return position
+
+    def _trust(self, cid: str, position: np.ndarray) -> None:
+        """From now on `cid` is taken to be at `position` (until it is seen again)."""
+        self.trusted[cid] = np.asarray(position, dtype=float).copy()
+        self.seen[cid] = deque([self.trusted[cid].copy()], maxlen=self.hidden_median_n)
 
     def _left_behind(self, cid: str, seen: np.ndarray, predicted: np.ndarray) -> bool:
         """The tracker sees the carried point still where it was when the gripper closed (within

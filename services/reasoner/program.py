@@ -110,6 +110,10 @@ class ProgramConfig:
     # (the fingers hold something else): it is no longer carried, and the 'held' checks fail
     left_behind_m: float = 0.02
     left_behind_moved_m: float = 0.06
+    # a point hidden by the tool is taken at the per-axis median of its last this many distinct
+    # observations (Primitives.get_constraint): one frame's depth noise put a beaker's rim 9 mm off
+    hidden_median_n: int = 5
+    hidden_jump_m: float = 0.03          # m: ... a view this far from that median starts it again (a push)
     # m: once per grasp, a held object lifted this far above where the gripper closed is grounded
     # again and carried from there (0, the default: never); a fresh point farther than look_max_m
     # from its prediction is not taken (see `TaskProgram._look_at_the_lifted`). Off: on tuning seed
@@ -144,6 +148,8 @@ class ProgramConfig:
         check(self.reground_rise_m > 0, "reasoner", "reground_rise_m", self.reground_rise_m, "metres > 0")
         check(self.verify_drift_m > 0, "reasoner", "verify_drift_m", self.verify_drift_m, "metres > 0")
         check(self.left_behind_m > 0, "reasoner", "left_behind_m", self.left_behind_m, "metres > 0")
+        check(self.hidden_median_n >= 1, "reasoner", "hidden_median_n", self.hidden_median_n, "an integer >= 1")
+        check(self.hidden_jump_m > 0, "reasoner", "hidden_jump_m", self.hidden_jump_m, "metres > 0")
         check(self.look_lift_m >= 0, "reasoner", "look_lift_m", self.look_lift_m, "metres >= 0 (0: never)")
         check(self.look_max_m > 0, "reasoner", "look_max_m", self.look_max_m, "metres > 0")
         check(self.left_behind_moved_m > self.left_behind_m, "reasoner", "left_behind_moved_m",
@@ -222,7 +228,9 @@ class TaskProgram:
         self.prims = Primitives(world, self.store, closed_loop=self.config.closed_loop,
                                 occlusion_radius_m=self.config.occlusion_radius_m,
                                 left_behind_m=self.config.left_behind_m,
-                                left_behind_moved_m=self.config.left_behind_moved_m)
+                                left_behind_moved_m=self.config.left_behind_moved_m,
+                                hidden_median_n=self.config.hidden_median_n,
+                                hidden_jump_m=self.config.hidden_jump_m)
         self.on_event = on_event or (lambda e: None)
         self.task_id = task_id
         self.plan: TaskPlan | None = None

@@ -6,8 +6,11 @@ import math
 import numpy as np
 import pytest
 
+from resem3d.reasoner import sandbox
+from resem3d.reasoner.interfaces import GroundedConstraint
 from resem3d.reasoner.modules import TaskModules
-from resem3d.reasoner.planner import TemplateBackend, TemplateParams
+from resem3d.reasoner.planner import TemplateBackend, TemplateParams, build
+from resem3d.reasoner.primitives import ConstraintStore, Primitives
 from resem3d.reasoner.program import ProgramConfig, TaskProgram
 
 
@@ -728,3 +731,82 @@ def test_a_tool_s_end_is_turned_out_from_the_base_before_it_is_turned_down(fakes
     turns = [s for s in status.subtasks if "points away from the robot" in s.description]
     assert len(turns) == 1 and turns[0].state == "SUCCEEDED"
     assert any(s.description.startswith("turn the pen so that its end points down") for s in status.subtasks)
+
+
+def _primitives(fakes, task, *cids, **kw):
+    """Primitives over a fake scene in which `cids` are grounded (exactly) and tracked."""
+    env = fakes.make(task)
+    store = ConstraintStore()
+    for n, cid in enumerate(cids):
+        store.put(GroundedConstraint(cid, cid.split("/")[0], "body", "", "region", n + 1, "f0",
+                                     env.scene.points[cid].copy()))
+        env.scene.tracked.add(cid)
+    return env, Primitives(env.scene, store, **kw)
+
+
+def test_a_point_hidden_by_the_tool_is_taken_at_the_median_of_its_last_views(fakes):
+    env, prims = _primitives(fakes, "pour_beaker_into_flask", "beaker/opening", hidden_median_n=5)
+    true = env.scene.points["beaker/opening"].copy()
+    env.scene.ee = true + [0.0, 0.0, 0.3]                         # far: seen
+    noise = [0.004, -0.009, 0.002, 0.007, -0.003, -0.009]           # x of six frames' views
+    for dx in noise:
+        env.scene.bias["beaker/opening"] = np.array([dx, 0.0, 0.0])
+        assert prims.get_constraint("beaker/opening")[0] == pytest.approx(true[0] + dx)
+        prims.get_constraint("beaker/opening")                    # the same frame read again counts once
+    env.scene.ee = true + [0.0, 0.0, 0.03]                        # the gripper over it: hidden
+    env.scene.bias["beaker/opening"] = np.array([0.0, 0.03, 0.0])   # the tracker slides onto the gripper
+    held = prims.get_constraint("beaker/opening")
+    # the median of the last five (-0.009, 0.002, 0.007, -0.003, -0.009), not the last frame's -0.009
+    assert held == pytest.approx(true + [-0.003, 0.0, 0.0])
+    # seen again: the raw view
+    env.scene.ee = true + [0.0, 0.0, 0.3]
+    env.scene.bias["beaker/opening"] = np.array([0.001, 0.0, 0.0])
+    assert prims.get_constraint("beaker/opening") == pytest.approx(true + [0.001, 0.0, 0.0])
+
+
+def test_with_one_view_a_hidden_point_keeps_its_last_position(fakes):
+    env, prims = _primitives(fakes, "pour_beaker_into_flask", "beaker/opening", hidden_median_n=1)
+    true = env.scene.points["beaker/opening"].copy()
+    env.scene.ee = true + [0.0, 0.0, 0.3]
+    for dx in (0.004, -0.009):
+        env.scene.bias["beaker/opening"] = np.array([dx, 0.0, 0.0])
+        prims.get_constraint("beaker/opening")
+    env.scene.ee = true + [0.0, 0.0, 0.03]
+    env.scene.bias["beaker/opening"] = np.array([0.0, 0.03, 0.0])
+    assert prims.get_constraint("beaker/opening") == pytest.approx(true + [-0.009, 0.0, 0.0])
+
+
+def test_a_point_seen_pushed_just_before_the_tool_hides_it_is_taken_where_it_was_pushed(fakes):
+    env, prims = _primitives(fakes, "pour_beaker_into_flask", "beaker/opening")
+    true = env.scene.points["beaker/opening"].copy()
+    env.scene.ee = true + [0.0, 0.0, 0.3]
+    for dx in (0.004, -0.002, 0.001, 0.003, 0.06):              # four views, then one 6 cm on: a push
+        env.scene.bias["beaker/opening"] = np.array([dx, 0.0, 0.0])
+        prims.get_constraint("beaker/opening")
+    env.scene.ee = true + [0.06, 0.0, 0.03]
+    env.scene.bias["beaker/opening"] = np.array([0.06, 0.03, 0.0])
+    assert prims.get_constraint("beaker/opening") == pytest.approx(true + [0.06, 0.0, 0.0])
+
+
+def test_a_view_that_jumps_away_while_the_hand_is_over_the_point_is_not_taken(fakes):
+    """Fingers round a beaker: the tracker's rim jumps 7 cm off, beyond the tool's reach, while the
+    kept position lies under the hand: the kept position stands."""
+    env, prims = _primitives(fakes, "pour_beaker_into_flask", "beaker/opening")
+    true = env.scene.points["beaker/opening"].copy()
+    env.scene.ee = true + [0.0, 0.0, 0.3]
+    prims.get_constraint("beaker/opening")
+    env.scene.ee = true + [0.0, 0.0, 0.04]
+    env.scene.bias["beaker/opening"] = np.array([0.07, 0.0, 0.06])
+    assert prims.get_constraint("beaker/opening") == pytest.approx(true)
+
+
+@pytest.mark.parametrize("lateral, descends", [(0.0, 0.03), (0.005, 0.015), (0.01, 0.0), (0.02, 0.0)])
+def test_straddling_fingers_come_down_only_as_they_centre_over_the_grasp_point(fakes, lateral, descends):
+    env, prims = _primitives(fakes, "pour_beaker_into_flask", "beaker/opening", "beaker/body", "flask/opening")
+    descent = next(s for s in build(env.instruction).subtasks
+                   if s.description == "move the gripper to the opening of the beaker")
+    rim = env.scene.points["beaker/opening"]
+    env.scene.ee = rim + [lateral, 0.0, 0.06]
+    target = sandbox.Program(descent.cost, prims.api("cost")).run().value.position_target()
+    assert target[:2] == pytest.approx(rim[:2])                   # the goal is over the grasp point ...
+    assert env.scene.ee[2] - target[2] == pytest.approx(descends, abs=1e-9)   # ... and this far below the tool

@@ -37,6 +37,10 @@ class TemplateParams:
     min_grasp_height_m: float = 0.012 # m: the tool centre's lowest grasp height over the table
     descent_step_m: float = 0.03      # m: a top grasp's descent follows a goal this far below the tool
     rim_grasp_m: float = 0.035        # m: a container held from above: this far under its rim
+    # m: a grasp whose fingers straddle the object (a container around its rim) descends only as far
+    # as its tool centre is over the grasp point: at this horizontal error the descent stops, at 0 it
+    # runs at `descent_step_m`. Geometry: the Panda opens 8 cm, a 6 cm beaker leaves 1 cm a side.
+    straddle_centre_m: float = 0.01
     handle_grasp_m: float = 0.008     # m: a handle held from above: this far under its grounded top
     axis_tol_deg: float = 12.0        # deg: tolerance of the tool's z axis from vertical (and y from the finger line)
     finger_line_min_m: float = 0.01   # m: a finger line (two points' horizontal offset) shorter than this is ignored
