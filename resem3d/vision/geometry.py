@@ -145,17 +145,44 @@ def sample_depth(depth: np.ndarray, uv: np.ndarray, *, edge_tol: float = 0.02,
     return out
 
 
+def surface_depth(depth: np.ndarray, uv: np.ndarray, *, radius: int = 3, tol: float = 0.02,
+                  min_pixels: int = 5) -> np.ndarray:
+    """Depth at pixels `uv` (N x 2) with less noise than one pixel's: the median of the
+    (2·radius + 1)² window's depths that lie within `tol` of `sample_depth`'s there (the same
+    surface: a thin part's background stays out); `sample_depth` where fewer than `min_pixels`
+    qualify. On a plane the median is the centre's depth; with per-pixel noise σ its error is
+    about 1.25·σ/√n instead of σ."""
+    depth = np.asarray(depth)
+    h, w = depth.shape
+    z0 = sample_depth(depth, uv)
+    uv = np.atleast_2d(np.asarray(uv, dtype=np.float64)).reshape(-1, 2)
+    out = z0.copy()
+    for k, (u, v) in enumerate(uv):
+        if not np.isfinite(z0[k]):
+            continue
+        x, y = int(round(u)), int(round(v))
+        win = depth[max(0, y - radius):min(h, y + radius + 1), max(0, x - radius):min(w, x + radius + 1)]
+        win = win.astype(np.float64)
+        win = win[np.isfinite(win) & (win > 0) & (np.abs(win - z0[k]) < tol)]
+        if win.size >= min_pixels:
+            out[k] = float(np.median(win))
+    return out
+
+
 def lift(uv, depth: np.ndarray, intr: Intrinsics, T_world_cam: np.ndarray | None = None,
          *, interpolation: str = "bilinear", **kw) -> np.ndarray:
     """Pixels (N x 2, or one (u, v)) -> world points N x 3 (NaN rows where no depth).
 
     p_cam = z·K⁻¹[u, v, 1]ᵀ, p_world = T_world_cam·p_cam. `interpolation` "bilinear"
     uses `sample_depth` (the extraction's lift, [R] `_get_3d_point_bilinear`); "nearest"
-    reads depth[int(v), int(u)] as the official refinement lift does.
+    reads depth[int(v), int(u)] as the official refinement lift does; "surface" uses
+    `surface_depth` (a window's median on the same surface: less noise).
     """
     uv = np.atleast_2d(np.asarray(uv, dtype=np.float64))
     if interpolation == "bilinear":
         z = sample_depth(depth, uv, **kw)
+    elif interpolation == "surface":
+        z = surface_depth(depth, uv, **kw)
     elif interpolation == "nearest":
         h, w = depth.shape
         xi = np.clip(uv[:, 0].astype(int), 0, w - 1)
@@ -163,7 +190,7 @@ def lift(uv, depth: np.ndarray, intr: Intrinsics, T_world_cam: np.ndarray | None
         z = np.asarray(depth)[yi, xi].astype(np.float64)
         z = np.where(valid_depth(z), z, np.nan)
     else:
-        raise ValueError(f"interpolation {interpolation!r}: expected 'bilinear' or 'nearest'")
+        raise ValueError(f"interpolation {interpolation!r}: expected 'bilinear', 'nearest' or 'surface'")
     p = np.stack([(uv[:, 0] - intr.cx) / intr.fx * z, (uv[:, 1] - intr.cy) / intr.fy * z, z], axis=1)
     if T_world_cam is not None:
         p = p @ T_world_cam[:3, :3].T + T_world_cam[:3, 3]

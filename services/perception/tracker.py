@@ -113,6 +113,13 @@ class LKConfig:
     keyframe: bool = True           # correct frame-to-frame drift against the frame the point was seeded on
     keyframe_max_px: float = 5.0    # largest correction accepted
     keyframe_min_good: float = 0.3  # share of keyframe features that must track; below: new keyframe
+    # how a point's pixel is lifted to 3-D: "surface" (the median of a 7x7 window's depths on the
+    # same surface, resem3d.vision.geometry.surface_depth) or "bilinear" (sample_depth). With the
+    # D435i-like noise (σ = 0.01·z², ~5 mm at 0.75 m) a beaker's tracked rim centre moved 0.41-0.43 m
+    # from frame to frame, and the service's offset of an opening's centre from the surface behind
+    # it, measured on the first frame, kept that frame's error for the whole episode (1.1 cm along
+    # the ray, tuning seed 103)
+    lift: str = "surface"
 
     def __post_init__(self) -> None:
         s = "perception.tracker"
@@ -126,6 +133,7 @@ class LKConfig:
         cfg.check(self.behind_depth_jump >= 0, s, "behind_depth_jump", self.behind_depth_jump, "metres >= 0 (0: off)")
         cfg.check(self.lost_after >= 0, s, "lost_after", self.lost_after, "an integer >= 0")
         cfg.check(0 < self.reacquire_ncc <= 1, s, "reacquire_ncc", self.reacquire_ncc, "a number in (0, 1]")
+        cfg.check(self.lift in ("surface", "bilinear"), s, "lift", self.lift, "'surface' or 'bilinear'")
 
 
 @dataclass
@@ -259,7 +267,7 @@ class LKTracker:
                 z = sample_depth(depth, [uv])[0]
                 if np.isfinite(z):
                     tp.depth = z
-                    tp.position = lift([uv], depth, intr, T)[0]
+                    tp.position = lift([uv], depth, intr, T, interpolation=self.config.lift)[0]
 
     def _template(self, gray, uv):
         r = self.config.template_radius
@@ -278,7 +286,7 @@ class LKTracker:
         for pid, uv in points.items():
             uv = np.asarray(uv, float)
             z = sample_depth(depth, [uv])[0]
-            pos = lift([uv], depth, intrinsics, T_world_cam)[0]
+            pos = lift([uv], depth, intrinsics, T_world_cam, interpolation=self.config.lift)[0]
             sup = None if support is None else support.get(pid)
             feats = self._seed(gray, uv, depth, sup)
             tp = TrackedPoint(pid, uv.copy(), pos, TrackState.TRACKED, 1.0 if np.isfinite(z) else 0.5, z, len(feats))
@@ -306,7 +314,7 @@ class LKTracker:
                 tp = t.point
                 tp.uv = uv.copy()
                 tp.depth = sample_depth(depth, [uv])[0]
-                tp.position = lift([uv], depth, intrinsics, T_world_cam)[0]
+                tp.position = lift([uv], depth, intrinsics, T_world_cam, interpolation=self.config.lift)[0]
                 tp.state, tp.occluded_frames = TrackState.TRACKED, 0
                 tp.confidence = 1.0 if np.isfinite(tp.depth) else 0.5
                 t.support = support
@@ -371,7 +379,7 @@ class LKTracker:
             z = z_here
             if np.isfinite(z):
                 tp.depth = z
-                tp.position = lift([tp.uv], depth, intr, T)[0]
+                tp.position = lift([tp.uv], depth, intr, T, interpolation=self.config.lift)[0]
             tp.state, tp.occluded_frames, tp.confidence = TrackState.TRACKED, 0, 0.5
             return
         if good.sum() < c.min_inliers:
@@ -409,7 +417,7 @@ class LKTracker:
         tp.n_features = len(t.feats)
         if np.isfinite(z):
             tp.depth = z
-            tp.position = lift([new_uv], depth, intr, T)[0]
+            tp.position = lift([new_uv], depth, intr, T, interpolation=self.config.lift)[0]
             tp.confidence = float(min(1.0, inl.sum() / max(1, t.n_seed) * 2))
         else:                                # no depth here: keep the last depth along the new ray
             pc = np.array([(new_uv[0] - intr.cx) / intr.fx, (new_uv[1] - intr.cy) / intr.fy, 1.0]) * tp.depth
@@ -458,7 +466,7 @@ class LKTracker:
         if best >= c.reacquire_ncc and depth_ok:
             tp.uv = cand
             tp.depth = z
-            tp.position = lift([cand], depth, intr, T)[0]
+            tp.position = lift([cand], depth, intr, T, interpolation=self.config.lift)[0]
             tp.state = TrackState.TRACKED
             tp.occluded_frames = 0
             tp.confidence = float(best)

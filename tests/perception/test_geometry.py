@@ -3,7 +3,7 @@
 import numpy as np
 
 from resem3d.vision.geometry import (Intrinsics, backproject, lift, look_at, matrix_to_quat, pose_matrix,
-                                         project, quat_to_matrix, sample_depth)
+                                         project, quat_to_matrix, sample_depth, surface_depth)
 
 K = Intrinsics(500.0, 400.0, 320.0, 240.0, 640, 480)
 
@@ -74,3 +74,25 @@ def test_plane_normal_hand_computed():
     assert np.allclose(n, [-1 / np.sqrt(5), 0.0, 2 / np.sqrt(5)], atol=0.01)
     assert np.allclose(plane_normal(pts, towards=(0.0, 0.0, -10.0)), -n)  # turned towards the viewer
     assert plane_normal(pts[:10]) is None                                 # too few points
+
+
+def test_surface_depth_is_the_window_median_on_the_same_surface():
+    rng = np.random.default_rng(0)
+    plane = np.tile(np.linspace(0.70, 0.76, 640, dtype=np.float32), (480, 1))   # a slope across the image
+    noisy = plane + rng.normal(0.0, 0.005, plane.shape).astype(np.float32)
+    uv = np.array([[100.3, 50.0], [320.0, 240.0], [600.0, 400.0]])
+    truth = sample_depth(plane, uv)
+    one = np.abs(sample_depth(noisy, uv) - truth)
+    surf = np.abs(surface_depth(noisy, uv) - truth)
+    assert surf.max() < 0.002 and surf.mean() < one.mean()
+    # a thin bar (5 px) in front of a wall: the wall behind stays out of the bar's median
+    bar = np.full((480, 640), 1.2, np.float32)
+    bar[:, 318:323] = 0.7
+    assert surface_depth(bar, [(320.0, 240.0)])[0] == np.float32(0.7)
+    assert surface_depth(bar, [(200.0, 240.0)])[0] == np.float32(1.2)
+    # too few pixels on the surface (holes round it): the bilinear depth
+    holes = np.zeros((480, 640), np.float32)
+    holes[240, 320] = 0.9
+    assert surface_depth(holes, [(320.0, 240.0)])[0] == np.float32(0.9)
+    assert np.isnan(surface_depth(np.zeros((480, 640), np.float32), [(320.0, 240.0)])[0])
+    assert np.allclose(lift([(320.0, 240.0)], bar, K, interpolation="surface")[0], [0.0, 0.0, 0.7], atol=1e-6)

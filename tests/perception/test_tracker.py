@@ -129,3 +129,34 @@ def test_a_point_that_slides_off_its_surface_onto_the_background_is_held(behind_
         assert abs(p.position[2] - 0.5) < 0.01 and p.depth == pytest.approx(0.5, abs=0.01)
     else:
         assert p.position[2] == pytest.approx(0.9, abs=0.01) and start[2] == pytest.approx(0.5, abs=0.01)
+
+
+def test_points_are_lifted_with_less_depth_noise_on_the_surface_median():
+    """A beaker seen from the front camera with the simulator's D435i-like noise (σ = 0.01·z²):
+    the tracked rim and side points lie nearer their true places with the window median."""
+    from resem3d.simulator.camera import DepthNoise, apply_depth_noise
+
+    intr, T = S.workcell_camera(640, 480, eye=(1.05, 0.0, 0.60))
+    noise = DepthNoise(enabled=True)
+    errs = {"bilinear": [], "surface": []}
+    for mode in errs:
+        for seed in range(4):
+            rng = np.random.default_rng(seed)
+            x, y = 0.40 + 0.04 * seed, -0.1 + 0.06 * seed
+            clean = S.Scene([S.beaker("b", x, y, radius=0.03, height=0.09)]).render(intr, T)
+            pts = {"top": np.array([x + 0.03, y, 0.09]), "side": np.array([x + 0.0305, y, 0.05])}
+            uv = {k: project(v[None], intr, T)[0][0] for k, v in pts.items()}
+            gray = cv2.cvtColor(clean.rgb, cv2.COLOR_RGB2GRAY)
+            tracker = LKTracker(LKConfig(lift=mode))
+            for k in range(6):
+                depth = apply_depth_noise(clean.depth, rng, noise)
+                depth[depth == 0] = np.nan
+                out = (tracker.reset(gray, uv, depth, intr, T) if k == 0 else tracker.update(gray, depth, intr, T))
+                errs[mode] += [float(np.linalg.norm(tp.position - pts[tp.id])) for tp in out]
+    p90 = {m: np.percentile(e, 90) for m, e in errs.items()}
+    assert p90["surface"] < 0.004 and p90["surface"] < 0.7 * p90["bilinear"], p90
+
+
+def test_lift_setting_is_checked():
+    with pytest.raises(cfg.ConfigError, match="lift"):
+        LKConfig(lift="nearest")
