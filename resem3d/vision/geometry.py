@@ -145,13 +145,14 @@ def sample_depth(depth: np.ndarray, uv: np.ndarray, *, edge_tol: float = 0.02,
     return out
 
 
-def surface_depth(depth: np.ndarray, uv: np.ndarray, *, radius: int = 3, tol: float = 0.02,
+def surface_depth(depth: np.ndarray, uv: np.ndarray, *, radius: int = 2, tol: float = 0.012,
                   min_pixels: int = 5) -> np.ndarray:
     """Depth at pixels `uv` (N x 2) with less noise than one pixel's: the median of the
     (2·radius + 1)² window's depths that lie within `tol` of `sample_depth`'s there (the same
-    surface: a thin part's background stays out); `sample_depth` where fewer than `min_pixels`
-    qualify. On a plane the median is the centre's depth; with per-pixel noise σ its error is
-    about 1.25·σ/√n instead of σ."""
+    surface: a thin part's background stays out), and again within `tol` of that median;
+    `sample_depth` where fewer than `min_pixels` qualify. On a plane the median is the centre's
+    depth; with per-pixel noise σ its error is about 1.25·σ/√n instead of σ. The 5x5 window is
+    6 mm wide at 0.75 m, inside a mug handle's 1 cm bar; 1.2 cm keeps the body behind it out."""
     depth = np.asarray(depth)
     h, w = depth.shape
     z0 = sample_depth(depth, uv)
@@ -163,9 +164,12 @@ def surface_depth(depth: np.ndarray, uv: np.ndarray, *, radius: int = 3, tol: fl
         x, y = int(round(u)), int(round(v))
         win = depth[max(0, y - radius):min(h, y + radius + 1), max(0, x - radius):min(w, x + radius + 1)]
         win = win.astype(np.float64)
-        win = win[np.isfinite(win) & (win > 0) & (np.abs(win - z0[k]) < tol)]
-        if win.size >= min_pixels:
-            out[k] = float(np.median(win))
+        win = win[np.isfinite(win) & (win > 0)]
+        same = win[np.abs(win - z0[k]) < tol]
+        if same.size >= min_pixels:
+            # again about that median: a band about the noisy centre pulls the median towards it
+            again = win[np.abs(win - np.median(same)) < tol]
+            out[k] = float(np.median(again if again.size >= min_pixels else same))
     return out
 
 

@@ -113,7 +113,7 @@ class LKConfig:
     keyframe: bool = True           # correct frame-to-frame drift against the frame the point was seeded on
     keyframe_max_px: float = 5.0    # largest correction accepted
     keyframe_min_good: float = 0.3  # share of keyframe features that must track; below: new keyframe
-    # how a point's pixel is lifted to 3-D: "surface" (the median of a 7x7 window's depths on the
+    # how a point's pixel is lifted to 3-D: "surface" (the median of a 5x5 window's depths on the
     # same surface, resem3d.vision.geometry.surface_depth) or "bilinear" (sample_depth). With the
     # D435i-like noise (σ = 0.01·z², ~5 mm at 0.75 m) a beaker's tracked rim centre moved 0.41-0.43 m
     # from frame to frame, and the service's offset of an opening's centre from the surface behind

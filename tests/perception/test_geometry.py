@@ -77,14 +77,15 @@ def test_plane_normal_hand_computed():
 
 
 def test_surface_depth_is_the_window_median_on_the_same_surface():
-    rng = np.random.default_rng(0)
     plane = np.tile(np.linspace(0.70, 0.76, 640, dtype=np.float32), (480, 1))   # a slope across the image
-    noisy = plane + rng.normal(0.0, 0.005, plane.shape).astype(np.float32)
     uv = np.array([[100.3, 50.0], [320.0, 240.0], [600.0, 400.0]])
     truth = sample_depth(plane, uv)
-    one = np.abs(sample_depth(noisy, uv) - truth)
-    surf = np.abs(surface_depth(noisy, uv) - truth)
-    assert surf.max() < 0.002 and surf.mean() < one.mean()
+    one, surf = [], []
+    for seed in range(20):       # the simulator's noise at 0.75 m: σ = 0.01·z² ≈ 5.6 mm a pixel
+        noisy = plane + np.random.default_rng(seed).normal(0.0, 0.0056, plane.shape).astype(np.float32)
+        one += list(np.abs(sample_depth(noisy, uv) - truth))
+        surf += list(np.abs(surface_depth(noisy, uv) - truth))
+    assert np.median(surf) < 0.0015 and np.percentile(surf, 90) < 0.5 * np.percentile(one, 90)
     # a thin bar (5 px) in front of a wall: the wall behind stays out of the bar's median
     bar = np.full((480, 640), 1.2, np.float32)
     bar[:, 318:323] = 0.7
