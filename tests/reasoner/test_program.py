@@ -810,3 +810,31 @@ def test_straddling_fingers_come_down_only_as_they_centre_over_the_grasp_point(f
     target = sandbox.Program(descent.cost, prims.api("cost")).run().value.position_target()
     assert target[:2] == pytest.approx(rim[:2])                   # the goal is over the grasp point ...
     assert env.scene.ee[2] - target[2] == pytest.approx(descends, abs=1e-9)   # ... and this far below the tool
+
+
+@pytest.mark.parametrize("far", [True, False])
+def test_the_pour_carries_the_container_over_its_target_from_above(fakes, far):
+    """Far from its goal (horizontally), the hand's goal is pour_transit_m higher than the pour
+    height and never below the hand; near it, the goal is the pour height itself."""
+    p = TemplateParams()
+    env, prims = _primitives(fakes, "pour_beaker_into_flask", "beaker/opening", "beaker/body", "flask/opening")
+    move = next(s for s in build(env.instruction).subtasks if s.description.startswith("move the beaker above"))
+    mouth, side, flask = (env.scene.points[k].copy() for k in ("beaker/opening", "beaker/body", "flask/opening"))
+    d = np.array([*(flask - mouth)[:2], 0.0])
+    d /= np.linalg.norm(d)
+    r = min(max(np.hypot(*(mouth - side)[:2]), p.container_radius_min_m), p.container_radius_max_m)
+    goal = flask + [0.0, 0.0, p.pour_lip_m] - (r + p.pour_short_m) * d      # where the lip goes
+    # the beaker held 3.5 cm under its rim; it stands where the scene put it (far) or its lip is at the goal
+    lip_now = mouth + r * d if far else goal.copy()
+    shift = lip_now - (mouth + r * d)
+    env.scene.attached, env.scene.closed = "beaker", True
+    for k in ("beaker/opening", "beaker/body"):
+        env.scene.points[k] = env.scene.points[k] + shift
+    env.scene.ee = env.scene.points["beaker/opening"] - [0.0, 0.0, p.rim_grasp_m]
+    for k in ("beaker/opening", "beaker/body"):
+        prims.reattach(k, env.scene.points[k])                    # carried with the tool
+    ee_goal = goal + (env.scene.ee - env.scene.points["beaker/opening"])
+    target = sandbox.Program(move.cost, prims.api("cost")).run().value.position_target()
+    assert target[:2] == pytest.approx(ee_goal[:2], abs=1e-6)
+    expected = max(ee_goal[2] + p.pour_transit_m, env.scene.ee[2]) if far else ee_goal[2]
+    assert target[2] == pytest.approx(expected, abs=1e-6)

@@ -129,6 +129,10 @@ class TemplateParams:
     pour_lip_drop_m: float = 0.105    # m: the lip comes down this much per 90 deg of tilt ...
     pour_lip_low_m: float = 0.012     # m: ... to no lower than this over the opening
     pour_short_m: float = 0.01        # m: the lip's goal lies this far short of the opening's centre
+    # m: while the lip is farther than pour_over_m (horizontally) from its goal, the hand's goal is
+    # pour_transit_m higher and never below the hand: the container comes over the target from above
+    pour_over_m: float = 0.03
+    pour_transit_m: float = 0.04
     container_radius_min_m: float = 0.01  # m: the container's radius (rim centre to its side point) is
     container_radius_max_m: float = 0.08  # m: clamped to [min, max]
     pour_s: float = 3.0               # s: how long the container stays tilted

@@ -37,8 +37,12 @@ def pour(b: Builder, intent: Intent) -> None:
         f"move the {name} above {dname}", "move", f"ret_val = {b._held(grip)}",
         f"{towards}{radius}lip = get_constraint('{mouth}') + r * d\nt = get_constraint('{target}')\n"
         f"ret_val = horizontal_distance(lip, t) < {_v(1.5 * p.pos_tol_m)} and {_v(p.pour_lip_min_m)} < lip[2] - t[2] < {_v(p.pour_lip_max_m)}",
+        # over the target from above: carried diagonally, the beaker's bottom (5.5 cm under the hand)
+        # swept the flask's neck and the hand pushed the flask 10 cm (tuning seeds 100, 103)
         cost=f"{towards}{radius}goal = get_constraint('{target}') + {_v(p.pour_lip_m)} * {z} - (r + {_v(p.pour_short_m)}) * d\n"
              f"ee_goal = goal + (get_ee_pos() - get_constraint('{mouth}'))\n"
+             f"if horizontal_distance(get_constraint('{mouth}') + r * d, goal) > {_v(p.pour_over_m)}:\n"
+             f"    ee_goal = np.array([ee_goal[0], ee_goal[1], max(ee_goal[2] + {_v(p.pour_transit_m)}, get_ee_pos()[2])])\n"
              f"ret_val = {_v(p.reach_w)} * reach_cost(ee_goal) + {_v(p.quat_w)} * orientation_cost(grasp_ee_quat())",
         timeout_s=p.move_timeout_s, constraints=[grip, side, target]))
     up = "up = vector_in_ee_frame([0.0, 0.0, 1.0], grasp_ee_quat())\n"
