@@ -229,15 +229,12 @@ class Primitives:
         self.trusted.pop(cid, None)
         self.seen.pop(cid, None)
 
-    def hidden_by_tool(self, position: Any) -> bool:
-        """`position` is within `occlusion_radius_m` of the tool or of a carried point (a pestle
-        grinding over a mortar's centre hides it from the camera)."""
+    def hidden_by_tool(self, position: Any, carried: bool = True) -> bool:
+        """`position` is within `occlusion_radius_m` of the tool or (`carried`) of a carried point
+        (a pestle grinding over a mortar's centre hides it from the camera)."""
         p = _v3(position, "position")
-        near = [self.world.ee_pose().position] + [self._carried(c) for c in self.attached]
+        near = [self.world.ee_pose().position] + ([self._carried(c) for c in self.attached] if carried else [])
         return any(float(np.linalg.norm(p - q)) <= self.occlusion_radius_m for q in near)
-
-    def _under_the_hand(self, position: np.ndarray) -> bool:
-        return float(np.linalg.norm(position - self.world.ee_pose().position)) <= self.occlusion_radius_m
 
     def _carried(self, cid: str) -> np.ndarray:
         pose = self.world.ee_pose()
@@ -326,11 +323,12 @@ class Primitives:
             return predicted
         if obs is None:
             return np.asarray(grounded.position, dtype=float).copy()
-        if cid in self.trusted and (self.hidden_by_tool(obs.position) or self._under_the_hand(self.trusted[cid])):
-            return self.trusted[cid].copy()
+        kept = self.trusted.get(cid)
+        if kept is not None and (self.hidden_by_tool(obs.position) or self.hidden_by_tool(kept, carried=False)):
+            return kept.copy()
         position = np.asarray(obs.position, dtype=float).copy()
         window = self.seen.get(cid)
-        if window is None or float(np.linalg.norm(position - self.trusted[cid])) > self.hidden_jump_m:
+        if window is None or float(np.linalg.norm(position - kept)) > self.hidden_jump_m:
             self._trust(cid, position)             # first seen, or moved (pushed): start again from here
         elif not np.array_equal(window[-1], position):
             window.append(position)
