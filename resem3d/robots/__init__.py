@@ -149,3 +149,17 @@ def get_robot(name: str) -> RobotSpec:
                           (0.0, 0.02, -0.02, 0.015), (0.0, -0.02, -0.02, 0.015)),
             mount_yaw=float(np.pi))
     raise ValueError(f"unknown robot {name!r}: expected one of {list(ROBOTS)}")
+
+
+def joint_positions(msg, names: tuple[str, ...]) -> np.ndarray:
+    """The arm's positions in `names` order from a JointState message; ValueError saying what is wrong."""
+    if len(msg.position) != len(msg.names):
+        raise ValueError(f"{len(msg.names)} names but {len(msg.position)} positions")
+    index = {n: i for i, n in enumerate(msg.names)}
+    missing = [n for n in names if n not in index]
+    if missing:
+        raise ValueError(f"joint state lacks arm joint(s) {missing}")
+    q = np.array([msg.position[index[n]] for n in names], dtype=float)
+    if not np.isfinite(q).all():
+        raise ValueError(f"joint state has non-finite positions {q.tolist()}")
+    return q

@@ -201,7 +201,7 @@ class SceneFieldBuilder:
     `add_frame(camera, points_world, q, holding)` keeps the camera's newest
     points (mapped into the base frame) with the arm's state q; `build()`
     leaves out, per frame, the arm's own points (within `robot_pad` of its URDF
-    surface at q when a `surface` (`self_filter.RobotSurface`) is given, else
+    surface at q when a `surface` (`resem3d.robots.surface.RobotSurface`) is given, else
     within its collision spheres + `robot_pad`) and, when `holding`, those
     within `held_radius` of the tool (the held object), and those of the
     objects the current motion touches (`set_objects`, from its CostSpec):
@@ -235,7 +235,7 @@ class SceneFieldBuilder:
         self.fk, self.base = fk, base
         self.voxel, self.pad, self.lo, self.hi = voxel, pad, lo, hi
         self.min_points = min_points
-        self.surface = surface          # a self_filter.RobotSurface: the arm's points by its URDF geometry
+        self.surface = surface          # a resem3d.robots.surface.RobotSurface: the arm's points by its URDF geometry
         self.robot_pad, self.held_radius = robot_pad, held_radius
         self.object_radius, self.object_pad = object_radius, object_pad
         self.object_points = np.zeros((0, 3))

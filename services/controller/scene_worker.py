@@ -67,7 +67,7 @@ class SceneFieldWorker:
         from .costs import BaseFrame, quat_to_matrix
         from .kinematics import ArmModel, TorchFK
         from .scene_field import SceneFieldBuilder
-        from .self_filter import RobotSurface
+        from resem3d.robots.surface import RobotSurface
 
         c = self.config
         spec = get_robot(c.robot)
@@ -98,7 +98,7 @@ class SceneFieldWorker:
 
     # -- callbacks (Zenoh's threads) ----------------------------------------------
     def on_joint_state(self, msg: sensors_pb2.JointState) -> None:
-        from .service import joint_positions
+        from resem3d.robots import joint_positions
 
         if msg.robot and msg.robot != self.robot:
             return

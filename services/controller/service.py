@@ -14,7 +14,7 @@ Subscribes (robot = `robot_id`, default the robot's name):
   when `scene_process`, a thread here otherwise) from the depth of the newest
   frame of each of `scene_cameras`, with the robot's own points (within
   `robot_pad` of its URDF collision surface at the joint state nearest the
-  frame's sim time, `self_filter`) and, while the gripper holds something, the
+  frame's sim time, `resem3d.robots.surface`) and, while the gripper holds something, the
   points near the tool and those within `scene_object_radius` of the points
   of the objects the goal touches (its `scene_exempt`) left out (`scene_field`; a voxel is occupied from
   `scene_min_points` points on, so that lone depth-noise points are not),
@@ -84,7 +84,7 @@ import numpy as np
 from resem3d import config as cfg
 from resem3d import viz
 from resem3d.proto import common_pb2, constraints_pb2, control_pb2, controller_pb2, keys, sensors_pb2
-from resem3d.robots import ROBOTS, get_robot
+from resem3d.robots import ROBOTS, get_robot, joint_positions
 from resem3d.runtime import Service
 
 from .costs import BaseFrame, CostSpecError, quat_to_matrix, spec_from_proto
@@ -323,20 +323,6 @@ class CommandLease:
         out.header.seq = seq
         out.header.wall_time_ns = now_ns
         return out
-
-
-def joint_positions(msg: sensors_pb2.JointState, names: tuple[str, ...]) -> np.ndarray:
-    """The arm's positions in `names` order; ValueError saying what is wrong."""
-    if len(msg.position) != len(msg.names):
-        raise ValueError(f"{len(msg.names)} names but {len(msg.position)} positions")
-    index = {n: i for i, n in enumerate(msg.names)}
-    missing = [n for n in names if n not in index]
-    if missing:
-        raise ValueError(f"joint state lacks arm joint(s) {missing}")
-    q = np.array([msg.position[index[n]] for n in names], dtype=float)
-    if not np.isfinite(q).all():
-        raise ValueError(f"joint state has non-finite positions {q.tolist()}")
-    return q
 
 
 class ControllerService(Service):

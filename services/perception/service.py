@@ -8,6 +8,7 @@
 | perception("refine") | RefineRequest -> RefineReply | queryable: label grid / refined 3-D points |
 | perception("track") | TrackRequest -> TrackReply | queryable: start, replace or stop tracking |
 | constraints(<robot>, <task>) | ConstraintSet | out, at rate_hz while tracking |
+| joint_state(<robot>) | JointState | in, with `robot_mask`: where the arm is in each frame |
 
 Extraction and refinement run on the latest frame (refinement on the frame and
 masks of the extraction it names; the last `keep_extractions` are kept). Bad
@@ -24,10 +25,19 @@ whose pixel sees the inner wall or the floor) stays at its height instead of
 falling onto what its pixel sees (measured: the pen holder's opening reported
 2.7 cm low and 2.5 cm off before). Exact for translations of the object, which is
 what a disturbance does.
+
+The arm (`robot_mask`, on): each tracked frame gets the arm's depth in the image
+(`robot_mask.RobotSilhouette`, the robot's URDF at the joint state nearest the
+frame's sim time, within `robot_mask_max_age_s`; the robot's base at
+`base_position` / `base_orientation`, [] = the workcell's mounting, as the
+controller's), and the tracker holds the points the arm hides rather than let
+them ride on it. A frame with no recent joint state is tracked without it
+(counted: `frames_without_joint_state`).
 """
 
 from __future__ import annotations
 
+import collections
 import math
 import threading
 import time
@@ -75,6 +85,10 @@ class PerceptionConfig:
     keep_extractions: int = 8
     reground: bool = True              # look for LOST points again in a fresh extraction
     reground_interval_s: float = 2.0   # at most one re-grounding attempt per interval
+    robot_mask: bool = True            # hold tracked points the arm hides (module docstring)
+    robot_mask_max_age_s: float = 0.2  # sim seconds between a frame and the joint state that places the arm
+    base_position: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    base_orientation: list[float] = field(default_factory=list)   # w, x, y, z; [] = the robot's mounting
 
     def __post_init__(self) -> None:
         s = "perception"
@@ -105,6 +119,17 @@ class PerceptionConfig:
                   self.positional_method, "'faithful' or 'circle'")
         cfg.check(self.keep_extractions >= 1, s, "keep_extractions", self.keep_extractions, "an integer >= 1")
         cfg.check(self.reground_interval_s > 0, s, "reground_interval_s", self.reground_interval_s, "seconds > 0")
+        cfg.check(self.robot_mask_max_age_s > 0, s, "robot_mask_max_age_s", self.robot_mask_max_age_s, "seconds > 0")
+        cfg.check(len(self.base_position) == 3 and all(map(math.isfinite, self.base_position)), s,
+                  "base_position", self.base_position, "3 finite numbers (m)")
+        cfg.check(not self.base_orientation
+                  or (len(self.base_orientation) == 4 and all(map(math.isfinite, self.base_orientation))
+                      and float(np.linalg.norm(self.base_orientation)) > 1e-6), s, "base_orientation",
+                  self.base_orientation, "a quaternion w, x, y, z, or [] for the robot's mounting")
+        if self.robot_mask:
+            from resem3d.robots import ROBOTS
+            cfg.check(self.robot in ROBOTS, s, "robot", self.robot,
+                      f"one of {list(ROBOTS)} with robot_mask on (its URDF places the arm)")
 
 
 class PerceptionError(ValueError):
@@ -227,6 +252,19 @@ class PerceptionService(Service):
         self._frame_cv = threading.Condition(self._frame_lock)
         self.fresh_frame_timeout_s = 10.0   # an extraction after a reset waits this long for a new frame
         self.episode_resets = 0
+        self.silhouette = None              # robot_mask.RobotSilhouette, built at the first joint state
+        self.arm_states: "collections.deque[tuple[float, np.ndarray]]" = collections.deque(maxlen=64)
+        self.frames_without_joint_state = 0
+        self.frames_robot_masked = 0
+        self.points_hidden_by_robot = 0
+        self._arm_lock = threading.Lock()
+        if c.robot_mask:
+            from resem3d.robots import get_robot
+            self.arm_spec = get_robot(c.robot)
+            # its URDF meshes take ~1 s to sample: built aside, frames are tracked without it until then
+            threading.Thread(target=self._build_silhouette, name="robot-silhouette", daemon=True).start()
+            self.bus.subscribe(keys.joint_state(c.robot), sensors_pb2.JointState,
+                               self._refusing("joint_state", self._on_joint_state))
         viz.EPISODES.on_new(self._on_episode)
         self.bus.subscribe(keys.rgbd(c.robot, c.camera), sensors_pb2.RgbdFrame, self._on_frame,
                            blobs=frames.RGBD_BLOBS)
@@ -249,7 +287,10 @@ class PerceptionService(Service):
     def counters(self) -> dict[str, float]:
         out = super().counters()
         out.update(frames_in=self.frames_in, frames_rejected=self.frames_rejected,
-                   tracking=len(self.track_meta), extractions=len(self.extractions), regrounded=self.regrounded)
+                   tracking=len(self.track_meta), extractions=len(self.extractions), regrounded=self.regrounded,
+                   frames_robot_masked=self.frames_robot_masked,
+                   frames_without_joint_state=self.frames_without_joint_state,
+                   points_hidden_by_robot=self.points_hidden_by_robot)
         out.update({f"{what}_rejected": n for what, n in self.rejected.items()})
         return out
 
@@ -315,6 +356,38 @@ class PerceptionService(Service):
             self.frame_error = ""
             self._frame_cv.notify_all()
 
+    def _on_joint_state(self, msg) -> None:
+        """Keep the arm's recent states (sim time, q) for placing it in the frames."""
+        from resem3d.robots import joint_positions
+        if msg.robot and msg.robot != self.config.robot:
+            return
+        q = joint_positions(msg, self.arm_spec.arm_joint_names)      # ValueError: refused and counted
+        with self._arm_lock:
+            self.arm_states.append((float(msg.header.sim_time), q))
+
+    def _build_silhouette(self) -> None:
+        from resem3d.perception.robot_mask import RobotSilhouette
+        from resem3d.vision.geometry import quat_to_matrix
+        c = self.config
+        quat = c.base_orientation or self.arm_spec.mount_quat
+        try:
+            self.silhouette = RobotSilhouette(self.arm_spec, c.base_position, quat_to_matrix(*(float(v) for v in quat)))
+        except Exception as exc:            # a robot without collision geometry: track without the arm
+            self.log.warning("robot_mask: the arm cannot be placed in the frames (%s); tracking without it", exc)
+
+    def _arm_depth(self, frame: Frame):
+        """The arm's depth in `frame` (robot_mask.RobotDepth), or None without a recent joint state."""
+        if not self.config.robot_mask:
+            return None
+        t = frame.header.sim_time
+        with self._arm_lock:
+            near = min(self.arm_states, key=lambda s: abs(s[0] - t), default=None)
+        if near is None or abs(near[0] - t) > self.config.robot_mask_max_age_s or self.silhouette is None:
+            self.frames_without_joint_state += 1
+            return None
+        self.frames_robot_masked += 1
+        return self.silhouette.render(near[1], frame.intrinsics, frame.T_world_cam)
+
     def _on_episode(self, info) -> None:
         """The simulator was reset: the kept frame, the extractions and the tracked points belong to
         the previous scene. Drop them, so that the next request waits for a frame of the new one."""
@@ -327,6 +400,8 @@ class PerceptionService(Service):
             self.track_meta = {}
             self.track_offsets = {}
             self.refs = {}
+        with self._arm_lock:
+            self.arm_states.clear()          # the new episode's clock starts again
         with self._extract_lock:
             self.extractions.clear()
         self.episode_resets += 1
@@ -668,7 +743,10 @@ class PerceptionService(Service):
                     and frame.header.seq != self._tracked_seq:
                 try:
                     gray = cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2GRAY)
-                    self.tracker.update(gray, frame.depth, frame.intrinsics, frame.T_world_cam)
+                    self.tracker.update(gray, frame.depth, frame.intrinsics, frame.T_world_cam,
+                                        robot=self._arm_depth(frame))
+                    self.points_hidden_by_robot += sum(bool(getattr(tp, "by_robot", False))
+                                                       for tp in self.tracker.points())
                     self._tracked_seq = frame.header.seq
                     self._track_frame_received = frame.received
                     self._last_header = frame.header

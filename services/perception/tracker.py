@@ -36,6 +36,13 @@
   becomes the keyframe.
 - 3-D: p = T_world_cam·z·K⁻¹[u, v, 1]ᵀ with the robust bilinear depth; where the new
   pixel has no depth, the point's previous depth is used (confidence 0.5).
+- The arm (`update(..., robot=RobotDepth)`, perception.robot_mask: the arm's depth per
+  pixel from its joint state): a point with the arm more than `robot_margin` nearer the
+  camera than its last depth is held where it was (OCCLUDED, `by_robot`; it does not count
+  towards LOST while the arm covers it: a new grounding would see the same arm), it is not
+  searched for, a re-acquisition or keyframe match under the arm is refused, and features
+  that land in front of the point on the arm are dropped before the median (they would drag
+  the point along with the hand).
 
 Any other tracker (a learned one) plugs in by implementing `PointTracker`.
 """
@@ -70,6 +77,7 @@ class TrackedPoint:
     depth: float = float("nan")         # camera z at the last good update
     n_features: int = 0
     occluded_frames: int = 0
+    by_robot: bool = False              # held because the arm is in front of it (this frame)
 
 
 class PointTracker(Protocol):
@@ -120,6 +128,9 @@ class LKConfig:
     # it, measured on the first frame, kept that frame's error for the whole episode (1.1 cm along
     # the ray, tuning seed 103)
     lift: str = "surface"
+    # m: the arm (update's `robot`) this much nearer the camera than a point's last depth hides it;
+    # the fingers round a held handle lie 1-2 cm in front of it, the depth noise is ~5 mm at 0.75 m
+    robot_margin: float = 0.02
 
     def __post_init__(self) -> None:
         s = "perception.tracker"
@@ -134,6 +145,7 @@ class LKConfig:
         cfg.check(self.lost_after >= 0, s, "lost_after", self.lost_after, "an integer >= 0")
         cfg.check(0 < self.reacquire_ncc <= 1, s, "reacquire_ncc", self.reacquire_ncc, "a number in (0, 1]")
         cfg.check(self.lift in ("surface", "bilinear"), s, "lift", self.lift, "'surface' or 'bilinear'")
+        cfg.check(self.robot_margin >= 0, s, "robot_margin", self.robot_margin, "metres >= 0")
 
 
 @dataclass
@@ -165,6 +177,7 @@ class LKTracker:
         self._prev_pyr = None
         self._prev_shape = None
         self._prev_depth = None
+        self._robot = None                  # this frame's RobotDepth (update's `robot`), or None
         self.frames = 0
 
     # -- helpers --------------------------------------------------------------------
@@ -260,7 +273,7 @@ class LKTracker:
                 if inl.sum() >= c.min_inliers:
                     med = np.median(d[g][inl], axis=0)
                 uv = t.kf["uv"] + med
-                if np.linalg.norm(uv - t.point.uv) > c.keyframe_max_px:
+                if np.linalg.norm(uv - t.point.uv) > c.keyframe_max_px or self._under_robot(uv, t.point.depth)[0]:
                     continue
                 tp = t.point
                 tp.uv = uv
@@ -268,6 +281,21 @@ class LKTracker:
                 if np.isfinite(z):
                     tp.depth = z
                     tp.position = lift([uv], depth, intr, T, interpolation=self.config.lift)[0]
+
+    def _under_robot(self, uv, z) -> np.ndarray:
+        """(N,) True where this frame's arm is in front of depth(s) z at pixels uv (False: no arm given)."""
+        uv = np.asarray(uv, dtype=float).reshape(-1, 2)
+        if self._robot is None:
+            return np.zeros(len(uv), dtype=bool)
+        return self._robot.in_front(uv, z, self.config.robot_margin)
+
+    def _hide(self, t: _Track) -> None:
+        """The arm covers the point: hold it where it was, without counting towards LOST."""
+        tp = t.point
+        if tp.state != TrackState.LOST:
+            tp.state = TrackState.OCCLUDED
+        tp.confidence = 0.0
+        tp.by_robot = True
 
     def _template(self, gray, uv):
         r = self.config.template_radius
@@ -327,7 +355,8 @@ class LKTracker:
                 return tp
         raise KeyError(f"no tracked point {pid!r}")
 
-    def update(self, gray, depth, intrinsics, T_world_cam=None) -> list[TrackedPoint]:
+    def update(self, gray, depth, intrinsics, T_world_cam=None, robot=None) -> list[TrackedPoint]:
+        """Track every point into this frame; `robot`: the arm's depth in it (a RobotDepth), or None."""
         c = self.config
         gray = _gray(gray)
         if self._prev_pyr is None:
@@ -337,7 +366,16 @@ class LKTracker:
         if np.shape(depth) != gray.shape:
             raise ValueError(f"depth shape {np.shape(depth)} differs from the image's {gray.shape}")
         pyr = self._pyramid(gray)
-        active = [t for t in self.tracks if t.point.state == TrackState.TRACKED and len(t.feats)]
+        self._robot = robot
+        for t in self.tracks:
+            t.point.by_robot = False
+        active = []
+        for t in self.tracks:
+            if t.point.state == TrackState.TRACKED and len(t.feats):
+                if self._under_robot(t.point.uv, t.point.depth)[0]:
+                    self._hide(t)
+                else:
+                    active.append(t)
         if active:
             p0 = np.concatenate([t.feats for t in active]).reshape(-1, 1, 2)
             lk = dict(winSize=(c.win, c.win), maxLevel=c.levels, minEigThreshold=c.min_eig,
@@ -355,8 +393,9 @@ class LKTracker:
             if c.keyframe:
                 self._keyframe_pass(active, gray, depth, intrinsics, T_world_cam)
         for t in self.tracks:
-            if t.point.state != TrackState.TRACKED:
+            if t.point.state != TrackState.TRACKED and not t.point.by_robot:
                 self._search(t, gray, depth, intrinsics, T_world_cam)
+        self._robot = None
         self._prev_pyr = pyr
         self._prev_gray = gray
         self._prev_depth = np.asarray(depth)
@@ -372,6 +411,8 @@ class LKTracker:
     def _advance(self, t, f0, f1, good, gray, depth, intr, T) -> None:
         c = self.config
         tp = t.point
+        if self._robot is not None:
+            good = good & ~self._under_robot(f1, tp.depth)   # features that landed on the arm
         z_here = sample_depth(depth, [tp.uv])[0]
         in_front = np.isfinite(z_here) and np.isfinite(tp.depth) and z_here < tp.depth - c.occlusion_depth_jump
         if good.sum() < c.min_inliers and not in_front and self._still(tp.uv, gray):
@@ -403,6 +444,9 @@ class LKTracker:
         if not (0 <= new_uv[0] <= w - 1 and 0 <= new_uv[1] <= h - 1):
             tp.occluded_frames = 0
             self._occlude(t)
+            return
+        if self._under_robot(new_uv, tp.depth)[0]:
+            self._hide(t)
             return
         z = sample_depth(depth, [new_uv])[0]
         behind = c.behind_depth_jump > 0 and z > tp.depth + c.behind_depth_jump
@@ -446,6 +490,9 @@ class LKTracker:
         """Try to re-acquire an occluded or lost point by template matching near where it was."""
         c = self.config
         tp = t.point
+        if self._under_robot(tp.uv, tp.depth)[0]:
+            self._hide(t)
+            return
         if t.template is None:
             self._occlude(t)
             return
@@ -463,6 +510,7 @@ class LKTracker:
         cand = np.array([x0 + loc[0] + r, y0 + loc[1] + r], float)
         z = sample_depth(depth, [cand])[0]
         depth_ok = np.isfinite(z) and (not np.isfinite(tp.depth) or abs(z - tp.depth) < c.occlusion_depth_jump)
+        depth_ok = depth_ok and not self._under_robot(cand, tp.depth)[0]
         if best >= c.reacquire_ncc and depth_ok:
             tp.uv = cand
             tp.depth = z

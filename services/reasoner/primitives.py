@@ -300,7 +300,10 @@ class Primitives:
         tool itself: with the fingers round a beaker the tracker's rim jumped 7 cm off, out of the
         tool's reach, and the descent followed it into the beaker's side (tuning seed 100). (Not
         near a carried point: a pen's tip over its holder hides the old place of a holder pushed
-        away, and the push must still be seen.)
+        away, and the push must still be seen.) A point the tracker reports OCCLUDED or LOST (its
+        last place, held: the arm in front of it, perception.robot_mask) keeps that kept position
+        too: a drawer's handle hidden by the fingers through the pull is reported where the grasp
+        began, while its carried place was let go at the open drawer.
         Open loop: the grounded position, moved rigidly with the tool while carried."""
         grounded = self.store.get(cid)
         if cid in self.grounded_view:                # the program's verification: the fresh grounding
@@ -324,6 +327,8 @@ class Primitives:
         if obs is None:
             return np.asarray(grounded.position, dtype=float).copy()
         kept = self.trusted.get(cid)
+        if obs.state in ("occluded", "lost") and kept is not None:
+            return kept.copy()                     # an occluded or lost point's report is its old place
         if kept is not None and (self.hidden_by_tool(obs.position) or self.hidden_by_tool(kept, carried=False)):
             return kept.copy()
         position = np.asarray(obs.position, dtype=float).copy()

@@ -160,3 +160,91 @@ def test_points_are_lifted_with_less_depth_noise_on_the_surface_median():
 def test_lift_setting_is_checked():
     with pytest.raises(cfg.ConfigError, match="lift"):
         LKConfig(lift="nearest")
+
+
+def test_a_point_the_arm_passes_in_front_of_is_held_and_taken_up_again():
+    """A textured 'hand' 2.5 cm in front of a static surface (less than the tracker's own 3 cm
+    depth-jump test) slides over a tracked point and away again. Given the arm's depth
+    (RobotDepth), the point is held where it was while the hand covers it (OCCLUDED, by_robot,
+    never LOST however long), and is tracked again at its place once the hand has passed. Without
+    it, the point rides away on the hand."""
+    from resem3d.perception.robot_mask import FAR, RobotDepth
+
+    rng = np.random.default_rng(3)
+    h, w = 240, 320
+    back = cv2.GaussianBlur(rng.integers(0, 255, (h, w)).astype(np.uint8), (0, 0), 2.0)
+    hand_tex = cv2.GaussianBlur(rng.integers(0, 255, (h, 60)).astype(np.uint8), (0, 0), 1.5)
+    intr = Intrinsics(300, 300, 159.5, 119.5, w, h)
+    xs = list(range(60, 240, 6)) + [300] * 4          # the hand's left edge, px; then it is gone
+    xs = xs[:12] + [xs[12]] * 25 + xs[12:]            # it stays over the point for 25 frames
+    tr = LKTracker(LKConfig(lost_after=3))
+    tr.reset(back, {"p": (160.0, 120.0)}, np.full((h, w), 0.8, np.float32), intr)
+    start = tr.points()[0].position.copy()
+    states, by_robot = [], []
+    for x in xs:
+        img, depth = back.copy(), np.full((h, w), 0.8, np.float32)
+        grid = np.full((h // 4, w // 4), FAR, np.float32)
+        if x < w:
+            img[:, x:x + 60] = hand_tex[:, :max(0, min(60, w - x))]
+            depth[:, x:x + 60] = 0.775
+            grid[:, max(0, x - 8) // 4:(x + 68) // 4] = 0.775      # padded, as RobotSilhouette's is
+        p = tr.update(img, depth, intr, robot=RobotDepth(grid, 4))[0]
+        states.append(p.state)
+        by_robot.append(p.by_robot)
+        if p.by_robot:
+            assert np.linalg.norm(p.position - start) < 1e-3       # held where it was
+    assert TrackState.LOST not in states
+    assert sum(by_robot) >= 25 and all(s == TrackState.OCCLUDED for s, b in zip(states, by_robot) if b)
+    final = tr.points()[0]
+    assert final.state == TrackState.TRACKED and not final.by_robot
+    assert np.linalg.norm(final.uv - [160.0, 120.0]) < 1.5
+    # the same sequence without the arm's depth: the point goes with the hand
+    tr = LKTracker(LKConfig(lost_after=3))
+    tr.reset(back, {"p": (160.0, 120.0)}, np.full((h, w), 0.8, np.float32), intr)
+    for x in xs[:12]:
+        img, depth = back.copy(), np.full((h, w), 0.8, np.float32)
+        img[:, x:x + 60] = hand_tex[:, :60]
+        depth[:, x:x + 60] = 0.775
+        dragged = tr.update(img, depth, intr)[0]
+    assert dragged.state == TrackState.TRACKED and dragged.uv[0] > 180.0
+
+
+def test_the_arm_behind_a_point_does_not_hide_it():
+    """The arm's depth counts only where it lies in front of the point by more than robot_margin."""
+    from resem3d.perception.robot_mask import FAR, RobotDepth
+
+    grid = np.full((10, 10), FAR, np.float32)
+    grid[2, 3] = 0.70
+    arm = RobotDepth(grid, 4)
+    uv = [[13.0, 9.0], [13.0, 9.0], [13.0, 9.0], [30.0, 30.0], [-5.0, 2.0]]
+    z = [0.75, 0.715, 0.60, 0.75, 0.75]
+    assert arm.in_front(uv, z, 0.02).tolist() == [True, False, False, False, False]
+    assert np.isinf(arm.at([[30.0, 30.0]])[0]) and arm.at([[12.0, 8.0]])[0] == pytest.approx(0.70)
+    assert arm.coverage() == pytest.approx(0.01)
+
+
+def test_the_arm_is_placed_in_the_image_from_its_joint_state():
+    """The Panda at home seen by the workcell's camera: the tool's pixel reads the arm's depth
+    there (the hand's surface, within a few cm of the tool point), a pixel far off reads none."""
+    from resem3d.perception.robot_mask import RobotSilhouette
+    from resem3d.robots import get_robot
+    from resem3d.controller.kinematics import ArmModel
+
+    from resem3d.vision.geometry import look_at
+
+    spec = get_robot("panda")
+    tool, _ = ArmModel(spec).tool_pose(spec.home_q)
+    intr = Intrinsics(500, 500, 319.5, 239.5, 640, 480)
+    T = look_at([1.3, 0.0, 0.8], tool)                  # the front camera's side of the workcell
+    sil = RobotSilhouette(spec)
+    arm = sil.render(spec.home_q, intr, T)
+    uv, z = project(np.array([tool]), intr, T)
+    assert abs(uv[0] - [319.5, 239.5]).max() < 1.0
+    assert -0.01 < z[0] - arm.at(uv)[0] < 0.08          # the hand's near side, in front of the tool point
+    assert np.isinf(arm.at([[2.0, 470.0]])[0])           # the table's corner: no arm
+    assert 0.01 < arm.coverage() < 0.6
+    moved = spec.home_q.copy()
+    moved[0] += 0.6                                      # the arm turned away: nothing of it in front there
+    assert sil.render(moved, intr, T).at(uv)[0] > z[0] + 0.1
+    with pytest.raises(ValueError, match="cell_px"):
+        RobotSilhouette(spec, cell_px=0)

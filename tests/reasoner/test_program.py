@@ -838,3 +838,18 @@ def test_the_pour_carries_the_container_over_its_target_from_above(fakes, far):
     assert target[:2] == pytest.approx(ee_goal[:2], abs=1e-6)
     expected = max(ee_goal[2] + p.pour_transit_m, env.scene.ee[2]) if far else ee_goal[2]
     assert target[2] == pytest.approx(expected, abs=1e-6)
+
+
+def test_an_occluded_or_lost_report_does_not_move_a_kept_point(fakes):
+    """The tracker holds a point the arm hides at its last place (perception.robot_mask): a drawer's
+    handle, hidden by the fingers through the pull, is reported where the pull began. That report is
+    no view: the position the program keeps (here: where the carried handle was let go) stands."""
+    env, prims = _primitives(fakes, "pour_beaker_into_flask", "beaker/opening")
+    true = env.scene.points["beaker/opening"].copy()
+    env.scene.ee = true + [0.0, 0.0, 0.3]
+    assert prims.get_constraint("beaker/opening") == pytest.approx(true)
+    env.scene.lost.add("beaker/opening")                      # reported lost, 8 cm off
+    env.scene.bias["beaker/opening"] = np.array([0.08, 0.0, 0.0])
+    assert prims.get_constraint("beaker/opening") == pytest.approx(true)
+    env.scene.lost.clear()                                     # tracked again: its view counts
+    assert prims.get_constraint("beaker/opening") == pytest.approx(true + [0.08, 0.0, 0.0])

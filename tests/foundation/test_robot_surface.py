@@ -1,10 +1,10 @@
-"""The arm's own points by its URDF geometry (services/controller/self_filter.py)."""
+"""The arm's own points by its URDF geometry (resem3d/robots/surface.py)."""
 
 import numpy as np
 import pytest
 
 from resem3d.controller.kinematics import ArmModel
-from resem3d.controller.self_filter import RobotSurface, _origin
+from resem3d.robots.surface import RobotSurface, _origin
 from resem3d.robots import get_robot
 
 

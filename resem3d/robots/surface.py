@@ -113,7 +113,7 @@ class RobotSurface:
     """
 
     def __init__(self, arm, spacing: float = 0.01, finger_steps: int = 3) -> None:
-        spec = arm.spec
+        spec = getattr(arm, "spec", arm)            # an ArmModel or a RobotSpec
         self.model = pin.buildModelFromUrdf(str(spec.urdf_path))
         self.data = self.model.createData()
         self.arm_q = [self.model.joints[self.model.getJointId(n)].idx_q for n in spec.arm_joint_names]
