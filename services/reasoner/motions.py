@@ -406,18 +406,20 @@ class Builder:
             timeout_s=p.move_timeout_s))
 
     def circle(self, what: str, grip: str, point: str, center: str, depth: float, radius: float,
-               degrees: float, rad_s: float | None = None, resting: bool = False) -> None:
-        """Circle the carried `point` `depth` under `center`; `resting`: see `_target_point`."""
+               degrees: float, rad_s: float | None = None, resting: bool = False, axis: bool = False) -> None:
+        """Circle the carried `point` `depth` under `center`; `resting`: see `_target_point`; `axis`: the
+        point moved onto a lying tool's axis (`_carried_point`), which is also what sweeps round the centre."""
         p = self.p
         rad_s = p.circle_rad_s if rad_s is None else rad_s
         c = self._target_point(center, "c", resting)
+        qc = self._carried_point(point, axis)
         self.add(SubtaskSpec(
             what, "move", f"ret_val = {self._held(grip)}",
-            f"{c}q = get_constraint('{point}')\n"
-            f"ret_val = q[2] < c[2] and swept_angle('{point}', c) >= {_v(degrees)}",
-            cost=f"{c}a = elapsed() * {_v(rad_s)}\n"
+            f"{c}{qc}"
+            f"ret_val = q[2] < c[2] and swept_angle('{point}', c{', q' if axis else ''}) >= {_v(degrees)}",
+            cost=f"{c}{qc}a = elapsed() * {_v(rad_s)}\n"
                  f"goal = c + np.array([{_v(radius)} * np.cos(a), {_v(radius)} * np.sin(a), -{_v(depth)}])\n"
-                 f"ee_goal = goal + (get_ee_pos() - get_constraint('{point}'))\n"
+                 f"ee_goal = goal + (get_ee_pos() - q)\n"
                  f"ret_val = {_v(p.reach_w)} * reach_cost(ee_goal)\n"
                  f"u = point_in_ee_frame(get_constraint('{point}'))\n"
                  f"if np.linalg.norm(u) > {_v(p.tool_end_min_m)}:\n"

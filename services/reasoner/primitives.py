@@ -44,7 +44,7 @@ Queries (positions in metres, world frame; quaternions w, x, y, z):
 | ee_speed() | tool speed (m/s) over the last 0.25 s of observations (stall detection) |
 | grasp_ee_pos(), grasp_ee_quat() | the tool pose when the gripper last closed (start pose before any close) |
 | table_height() | the support surface height: the world's if it knows it, else the lowest grounded constraint |
-| swept_angle(cid, center) | degrees the constraint has swept around the vertical axis through center since this subtask started (stateful) |
+| swept_angle(cid, center, position=None) | degrees the constraint (or `position`, a point carried with it) has swept around the vertical axis through center since this subtask started (stateful, per cid) |
 | holds_for(key, condition) | seconds `condition` has been continuously true (stateful, per key) |
 """
 
@@ -500,8 +500,8 @@ class Primitives:
             raise RuntimeError("table_height(): the world does not know it and nothing is grounded")
         return min(zs)
 
-    def swept_angle(self, cid: str, center: Any) -> float:
-        p = self.get_constraint(cid)
+    def swept_angle(self, cid: str, center: Any, position: Any = None) -> float:
+        p = self.get_constraint(cid) if position is None else _v3(position, "position")
         c = _v3(center, "center")
         angle = math.atan2(p[1] - c[1], p[0] - c[0])
         last, total = self.state.sweep.get(cid, (angle, 0.0))

@@ -853,3 +853,21 @@ def test_an_occluded_or_lost_report_does_not_move_a_kept_point(fakes):
     assert prims.get_constraint("beaker/opening") == pytest.approx(true)
     env.scene.lost.clear()                                     # tracked again: its view counts
     assert prims.get_constraint("beaker/opening") == pytest.approx(true + [0.08, 0.0, 0.0])
+
+
+def test_swept_angle_of_a_point_carried_with_a_constraint(fakes):
+    """swept_angle counts the turns round a centre of the constraint itself, or of a given position
+    that moves with it (a lying tool's end carried on its axis, Builder.circle(axis=True)): a circle
+    of 1.2 cm about the centre, the constraint's own point 1.7 cm to one side of it, sweeps no
+    turn for the point itself and the full turns for the position given."""
+    env, prims = _primitives(fakes, "grind_in_mortar", "pestle/head")
+    centre = np.array([0.5, 0.1, 0.05])
+    side = np.array([0.017, 0.0, 0.0])
+    own = on_axis = 0.0
+    for a in np.linspace(0.0, 4 * np.pi, 81):
+        axis_point = centre + 0.012 * np.array([np.cos(a), np.sin(a), 0.0])
+        env.scene.points["pestle/head"] = axis_point + side
+        own = prims.swept_angle("pestle/head", centre)
+        on_axis = prims.swept_angle("pestle/body", centre, axis_point)
+    assert own < 120.0
+    assert on_axis == pytest.approx(720.0, abs=1.0)
