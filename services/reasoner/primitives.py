@@ -138,7 +138,7 @@ class Primitives:
                  attach_distance_m: float = 0.05, fusion_gate_m: float = 0.015,
                  occlusion_radius_m: float = 0.06, left_behind_m: float = 0.02,
                  left_behind_moved_m: float = 0.06, hidden_median_n: int = 5,
-                 hidden_jump_m: float = 0.03) -> None:
+                 hidden_jump_m: float = 0.03, unheld_rise_m: float = 0.03) -> None:
         self.world = world
         self.store = store
         self.grasp_distance_m = grasp_distance_m
@@ -160,6 +160,7 @@ class Primitives:
         self.trusted: dict[str, np.ndarray] = {}     # cid -> where a point hidden by the tool is taken to be
         self.hidden_median_n = hidden_median_n
         self.hidden_jump_m = hidden_jump_m
+        self.unheld_rise_m = unheld_rise_m
         self.seen: dict[str, deque[np.ndarray]] = {}  # cid -> its last distinct observations not hidden
         self.state = _SubtaskState()
         self.actions: dict[str, Callable[[], bool]] = {}
@@ -303,7 +304,11 @@ class Primitives:
         away, and the push must still be seen.) A point the tracker reports OCCLUDED or LOST (its
         last place, held: the arm in front of it, perception.robot_mask) keeps that kept position
         too: a drawer's handle hidden by the fingers through the pull is reported where the grasp
-        began, while its carried place was let go at the open drawer.
+        began, while its carried place was let go at the open drawer. A view of a point of an object
+        the gripper never closed on that lies more than `unheld_rise_m` above its first grounding is
+        not taken either: nothing lifts what is not grasped (a push moves it along the table, a fall
+        brings it down), and the tracked centre of a mortar's bowl rode up on the pestle grinding in
+        it, 6 cm, and the circle's centre went with it 13 cm off the mortar (grind, tuning seed 100).
         Open loop: the grounded position, moved rigidly with the tool while carried."""
         grounded = self.store.get(cid)
         if cid in self.grounded_view:                # the program's verification: the fresh grounding
@@ -329,6 +334,10 @@ class Primitives:
         kept = self.trusted.get(cid)
         if obs.state in ("occluded", "lost") and kept is not None:
             return kept.copy()                     # an occluded or lost point's report is its old place
+        if (grounded.object not in self.handled
+                and float(obs.position[2]) - float(self.store.first[cid][2]) > self.unheld_rise_m):
+            # rode up on the tool or the carried object: not a view of this point
+            return (kept if kept is not None else np.asarray(grounded.position, dtype=float)).copy()
         if kept is not None and (self.hidden_by_tool(obs.position) or self.hidden_by_tool(kept, carried=False)):
             return kept.copy()
         position = np.asarray(obs.position, dtype=float).copy()

@@ -114,6 +114,9 @@ class ProgramConfig:
     # observations (Primitives.get_constraint): one frame's depth noise put a beaker's rim 9 mm off
     hidden_median_n: int = 5
     hidden_jump_m: float = 0.03          # m: ... a view this far from that median starts it again (a push)
+    # m: a view of a point of an object the gripper never closed on, this far above its first
+    # grounding, is of something else (what is never grasped is pushed along the table, not lifted)
+    unheld_rise_m: float = 0.03
     # m: once per grasp, a held object lifted this far above where the gripper closed is grounded
     # again and carried from there (0, the default: never); a fresh point farther than look_max_m
     # from its prediction is not taken (see `TaskProgram._look_at_the_lifted`). Off: on tuning seed
@@ -150,6 +153,7 @@ class ProgramConfig:
         check(self.left_behind_m > 0, "reasoner", "left_behind_m", self.left_behind_m, "metres > 0")
         check(self.hidden_median_n >= 1, "reasoner", "hidden_median_n", self.hidden_median_n, "an integer >= 1")
         check(self.hidden_jump_m > 0, "reasoner", "hidden_jump_m", self.hidden_jump_m, "metres > 0")
+        check(self.unheld_rise_m > 0, "reasoner", "unheld_rise_m", self.unheld_rise_m, "metres > 0")
         check(self.look_lift_m >= 0, "reasoner", "look_lift_m", self.look_lift_m, "metres >= 0 (0: never)")
         check(self.look_max_m > 0, "reasoner", "look_max_m", self.look_max_m, "metres > 0")
         check(self.left_behind_moved_m > self.left_behind_m, "reasoner", "left_behind_moved_m",
@@ -230,7 +234,8 @@ class TaskProgram:
                                 left_behind_m=self.config.left_behind_m,
                                 left_behind_moved_m=self.config.left_behind_moved_m,
                                 hidden_median_n=self.config.hidden_median_n,
-                                hidden_jump_m=self.config.hidden_jump_m)
+                                hidden_jump_m=self.config.hidden_jump_m,
+                                unheld_rise_m=self.config.unheld_rise_m)
         self.on_event = on_event or (lambda e: None)
         self.task_id = task_id
         self.plan: TaskPlan | None = None

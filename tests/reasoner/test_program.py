@@ -871,3 +871,20 @@ def test_swept_angle_of_a_point_carried_with_a_constraint(fakes):
         on_axis = prims.swept_angle("pestle/body", centre, axis_point)
     assert own < 120.0
     assert on_axis == pytest.approx(720.0, abs=1.0)
+
+
+def test_a_view_that_rises_off_an_object_never_grasped_is_not_taken(fakes):
+    """The tracked centre of a mortar's bowl rode up on the pestle grinding in it: a view of a point
+    of an object the gripper never closed on, more than unheld_rise_m over its first grounding, is
+    of something else. Along the table (a push) it is taken; once the object was grasped, too."""
+    env, prims = _primitives(fakes, "grind_in_mortar", "mortar/bowl", unheld_rise_m=0.03)
+    true = env.scene.points["mortar/bowl"].copy()
+    env.scene.ee = true + [0.0, 0.0, 0.3]
+    assert prims.get_constraint("mortar/bowl") == pytest.approx(true)
+    env.scene.bias["mortar/bowl"] = np.array([0.06, 0.0, 0.057])
+    assert prims.get_constraint("mortar/bowl") == pytest.approx(true)
+    env.scene.bias["mortar/bowl"] = np.array([0.06, 0.0, 0.005])          # pushed 6 cm along the table
+    assert prims.get_constraint("mortar/bowl") == pytest.approx(true + [0.06, 0.0, 0.005])
+    prims.handled.add("mortar")                                             # grasped: it may be lifted
+    env.scene.bias["mortar/bowl"] = np.array([0.06, 0.0, 0.057])
+    assert prims.get_constraint("mortar/bowl") == pytest.approx(true + [0.06, 0.0, 0.057])
