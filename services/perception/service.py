@@ -256,7 +256,7 @@ class PerceptionService(Service):
         self.arm_states: "collections.deque[tuple[float, np.ndarray]]" = collections.deque(maxlen=64)
         self.frames_without_joint_state = 0
         self.frames_robot_masked = 0
-        self.points_hidden_by_robot = 0
+        self.point_frames_hidden_by_robot = 0
         self._arm_lock = threading.Lock()
         if c.robot_mask:
             from resem3d.robots import get_robot
@@ -290,7 +290,7 @@ class PerceptionService(Service):
                    tracking=len(self.track_meta), extractions=len(self.extractions), regrounded=self.regrounded,
                    frames_robot_masked=self.frames_robot_masked,
                    frames_without_joint_state=self.frames_without_joint_state,
-                   points_hidden_by_robot=self.points_hidden_by_robot)
+                   point_frames_hidden_by_robot=self.point_frames_hidden_by_robot)
         out.update({f"{what}_rejected": n for what, n in self.rejected.items()})
         return out
 
@@ -745,7 +745,7 @@ class PerceptionService(Service):
                     gray = cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2GRAY)
                     self.tracker.update(gray, frame.depth, frame.intrinsics, frame.T_world_cam,
                                         robot=self._arm_depth(frame))
-                    self.points_hidden_by_robot += sum(bool(getattr(tp, "by_robot", False))
+                    self.point_frames_hidden_by_robot += sum(bool(getattr(tp, "by_robot", False))
                                                        for tp in self.tracker.points())
                     self._tracked_seq = frame.header.seq
                     self._track_frame_received = frame.received

@@ -90,6 +90,8 @@ def test_extract_refine_track_on_simulator_frames():
         # the stream flows (its rate is a benchmark figure, not a timed test on a shared machine)
         assert len(sets) - n0 >= 5
         assert sum(p.track_state == constraints_pb2.TRACKED for p in sets[-1].points) >= 4
+        # the arm was placed in the tracked frames from the simulator's joint states (robot_mask)
+        assert per.frames_robot_masked > 0, per.counters()
     finally:
         stop.set()
         for t in threads:
