@@ -252,7 +252,7 @@ class PerceptionService(Service):
         self._frame_cv = threading.Condition(self._frame_lock)
         self.fresh_frame_timeout_s = 10.0   # an extraction after a reset waits this long for a new frame
         self.episode_resets = 0
-        self.silhouette = None              # robot_mask.RobotSilhouette, built at the first joint state
+        self.silhouette = None              # robot_mask.RobotSilhouette, built aside at start (robot_mask)
         self.arm_states: "collections.deque[tuple[float, np.ndarray]]" = collections.deque(maxlen=64)
         self.frames_without_joint_state = 0
         self.frames_robot_masked = 0
