@@ -184,7 +184,7 @@ def _reaching_service(buses, config):
     time.sleep(0.3)
     p_home, _ = svc.ctl.arm.tool_pose(PANDA.home_q)
     spec_pub.put(spec_to_proto(default_reach_spec(p_home + [0.1, 0, 0], id="g")))
-    time.sleep(0.1)
+    assert _wait(lambda: svc.pending_spec is not None)
     return svc, cmds, state_pub
 
 
@@ -224,6 +224,7 @@ def test_goal_follows_constraint_points(buses):
     spec = CostSpec(id="follow", terms=(CostTerm(kind="position", weight=10.0, constraint_id="mug/handle",
                                                  offset=(0.0, 0.0, 0.1)),))
     spec_pub.put(spec_to_proto(spec))
+    assert _wait(lambda: svc.pending_spec is not None)     # received (under load it may come after the state)
     state_pub.put(_state(PANDA.home_q, 1))
     assert _wait(lambda: svc.state_seq == 1)
     svc.tick()
