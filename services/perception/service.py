@@ -57,6 +57,7 @@ from resem3d.vision.segmenters import SEGMENTERS, SegmenterUnavailable, make_seg
 from resem3d.perception.tracker import TRACKERS, TrackState, make_tracker
 from resem3d.proto import common_pb2, constraints_pb2, keys, perception_pb2, sensors_pb2
 from resem3d.replies import error_text
+from resem3d.robots import joint_positions
 from resem3d.runtime import Service
 
 try:  # only for decoding the simulator's ground truth; absent in a perception-only checkout
@@ -358,7 +359,6 @@ class PerceptionService(Service):
 
     def _on_joint_state(self, msg) -> None:
         """Keep the arm's recent states (sim time, q) for placing it in the frames."""
-        from resem3d.robots import joint_positions
         if msg.robot and msg.robot != self.config.robot:
             return
         q = joint_positions(msg, self.arm_spec.arm_joint_names)      # ValueError: refused and counted
@@ -745,8 +745,7 @@ class PerceptionService(Service):
                     gray = cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2GRAY)
                     self.tracker.update(gray, frame.depth, frame.intrinsics, frame.T_world_cam,
                                         robot=self._arm_depth(frame))
-                    self.point_frames_hidden_by_robot += sum(bool(getattr(tp, "by_robot", False))
-                                                       for tp in self.tracker.points())
+                    self.point_frames_hidden_by_robot += sum(tp.by_robot for tp in self.tracker.points())
                     self._tracked_seq = frame.header.seq
                     self._track_frame_received = frame.received
                     self._last_header = frame.header

@@ -86,7 +86,8 @@ class PointTracker(Protocol):
               support: dict[str, np.ndarray] | None = None) -> list[TrackedPoint]: ...
 
     def update(self, gray: np.ndarray, depth: np.ndarray, intrinsics: Intrinsics,
-               T_world_cam: np.ndarray | None = None) -> list[TrackedPoint]: ...
+               T_world_cam: np.ndarray | None = None, robot=None) -> list[TrackedPoint]: ...
+    # robot: the arm's depth in the frame (perception.robot_mask.RobotDepth) or None
 
 
 @dataclass(kw_only=True)
@@ -367,10 +368,9 @@ class LKTracker:
             raise ValueError(f"depth shape {np.shape(depth)} differs from the image's {gray.shape}")
         pyr = self._pyramid(gray)
         self._robot = robot
-        for t in self.tracks:
-            t.point.by_robot = False
         active = []
         for t in self.tracks:
+            t.point.by_robot = False
             if t.point.state == TrackState.TRACKED and len(t.feats):
                 if self._under_robot(t.point.uv, t.point.depth)[0]:
                     self._hide(t)

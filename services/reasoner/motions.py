@@ -416,7 +416,7 @@ class Builder:
         self.add(SubtaskSpec(
             what, "move", f"ret_val = {self._held(grip)}",
             f"{c}{qc}"
-            f"ret_val = q[2] < c[2] and swept_angle('{point}', c{', q' if axis else ''}) >= {_v(degrees)}",
+            f"ret_val = q[2] < c[2] and swept_angle('{point}', c, q) >= {_v(degrees)}",
             cost=f"{c}{qc}a = elapsed() * {_v(rad_s)}\n"
                  f"goal = c + np.array([{_v(radius)} * np.cos(a), {_v(radius)} * np.sin(a), -{_v(depth)}])\n"
                  f"ee_goal = goal + (get_ee_pos() - q)\n"
